@@ -3,4 +3,6 @@
 
 mod features;
 
-pub use features::{EDGE_FEATURES, GraphFeatures, SPEC_VERSION, robot_feature_count, task_feature_count};
+pub use features::{
+    EDGE_FEATURES, GraphFeatures, GraphState, SPEC_VERSION, robot_feature_count, task_feature_count,
+};

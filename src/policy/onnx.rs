@@ -3,16 +3,24 @@
 //! The ONNX Runtime shared library is loaded at run time (`load-dynamic`): from
 //! `ORT_DYLIB_PATH`, else from the virtual environments `make test` and `make run` install
 //! (`training/.venv` or `.ort-venv`, `.../site-packages/onnxruntime/capi/libonnxruntime.so.*`).
+//!
+//! A model is two graphs (docs/graph-features.md, "Model graphs"): `NAME.edges.onnx` turns edge
+//! attributes into per-edge terms, `NAME.onnx` takes the node features and those terms to the
+//! logits. The policy keeps the episode's features and edge terms between decisions and runs
+//! the edge graph only on the rows of robots that moved. Each term tensor is `[1, C, R, T]`
+//! (a name with `_rt_`) or `[1, C, T, R]` (`_tr_`).
 
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
-use ort::session::Session;
+use std::borrow::Cow;
+
+use ort::session::{Session, SessionInputValue};
 use ort::value::TensorRef;
 use serde::Deserialize;
 
 use super::{Policy, PolicyError};
-use crate::graph::{GraphFeatures, SPEC_VERSION};
+use crate::graph::{EDGE_FEATURES, GraphFeatures, GraphState, SPEC_VERSION};
 use crate::sim::SimState;
 
 /// Where inference runs.
@@ -30,6 +38,15 @@ pub enum Device {
 pub struct ModelCard {
     pub name: String,
     pub feature_spec_version: u32,
+    /// Payload types the model was trained for (its robot and task feature widths).
+    #[serde(default)]
+    pub payload_types: Option<usize>,
+    /// The edge graph beside the model, when its encoder uses edges.
+    #[serde(default)]
+    pub edge_graph: Option<String>,
+    /// The edge graph's outputs, which the node graph takes as inputs.
+    #[serde(default)]
+    pub edge_terms: Vec<String>,
     #[serde(default)]
     pub validation_success_rate: Option<f64>,
 }
@@ -131,14 +148,63 @@ pub fn read_card(model: &Path) -> Result<ModelCard, ModelError> {
             expected: SPEC_VERSION,
         });
     }
+    if card.edge_graph.is_some() == card.edge_terms.is_empty() {
+        let message = format!(
+            "edge_graph ({:?}) and edge_terms ({:?}) disagree: a model has both or neither",
+            card.edge_graph, card.edge_terms
+        );
+        return Err(ModelError::Card { file, message });
+    }
+    if let Some(odd) = card.edge_terms.iter().find(|n| TermLayout::of(n).is_none()) {
+        let message = format!("edge term {odd:?}: its name must contain _rt_ or _tr_ (its layout)");
+        return Err(ModelError::Card { file, message });
+    }
     Ok(card)
+}
+
+/// How a cached edge-term tensor is laid out.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum TermLayout {
+    /// [C, R, T]
+    RobotMajor,
+    /// [C, T, R]
+    TaskMajor,
+}
+
+impl TermLayout {
+    fn of(name: &str) -> Option<Self> {
+        if name.contains("_rt_") {
+            Some(Self::RobotMajor)
+        } else if name.contains("_tr_") {
+            Some(Self::TaskMajor)
+        } else {
+            None
+        }
+    }
+}
+
+/// One edge-term tensor of the current episode.
+#[derive(Debug, Clone)]
+struct Term {
+    name: String,
+    layout: TermLayout,
+    channels: usize,
+    data: Vec<f32>,
 }
 
 /// The E2AN policy: greedy over the model's logits.
 pub struct E2anPolicy {
-    session: Session,
+    nodes: Session,
+    /// The node graph's input names, in its order (FFE models take fewer).
+    node_inputs: Vec<String>,
+    edges: Option<Session>,
     card: ModelCard,
     provider: &'static str,
+    graph: GraphState,
+    /// The edge terms of the current episode, in the card's order.
+    terms: Vec<Term>,
+    /// Scratch for the changed rows: their edge attributes.
+    rows_x: Vec<f32>,
 }
 
 impl std::fmt::Debug for E2anPolicy {
@@ -154,21 +220,40 @@ impl E2anPolicy {
     /// Loads `model` (with its card) for one inference thread on `device`.
     pub fn load(model: &Path, device: Device, strict: bool) -> Result<Self, ModelError> {
         let card = read_card(model)?;
-        let env = environment()?;
-        let load_err = |e: ort::Error| ModelError::Load { file: model.to_path_buf(), message: e.to_string() };
-        let mut builder = Session::builder(env)
-            .map_err(load_err)?
-            .with_intra_threads(1)
-            .map_err(|e| load_err(e.into()))?
-            .with_inter_threads(1)
-            .map_err(|e| load_err(e.into()))?;
-        let provider = match device {
-            Device::Cpu => "cpu",
-            Device::Cuda => register_cuda(&mut builder, strict)?,
+        let (nodes, provider) = open_session(model, device, strict)?;
+        let edges = match &card.edge_graph {
+            Some(name) => Some(open_session(&model.with_file_name(name), device, strict)?.0),
+            None => None,
         };
-        let session = builder.commit_from_file(model).map_err(load_err)?;
-        tracing::info!(model = %card.name, provider, "model loaded");
-        Ok(Self { session, card, provider })
+        let node_inputs: Vec<String> = nodes.inputs().iter().map(|i| i.name().to_string()).collect();
+        let fail = |message: String| ModelError::Load { file: model.to_path_buf(), message };
+        let known = ["robot_x", "task_x", "edge_x", "edge_mask", "action_mask", "robot"];
+        if let Some(odd) =
+            node_inputs.iter().find(|n| !known.contains(&n.as_str()) && !card.edge_terms.contains(n))
+        {
+            return Err(fail(format!(
+                "unknown input {odd:?} (this build feeds {known:?} and the card's edge_terms)"
+            )));
+        }
+        if let Some(edges) = &edges {
+            let outputs: Vec<&str> = edges.outputs().iter().map(|o| o.name()).collect();
+            if outputs != card.edge_terms {
+                return Err(fail(format!(
+                    "the edge graph's outputs {outputs:?} are not the card's edge_terms"
+                )));
+            }
+        }
+        tracing::info!(model = %card.name, provider, edge_terms = card.edge_terms.len(), "model loaded");
+        Ok(Self {
+            nodes,
+            node_inputs,
+            edges,
+            card,
+            provider,
+            graph: GraphState::default(),
+            terms: Vec::new(),
+            rows_x: Vec::new(),
+        })
     }
 
     pub fn card(&self) -> &ModelCard {
@@ -180,26 +265,148 @@ impl E2anPolicy {
         self.provider
     }
 
-    /// Masked logits for `features` (`-inf` where the action mask is false).
-    pub fn logits(&mut self, f: &GraphFeatures) -> Result<Vec<f32>, PolicyError> {
-        let (r, t, p) = (f.robots, f.tasks, f.payload_types);
+    /// Masked logits for `state` with `robot` deciding (`-inf` where the action mask is
+    /// false), with the features it used. Reuses the episode's cached features and edge terms.
+    pub fn logits(
+        &mut self,
+        state: &SimState<'_>,
+        robot: usize,
+    ) -> Result<(Vec<f32>, &GraphFeatures), PolicyError> {
+        let p = state.instance().payload_types;
+        if let Some(want) = self.card.payload_types.filter(|&w| w != p) {
+            return Err(PolicyError::Inference(format!(
+                "model {} was trained for {want} payload type(s), the instance has {p}",
+                self.card.name
+            )));
+        }
+        self.graph.update(state, robot);
+        self.refresh_terms()?;
+        let f = self.graph.features();
+        let (r, t) = (f.robots, f.tasks);
         let err = |e: ort::Error| PolicyError::Inference(e.to_string());
         let robot = [f.robot as i64];
-        let inputs = ort::inputs![
-            TensorRef::from_array_view(([1, r, crate::graph::robot_feature_count(p)], &f.robot_x[..]))
-                .map_err(err)?,
-            TensorRef::from_array_view(([1, t, crate::graph::task_feature_count(p)], &f.task_x[..]))
-                .map_err(err)?,
-            TensorRef::from_array_view(([1, r, t, crate::graph::EDGE_FEATURES], &f.edge_x[..]))
-                .map_err(err)?,
-            TensorRef::from_array_view(([1, r, t], &f.edge_mask[..])).map_err(err)?,
-            TensorRef::from_array_view(([1, t], &f.action_mask[..])).map_err(err)?,
-            TensorRef::from_array_view(([1], &robot[..])).map_err(err)?,
-        ];
-        let outputs = self.session.run(inputs).map_err(err)?;
+        let mut inputs: Vec<(Cow<'_, str>, SessionInputValue<'_>)> =
+            Vec::with_capacity(self.node_inputs.len());
+        for name in &self.node_inputs {
+            let value: SessionInputValue<'_> = match name.as_str() {
+                "robot_x" => {
+                    TensorRef::from_array_view(([1, r, crate::graph::robot_feature_count(p)], &f.robot_x[..]))
+                        .map_err(err)?
+                        .into()
+                }
+                "task_x" => {
+                    TensorRef::from_array_view(([1, t, crate::graph::task_feature_count(p)], &f.task_x[..]))
+                        .map_err(err)?
+                        .into()
+                }
+                "edge_x" => {
+                    TensorRef::from_array_view(([1, r, t, EDGE_FEATURES], &f.edge_x[..])).map_err(err)?.into()
+                }
+                "edge_mask" => TensorRef::from_array_view(([1, r, t], &f.edge_mask[..])).map_err(err)?.into(),
+                "action_mask" => {
+                    TensorRef::from_array_view(([1, t], &f.action_mask[..])).map_err(err)?.into()
+                }
+                "robot" => TensorRef::from_array_view(([1], &robot[..])).map_err(err)?.into(),
+                // `load` checked that every other input is an edge term
+                term => {
+                    let Some(c) = self.terms.iter().find(|c| c.name == term) else {
+                        return Err(PolicyError::Inference(format!("edge term {term} was not computed")));
+                    };
+                    let shape = match c.layout {
+                        TermLayout::RobotMajor => [1, c.channels, r, t],
+                        TermLayout::TaskMajor => [1, c.channels, t, r],
+                    };
+                    TensorRef::from_array_view((shape, &c.data[..])).map_err(err)?.into()
+                }
+            };
+            inputs.push((Cow::Borrowed(name.as_str()), value));
+        }
+        let outputs = self.nodes.run(inputs).map_err(err)?;
         let (_, logits) = outputs[0].try_extract_tensor::<f32>().map_err(err)?;
-        Ok(logits.to_vec())
+        Ok((logits.to_vec(), self.graph.features()))
     }
+
+    /// Forgets the cached episode: the next decision rebuilds every feature and edge term.
+    pub fn reset(&mut self) {
+        self.graph = GraphState::default();
+    }
+
+    /// Runs the edge graph on the rows the last graph update changed and stores their terms.
+    fn refresh_terms(&mut self) -> Result<(), PolicyError> {
+        let Some(edges) = self.edges.as_mut() else { return Ok(()) };
+        let (f, rows) = (self.graph.features(), self.graph.changed_rows());
+        let (n_r, n_t) = (f.robots, f.tasks);
+        if rows.is_empty() {
+            return Ok(());
+        }
+        let row_len = n_t * EDGE_FEATURES;
+        self.rows_x.clear();
+        for &r in rows {
+            self.rows_x.extend_from_slice(&f.edge_x[r * row_len..(r + 1) * row_len]);
+        }
+        let err = |e: ort::Error| PolicyError::Inference(format!("edge graph: {e}"));
+        let input = TensorRef::from_array_view(([1, rows.len(), n_t, EDGE_FEATURES], &self.rows_x[..]))
+            .map_err(err)?;
+        let outputs = edges.run(ort::inputs![input]).map_err(err)?;
+        if self.terms.len() != self.card.edge_terms.len() {
+            self.terms = (self.card.edge_terms.iter())
+                .filter_map(|name| {
+                    let layout = TermLayout::of(name)?;
+                    Some(Term { name: name.clone(), layout, channels: 0, data: Vec::new() })
+                })
+                .collect();
+        }
+        let n = rows.len();
+        for (i, term) in self.terms.iter_mut().enumerate() {
+            let (shape, out) = outputs[i].try_extract_tensor::<f32>().map_err(err)?;
+            let c = usize::try_from(shape.get(1).copied().unwrap_or(0)).unwrap_or(0);
+            if out.len() != c * n * n_t || c == 0 {
+                return Err(PolicyError::Inference(format!(
+                    "edge graph output {} has shape {shape:?}, expected [1, C, ..] for {n} robot rows and {n_t} tasks",
+                    term.name
+                )));
+            }
+            if term.channels != c || term.data.len() != c * n_r * n_t {
+                term.channels = c;
+                term.data = vec![0.0; c * n_r * n_t];
+            }
+            for ch in 0..c {
+                for (j, &r) in rows.iter().enumerate() {
+                    match term.layout {
+                        // out [C, n, T] -> data [C, R, T]
+                        TermLayout::RobotMajor => {
+                            let src = &out[(ch * n + j) * n_t..(ch * n + j + 1) * n_t];
+                            term.data[(ch * n_r + r) * n_t..(ch * n_r + r + 1) * n_t].copy_from_slice(src);
+                        }
+                        // out [C, T, n] -> data [C, T, R]
+                        TermLayout::TaskMajor => {
+                            for t in 0..n_t {
+                                term.data[(ch * n_t + t) * n_r + r] = out[(ch * n_t + t) * n + j];
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+/// One inference session on `device` with one intra-op thread.
+fn open_session(file: &Path, device: Device, strict: bool) -> Result<(Session, &'static str), ModelError> {
+    let env = environment()?;
+    let load_err = |e: ort::Error| ModelError::Load { file: file.to_path_buf(), message: e.to_string() };
+    let mut builder = Session::builder(env)
+        .map_err(load_err)?
+        .with_intra_threads(1)
+        .map_err(|e| load_err(e.into()))?
+        .with_inter_threads(1)
+        .map_err(|e| load_err(e.into()))?;
+    let provider = match device {
+        Device::Cpu => "cpu",
+        Device::Cuda => register_cuda(&mut builder, strict)?,
+    };
+    Ok((builder.commit_from_file(file).map_err(load_err)?, provider))
 }
 
 #[cfg(feature = "cuda")]
@@ -237,8 +444,7 @@ impl Policy for E2anPolicy {
     }
 
     fn choose(&mut self, state: &SimState<'_>, robot: usize) -> Result<Option<usize>, PolicyError> {
-        let features = GraphFeatures::build(state, robot);
-        let logits = self.logits(&features)?;
+        let (logits, features) = self.logits(state, robot)?;
         // Greedy: the highest logit among valid tasks, the lowest index among equals.
         let mut best: Option<(usize, f32)> = None;
         for (t, (&l, &valid)) in logits.iter().zip(&features.action_mask).enumerate() {

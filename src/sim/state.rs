@@ -6,7 +6,11 @@
 //! `arrive = time_r + d / speed`, `finish = arrive + workload_t / capacity_r[payload_t]`, the
 //! robot moves to the task's cell and its time becomes `finish`.
 
+use std::sync::atomic::{AtomicU64, Ordering};
+
 use crate::problem::Instance;
+
+static EPISODES: AtomicU64 = AtomicU64::new(0);
 
 /// Where a robot is: its start cell or the cell of the last task it did.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -50,6 +54,7 @@ pub enum SimError {
 #[derive(Debug, Clone)]
 pub struct SimState<'a> {
     instance: &'a Instance,
+    episode: u64,
     robots: Vec<RobotState>,
     pending: Vec<bool>,
     n_pending: usize,
@@ -62,6 +67,7 @@ impl<'a> SimState<'a> {
         let robots = vec![RobotState { time: 0.0, at: Location::Start, active: true }; instance.robots.len()];
         Self {
             instance,
+            episode: EPISODES.fetch_add(1, Ordering::Relaxed),
             robots,
             pending: vec![true; instance.tasks.len()],
             n_pending: instance.tasks.len(),
@@ -71,6 +77,12 @@ impl<'a> SimState<'a> {
 
     pub fn instance(&self) -> &'a Instance {
         self.instance
+    }
+
+    /// A process-unique id of this episode (clones share it): lets a policy keep per-episode
+    /// caches and know when a state belongs to another episode.
+    pub fn episode(&self) -> u64 {
+        self.episode
     }
 
     pub fn robots(&self) -> &[RobotState] {

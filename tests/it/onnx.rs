@@ -50,14 +50,18 @@ fn features_and_logits_match_the_golden_vectors() {
         }
         let robot = state.decision_robot().unwrap();
         assert_eq!(robot as u64, case["robot"].as_u64().unwrap());
-        let f = GraphFeatures::build(&state, robot);
+        let (logits, f) = policy.logits(&state, robot).unwrap();
+        assert_eq!(
+            *f,
+            GraphFeatures::build(&state, robot),
+            "the policy's cached features are the fresh ones"
+        );
         close("robot_x", &f.robot_x, &flat(&case["robot_x"]), 1e-5);
         close("task_x", &f.task_x, &flat(&case["task_x"]), 1e-5);
         close("edge_x", &f.edge_x, &flat(&case["edge_x"]), 1e-5);
         let mask = |m: &[bool]| m.iter().map(|&b| f32::from(u8::from(b))).collect::<Vec<_>>();
         close("edge_mask", &mask(&f.edge_mask), &flat(&case["edge_mask"]), 0.0);
         close("action_mask", &mask(&f.action_mask), &flat(&case["action_mask"]), 0.0);
-        let logits = policy.logits(&f).unwrap();
         let want = flat(&case["logits"]);
         for (i, (&g, &w)) in logits.iter().zip(&want).enumerate() {
             if w.is_finite() {
@@ -69,11 +73,49 @@ fn features_and_logits_match_the_golden_vectors() {
     }
 }
 
+/// Every decision of whole episodes: the policy's incremental features and logits (edge graph
+/// run on the moved robots' rows only) against features built from scratch and a policy whose
+/// cache was just dropped.
+#[test]
+fn incremental_inference_equals_inference_from_scratch() {
+    let dir = tempfile::tempdir().unwrap();
+    let map = model().with_file_name("e2an-basic-golden").join("hard5-rooms.map");
+    let out = dir.path().to_str().unwrap();
+    let args = ["--robots", "5", "--tasks", "40", "--count", "2", "--seed", "3", "--out", out];
+    let o = mrta(
+        &[&["scenario", "gen", "--preset", "basic", "--map", map.to_str().unwrap()][..], &args].concat(),
+    );
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let cache = DistanceCache::default();
+    let mut incremental = E2anPolicy::load(&model(), Device::Cpu, false).unwrap();
+    let mut fresh = E2anPolicy::load(&model(), Device::Cpu, false).unwrap();
+    for i in 0..2 {
+        let inst = load_instance(&dir.path().join(format!("instance-000{i}.json")), &cache).unwrap();
+        let mut state = SimState::new(&inst);
+        let mut decisions = 0;
+        while let Some(robot) = state.decision_robot() {
+            let (got, f) = incremental.logits(&state, robot).unwrap();
+            assert_eq!(*f, GraphFeatures::build(&state, robot), "decision {decisions}");
+            fresh.reset();
+            let (want, _) = fresh.logits(&state, robot).unwrap();
+            for (t, (&g, &w)) in got.iter().zip(&want).enumerate() {
+                assert!(g == w || (g - w).abs() <= 1e-5, "decision {decisions}, task {t}: {g} vs {w}");
+            }
+            let task =
+                (0..got.len()).filter(|&t| got[t].is_finite()).max_by(|&a, &b| got[a].total_cmp(&got[b]));
+            state.assign(robot, task.unwrap()).unwrap();
+            decisions += 1;
+        }
+        assert!(decisions >= 30, "a whole episode: {decisions} decisions");
+    }
+}
+
 #[test]
 fn a_model_with_another_feature_version_is_refused() {
     let dir = tempfile::tempdir().unwrap();
     let copy = dir.path().join("old.onnx");
     std::fs::copy(model(), &copy).unwrap();
+    std::fs::copy(model().with_extension("edges.onnx"), copy.with_extension("edges.onnx")).unwrap();
     let mut card: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(model().with_extension("json")).unwrap()).unwrap();
     card["feature_spec_version"] = 0.into();

@@ -16,38 +16,13 @@ import numpy as np
 import torch
 
 from .data import DistanceTable, load_instances
-from .model import E2AN
+from .export import OnnxModel, load_weights
 from .train import evaluate
 
 
-class OnnxModel:
-    """An exported model behind the same call as E2AN (inputs in, logits out), run by
-    onnxruntime: evaluating it here is the Python side of the Rust parity check."""
-
-    def __init__(self, path: str | Path, threads: int = 1):
-        import onnxruntime as ort
-
-        opts = ort.SessionOptions()
-        opts.intra_op_num_threads = threads
-        self.session = ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
-
-    def eval(self):
-        return self
-
-    def __call__(self, robot_x, task_x, edge_x, edge_mask, action_mask, robot):
-        feeds = dict(robot_x=robot_x.numpy(), task_x=task_x.numpy(), edge_x=edge_x.numpy(),
-                     edge_mask=edge_mask.numpy(), action_mask=action_mask.numpy(), robot=robot.numpy())
-        return torch.from_numpy(self.session.run(None, feeds)[0])
-
-
 def load_model(path: str | Path):
-    """A checkpoint (.pt) as E2AN, or an exported .onnx file through onnxruntime."""
-    if str(path).endswith(".onnx"):
-        return OnnxModel(path)
-    ck = torch.load(path, map_location="cpu", weights_only=False)
-    model = E2AN(**ck["model_config"])
-    model.load_state_dict(ck["model"])
-    return model.eval()
+    """A checkpoint or weights file (.pt) as E2AN, or an exported .onnx through onnxruntime."""
+    return OnnxModel(path) if str(path).endswith(".onnx") else load_weights(path)
 
 
 def summary(rates: np.ndarray) -> dict:

@@ -1,7 +1,15 @@
 """ONNX export of a policy, model cards, and golden vectors for the Rust side.
 
-The exported graph takes the feature tensors of docs/graph-features.md and returns the masked
-task logits; batch, robots and tasks are dynamic axes.
+A model NAME is exported as up to two graphs, so that a server can cache what depends on the
+edges alone (docs/graph-features.md, "Model graphs"):
+- `NAME.edges.onnx`: edge_x [B, R, T, 4] -> every encoder layer's edge scores and residual
+  weights (`scores_tr_0`, `weight_tr_0`, `scores_rt_0`, ...), `*_rt_*` as [B, C, R, T] and
+  `*_tr_*` as [B, C, T, R]; robot r's slice depends on row r of edge_x alone, so it runs only
+  for the robot rows whose edges changed.
+- `NAME.onnx`: the node graph, the features plus those tensors -> masked task logits.
+An encoder that ignores edges (FFE) has K = 0 and no edge graph. Batch, robots and tasks are
+dynamic axes. `NAME.json` is the model card and `NAME.pt` the PyTorch weights (state dict and
+architecture only, for the Python-side evaluation and benchmark).
 """
 
 from __future__ import annotations
@@ -13,15 +21,30 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from torch import nn
 
 from .data import load_instances
 from .env import Env, edf_choice
-from .features import SPEC_VERSION, build
+from .features import SPEC_VERSION, build, robot_feature_count
 from .model import E2AN
 
 INPUTS = ["robot_x", "task_x", "edge_x", "edge_mask", "action_mask", "robot"]
 OUTPUTS = ["logits"]
 OPSET = 17
+AXES = {
+    "robot_x": {0: "batch", 1: "robots"},
+    "task_x": {0: "batch", 1: "tasks"},
+    "edge_x": {0: "batch", 1: "robots", 2: "tasks"},
+    "edge_mask": {0: "batch", 1: "robots", 2: "tasks"},
+    "action_mask": {0: "batch", 1: "tasks"},
+    "robot": {0: "batch"},
+    "logits": {0: "batch", 1: "tasks"},
+}
+
+
+def term_axes(name: str) -> dict[int, str]:
+    """Dynamic axes of an edge-term tensor by its orientation."""
+    return {0: "batch", 2: "robots", 3: "tasks"} if "_rt_" in name else {0: "batch", 2: "tasks", 3: "robots"}
 
 
 def dummy_inputs(model: E2AN, batch=2, robots=3, tasks=5, seed=0):
@@ -39,28 +62,94 @@ def dummy_inputs(model: E2AN, batch=2, robots=3, tasks=5, seed=0):
     return robot_x, task_x, edge_x, edge_mask, action_mask, robot
 
 
-def export_onnx(model: E2AN, path: str | Path) -> None:
-    model.eval()
-    axes = {
-        "robot_x": {0: "batch", 1: "robots"},
-        "task_x": {0: "batch", 1: "tasks"},
-        "edge_x": {0: "batch", 1: "robots", 2: "tasks"},
-        "edge_mask": {0: "batch", 1: "robots", 2: "tasks"},
-        "action_mask": {0: "batch", 1: "tasks"},
-        "robot": {0: "batch"},
-        "logits": {0: "batch", 1: "tasks"},
-    }
+class _EdgeGraph(nn.Module):
+    def __init__(self, model: E2AN):
+        super().__init__()
+        self.model = model
+
+    def forward(self, edge_x):
+        return tuple(self.model.edge_terms(edge_x).values())
+
+
+class _NodeGraph(nn.Module):
+    def __init__(self, model: E2AN, term_names: list[str]):
+        super().__init__()
+        self.model, self.term_names = model, term_names
+
+    def forward(self, robot_x, task_x, edge_x, edge_mask, action_mask, robot, *terms):
+        return self.model(robot_x, task_x, edge_x, edge_mask, action_mask, robot, dict(zip(self.term_names, terms)))
+
+
+def edges_path(path: str | Path) -> Path:
+    """NAME.onnx -> NAME.edges.onnx."""
+    return Path(path).with_suffix(".edges.onnx")
+
+
+def _export(module: nn.Module, args: tuple, path: Path, inputs: list[str], outputs: list[str]) -> None:
     with torch.no_grad():
         torch.onnx.export(
-            model,
-            dummy_inputs(model),
-            str(path),
-            input_names=INPUTS,
-            output_names=OUTPUTS,
-            dynamic_axes=axes,
-            opset_version=OPSET,
+            module, args, str(path), input_names=inputs, output_names=outputs,
+            dynamic_axes={n: AXES.get(n) or term_axes(n) for n in inputs + outputs}, opset_version=OPSET,
             dynamo=False,
         )
+
+
+def export_onnx(model: E2AN, path: str | Path) -> list[Path]:
+    """Writes the node graph to `path` and, when the encoder uses edges, the edge graph
+    beside it; returns the files written."""
+    model.eval()
+    x = dummy_inputs(model)
+    with torch.no_grad():
+        terms = model.edge_terms(x[2])
+    if not terms:
+        _export(model, x, Path(path), INPUTS, OUTPUTS)
+        return [Path(path)]
+    names = list(terms)
+    _export(_EdgeGraph(model), (x[2],), edges_path(path), ["edge_x"], names)
+    _export(_NodeGraph(model, names), (*x, *terms.values()), Path(path), INPUTS + names, OUTPUTS)
+    return [edges_path(path), Path(path)]
+
+
+class OnnxModel:
+    """An exported model (one or two graphs) behind the same call as E2AN (inputs in, logits
+    out), run by onnxruntime: evaluating it here is the Python side of the Rust parity check."""
+
+    def __init__(self, path: str | Path, threads: int = 1):
+        import onnxruntime as ort
+
+        opts = ort.SessionOptions()
+        opts.intra_op_num_threads = threads
+        self.nodes = ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
+        e = edges_path(path)
+        self.edges = ort.InferenceSession(str(e), opts, providers=["CPUExecutionProvider"]) if e.exists() else None
+        self.inputs = [i.name for i in self.nodes.get_inputs()]
+
+    def eval(self):
+        return self
+
+    def __call__(self, robot_x, task_x, edge_x, edge_mask, action_mask, robot):
+        feeds = dict(robot_x=robot_x.numpy(), task_x=task_x.numpy(), edge_x=edge_x.numpy(),
+                     edge_mask=edge_mask.numpy(), action_mask=action_mask.numpy(), robot=robot.numpy())
+        if self.edges is not None:
+            names = [o.name for o in self.edges.get_outputs()]
+            feeds.update(zip(names, self.edges.run(names, {"edge_x": feeds["edge_x"]})))
+        return torch.from_numpy(self.nodes.run(None, {n: feeds[n] for n in self.inputs})[0])
+
+
+def save_weights(model: E2AN, path: str | Path) -> Path:
+    """NAME.pt beside NAME.onnx: the state dict and the architecture, nothing else."""
+    out = Path(path).with_suffix(".pt")
+    torch.save({"model_config": model.config, "model": model.state_dict()}, out)
+    return out
+
+
+def load_weights(path: str | Path) -> E2AN:
+    """A model in eval mode from NAME.pt (`save_weights`) or a trainer checkpoint (best.pt);
+    both are files this package wrote, so the full unpickler is fine."""
+    ck = torch.load(path, map_location="cpu", weights_only=False)
+    model = E2AN(**ck["model_config"])
+    model.load_state_dict(ck["model"])
+    return model.eval()
 
 
 def git_commit() -> str:
@@ -73,15 +162,20 @@ def git_commit() -> str:
 def write_card(onnx_path: str | Path, model: E2AN, **facts) -> Path:
     """The model card beside the ONNX file: feature spec version, architecture, and whatever
     the trainer knows (config, data, epochs, validation success)."""
+    with torch.no_grad():
+        terms = list(model.edge_terms(dummy_inputs(model)[2]))
     card = {
         "name": Path(onnx_path).stem,
         "file": Path(onnx_path).name,
         "feature_spec_version": SPEC_VERSION,
-        "inputs": INPUTS,
+        "payload_types": model.config["robot_in"] - robot_feature_count(0),
+        "inputs": INPUTS + terms,
         "outputs": OUTPUTS,
+        "edge_graph": edges_path(onnx_path).name if terms else None,
+        "edge_terms": terms,
         "opset": OPSET,
         "architecture": model.config,
-        "commit": git_commit(),
+        "commit": git_commit(),  # the exporter's; `trained_from_commit` is the trainer's
         **facts,
     }
     out = Path(onnx_path).with_suffix(".json")
@@ -138,14 +232,17 @@ def main(argv=None) -> None:
     ap.add_argument("checkpoint", help="a checkpoint written by mrta-train (best.pt)")
     ap.add_argument("--out", required=True, help="the .onnx file to write (its card goes beside it)")
     ap.add_argument("--golden", nargs="*", default=[], help="instance files to write golden vectors from")
+    ap.add_argument("--trained-from", help="the commit the checkpoint was trained from, when its card lacks it")
     ap.add_argument("--golden-dir", help="where the golden vectors go (default: OUT without .onnx + -golden)")
     args = ap.parse_args(argv)
     ck = torch.load(args.checkpoint, map_location="cpu", weights_only=False)
-    model = E2AN(**ck["model_config"])
-    model.load_state_dict(ck["model"])
-    export_onnx(model, args.out)
-    card = write_card(args.out, model, **ck.get("card", {}))
-    print(f"wrote {args.out} and {card}")
+    model = load_weights(args.checkpoint)
+    files = export_onnx(model, args.out)
+    facts = dict(ck.get("card", {}))
+    if args.trained_from:
+        facts.setdefault("trained_from_commit", args.trained_from)
+    files += [write_card(args.out, model, **facts), save_weights(model, args.out)]
+    print("wrote " + ", ".join(map(str, files)))
     if args.golden:
         out_dir = Path(args.golden_dir or str(Path(args.out).with_suffix("")) + "-golden")
         print(f"wrote {write_golden(model, [Path(p) for p in args.golden], out_dir)}")

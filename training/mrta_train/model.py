@@ -32,7 +32,12 @@ class RelationalAttention(nn.Module):
 
     a^T [...] is linear, so per head it splits into a_q.(W_q h_i) + a_k.(W_k h_j) + a_e.(W_e e~_ij),
     and the edge part is e~_ij . (W_e^T a_e): a [edge_dim, heads] matrix, never materialising
-    W_e e~ for every edge. `literal_scores` computes the formula as written, for the test.
+    W_e e~ for every edge. That edge part depends on the edges alone, so it is computed apart
+    (`edge_scores`) and cached between decisions. `literal_scores` computes the formula as
+    written, for the test.
+
+    Scores are laid out head-major and receiver-major, [B, H, receivers, senders], so the
+    softmax runs over the last axis and the messages are one batched matmul.
     """
 
     def __init__(self, hidden: int, edge_dim: int, heads: int):
@@ -45,41 +50,51 @@ class RelationalAttention(nn.Module):
         self.a = nn.Parameter(torch.randn(heads, 3 * self.dh) / math.sqrt(3 * self.dh))
         self.w_o = nn.Linear(hidden, hidden)
 
-    def split(self, x: torch.Tensor) -> torch.Tensor:
-        return x.unflatten(-1, (self.heads, self.dh))
+    def heads_first(self, x: torch.Tensor) -> torch.Tensor:
+        """[B, N, H * dh] -> [B, H, N, dh]."""
+        return x.unflatten(-1, (self.heads, self.dh)).transpose(1, 2)
 
-    def scores(self, h_recv: torch.Tensor, h_send: torch.Tensor, e: torch.Tensor) -> torch.Tensor:
-        """[B, S, Rv, H] for senders S, receivers Rv; e is [B, S, Rv, edge_dim]."""
-        a_q, a_k, a_e = self.a.split(self.dh, dim=-1)  # [H, dh] each
-        s_q = (self.split(self.w_q(h_recv)) * a_q).sum(-1)  # [B, Rv, H]
-        s_k = (self.split(self.w_k(h_send)) * a_k).sum(-1)  # [B, S, H]
-        m_e = torch.einsum("hdi,hd->ih", self.w_e.weight.view(self.heads, self.dh, -1), a_e)  # [edge_dim, H]
-        s_e = e @ m_e  # [B, S, Rv, H]
-        return F.leaky_relu(s_q[:, None] + s_k[:, :, None] + s_e, 0.2)
+    def edge_scores(self, e: torch.Tensor) -> torch.Tensor:
+        """a_e.(W_e e~) per head: [B, H, R, T] from enhanced edges e [B, R, T, edge_dim]."""
+        a_e = self.a[:, 2 * self.dh :]
+        m_e = torch.einsum("hdi,hd->hi", self.w_e.weight.view(self.heads, self.dh, -1), a_e)  # [H, edge_dim]
+        return torch.einsum("brti,hi->bhrt", e, m_e)
+
+    def scores(self, h_recv: torch.Tensor, h_send: torch.Tensor, s_e: torch.Tensor) -> torch.Tensor:
+        """[B, H, Rv, S] from receiver and sender embeddings and the edge part s_e [B, H, Rv, S]."""
+        a_q, a_k = self.a[:, : self.dh], self.a[:, self.dh : 2 * self.dh]
+        s_q = (self.heads_first(self.w_q(h_recv)) * a_q[:, None]).sum(-1)  # [B, H, Rv]
+        s_k = (self.heads_first(self.w_k(h_send)) * a_k[:, None]).sum(-1)  # [B, H, S]
+        return F.leaky_relu(s_q[..., None] + s_k[..., None, :] + s_e, 0.2)
 
     def literal_scores(self, h_recv, h_send, e) -> torch.Tensor:
+        """The formula as written, sender-major: [B, S, Rv, H] for e [B, S, Rv, edge_dim]."""
         S, Rv = h_send.shape[1], h_recv.shape[1]
-        q = self.split(self.w_q(h_recv))[:, None].expand(-1, S, -1, -1, -1)
-        k = self.split(self.w_k(h_send))[:, :, None].expand(-1, -1, Rv, -1, -1)
-        we = self.split(self.w_e(e))
-        cat = torch.cat([q, k, we], -1)  # [B, S, Rv, H, 3 dh]
+        split = lambda x: x.unflatten(-1, (self.heads, self.dh))  # noqa: E731
+        q = split(self.w_q(h_recv))[:, None].expand(-1, S, -1, -1, -1)
+        k = split(self.w_k(h_send))[:, :, None].expand(-1, -1, Rv, -1, -1)
+        cat = torch.cat([q, k, split(self.w_e(e))], -1)  # [B, S, Rv, H, 3 dh]
         return F.leaky_relu((cat * self.a).sum(-1), 0.2)
 
-    def forward(self, h_recv, h_send, e, mask) -> torch.Tensor:
-        """mask: [B, S, Rv] bool. Receivers with no sender get 0."""
-        s = self.scores(h_recv, h_send, e).masked_fill(~mask[..., None], NEG)
-        alpha = torch.softmax(s, dim=1) * mask[..., None]  # over senders
-        v = self.split(self.w_v(h_send))  # [B, S, H, dh]
-        out = torch.einsum("bsrh,bshd->brhd", alpha, v)
-        return self.w_o(out.flatten(2))
+    def forward(self, h_recv, h_send, s_e, bias, has_sender) -> torch.Tensor:
+        """bias: [B, 1, Rv, S], 0 on edges and NEG elsewhere; has_sender: [B, 1, Rv, 1], 1 where
+        the receiver has any edge (a receiver with none gets the zero message)."""
+        alpha = torch.softmax(self.scores(h_recv, h_send, s_e) + bias, dim=-1)
+        out = (alpha @ self.heads_first(self.w_v(h_send))) * has_sender  # [B, H, Rv, dh]
+        return self.w_o(out.transpose(1, 2).flatten(2))
 
 
 class E2HGATLayer(nn.Module):
     """One encoder layer: edge enhancement (eq. 17-18), relational attention both ways
-    (eq. 19-20), the dual-path residual (eq. 21) and gated fusion (eq. 22-23)."""
+    (eq. 19-20), the dual-path residual (eq. 21) and gated fusion (eq. 22-23).
+
+    Edge type 0 is robot->task (tasks receive), 1 is task->robot (robots receive). What depends
+    on the edges alone (`edge_terms`: the attention edge scores and the residual weights) is
+    kept apart from what depends on the nodes (`forward`), so it can be cached per edge."""
 
     def __init__(self, hidden: int, edge_in: int, edge_dim: int, heads: int):
         super().__init__()
+        self.heads = heads
         self.enc = mlp(edge_in, edge_dim, edge_dim)
         self.norm_e = nn.LayerNorm(edge_dim)
         self.type_emb = nn.Embedding(2, edge_dim)
@@ -94,24 +109,45 @@ class E2HGATLayer(nn.Module):
         e1 = self.norm_e(self.enc(e)) + self.type_emb.weight[kind]
         return torch.sigmoid(self.gate(torch.cat([e1, e], -1))) * e1
 
-    def fuse(self, kind: int, h, h_conv, h_nbr, w) -> torch.Tensor:
-        """w: [B, S, Rv] weights of senders h_nbr [B, S, D] for receivers h [B, Rv, D]."""
-        aux = self.proj[kind](torch.einsum("bsr,bsd->brd", w, h_nbr) / w.sum(1)[..., None].clamp(min=1e-9))
-        z = torch.sigmoid(self.update[kind](h_conv))
-        return self.norm[kind](F.elu(z * h_conv + (1 - z) * (h + aux)))
+    def edge_terms(self, e: torch.Tensor) -> dict[str, torch.Tensor]:
+        """From raw edges e [B, R, T, edge_in], per edge type, in the orientation its receivers
+        read: the H attention edge scores and the residual weight sigmoid(MLP_dist(e)).
+        `_tr` tensors are [B, C, T, R] (type 0, tasks receive), `_rt` ones [B, C, R, T]."""
+        w = [torch.sigmoid(self.dist[k](e)).permute(0, 3, 1, 2) for k in range(2)]  # [B, 1, R, T]
+        return {
+            "scores_tr": self.att[0].edge_scores(self.enhanced_edges(e, 0)).transpose(2, 3),
+            "weight_tr": w[0].transpose(2, 3),
+            "scores_rt": self.att[1].edge_scores(self.enhanced_edges(e, 1)),
+            "weight_rt": w[1],
+        }
 
-    def forward(self, h_r, h_t, e, mask):
-        """e: [B, R, T, edge_in], mask: [B, R, T]."""
-        m = mask.to(e.dtype)
-        e_rt = self.enhanced_edges(e, 0)
-        e_tr = self.enhanced_edges(e, 1).transpose(1, 2)
-        conv_t = self.att[0](h_t, h_r, e_rt, mask)  # tasks receive from robots
-        conv_r = self.att[1](h_r, h_t, e_tr, mask.transpose(1, 2))  # robots from tasks
-        w_rt = torch.sigmoid(self.dist[0](e)).squeeze(-1) * m  # [B, R, T]
-        w_tr = (torch.sigmoid(self.dist[1](e)).squeeze(-1) * m).transpose(1, 2)  # [B, T, R]
-        new_t = self.fuse(0, h_t, conv_t, h_r, w_rt)
-        new_r = self.fuse(1, h_r, conv_r, h_t, w_tr)
-        return new_r, new_t
+    def forward(self, h_r, h_t, terms: dict[str, torch.Tensor], g: "EdgeMasks"):
+        """terms: this layer's `edge_terms`."""
+        conv_t = self.att[0](h_t, h_r, terms["scores_tr"], g.bias_tr, g.has_t)
+        conv_r = self.att[1](h_r, h_t, terms["scores_rt"], g.bias_rt, g.has_r)
+        # eq. 21: aux = MLP_proj(weighted mean of the neighbours)
+        w_tr = terms["weight_tr"].squeeze(1) * g.m_tr  # [B, T, R]
+        w_rt = terms["weight_rt"].squeeze(1) * g.m_rt  # [B, R, T]
+        aux_t = (w_tr @ h_r) / w_tr.sum(-1, keepdim=True).clamp(min=1e-9)
+        aux_r = (w_rt @ h_t) / w_rt.sum(-1, keepdim=True).clamp(min=1e-9)
+        return self.fuse(1, h_r, conv_r, aux_r), self.fuse(0, h_t, conv_t, aux_t)
+
+    def fuse(self, kind: int, h, h_conv, aux) -> torch.Tensor:
+        z = torch.sigmoid(self.update[kind](h_conv))
+        return self.norm[kind](F.elu(z * h_conv + (1 - z) * (h + self.proj[kind](aux))))
+
+
+class EdgeMasks:
+    """The edge mask in the forms the layers use, made once per forward: float masks and
+    additive attention biases in both orientations, and which nodes have any edge."""
+
+    def __init__(self, edge_mask: torch.Tensor, dtype: torch.dtype):
+        self.m_rt = edge_mask.to(dtype)  # [B, R, T]
+        self.m_tr = self.m_rt.transpose(1, 2)
+        self.bias_rt = ((1 - self.m_rt) * NEG)[:, None]
+        self.bias_tr = ((1 - self.m_tr) * NEG)[:, None]
+        self.has_r = self.m_rt.amax(-1)[:, None, :, None]  # [B, 1, R, 1]
+        self.has_t = self.m_tr.amax(-1)[:, None, :, None]  # [B, 1, T, 1]
 
 
 class E2HGAT(nn.Module):
@@ -123,13 +159,22 @@ class E2HGAT(nn.Module):
         self.pre_t = mlp(edge_in, hidden, hidden)
         self.layers = nn.ModuleList([E2HGATLayer(hidden, edge_in, edge_dim, heads) for _ in range(layers)])
 
-    def forward(self, robot_x, task_x, edge_x, edge_mask):
+    def edge_terms(self, edge_x: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Every layer's edge terms, named `{name}_{layer}`."""
+        return {f"{k}_{i}": v for i, layer in enumerate(self.layers) for k, v in layer.edge_terms(edge_x).items()}
+
+    def forward(self, robot_x, task_x, edge_x, edge_mask, terms=None):
+        """terms: `edge_terms(edge_x)`, or None to compute them here."""
+        if terms is None:
+            terms = self.edge_terms(edge_x)
         m = edge_mask.to(edge_x.dtype)[..., None]
         # eq. 15: type-specific projections; eq. 16: spatial pre-injection
         h_r = F.leaky_relu(self.proj_r(robot_x), 0.2) + self.pre_r(masked_mean(edge_x, m, 2))
         h_t = F.leaky_relu(self.proj_t(task_x), 0.2) + self.pre_t(masked_mean(edge_x, m, 1))
-        for layer in self.layers:
-            h_r, h_t = layer(h_r, h_t, edge_x, edge_mask)
+        g = EdgeMasks(edge_mask, edge_x.dtype)
+        for i, layer in enumerate(self.layers):
+            mine = {k.rsplit("_", 1)[0]: v for k, v in terms.items() if k.endswith(f"_{i}")}
+            h_r, h_t = layer(h_r, h_t, mine, g)
         return h_r, h_t
 
 
@@ -141,14 +186,20 @@ class FFE(nn.Module):
         self.r = mlp(robot_in, hidden, hidden)
         self.t = mlp(task_in, hidden, hidden)
 
-    def forward(self, robot_x, task_x, edge_x, edge_mask):
+    def edge_terms(self, edge_x: torch.Tensor) -> dict[str, torch.Tensor]:
+        return {}
+
+    def forward(self, robot_x, task_x, edge_x, edge_mask, terms=None):
         return self.r(robot_x), self.t(task_x)
 
 
 class E2AN(nn.Module):
     """Inputs (all batched): robot_x [B, R, Fr], task_x [B, T, Ft], edge_x [B, R, T, Fe],
     edge_mask [B, R, T] bool, action_mask [B, T] bool, robot [B] long. Output: task logits
-    [B, T], -inf where the action mask is false."""
+    [B, T], -inf where the action mask is false.
+
+    `edge_terms(edge_x)` is the part of the encoder that depends on the edges alone; passing
+    its result to `forward` skips recomputing it (the Rust policy caches it per edge)."""
 
     def __init__(
         self,
@@ -187,8 +238,14 @@ class E2AN(nn.Module):
         else:
             raise ValueError(f"decoder must be attention or ffd, got {decoder!r}")
 
-    def forward(self, robot_x, task_x, edge_x, edge_mask, action_mask, robot):
-        h_r, h_t = self.encoder(robot_x, task_x, edge_x, edge_mask)
+    def edge_terms(self, edge_x: torch.Tensor) -> dict[str, torch.Tensor]:
+        """The encoder's per-edge terms from edge_x [B, R, T, 4], by name: `*_rt_*` tensors are
+        [B, C, R, T], `*_tr_*` ones [B, C, T, R]; robot r's slice of each depends on row r of
+        edge_x alone. Empty when the encoder ignores edges (FFE)."""
+        return self.encoder.edge_terms(edge_x)
+
+    def forward(self, robot_x, task_x, edge_x, edge_mask, action_mask, robot, terms=None):
+        h_r, h_t = self.encoder(robot_x, task_x, edge_x, edge_mask, terms)
         B, D = h_r.shape[0], self.hidden
         me = h_r.gather(1, robot.view(-1, 1, 1).expand(-1, 1, D)).squeeze(1)
         # the robot count as a tensor, so the exported graph stays correct for any count

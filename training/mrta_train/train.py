@@ -30,12 +30,15 @@ import torch
 from scipy import stats
 from tqdm import tqdm
 
-from .data import Batch, DistanceTable, load_instances, sample_basic
+from .data import BASIC_TYPES, SPECIFIC_TYPES, Batch, DistanceTable, load_instances, sample_basic, sample_payload
 from .env import Env, edf_choice
+from .export import git_commit
 from .features import EDGE_FEATURES, SPEC_VERSION, Features, build, robot_feature_count, task_feature_count
 from .model import E2AN
 
 REPO = Path(__file__).resolve().parents[2]
+SAMPLERS = {"basic": sample_basic, "payload": sample_payload}
+PAYLOAD_TYPES = {"basic": 1, "payload": BASIC_TYPES + SPECIFIC_TYPES}
 
 
 def repo_path(p: str) -> Path:
@@ -54,6 +57,7 @@ def instance_files(folder: Path) -> list[Path]:
 class Config:
     table: str = "data/maze-128-128-10@100"  # written by `mrta maps distances`
     val: list[str] = field(default_factory=list)  # folders written by `mrta scenario gen`
+    preset: str = "basic"  # the instance preset the trainer samples: basic or payload
     out: str = "training/runs/cpu-basic"
     robots: list[int] = field(default_factory=lambda: [7])  # a batch draws one of these counts
     tasks: int = 100
@@ -223,7 +227,9 @@ class Trainer:
         self.map_file = repo_path(cfg.table) / "map.map"
         self.out = repo_path(cfg.out)
         self.out.mkdir(parents=True, exist_ok=True)
-        P = 1
+        if cfg.preset not in SAMPLERS:
+            raise ValueError(f"preset {cfg.preset!r}: expected one of {sorted(SAMPLERS)}")
+        P = PAYLOAD_TYPES[cfg.preset]
         self.model = E2AN(
             robot_feature_count(P), task_feature_count(P), EDGE_FEATURES, hidden=cfg.hidden, heads=cfg.heads,
             layers=cfg.layers, edge_dim=cfg.edge_dim, encoder=cfg.encoder, decoder=cfg.decoder,
@@ -278,6 +284,8 @@ class Trainer:
     def card(self, val_success: float) -> dict:
         return {
             "feature_spec_version": SPEC_VERSION,
+            "payload_types": PAYLOAD_TYPES[self.cfg.preset],
+            "trained_from_commit": git_commit(),
             "training": asdict(self.cfg),
             "epochs": self.epoch,
             "phase": self.phase,
@@ -289,7 +297,7 @@ class Trainer:
 
     def sample(self, n: int) -> Batch:
         robots = int(self.rng.choice(self.cfg.robots))
-        return sample_basic(self.table, n, robots, self.cfg.tasks, self.rng)
+        return SAMPLERS[self.cfg.preset](self.table, n, robots, self.cfg.tasks, self.rng)
 
     def imitation_epoch(self) -> float:
         cfg, model = self.cfg, self.model
@@ -314,7 +322,8 @@ class Trainer:
 
     def baseline_set(self) -> Batch:
         rng = np.random.default_rng(self.cfg.seed + 1_000_003 * (self.epoch + 1))
-        return sample_basic(self.table, self.cfg.baseline_instances, int(rng.choice(self.cfg.robots)), self.cfg.tasks, rng)
+        robots = int(rng.choice(self.cfg.robots))
+        return SAMPLERS[self.cfg.preset](self.table, self.cfg.baseline_instances, robots, self.cfg.tasks, rng)
 
     def reinforce_epoch(self) -> float:
         cfg, model = self.cfg, self.model

@@ -3,7 +3,6 @@
 import json
 
 import numpy as np
-import onnxruntime as ort
 import pytest
 import torch
 
@@ -57,22 +56,20 @@ def test_export_writes_onnx_card_and_golden_vectors(small_set, tmp_path, mrta_bi
     export.main([str(tmp_path / "run" / "best.pt"), "--out", str(onnx_path), "--golden", *map(str, files)])
     card = json.loads(onnx_path.with_suffix(".json").read_text())
     assert card["feature_spec_version"] == 1
-    assert card["inputs"] == export.INPUTS
+    assert card["inputs"] == export.INPUTS + card["edge_terms"]
+    assert card["edge_graph"] == "e2an-test.edges.onnx" and len(card["edge_terms"]) == 8
+    assert export.load_weights(onnx_path.with_suffix(".pt")).config == card["architecture"]
     assert 0.0 <= card["validation_success_rate"] <= 1.0
     golden = json.loads((tmp_path / "e2an-test-golden" / "golden.json").read_text())
     assert {c["instance"] for c in golden["cases"]} == {f"full-{f.name}" for f in files}
     assert len(golden["cases"]) == 6
-    sess = ort.InferenceSession(str(onnx_path), providers=["CPUExecutionProvider"])
+    onnx_model = export.OnnxModel(onnx_path)
     for case in golden["cases"]:
-        feeds = {
-            "robot_x": np.array([case["robot_x"]], dtype=np.float32),
-            "task_x": np.array([case["task_x"]], dtype=np.float32),
-            "edge_x": np.array([case["edge_x"]], dtype=np.float32),
-            "edge_mask": np.array([case["edge_mask"]]),
-            "action_mask": np.array([case["action_mask"]]),
-            "robot": np.array([case["robot"]], dtype=np.int64),
-        }
-        got = sess.run(None, feeds)[0][0]
+        feeds = [
+            torch.tensor([case["robot_x"]]), torch.tensor([case["task_x"]]), torch.tensor([case["edge_x"]]),
+            torch.tensor([case["edge_mask"]]), torch.tensor([case["action_mask"]]), torch.tensor([case["robot"]]),
+        ]
+        got = onnx_model(*feeds).numpy()[0]
         want = np.array([-np.inf if v is None else v for v in case["logits"]])
         assert np.array_equal(np.isfinite(got), np.isfinite(want))
         assert np.abs(got[np.isfinite(want)] - want[np.isfinite(want)]).max() <= 1e-4
