@@ -8,7 +8,7 @@ use std::time::Instant;
 
 use clap::{Args, Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
-use mrta::bench::bench_decisions;
+use mrta::bench::{bench_decisions, compare_with_torch};
 use mrta::eval::{Summary, instance_files};
 use mrta::map::npy::write_npy;
 use mrta::map::{
@@ -518,7 +518,10 @@ fn bench_decision(
         })
         .collect::<Result<Vec<_>, _>>()?;
     let mut p = model.policy(policy, 0)?;
-    let b = bench_decisions(p.as_mut(), &instances).map_err(internal)?;
+    let mut b = bench_decisions(p.as_mut(), &instances).map_err(internal)?;
+    if policy == PolicyName::E2an {
+        compare_with_torch(&mut b, &model.model, &instances, routing.grid());
+    }
     if json {
         return print_json(&b);
     }
@@ -532,6 +535,13 @@ fn bench_decision(
     );
     if let Some(rss) = b.peak_rss_mb {
         println!("  peak resident memory of the process: {rss:.0} MB");
+    }
+    match (b.torch_p50_ms, b.torch_ratio, &b.torch_skipped) {
+        (Some(t), Some(ratio), _) => {
+            println!("  PyTorch eager on the same states: p50 {t:.3} ms ({ratio:.1}x the ONNX policy)")
+        }
+        (_, _, Some(why)) => println!("  PyTorch comparison skipped: {why}"),
+        _ => {}
     }
     Ok(())
 }
