@@ -65,6 +65,8 @@ pub struct GraphState {
     rows: Vec<RowKey>,
     pending: Vec<bool>,
     changed: Vec<usize>,
+    removed: Vec<usize>,
+    rebuilt: bool,
 }
 
 impl Default for GraphState {
@@ -80,7 +82,15 @@ impl Default for GraphState {
             action_mask: Vec::new(),
             robot: 0,
         };
-        Self { features, episode: None, rows: Vec::new(), pending: Vec::new(), changed: Vec::new() }
+        Self {
+            features,
+            episode: None,
+            rows: Vec::new(),
+            pending: Vec::new(),
+            changed: Vec::new(),
+            removed: Vec::new(),
+            rebuilt: false,
+        }
     }
 }
 
@@ -125,6 +135,21 @@ impl GraphState {
         &self.changed
     }
 
+    /// Tasks the last update found no longer pending (their edge columns are now empty).
+    pub fn removed_tasks(&self) -> &[usize] {
+        &self.removed
+    }
+
+    /// Which tasks are pending, as of the last update.
+    pub fn pending(&self) -> &[bool] {
+        &self.pending
+    }
+
+    /// Whether the last update started from scratch (a new episode).
+    pub fn rebuilt(&self) -> bool {
+        self.rebuilt
+    }
+
     /// Brings the features up to `state` with `robot` deciding. A state of another episode,
     /// or one where a task became pending again, is rebuilt from scratch.
     pub fn update(&mut self, state: &SimState<'_>, robot: usize) -> &GraphFeatures {
@@ -152,11 +177,14 @@ impl GraphState {
             self.pending = vec![true; n_t];
             self.rows.clear();
         }
+        self.rebuilt = rebuild;
         self.changed.clear();
+        self.removed.clear();
         // Columns of tasks no longer pending: no edges.
         for t in 0..n_t {
             if self.pending[t] && !state.is_pending(t) {
                 self.pending[t] = false;
+                self.removed.push(t);
                 for r in 0..n_r {
                     let i = r * n_t + t;
                     f.edge_mask[i] = false;

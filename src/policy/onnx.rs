@@ -9,6 +9,11 @@
 //! logits. The policy keeps the episode's features and edge terms between decisions and runs
 //! the edge graph only on the rows of robots that moved. Each term tensor is `[1, C, R, T]`
 //! (a name with `_rt_`) or `[1, C, T, R]` (`_tr_`).
+//!
+//! Tasks are fed in a packed order: the pending ones first, and the edge tensors cover only
+//! those (`P` columns). Tasks that are no longer pending have no edges, so the model gives the
+//! same logits (a sidecar test checks it) for work that shrinks as the episode goes on. When a
+//! task stops being pending it swaps places with the last pending one.
 
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
@@ -183,13 +188,30 @@ impl TermLayout {
     }
 }
 
-/// One edge-term tensor of the current episode.
+/// One edge-term tensor of the current episode, tasks in packed order.
 #[derive(Debug, Clone)]
 struct Term {
     name: String,
     layout: TermLayout,
     channels: usize,
+    /// [C, R, T] or [C, T, R]
     data: Vec<f32>,
+    /// The node graph's input: the first `live` packed tasks only.
+    packed: Vec<f32>,
+}
+
+/// The packed task order of the current episode and the node graph's other packed inputs.
+#[derive(Debug, Default)]
+struct Packing {
+    /// Packed position -> task; the first `live` are the pending tasks.
+    order: Vec<usize>,
+    /// Task -> packed position.
+    pos: Vec<usize>,
+    live: usize,
+    task_x: Vec<f32>,
+    action_mask: Vec<bool>,
+    edge_x: Vec<f32>,
+    edge_mask: Vec<bool>,
 }
 
 /// The E2AN policy: greedy over the model's logits.
@@ -205,6 +227,7 @@ pub struct E2anPolicy {
     terms: Vec<Term>,
     /// Scratch for the changed rows: their edge attributes.
     rows_x: Vec<f32>,
+    packing: Packing,
 }
 
 impl std::fmt::Debug for E2anPolicy {
@@ -253,6 +276,7 @@ impl E2anPolicy {
             graph: GraphState::default(),
             terms: Vec::new(),
             rows_x: Vec::new(),
+            packing: Packing::default(),
         })
     }
 
@@ -280,31 +304,64 @@ impl E2anPolicy {
             )));
         }
         self.graph.update(state, robot);
+        self.repack();
         self.refresh_terms()?;
-        let f = self.graph.features();
-        let (r, t) = (f.robots, f.tasks);
+        let (f, k) = (self.graph.features(), &mut self.packing);
+        let (r, t, live) = (f.robots, f.tasks, k.live);
+        if live == 0 {
+            return Ok((vec![f32::NEG_INFINITY; t], f));
+        }
+        // The packed node inputs.
+        let (fr, ft) = (crate::graph::robot_feature_count(p), crate::graph::task_feature_count(p));
+        k.task_x.clear();
+        k.action_mask.clear();
+        for &task in &k.order {
+            k.task_x.extend_from_slice(&f.task_x[task * ft..(task + 1) * ft]);
+            k.action_mask.push(f.action_mask[task]);
+        }
+        k.edge_x.clear();
+        k.edge_mask.clear();
+        for row in 0..r {
+            for &task in &k.order[..live] {
+                let i = row * t + task;
+                k.edge_x.extend_from_slice(&f.edge_x[i * EDGE_FEATURES..(i + 1) * EDGE_FEATURES]);
+                k.edge_mask.push(f.edge_mask[i]);
+            }
+        }
+        for term in &mut self.terms {
+            term.packed.clear();
+            for ch in 0..term.channels {
+                match term.layout {
+                    TermLayout::RobotMajor => {
+                        for row in 0..r {
+                            let at = (ch * r + row) * t;
+                            term.packed.extend_from_slice(&term.data[at..at + live]);
+                        }
+                    }
+                    TermLayout::TaskMajor => {
+                        let at = ch * t * r;
+                        term.packed.extend_from_slice(&term.data[at..at + live * r]);
+                    }
+                }
+            }
+        }
+
         let err = |e: ort::Error| PolicyError::Inference(e.to_string());
         let robot = [f.robot as i64];
         let mut inputs: Vec<(Cow<'_, str>, SessionInputValue<'_>)> =
             Vec::with_capacity(self.node_inputs.len());
         for name in &self.node_inputs {
             let value: SessionInputValue<'_> = match name.as_str() {
-                "robot_x" => {
-                    TensorRef::from_array_view(([1, r, crate::graph::robot_feature_count(p)], &f.robot_x[..]))
-                        .map_err(err)?
-                        .into()
+                "robot_x" => TensorRef::from_array_view(([1, r, fr], &f.robot_x[..])).map_err(err)?.into(),
+                "task_x" => TensorRef::from_array_view(([1, t, ft], &k.task_x[..])).map_err(err)?.into(),
+                "edge_x" => TensorRef::from_array_view(([1, r, live, EDGE_FEATURES], &k.edge_x[..]))
+                    .map_err(err)?
+                    .into(),
+                "edge_mask" => {
+                    TensorRef::from_array_view(([1, r, live], &k.edge_mask[..])).map_err(err)?.into()
                 }
-                "task_x" => {
-                    TensorRef::from_array_view(([1, t, crate::graph::task_feature_count(p)], &f.task_x[..]))
-                        .map_err(err)?
-                        .into()
-                }
-                "edge_x" => {
-                    TensorRef::from_array_view(([1, r, t, EDGE_FEATURES], &f.edge_x[..])).map_err(err)?.into()
-                }
-                "edge_mask" => TensorRef::from_array_view(([1, r, t], &f.edge_mask[..])).map_err(err)?.into(),
                 "action_mask" => {
-                    TensorRef::from_array_view(([1, t], &f.action_mask[..])).map_err(err)?.into()
+                    TensorRef::from_array_view(([1, t], &k.action_mask[..])).map_err(err)?.into()
                 }
                 "robot" => TensorRef::from_array_view(([1], &robot[..])).map_err(err)?.into(),
                 // `load` checked that every other input is an edge term
@@ -313,17 +370,21 @@ impl E2anPolicy {
                         return Err(PolicyError::Inference(format!("edge term {term} was not computed")));
                     };
                     let shape = match c.layout {
-                        TermLayout::RobotMajor => [1, c.channels, r, t],
-                        TermLayout::TaskMajor => [1, c.channels, t, r],
+                        TermLayout::RobotMajor => [1, c.channels, r, live],
+                        TermLayout::TaskMajor => [1, c.channels, live, r],
                     };
-                    TensorRef::from_array_view((shape, &c.data[..])).map_err(err)?.into()
+                    TensorRef::from_array_view((shape, &c.packed[..])).map_err(err)?.into()
                 }
             };
             inputs.push((Cow::Borrowed(name.as_str()), value));
         }
         let outputs = self.nodes.run(inputs).map_err(err)?;
-        let (_, logits) = outputs[0].try_extract_tensor::<f32>().map_err(err)?;
-        Ok((logits.to_vec(), self.graph.features()))
+        let (_, packed) = outputs[0].try_extract_tensor::<f32>().map_err(err)?;
+        let mut logits = vec![f32::NEG_INFINITY; t];
+        for (&task, &l) in k.order.iter().zip(packed) {
+            logits[task] = l;
+        }
+        Ok((logits, self.graph.features()))
     }
 
     /// Forgets the cached episode: the next decision rebuilds every feature and edge term.
@@ -331,7 +392,52 @@ impl E2anPolicy {
         self.graph = GraphState::default();
     }
 
-    /// Runs the edge graph on the rows the last graph update changed and stores their terms.
+    /// Brings the packed order up to the last graph update: a fresh order (pending tasks
+    /// first) after a rebuild, else each task that stopped being pending swaps places with the
+    /// last pending one, in the cached edge terms too.
+    fn repack(&mut self) {
+        let (f, pending) = (self.graph.features(), self.graph.pending());
+        let (n_r, n_t) = (f.robots, f.tasks);
+        let k = &mut self.packing;
+        if self.graph.rebuilt() || k.order.len() != n_t {
+            k.order = (0..n_t).filter(|&t| pending[t]).chain((0..n_t).filter(|&t| !pending[t])).collect();
+            k.live = pending.iter().filter(|&&p| p).count();
+            k.pos = vec![0; n_t];
+            for (i, &task) in k.order.iter().enumerate() {
+                k.pos[task] = i;
+            }
+            return;
+        }
+        for &task in self.graph.removed_tasks() {
+            let (i, last) = (k.pos[task], k.live.saturating_sub(1));
+            if i >= k.live {
+                continue;
+            }
+            k.order.swap(i, last);
+            k.pos[k.order[i]] = i;
+            k.pos[k.order[last]] = last;
+            k.live -= 1;
+            for term in &mut self.terms {
+                for ch in 0..term.channels {
+                    match term.layout {
+                        TermLayout::RobotMajor => {
+                            for row in 0..n_r {
+                                term.data.swap((ch * n_r + row) * n_t + i, (ch * n_r + row) * n_t + last);
+                            }
+                        }
+                        TermLayout::TaskMajor => {
+                            for row in 0..n_r {
+                                term.data.swap((ch * n_t + i) * n_r + row, (ch * n_t + last) * n_r + row);
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    /// Runs the edge graph on the rows the last graph update changed and stores their terms
+    /// (for the pending tasks, in packed order).
     fn refresh_terms(&mut self) -> Result<(), PolicyError> {
         let Some(edges) = self.edges.as_mut() else { return Ok(()) };
         let (f, rows) = (self.graph.features(), self.graph.changed_rows());
@@ -352,11 +458,17 @@ impl E2anPolicy {
             self.terms = (self.card.edge_terms.iter())
                 .filter_map(|name| {
                     let layout = TermLayout::of(name)?;
-                    Some(Term { name: name.clone(), layout, channels: 0, data: Vec::new() })
+                    Some(Term {
+                        name: name.clone(),
+                        layout,
+                        channels: 0,
+                        data: Vec::new(),
+                        packed: Vec::new(),
+                    })
                 })
                 .collect();
         }
-        let n = rows.len();
+        let (n, k) = (rows.len(), &self.packing);
         for (i, term) in self.terms.iter_mut().enumerate() {
             let (shape, out) = outputs[i].try_extract_tensor::<f32>().map_err(err)?;
             let c = usize::try_from(shape.get(1).copied().unwrap_or(0)).unwrap_or(0);
@@ -372,16 +484,15 @@ impl E2anPolicy {
             }
             for ch in 0..c {
                 for (j, &r) in rows.iter().enumerate() {
-                    match term.layout {
-                        // out [C, n, T] -> data [C, R, T]
-                        TermLayout::RobotMajor => {
-                            let src = &out[(ch * n + j) * n_t..(ch * n + j + 1) * n_t];
-                            term.data[(ch * n_r + r) * n_t..(ch * n_r + r + 1) * n_t].copy_from_slice(src);
-                        }
-                        // out [C, T, n] -> data [C, T, R]
-                        TermLayout::TaskMajor => {
-                            for t in 0..n_t {
-                                term.data[(ch * n_t + t) * n_r + r] = out[(ch * n_t + t) * n + j];
+                    for (at, &task) in k.order[..k.live].iter().enumerate() {
+                        match term.layout {
+                            // out [C, n, T] -> data [C, R, T]
+                            TermLayout::RobotMajor => {
+                                term.data[(ch * n_r + r) * n_t + at] = out[(ch * n + j) * n_t + task];
+                            }
+                            // out [C, T, n] -> data [C, T, R]
+                            TermLayout::TaskMajor => {
+                                term.data[(ch * n_t + at) * n_r + r] = out[(ch * n_t + task) * n + j];
                             }
                         }
                     }

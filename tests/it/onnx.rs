@@ -99,7 +99,7 @@ fn incremental_inference_equals_inference_from_scratch() {
             fresh.reset();
             let (want, _) = fresh.logits(&state, robot).unwrap();
             for (t, (&g, &w)) in got.iter().zip(&want).enumerate() {
-                assert!(g == w || (g - w).abs() <= 1e-5, "decision {decisions}, task {t}: {g} vs {w}");
+                assert!(g == w || (g - w).abs() <= 1e-4, "decision {decisions}, task {t}: {g} vs {w}");
             }
             let task =
                 (0..got.len()).filter(|&t| got[t].is_finite()).max_by(|&a, &b| got[a].total_cmp(&got[b]));

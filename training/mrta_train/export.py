@@ -34,8 +34,8 @@ OPSET = 17
 AXES = {
     "robot_x": {0: "batch", 1: "robots"},
     "task_x": {0: "batch", 1: "tasks"},
-    "edge_x": {0: "batch", 1: "robots", 2: "tasks"},
-    "edge_mask": {0: "batch", 1: "robots", 2: "tasks"},
+    "edge_x": {0: "batch", 1: "robots", 2: "edge_tasks"},
+    "edge_mask": {0: "batch", 1: "robots", 2: "edge_tasks"},
     "action_mask": {0: "batch", 1: "tasks"},
     "robot": {0: "batch"},
     "logits": {0: "batch", 1: "tasks"},
@@ -44,20 +44,25 @@ AXES = {
 
 def term_axes(name: str) -> dict[int, str]:
     """Dynamic axes of an edge-term tensor by its orientation."""
-    return {0: "batch", 2: "robots", 3: "tasks"} if "_rt_" in name else {0: "batch", 2: "tasks", 3: "robots"}
+    if "_rt_" in name:
+        return {0: "batch", 2: "robots", 3: "edge_tasks"}
+    return {0: "batch", 2: "edge_tasks", 3: "robots"}
 
 
-def dummy_inputs(model: E2AN, batch=2, robots=3, tasks=5, seed=0):
+def dummy_inputs(model: E2AN, batch=2, robots=3, tasks=5, seed=0, edge_tasks=None):
     """Random but well-formed inputs: every robot joined to a random subset of tasks, the
-    decision robot with at least one valid task."""
+    decision robot with at least one valid task. With `edge_tasks` = P < tasks, the edge
+    tensors cover the first P tasks only (the rest have no edges)."""
     g = torch.Generator().manual_seed(seed)
     c = model.config
+    P = tasks if edge_tasks is None else edge_tasks
     robot_x = torch.rand(batch, robots, c["robot_in"], generator=g)
     task_x = torch.rand(batch, tasks, c["task_in"], generator=g)
-    edge_mask = torch.rand(batch, robots, tasks, generator=g) < 0.7
-    edge_x = torch.rand(batch, robots, tasks, c["edge_in"], generator=g) * edge_mask[..., None]
+    edge_mask = torch.rand(batch, robots, P, generator=g) < 0.7
+    edge_x = torch.rand(batch, robots, P, c["edge_in"], generator=g) * edge_mask[..., None]
     robot = torch.randint(0, robots, (batch,), generator=g)
-    action_mask = edge_mask[torch.arange(batch), robot].clone()
+    action_mask = torch.zeros(batch, tasks, dtype=torch.bool)
+    action_mask[:, :P] = edge_mask[torch.arange(batch), robot]
     action_mask[:, 0] = True
     return robot_x, task_x, edge_x, edge_mask, action_mask, robot
 
@@ -98,7 +103,7 @@ def export_onnx(model: E2AN, path: str | Path) -> list[Path]:
     """Writes the node graph to `path` and, when the encoder uses edges, the edge graph
     beside it; returns the files written."""
     model.eval()
-    x = dummy_inputs(model)
+    x = dummy_inputs(model, edge_tasks=3)  # fewer edge tasks than tasks, so both axes stay dynamic
     with torch.no_grad():
         terms = model.edge_terms(x[2])
     if not terms:

@@ -26,6 +26,11 @@ def masked_mean(x: torch.Tensor, w: torch.Tensor, dim: int) -> torch.Tensor:
     return (x * w).sum(dim) / w.sum(dim).clamp(min=1e-9)
 
 
+def pad_tasks(x: torch.Tensor, tasks: int) -> torch.Tensor:
+    """[B, P, D] -> [B, tasks, D] with zero rows for the tasks P.. that have no edges."""
+    return F.pad(x, (0, 0, 0, tasks - x.shape[1]))
+
+
 class RelationalAttention(nn.Module):
     """Eq. 19-20 for one edge type: receivers i attend over senders j with
     score_ij = LeakyReLU(a^T [W_q h_i || W_k h_j || W_e e~_ij]) per head.
@@ -76,12 +81,13 @@ class RelationalAttention(nn.Module):
         cat = torch.cat([q, k, split(self.w_e(e))], -1)  # [B, S, Rv, H, 3 dh]
         return F.leaky_relu((cat * self.a).sum(-1), 0.2)
 
-    def forward(self, h_recv, h_send, s_e, bias, has_sender) -> torch.Tensor:
+    def forward(self, h_recv, h_send, s_e, bias, has_sender, receivers: int) -> torch.Tensor:
         """bias: [B, 1, Rv, S], 0 on edges and NEG elsewhere; has_sender: [B, 1, Rv, 1], 1 where
-        the receiver has any edge (a receiver with none gets the zero message)."""
+        the receiver has any edge (a receiver with none gets the zero message). Receivers
+        Rv.. (up to `receivers`) have no edges at all and get the zero message too."""
         alpha = torch.softmax(self.scores(h_recv, h_send, s_e) + bias, dim=-1)
         out = (alpha @ self.heads_first(self.w_v(h_send))) * has_sender  # [B, H, Rv, dh]
-        return self.w_o(out.transpose(1, 2).flatten(2))
+        return self.w_o(pad_tasks(out.transpose(1, 2).flatten(2), receivers))
 
 
 class E2HGATLayer(nn.Module):
@@ -122,14 +128,16 @@ class E2HGATLayer(nn.Module):
         }
 
     def forward(self, h_r, h_t, terms: dict[str, torch.Tensor], g: "EdgeMasks"):
-        """terms: this layer's `edge_terms`."""
-        conv_t = self.att[0](h_t, h_r, terms["scores_tr"], g.bias_tr, g.has_t)
-        conv_r = self.att[1](h_r, h_t, terms["scores_rt"], g.bias_rt, g.has_r)
+        """terms: this layer's `edge_terms`, over the first P tasks (see `E2HGAT.forward`)."""
+        T = h_t.shape[1]
+        h_te = h_t[:, : g.m_rt.shape[2]]  # the tasks that may have edges
+        conv_t = self.att[0](h_te, h_r, terms["scores_tr"], g.bias_tr, g.has_t, T)
+        conv_r = self.att[1](h_r, h_te, terms["scores_rt"], g.bias_rt, g.has_r, h_r.shape[1])
         # eq. 21: aux = MLP_proj(weighted mean of the neighbours)
-        w_tr = terms["weight_tr"].squeeze(1) * g.m_tr  # [B, T, R]
-        w_rt = terms["weight_rt"].squeeze(1) * g.m_rt  # [B, R, T]
-        aux_t = (w_tr @ h_r) / w_tr.sum(-1, keepdim=True).clamp(min=1e-9)
-        aux_r = (w_rt @ h_t) / w_rt.sum(-1, keepdim=True).clamp(min=1e-9)
+        w_tr = terms["weight_tr"].squeeze(1) * g.m_tr  # [B, P, R]
+        w_rt = terms["weight_rt"].squeeze(1) * g.m_rt  # [B, R, P]
+        aux_t = pad_tasks((w_tr @ h_r) / w_tr.sum(-1, keepdim=True).clamp(min=1e-9), T)
+        aux_r = (w_rt @ h_te) / w_rt.sum(-1, keepdim=True).clamp(min=1e-9)
         return self.fuse(1, h_r, conv_r, aux_r), self.fuse(0, h_t, conv_t, aux_t)
 
     def fuse(self, kind: int, h, h_conv, aux) -> torch.Tensor:
@@ -164,13 +172,18 @@ class E2HGAT(nn.Module):
         return {f"{k}_{i}": v for i, layer in enumerate(self.layers) for k, v in layer.edge_terms(edge_x).items()}
 
     def forward(self, robot_x, task_x, edge_x, edge_mask, terms=None):
-        """terms: `edge_terms(edge_x)`, or None to compute them here."""
+        """terms: `edge_terms(edge_x)`, or None to compute them here.
+
+        The edge tensors may cover only the first P tasks (edge_x [B, R, P, 4], P <= T): tasks
+        P.. then have no edges. A caller that orders the pending tasks first passes only their
+        columns, which gives the same embeddings as the whole masked tensors for less work."""
         if terms is None:
             terms = self.edge_terms(edge_x)
         m = edge_mask.to(edge_x.dtype)[..., None]
         # eq. 15: type-specific projections; eq. 16: spatial pre-injection
         h_r = F.leaky_relu(self.proj_r(robot_x), 0.2) + self.pre_r(masked_mean(edge_x, m, 2))
-        h_t = F.leaky_relu(self.proj_t(task_x), 0.2) + self.pre_t(masked_mean(edge_x, m, 1))
+        pre_t = pad_tasks(masked_mean(edge_x, m, 1), task_x.shape[1])
+        h_t = F.leaky_relu(self.proj_t(task_x), 0.2) + self.pre_t(pre_t)
         g = EdgeMasks(edge_mask, edge_x.dtype)
         for i, layer in enumerate(self.layers):
             mine = {k.rsplit("_", 1)[0]: v for k, v in terms.items() if k.endswith(f"_{i}")}

@@ -61,6 +61,33 @@ def test_onnx_export_matches_pytorch_up_to_100_robots_and_1000_tasks(tmp_path, e
         assert np.abs(want[finite] - got[finite]).max() <= 1e-4, (batch, robots, tasks)
 
 
+def test_pending_tasks_first_with_their_edge_columns_only_gives_the_same_logits(tmp_path):
+    """What the Rust policy does: order the tasks with edges first and pass only their columns."""
+    torch.manual_seed(6)
+    model = E2AN(robot_in=10, task_in=6, hidden=32, heads=4, edge_dim=8).eval()
+    robot_x, task_x, edge_x, edge_mask, action_mask, robot = dummy_inputs(model, 1, 5, 12, seed=6)
+    done = torch.tensor([1, 4, 5, 9, 10])  # tasks no longer pending: no edges, not valid
+    edge_mask[:, :, done] = False
+    edge_x[:, :, done] = 0
+    action_mask[:, done] = False
+    order = torch.tensor([t for t in range(12) if t not in done.tolist()] + done.tolist())
+    P = 12 - len(done)
+    with torch.no_grad():
+        dense = model(robot_x, task_x, edge_x, edge_mask, action_mask, robot)
+        packed = model(robot_x, task_x[:, order], edge_x[:, :, order[:P]], edge_mask[:, :, order[:P]],
+                       action_mask[:, order], robot)
+    back = torch.empty_like(packed)
+    back[:, order] = packed
+    finite = torch.isfinite(dense)
+    assert torch.equal(finite, torch.isfinite(back))
+    assert torch.allclose(dense[finite], back[finite], atol=1e-5)
+    path = tmp_path / "m.onnx"
+    export_onnx(model, path)
+    got = OnnxModel(path)(robot_x, task_x[:, order], edge_x[:, :, order[:P]], edge_mask[:, :, order[:P]],
+                          action_mask[:, order], robot)
+    assert np.abs(got.numpy()[torch.isfinite(packed).numpy()] - packed[torch.isfinite(packed)].numpy()).max() <= 1e-4
+
+
 def test_edge_graph_on_a_few_rows_equals_those_rows_of_the_whole(tmp_path):
     """What the Rust policy relies on: the edge terms of a robot row depend on that row alone."""
     torch.manual_seed(4)
