@@ -6,7 +6,7 @@ export MRTA_BENCH_MAPS
 PY := training/.venv/bin/python
 VENV_STAMP := training/.venv/.installed
 
-.PHONY: run test test-rust test-python bench maps results data train-cpu export check-toolchain
+.PHONY: run test test-rust test-python bench maps results data train-cpu train-payload train-ablations train-pure export check-toolchain
 
 # ONNX Runtime for the e2an policy when the sidecar's environment is absent: just the
 # onnxruntime wheel from PyPI, for its shared library (ort loads it at run time).
@@ -52,11 +52,10 @@ maps: check-toolchain
 	$(CARGO) build --release
 	maps/generate.sh
 
-## results: the heuristic table of docs/RESULTS.md (100 basic instances on maze-128-128-10)
+## results: the tables of docs/RESULTS.md: heuristics and every model in models/ on fixed sets (cached per cell)
 results: check-toolchain
 	$(CARGO) build --release
-	./target/release/mrta scenario gen --preset basic --map $(MRTA_BENCH_MAPS)/maze-128-128-10.map --fit 100x100 --count 100 --seed 2026 --out target/results/basic-maze
-	@for p in random edf nearest bigmrta; do ./target/release/mrta eval --policy $$p target/results/basic-maze --csv target/results/basic-maze-$$p.csv; done
+	bench/results.sh target/results
 
 ## data: the distance table and validation sets the training recipes read (needs the benchmark maps)
 data: check-toolchain
@@ -64,13 +63,32 @@ data: check-toolchain
 	./target/release/mrta maps distances $(MRTA_BENCH_MAPS)/maze-128-128-10.map --fit 100x100 --out data/maze-128-128-10@100
 	./target/release/mrta scenario gen --preset basic --map data/maze-128-128-10@100/map.map --robots 7 --tasks 100 --count 128 --seed 7001 --out data/val/basic7-maze10 --with-distances
 	./target/release/mrta scenario gen --preset basic --map $(MRTA_BENCH_MAPS)/maze-128-128-2.map --fit 100x100 --robots 5 --tasks 100 --count 128 --seed 7002 --out data/val/hard5-maze2 --with-distances
+	./target/release/mrta maps distances $(MRTA_BENCH_MAPS)/den520d.map --fit 100x100 --out data/den520d@100
+	./target/release/mrta scenario gen --preset payload --map data/den520d@100/map.map --robots 15 --tasks 100 --count 128 --seed 7003 --out data/val/payload15-den520d --with-distances
+	./target/release/mrta scenario gen --preset payload --map data/den520d@100/map.map --robots 8 --tasks 100 --count 128 --seed 7004 --out data/val/payload8-den520d --with-distances
 
 ## train-cpu: the CPU recipe (about 45 minutes on 2 cores; resumes from training/runs/cpu-basic/last.pt)
 train-cpu: $(VENV_STAMP)
 	@test -f data/maze-128-128-10@100/distances.npy || $(MAKE) data
 	$(PY) -m mrta_train.train --config training/configs/cpu-basic.json
 
-## export: the trained checkpoint to models/e2an-basic.onnx with its card and golden vectors
+## train-payload: the payload model on den520d (about 60 minutes, one thread)
+train-payload: $(VENV_STAMP)
+	@test -f data/den520d@100/distances.npy || $(MAKE) data
+	$(PY) -m mrta_train.train --config training/configs/cpu-payload.json
+
+## train-ablations: FFE and FFD, the basic recipe with the encoder or the decoder swapped (30 minutes each)
+train-ablations: $(VENV_STAMP)
+	@test -f data/maze-128-128-10@100/distances.npy || $(MAKE) data
+	$(PY) -m mrta_train.train --config training/configs/cpu-basic-ffe.json
+	$(PY) -m mrta_train.train --config training/configs/cpu-basic-ffd.json
+
+## train-pure: the paper-pure model, REINFORCE from scratch (no imitation warm start; 40 minutes)
+train-pure: $(VENV_STAMP)
+	@test -f data/maze-128-128-10@100/distances.npy || $(MAKE) data
+	$(PY) -m mrta_train.train --config training/configs/cpu-basic-pure.json
+
+## export: trained checkpoints to models/ with cards and weights; golden vectors for e2an-basic
 ## (golden instances live on the project's own maps: third-party maps are never committed)
 export: $(VENV_STAMP)
 	$(CARGO) build --release
@@ -78,6 +96,10 @@ export: $(VENV_STAMP)
 	./target/release/mrta scenario gen --preset basic --map maps/rooms-100-r8.map --robots 5 --count 1 --seed 12 --out data/golden/hard5-rooms --with-distances
 	$(PY) -m mrta_train.export training/runs/cpu-basic/best.pt --out models/e2an-basic.onnx \
 		--golden data/golden/basic7-maze/instance-0000.json data/golden/hard5-rooms/instance-0000.json
+	@for pair in cpu-basic-ffe:ffe-basic cpu-basic-ffd:ffd-basic cpu-basic-pure:e2an-basic-pure cpu-payload:e2an-payload; do \
+		run=$${pair%%:*}; name=$${pair##*:}; \
+		if [ -f training/runs/$$run/best.pt ]; then $(PY) -m mrta_train.export training/runs/$$run/best.pt --out models/$$name.onnx; fi; \
+	done
 
 # rustfmt and clippy ship as rustup components; add them where a toolchain lacks them.
 check-toolchain:

@@ -9,4 +9,5 @@ pub mod graph;
 pub mod map;
 pub mod policy;
 pub mod problem;
+pub mod service;
 pub mod sim;

@@ -17,6 +17,7 @@ use mrta::map::{
 };
 use mrta::policy::{DEFAULT_MODEL, Device, E2anPolicy, Policy, PolicyName};
 use mrta::problem::{Instance, Preset, generate_instance, instance_seed, load_instance};
+use mrta::service::{App, ServiceConfig};
 use mrta::sim::run_episode;
 
 #[derive(Parser)]
@@ -56,6 +57,8 @@ enum Command {
         #[command(flatten)]
         model: ModelArgs,
     },
+    /// Run the allocation service: REST on --http, with the maps and models folders.
+    Serve(ServeArgs),
     /// Benchmarks.
     Bench {
         #[command(subcommand)]
@@ -108,6 +111,69 @@ impl ModelArgs {
             }
             other => other.build(seed).map_err(bad),
         }
+    }
+}
+
+/// `mrta serve`: flags and `MRTA_*` variables override the `--config` file, which overrides
+/// the defaults.
+#[derive(Args)]
+struct ServeArgs {
+    /// REST listen address [default: 127.0.0.1:8080].
+    #[arg(long, env = "MRTA_HTTP")]
+    http: Option<std::net::SocketAddr>,
+    /// Maps registered at start: every *.map, id = file stem [default: maps].
+    #[arg(long, env = "MRTA_MAPS_DIR")]
+    maps_dir: Option<PathBuf>,
+    /// Models offered as policies: every NAME.onnx with its card NAME.json [default: models].
+    #[arg(long, env = "MRTA_MODELS_DIR")]
+    models_dir: Option<PathBuf>,
+    /// TOML file with any of: http, maps_dir, models_dir, session_ttl_s, cache_mb, json_logs,
+    /// [limits] body_bytes, map_side, robots, tasks, sessions, concurrency, request_timeout_ms.
+    #[arg(long, env = "MRTA_CONFIG")]
+    config: Option<PathBuf>,
+    /// Seconds without events before a session expires [default: 3600].
+    #[arg(long, env = "MRTA_SESSION_TTL_S")]
+    session_ttl_s: Option<u64>,
+    /// Live sessions at most [default: 1000].
+    #[arg(long, env = "MRTA_MAX_SESSIONS")]
+    max_sessions: Option<u64>,
+    /// Requests in flight at most; past it, 503 with Retry-After [default: 64].
+    #[arg(long, env = "MRTA_CONCURRENCY")]
+    concurrency: Option<usize>,
+    /// Memory for cached distance fields, MiB [default: 256].
+    #[arg(long, env = "MRTA_CACHE_MB")]
+    cache_mb: Option<u64>,
+    /// Log JSON lines instead of text.
+    #[arg(long, env = "MRTA_JSON_LOGS")]
+    json_logs: bool,
+}
+
+impl ServeArgs {
+    fn config(&self) -> Result<ServiceConfig, Failure> {
+        let mut c = ServiceConfig::load(self.config.as_deref()).map_err(bad)?;
+        if let Some(v) = self.http {
+            c.http = v;
+        }
+        if let Some(v) = &self.maps_dir {
+            c.maps_dir = v.clone();
+        }
+        if let Some(v) = &self.models_dir {
+            c.models_dir = v.clone();
+        }
+        if let Some(v) = self.session_ttl_s {
+            c.session_ttl_s = v;
+        }
+        if let Some(v) = self.max_sessions {
+            c.limits.sessions = v;
+        }
+        if let Some(v) = self.concurrency {
+            c.limits.concurrency = v;
+        }
+        if let Some(v) = self.cache_mb {
+            c.cache_mb = v;
+        }
+        c.json_logs |= self.json_logs;
+        Ok(c)
     }
 }
 
@@ -298,27 +364,27 @@ fn internal(e: impl std::fmt::Display) -> Failure {
     Failure::Internal(e.to_string())
 }
 
+/// Logs go to stderr; RUST_LOG sets the level (default: warnings, info for the service).
+fn init_logging(default: &str, json: bool) {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| default.into());
+    let logs = tracing_subscriber::fmt().with_writer(std::io::stderr).with_env_filter(filter);
+    if json {
+        logs.json().init();
+    } else {
+        logs.init();
+    }
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    // Logs go to stderr; RUST_LOG sets the level (default: warnings).
-    tracing_subscriber::fmt()
-        .with_writer(std::io::stderr)
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "warn".into()),
-        )
-        .init();
     let result = match cli.command {
-        Command::Maps { command } => maps(command),
-        Command::Scenario {
-            command:
-                ScenarioCommand::Gen { preset, map, fit, robots, tasks, count, seed, out, with_distances },
-        } => scenario_gen(preset, &map, fit, robots, tasks, count, seed, &out, with_distances),
-        Command::Solve { policy, instance, seed, model } => solve(policy, &instance, seed, &model),
-        Command::Bench {
-            command: BenchCommand::Decision { robots, tasks, map, policy, episodes, json, model },
-        } => bench_decision(robots, tasks, &map, policy, episodes, json, &model),
-        Command::Eval { policy, dir, csv, seed, schedules, cache_mb, model } => {
-            eval(policy, &dir, csv.as_deref(), seed, schedules.as_deref(), cache_mb, &model)
+        Command::Serve(args) => args.config().and_then(|c| {
+            init_logging("info", c.json_logs);
+            serve(c)
+        }),
+        command => {
+            init_logging("warn", false);
+            run(command)
         }
     };
     match result {
@@ -331,6 +397,61 @@ fn main() -> ExitCode {
             eprintln!("internal error: {msg}");
             ExitCode::from(1)
         }
+    }
+}
+
+/// `mrta serve`: until Ctrl-C or SIGTERM, then drains the requests in flight.
+fn serve(config: ServiceConfig) -> Result<(), Failure> {
+    let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build().map_err(internal)?;
+    runtime.block_on(async move {
+        let addr = config.http;
+        let app = App::new(config).map_err(bad)?;
+        let listener = tokio::net::TcpListener::bind(addr)
+            .await
+            .map_err(|e| bad(format!("--http {addr}: cannot listen: {e}")))?;
+        tracing::info!(http = %addr, "listening");
+        mrta::service::serve(listener, app, shutdown_signal()).await.map_err(internal)?;
+        tracing::info!("shut down");
+        Ok(())
+    })
+}
+
+async fn shutdown_signal() {
+    let ctrl_c = async {
+        let _ = tokio::signal::ctrl_c().await;
+    };
+    #[cfg(unix)]
+    let term = async {
+        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            Ok(mut s) => {
+                s.recv().await;
+            }
+            Err(_) => std::future::pending::<()>().await,
+        }
+    };
+    #[cfg(not(unix))]
+    let term = std::future::pending::<()>();
+    tokio::select! {
+        () = ctrl_c => {},
+        () = term => {},
+    }
+}
+
+fn run(command: Command) -> Result<(), Failure> {
+    match command {
+        Command::Maps { command } => maps(command),
+        Command::Scenario {
+            command:
+                ScenarioCommand::Gen { preset, map, fit, robots, tasks, count, seed, out, with_distances },
+        } => scenario_gen(preset, &map, fit, robots, tasks, count, seed, &out, with_distances),
+        Command::Solve { policy, instance, seed, model } => solve(policy, &instance, seed, &model),
+        Command::Bench {
+            command: BenchCommand::Decision { robots, tasks, map, policy, episodes, json, model },
+        } => bench_decision(robots, tasks, &map, policy, episodes, json, &model),
+        Command::Eval { policy, dir, csv, seed, schedules, cache_mb, model } => {
+            eval(policy, &dir, csv.as_deref(), seed, schedules.as_deref(), cache_mb, &model)
+        }
+        Command::Serve(args) => args.config().and_then(serve),
     }
 }
 

@@ -13,6 +13,7 @@
 //! come from the task fields alone.
 
 use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
 
 use serde::{Deserialize, Serialize};
 
@@ -264,6 +265,13 @@ impl Matrix {
         d.is_finite().then_some(d)
     }
 
+    /// Replaces row `i` (a robot that moved, say) with `f(j)` for every column.
+    pub fn set_row(&mut self, i: usize, mut f: impl FnMut(usize) -> Option<f64>) {
+        for j in 0..self.cols {
+            self.data[i * self.cols + j] = f(j).unwrap_or(f64::INFINITY);
+        }
+    }
+
     /// Rows as nested options: the JSON shape.
     pub fn to_rows(&self) -> Vec<Vec<Option<f64>>> {
         (0..self.rows).map(|i| (0..self.cols).map(|j| self.get(i, j)).collect()).collect()
@@ -344,6 +352,17 @@ pub const DEFAULT_CACHE_BYTES: u64 = 256 << 20;
 #[derive(Clone)]
 pub struct DistanceCache {
     fields: moka::sync::Cache<FieldKey, Arc<DistanceField>>,
+    hits: Arc<AtomicU64>,
+    misses: Arc<AtomicU64>,
+}
+
+/// What a [`DistanceCache`] has done so far.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub struct CacheStats {
+    pub hits: u64,
+    pub misses: u64,
+    pub entries: u64,
+    pub bytes: u64,
 }
 
 impl Default for DistanceCache {
@@ -368,7 +387,18 @@ impl DistanceCache {
             .max_capacity(max_bytes)
             .weigher(|_k: &FieldKey, v: &Arc<DistanceField>| v.bytes().try_into().unwrap_or(u32::MAX))
             .build();
-        Self { fields }
+        Self { fields, hits: Arc::default(), misses: Arc::default() }
+    }
+
+    /// Hits, misses and size so far (shared by every clone of this cache).
+    pub fn stats(&self) -> CacheStats {
+        self.fields.run_pending_tasks();
+        CacheStats {
+            hits: self.hits.load(Ordering::Relaxed),
+            misses: self.misses.load(Ordering::Relaxed),
+            entries: self.fields.entry_count(),
+            bytes: self.fields.weighted_size(),
+        }
     }
 
     /// The field from `source`, computed on a miss; `None` when `source` is not free.
@@ -382,6 +412,11 @@ impl DistanceCache {
             connectivity: map.connectivity,
             source: map.grid().index(source) as u32,
         };
+        if let Some(hit) = self.fields.get(&key) {
+            self.hits.fetch_add(1, Ordering::Relaxed);
+            return Some(hit);
+        }
+        self.misses.fetch_add(1, Ordering::Relaxed);
         // `field` is Some for a free source, checked above.
         self.fields.try_get_with(key, || map.field(source).map(Arc::new).ok_or(())).ok()
     }

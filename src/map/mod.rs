@@ -9,7 +9,7 @@ pub mod npy;
 
 pub use components::Components;
 pub use distance::{
-    DistanceCache, DistanceField, DistanceMatrices, Matrix, RoutingMap, all_pairs, astar_distance,
+    CacheStats, DistanceCache, DistanceField, DistanceMatrices, Matrix, RoutingMap, all_pairs, astar_distance,
 };
 pub use generate::{MapKind, generate};
 pub use grid::{Cell, Connectivity, Grid};

@@ -4,7 +4,7 @@ mod schedule;
 mod state;
 
 pub use schedule::{RobotPlan, Schedule, ScheduledVisit, reward};
-pub use state::{Location, RobotState, SimError, SimState, Visit};
+pub use state::{Location, Progress, RobotState, SimError, SimState, Visit};
 
 use crate::policy::{Policy, PolicyError};
 use crate::problem::Instance;

@@ -50,6 +50,26 @@ pub enum SimError {
     InvalidTask { robot: usize, task: usize, reason: &'static str },
 }
 
+/// An episode's progress without its instance: what a long-lived session keeps between events
+/// (the state borrows its instance, the session owns it).
+#[derive(Debug, Clone)]
+pub struct Progress {
+    episode: u64,
+    robots: Vec<RobotState>,
+    pending: Vec<bool>,
+    n_pending: usize,
+    visits: Vec<Vec<Visit>>,
+}
+
+impl Progress {
+    /// The same progress under a new episode id: for when the instance itself changed (a
+    /// robot's cell, say), so per-episode caches of policies start over.
+    pub fn renewed(mut self) -> Self {
+        self.episode = EPISODES.fetch_add(1, Ordering::Relaxed);
+        self
+    }
+}
+
 /// The simulation state of one episode.
 #[derive(Debug, Clone)]
 pub struct SimState<'a> {
@@ -77,6 +97,27 @@ impl<'a> SimState<'a> {
 
     pub fn instance(&self) -> &'a Instance {
         self.instance
+    }
+
+    /// The progress, to resume later with [`SimState::resume`].
+    pub fn into_progress(self) -> Progress {
+        let Self { episode, robots, pending, n_pending, visits, .. } = self;
+        Progress { episode, robots, pending, n_pending, visits }
+    }
+
+    /// Resumes `progress` on `instance` (the one it was made on, possibly updated in place
+    /// with the same robots and tasks).
+    pub fn resume(instance: &'a Instance, progress: Progress) -> Self {
+        let Progress { episode, robots, pending, n_pending, visits } = progress;
+        debug_assert_eq!((robots.len(), pending.len()), (instance.robots.len(), instance.tasks.len()));
+        Self { instance, episode, robots, pending, n_pending, visits }
+    }
+
+    /// A robot reports itself idle at `time` and `at`, which may differ from what the
+    /// simulator expected (a live fleet is late or early, or moved elsewhere). It becomes
+    /// active again; the caller checks that the report is plausible.
+    pub fn report_idle(&mut self, r: usize, time: f64, at: Location) {
+        self.robots[r] = RobotState { time, at, active: true };
     }
 
     /// A process-unique id of this episode (clones share it): lets a policy keep per-episode

@@ -1,0 +1,89 @@
+//! Service configuration: defaults, then a TOML file, then `MRTA_*` environment variables and
+//! flags (clap reads both), each overriding the one before.
+
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use serde::Deserialize;
+
+/// Everything `mrta serve` can be told.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ServiceConfig {
+    /// REST listen address.
+    pub http: SocketAddr,
+    /// Maps registered at start (every `*.map` file, id = file stem).
+    pub maps_dir: PathBuf,
+    /// Models offered as policies (every `NAME.onnx` with a valid card `NAME.json`).
+    pub models_dir: PathBuf,
+    /// Seconds a session may stay without events before it expires.
+    pub session_ttl_s: u64,
+    /// Memory for cached distance fields, in MiB.
+    pub cache_mb: u64,
+    /// Log as JSON lines instead of text.
+    pub json_logs: bool,
+    pub limits: Limits,
+}
+
+/// Limits checked up front; past them a request is refused with a clear error.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Limits {
+    /// Largest request body, in bytes.
+    pub body_bytes: usize,
+    /// Largest map side, in cells.
+    pub map_side: u32,
+    pub robots: usize,
+    pub tasks: usize,
+    /// Live sessions at once.
+    pub sessions: u64,
+    /// Requests in flight at once; past it the server answers 503 with Retry-After.
+    pub concurrency: usize,
+    /// Longest a request may take, in milliseconds.
+    pub request_timeout_ms: u64,
+}
+
+impl Default for ServiceConfig {
+    fn default() -> Self {
+        Self {
+            http: SocketAddr::from(([127, 0, 0, 1], 8080)),
+            maps_dir: PathBuf::from("maps"),
+            models_dir: PathBuf::from("models"),
+            session_ttl_s: 3600,
+            cache_mb: 256,
+            json_logs: false,
+            limits: Limits::default(),
+        }
+    }
+}
+
+impl Default for Limits {
+    fn default() -> Self {
+        Self {
+            body_bytes: 8 << 20,
+            map_side: 1024,
+            robots: 200,
+            tasks: 2000,
+            sessions: 1000,
+            concurrency: 64,
+            request_timeout_ms: 30_000,
+        }
+    }
+}
+
+impl Limits {
+    pub fn request_timeout(&self) -> Duration {
+        Duration::from_millis(self.request_timeout_ms)
+    }
+}
+
+impl ServiceConfig {
+    /// The defaults overridden by `file` (TOML with these field names), when given.
+    pub fn load(file: Option<&Path>) -> Result<Self, String> {
+        let Some(file) = file else { return Ok(Self::default()) };
+        let text =
+            std::fs::read_to_string(file).map_err(|e| format!("{}: cannot read: {e}", file.display()))?;
+        toml::from_str(&text).map_err(|e| format!("{}: {e}", file.display()))
+    }
+}

@@ -1,0 +1,106 @@
+//! The service's one error type, and its mapping to HTTP statuses (one match, no catch-all arm:
+//! a new variant forces a decision).
+
+use axum::Json;
+use axum::http::{HeaderValue, StatusCode, header};
+use axum::response::{IntoResponse, Response};
+use serde::Serialize;
+
+/// Why a request was refused. Client mistakes name the field; internal details go to the log.
+#[derive(Debug, thiserror::Error)]
+pub enum ServiceError {
+    /// Malformed or invalid input.
+    #[error("{message}")]
+    Invalid { field: Option<String>, message: String },
+    #[error("{what} {id:?} not found")]
+    NotFound { what: &'static str, id: String },
+    #[error("{what} {id:?} already exists with other content")]
+    Duplicate { what: &'static str, id: String },
+    /// Well-formed, but contradicts the current state (an event out of order, say).
+    #[error("{message}")]
+    Conflict { field: Option<String>, message: String },
+    #[error("{message}")]
+    TooLarge { message: String },
+    /// A bound is reached (sessions, concurrency, time); retrying later may succeed.
+    #[error("{message}")]
+    Exhausted { message: String, retry_after_s: u64 },
+    #[error("internal error")]
+    Internal(String),
+}
+
+impl ServiceError {
+    pub fn invalid(field: impl Into<String>, message: impl Into<String>) -> Self {
+        Self::Invalid { field: Some(field.into()), message: message.into() }
+    }
+
+    pub fn conflict(field: impl Into<String>, message: impl Into<String>) -> Self {
+        Self::Conflict { field: Some(field.into()), message: message.into() }
+    }
+
+    /// The HTTP status and the stable error code clients can match on.
+    pub fn status(&self) -> (StatusCode, &'static str) {
+        match self {
+            Self::Invalid { .. } => (StatusCode::BAD_REQUEST, "invalid_argument"),
+            Self::NotFound { .. } => (StatusCode::NOT_FOUND, "not_found"),
+            Self::Duplicate { .. } => (StatusCode::CONFLICT, "already_exists"),
+            Self::Conflict { .. } => (StatusCode::CONFLICT, "failed_precondition"),
+            Self::TooLarge { .. } => (StatusCode::PAYLOAD_TOO_LARGE, "too_large"),
+            Self::Exhausted { .. } => (StatusCode::SERVICE_UNAVAILABLE, "resource_exhausted"),
+            Self::Internal(_) => (StatusCode::INTERNAL_SERVER_ERROR, "internal"),
+        }
+    }
+
+    fn field(&self) -> Option<&str> {
+        match self {
+            Self::Invalid { field, .. } | Self::Conflict { field, .. } => field.as_deref(),
+            Self::NotFound { .. }
+            | Self::Duplicate { .. }
+            | Self::TooLarge { .. }
+            | Self::Exhausted { .. }
+            | Self::Internal(_) => None,
+        }
+    }
+}
+
+#[derive(Serialize)]
+struct Body<'a> {
+    error: Detail<'a>,
+}
+
+#[derive(Serialize)]
+struct Detail<'a> {
+    code: &'static str,
+    message: String,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    field: Option<&'a str>,
+}
+
+impl IntoResponse for ServiceError {
+    fn into_response(self) -> Response {
+        let (status, code) = self.status();
+        if let Self::Internal(detail) = &self {
+            tracing::error!(%detail, "internal error");
+        }
+        let body = Body { error: Detail { code, message: self.to_string(), field: self.field() } };
+        let mut response = (status, Json(body)).into_response();
+        if let Self::Exhausted { retry_after_s, .. } = self {
+            response.headers_mut().insert(header::RETRY_AFTER, HeaderValue::from(retry_after_s));
+        }
+        response
+    }
+}
+
+/// Parses a JSON body, naming the path of the offending field (`tasks[3].deadline`).
+pub fn parse_json<T: serde::de::DeserializeOwned>(body: &[u8]) -> Result<T, ServiceError> {
+    let de = &mut serde_json::Deserializer::from_slice(body);
+    serde_path_to_error::deserialize(de).map_err(|e| {
+        let path = e.path().to_string();
+        let inner = e.into_inner();
+        let message = format!("{inner}");
+        if path == "." || path.is_empty() {
+            ServiceError::Invalid { field: None, message: format!("malformed JSON body: {message}") }
+        } else {
+            ServiceError::Invalid { field: Some(path.clone()), message: format!("{path}: {message}") }
+        }
+    })
+}

@@ -1,0 +1,158 @@
+//! The map registry: maps by id, each with its revision (the grid's content fingerprint) and a
+//! routing view per connectivity. Distance fields live in the shared `DistanceCache`, keyed by
+//! id and revision, so every session and protocol reuses them.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+use std::sync::{Arc, RwLock};
+
+use serde::Serialize;
+
+use super::ServiceError;
+use crate::map::{Connectivity, Grid, MapLimits, RoutingMap, parse_map};
+
+/// One registered map.
+#[derive(Debug)]
+pub struct MapEntry {
+    pub id: String,
+    pub source: &'static str,
+    pub grid: Arc<Grid>,
+    four: RoutingMap,
+    eight: RoutingMap,
+}
+
+impl MapEntry {
+    fn new(id: String, source: &'static str, grid: Grid) -> Self {
+        let grid = Arc::new(grid);
+        let four = RoutingMap::new(id.as_str(), grid.clone(), Connectivity::Four);
+        let eight = RoutingMap::new(id.as_str(), grid.clone(), Connectivity::Eight);
+        Self { id, source, grid, four, eight }
+    }
+
+    pub fn routing(&self, connectivity: Connectivity) -> &RoutingMap {
+        match connectivity {
+            Connectivity::Four => &self.four,
+            Connectivity::Eight => &self.eight,
+        }
+    }
+
+    pub fn revision(&self) -> u64 {
+        self.eight.revision()
+    }
+
+    pub fn info(&self) -> MapInfo {
+        MapInfo {
+            id: self.id.clone(),
+            revision: format!("{:016x}", self.revision()),
+            width: self.grid.width(),
+            height: self.grid.height(),
+            free_cells: self.grid.free_count(),
+            source: self.source,
+        }
+    }
+}
+
+/// What the API says about a map.
+#[derive(Debug, Clone, Serialize)]
+pub struct MapInfo {
+    pub id: String,
+    pub revision: String,
+    pub width: u32,
+    pub height: u32,
+    pub free_cells: usize,
+    /// "bundled" (from the maps folder at start) or "uploaded".
+    pub source: &'static str,
+}
+
+/// Maps by id.
+#[derive(Debug, Default)]
+pub struct MapRegistry {
+    maps: RwLock<BTreeMap<String, Arc<MapEntry>>>,
+}
+
+/// A map id: letters, digits, `-`, `_`, `.`, `@`; 1 to 100 characters.
+pub fn check_id(id: &str) -> Result<(), ServiceError> {
+    let ok = (1..=100).contains(&id.len())
+        && id.chars().all(|c| c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.' | '@'));
+    if ok {
+        Ok(())
+    } else {
+        Err(ServiceError::invalid(
+            "id",
+            format!("{id:?}: use 1 to 100 letters, digits, '-', '_', '.' or '@'"),
+        ))
+    }
+}
+
+impl MapRegistry {
+    /// Registers every `*.map` in `dir` under its file stem.
+    pub fn load_dir(&self, dir: &Path, limits: MapLimits) -> Result<usize, String> {
+        let entries =
+            std::fs::read_dir(dir).map_err(|e| format!("{}: cannot read maps folder: {e}", dir.display()))?;
+        let mut files: Vec<_> = entries
+            .flatten()
+            .map(|e| e.path())
+            .filter(|p| p.extension().is_some_and(|x| x == "map"))
+            .collect();
+        files.sort();
+        for file in &files {
+            let text = std::fs::read_to_string(file).map_err(|e| format!("{}: {e}", file.display()))?;
+            let grid = parse_map(&text, file, limits).map_err(|e| e.to_string())?;
+            let id = file.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+            self.insert(MapEntry::new(id, "bundled", grid));
+        }
+        Ok(files.len())
+    }
+
+    fn insert(&self, entry: MapEntry) -> Arc<MapEntry> {
+        let entry = Arc::new(entry);
+        self.maps.write().unwrap_or_else(|e| e.into_inner()).insert(entry.id.clone(), entry.clone());
+        entry
+    }
+
+    /// Registers MovingAI `text` under `id` (default: from its content). Uploading the same
+    /// content again is not an error; other content under a taken id is.
+    pub fn upload(
+        &self,
+        id: Option<&str>,
+        text: &str,
+        limits: MapLimits,
+    ) -> Result<(Arc<MapEntry>, bool), ServiceError> {
+        let grid = parse_map(text, Path::new("body"), limits)
+            .map_err(|e| ServiceError::Invalid { field: Some("body".into()), message: e.to_string() })?;
+        let id = match id {
+            Some(id) => {
+                check_id(id)?;
+                id.to_string()
+            }
+            None => format!("map-{:016x}", grid.fingerprint()),
+        };
+        if let Some(old) = self.get(&id) {
+            if old.grid.as_ref() == &grid {
+                return Ok((old, false));
+            }
+            return Err(ServiceError::Duplicate { what: "map", id });
+        }
+        Ok((self.insert(MapEntry::new(id, "uploaded", grid)), true))
+    }
+
+    pub fn get(&self, id: &str) -> Option<Arc<MapEntry>> {
+        self.maps.read().unwrap_or_else(|e| e.into_inner()).get(id).cloned()
+    }
+
+    pub fn find(&self, id: &str) -> Result<Arc<MapEntry>, ServiceError> {
+        self.get(id).ok_or_else(|| ServiceError::NotFound { what: "map", id: id.to_string() })
+    }
+
+    pub fn list(&self) -> Vec<MapInfo> {
+        self.maps.read().unwrap_or_else(|e| e.into_inner()).values().map(|m| m.info()).collect()
+    }
+
+    pub fn len(&self) -> usize {
+        self.maps.read().unwrap_or_else(|e| e.into_inner()).len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+}

@@ -1,0 +1,116 @@
+//! Prometheus text metrics: decision latency, requests, load shedding; cache and session
+//! gauges are read when scraped.
+
+use std::fmt::Write;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::Duration;
+
+/// Upper bounds of the decision-latency buckets, in seconds.
+const BUCKETS: [f64; 12] = [0.0005, 0.001, 0.002, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5];
+
+struct Histogram {
+    counts: [AtomicU64; BUCKETS.len()],
+    count: AtomicU64,
+    sum_ns: AtomicU64,
+}
+
+static DECISIONS: Histogram = Histogram {
+    counts: [const { AtomicU64::new(0) }; BUCKETS.len()],
+    count: AtomicU64::new(0),
+    sum_ns: AtomicU64::new(0),
+};
+static REQUESTS: AtomicU64 = AtomicU64::new(0);
+static CLIENT_ERRORS: AtomicU64 = AtomicU64::new(0);
+static SERVER_ERRORS: AtomicU64 = AtomicU64::new(0);
+static SHED: AtomicU64 = AtomicU64::new(0);
+
+/// One policy decision took `d`.
+pub fn observe_decision(d: Duration) {
+    let s = d.as_secs_f64();
+    for (bound, count) in BUCKETS.iter().zip(&DECISIONS.counts) {
+        if s <= *bound {
+            count.fetch_add(1, Ordering::Relaxed);
+        }
+    }
+    DECISIONS.count.fetch_add(1, Ordering::Relaxed);
+    DECISIONS.sum_ns.fetch_add(u64::try_from(d.as_nanos()).unwrap_or(u64::MAX), Ordering::Relaxed);
+}
+
+/// A request finished with `status`.
+pub fn observe_request(status: u16) {
+    REQUESTS.fetch_add(1, Ordering::Relaxed);
+    match status {
+        400..=499 => CLIENT_ERRORS.fetch_add(1, Ordering::Relaxed),
+        500..=599 => SERVER_ERRORS.fetch_add(1, Ordering::Relaxed),
+        _ => 0,
+    };
+}
+
+/// A request was refused because too many were in flight.
+pub fn observe_shed() {
+    SHED.fetch_add(1, Ordering::Relaxed);
+}
+
+/// Gauges the caller reads at scrape time.
+pub struct Gauges {
+    pub sessions: u64,
+    pub maps: usize,
+    pub cache: crate::map::CacheStats,
+    pub provider: &'static str,
+    pub default_policy: String,
+}
+
+/// The Prometheus text exposition of everything above.
+pub fn render(g: &Gauges) -> String {
+    let mut out = String::new();
+    let _ = writeln!(out, "# HELP mrta_decision_seconds Time a policy took to choose one task.");
+    let _ = writeln!(out, "# TYPE mrta_decision_seconds histogram");
+    for (bound, count) in BUCKETS.iter().zip(&DECISIONS.counts) {
+        let _ =
+            writeln!(out, "mrta_decision_seconds_bucket{{le=\"{bound}\"}} {}", count.load(Ordering::Relaxed));
+    }
+    let n = DECISIONS.count.load(Ordering::Relaxed);
+    let _ = writeln!(out, "mrta_decision_seconds_bucket{{le=\"+Inf\"}} {n}");
+    let _ =
+        writeln!(out, "mrta_decision_seconds_sum {}", DECISIONS.sum_ns.load(Ordering::Relaxed) as f64 / 1e9);
+    let _ = writeln!(out, "mrta_decision_seconds_count {n}");
+    let counters = [
+        ("mrta_requests_total", "Requests answered.", &REQUESTS),
+        ("mrta_client_errors_total", "Requests answered with a 4xx status.", &CLIENT_ERRORS),
+        ("mrta_server_errors_total", "Requests answered with a 5xx status.", &SERVER_ERRORS),
+        ("mrta_shed_total", "Requests refused because the concurrency limit was reached.", &SHED),
+    ];
+    for (name, help, v) in counters {
+        let _ = writeln!(
+            out,
+            "# HELP {name} {help}\n# TYPE {name} counter\n{name} {}",
+            v.load(Ordering::Relaxed)
+        );
+    }
+    let gauges = [
+        ("mrta_sessions", "Live sessions.", g.sessions as f64),
+        ("mrta_maps", "Registered maps.", g.maps as f64),
+        ("mrta_distance_cache_entries", "Distance fields cached.", g.cache.entries as f64),
+        ("mrta_distance_cache_bytes", "Bytes of distance fields cached.", g.cache.bytes as f64),
+    ];
+    for (name, help, v) in gauges {
+        let _ = writeln!(out, "# HELP {name} {help}\n# TYPE {name} gauge\n{name} {v}");
+    }
+    for (name, help, v) in [
+        ("mrta_distance_cache_hits_total", "Distance-field lookups served from the cache.", g.cache.hits),
+        ("mrta_distance_cache_misses_total", "Distance fields computed.", g.cache.misses),
+    ] {
+        let _ = writeln!(out, "# HELP {name} {help}\n# TYPE {name} counter\n{name} {v}");
+    }
+    let _ = writeln!(
+        out,
+        "# HELP mrta_inference_info The default policy and the execution provider its model runs on."
+    );
+    let _ = writeln!(out, "# TYPE mrta_inference_info gauge");
+    let _ = writeln!(
+        out,
+        "mrta_inference_info{{provider=\"{}\",default_policy=\"{}\"}} 1",
+        g.provider, g.default_policy
+    );
+    out
+}

@@ -1,0 +1,189 @@
+//! The allocation service: a map registry, live sessions and one-shot solves behind a REST API
+//! (axum). Handlers are thin; the work is in [`App`], which owns everything shared: maps, the
+//! distance-field cache, the policy catalog and the sessions.
+
+mod config;
+mod error;
+mod maps;
+pub mod metrics;
+mod models;
+mod rest;
+mod session;
+
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+pub use config::{Limits, ServiceConfig};
+pub use error::ServiceError;
+pub use maps::{MapEntry, MapInfo, MapRegistry};
+pub use models::{Catalog, PolicyInfo};
+pub use rest::router;
+pub use session::{Assignment, Event, Session, SessionView};
+
+use crate::map::{DistanceCache, MapLimits};
+use crate::policy::Device;
+use crate::problem::{Instance, InstanceError, InstanceSpec};
+
+/// Everything the handlers share.
+pub struct App {
+    pub config: ServiceConfig,
+    pub maps: MapRegistry,
+    pub cache: DistanceCache,
+    pub catalog: Catalog,
+    sessions: moka::sync::Cache<String, Arc<Mutex<Session>>>,
+    next_session: AtomicU64,
+}
+
+/// A request for an instance: the instance JSON with `map_id` in place of `map`, an optional
+/// policy name and seed.
+pub struct InstanceRequest {
+    pub map: Arc<MapEntry>,
+    pub policy: Option<String>,
+    pub seed: u64,
+    pub instance: Instance,
+}
+
+impl App {
+    /// Registers the maps folder and opens the models folder.
+    pub fn new(config: ServiceConfig) -> Result<Arc<Self>, String> {
+        let maps = MapRegistry::default();
+        let n = maps.load_dir(&config.maps_dir, config.map_limits())?;
+        tracing::info!(maps = n, dir = %config.maps_dir.display(), "maps registered");
+        let catalog = Catalog::new(&config.models_dir, Device::Cpu, "e2an-basic");
+        tracing::info!(
+            default_policy = catalog.default_policy(),
+            provider = catalog.provider(),
+            "policies ready"
+        );
+        let sessions = moka::sync::Cache::builder()
+            .time_to_idle(Duration::from_secs(config.session_ttl_s.max(1)))
+            .build();
+        Ok(Arc::new(Self {
+            cache: DistanceCache::new(config.cache_mb << 20),
+            maps,
+            catalog,
+            sessions,
+            next_session: AtomicU64::new(1),
+            config,
+        }))
+    }
+
+    /// Parses and checks an instance request body against its map and the limits.
+    pub fn instance_request(&self, body: &[u8]) -> Result<InstanceRequest, ServiceError> {
+        let mut value: serde_json::Value = error::parse_json(body)?;
+        let Some(obj) = value.as_object_mut() else {
+            return Err(ServiceError::Invalid {
+                field: None,
+                message: "the body must be a JSON object".into(),
+            });
+        };
+        let map_id = match obj.remove("map_id") {
+            Some(serde_json::Value::String(s)) => s,
+            Some(_) => return Err(ServiceError::invalid("map_id", "must be a string")),
+            None => return Err(ServiceError::invalid("map_id", "missing: the id of a registered map")),
+        };
+        if obj.contains_key("map") {
+            return Err(ServiceError::invalid("map", "not used here: name the map by `map_id`"));
+        }
+        let policy = match obj.remove("policy") {
+            Some(serde_json::Value::String(s)) => Some(s),
+            None | Some(serde_json::Value::Null) => None,
+            Some(_) => return Err(ServiceError::invalid("policy", "must be a string")),
+        };
+        let seed = match obj.remove("seed") {
+            Some(v) => v.as_u64().ok_or_else(|| ServiceError::invalid("seed", "must be an integer >= 0"))?,
+            None => 0,
+        };
+        let map = self.maps.find(&map_id)?;
+        obj.insert("map".into(), serde_json::Value::String(map_id));
+        let spec: InstanceSpec = serde_path_to_error::deserialize(value).map_err(|e| {
+            let path = e.path().to_string();
+            ServiceError::invalid(path.clone(), format!("{path}: {}", e.into_inner()))
+        })?;
+        let limits = &self.config.limits;
+        if spec.robots.len() > limits.robots {
+            return Err(ServiceError::TooLarge {
+                message: format!(
+                    "robots: {} robots, at most {} (limits.robots)",
+                    spec.robots.len(),
+                    limits.robots
+                ),
+            });
+        }
+        if spec.tasks.len() > limits.tasks {
+            return Err(ServiceError::TooLarge {
+                message: format!(
+                    "tasks: {} tasks, at most {} (limits.tasks)",
+                    spec.tasks.len(),
+                    limits.tasks
+                ),
+            });
+        }
+        let routing = map.routing(spec.connectivity);
+        let instance = Instance::new(spec, routing, &self.cache).map_err(|e| match e {
+            InstanceError::Invalid { field, message } => {
+                let text = format!("{field}: {message}");
+                ServiceError::Invalid { field: Some(field), message: text }
+            }
+            other => ServiceError::Internal(other.to_string()),
+        })?;
+        Ok(InstanceRequest { map, policy, seed, instance })
+    }
+
+    /// Stores a new session, unless the sessions limit is reached.
+    pub fn add_session(&self, session: Session) -> Result<(), ServiceError> {
+        self.sessions.run_pending_tasks();
+        if self.sessions.entry_count() >= self.config.limits.sessions {
+            return Err(ServiceError::Exhausted {
+                message: format!(
+                    "{} live sessions, the limit (limits.sessions)",
+                    self.config.limits.sessions
+                ),
+                retry_after_s: 5,
+            });
+        }
+        self.sessions.insert(session.id.clone(), Arc::new(Mutex::new(session)));
+        Ok(())
+    }
+
+    pub fn new_session_id(&self) -> String {
+        let n = self.next_session.fetch_add(1, Ordering::Relaxed);
+        // a counter mixed with the start time: unique here, not guessable across restarts
+        let salt = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.as_nanos() as u64);
+        format!("s-{:016x}", crate::problem::instance_seed(salt, n))
+    }
+
+    pub fn session(&self, id: &str) -> Result<Arc<Mutex<Session>>, ServiceError> {
+        self.sessions.get(id).ok_or_else(|| ServiceError::NotFound { what: "session", id: id.to_string() })
+    }
+
+    pub fn remove_session(&self, id: &str) -> Result<(), ServiceError> {
+        self.sessions
+            .remove(id)
+            .map(|_| ())
+            .ok_or_else(|| ServiceError::NotFound { what: "session", id: id.to_string() })
+    }
+
+    pub fn session_count(&self) -> u64 {
+        self.sessions.run_pending_tasks();
+        self.sessions.entry_count()
+    }
+}
+
+impl ServiceConfig {
+    pub fn map_limits(&self) -> MapLimits {
+        MapLimits { max_width: self.limits.map_side, max_height: self.limits.map_side }
+    }
+}
+
+/// Serves `app` on `listener` until `shutdown` resolves, then drains requests in flight.
+pub async fn serve(
+    listener: tokio::net::TcpListener,
+    app: Arc<App>,
+    shutdown: impl std::future::Future<Output = ()> + Send + 'static,
+) -> std::io::Result<()> {
+    axum::serve(listener, router(app)).with_graceful_shutdown(shutdown).await
+}

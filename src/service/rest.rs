@@ -1,0 +1,225 @@
+//! The REST API (described in openapi.yaml). Handlers parse, hand the work to [`App`] on the
+//! blocking pool (distance fields and inference are CPU work), and map errors in one place.
+
+use std::sync::Arc;
+
+use axum::body::Bytes;
+use axum::error_handling::HandleErrorLayer;
+use axum::extract::rejection::BytesRejection;
+use axum::extract::{Path, Query, Request, State};
+use axum::http::{StatusCode, header};
+use axum::middleware::{self, Next};
+use axum::response::{IntoResponse, Response};
+use axum::routing::{get, post};
+use axum::{BoxError, Json, Router};
+use serde::Deserialize;
+use serde_json::json;
+use tower::ServiceBuilder;
+
+use super::metrics::{self, Gauges};
+use super::{App, Event, ServiceError, Session, error::parse_json};
+use crate::sim::run_episode;
+
+type Result<T> = std::result::Result<T, ServiceError>;
+
+/// Every route, with the limits of `app.config`.
+pub fn router(app: Arc<App>) -> Router {
+    let limits = &app.config.limits;
+    let api = Router::new()
+        .route("/v1/maps", post(upload_map).get(list_maps))
+        .route("/v1/maps/{id}", get(get_map))
+        .route("/v1/policies", get(list_policies))
+        .route("/v1/solve", post(solve))
+        .route("/v1/sessions", post(create_session))
+        .route("/v1/sessions/{id}", get(get_session).delete(delete_session))
+        .route("/v1/sessions/{id}/events", post(post_event))
+        .layer(
+            ServiceBuilder::new()
+                .layer(HandleErrorLayer::new(overloaded))
+                .load_shed()
+                .concurrency_limit(limits.concurrency.max(1))
+                .timeout(limits.request_timeout()),
+        );
+    Router::new()
+        .route("/healthz", get(healthz))
+        .route("/readyz", get(readyz))
+        .route("/metrics", get(render_metrics))
+        .merge(api)
+        .fallback(not_found)
+        .layer(axum::extract::DefaultBodyLimit::max(limits.body_bytes))
+        .layer(middleware::from_fn(count_requests))
+        .layer(tower_http::trace::TraceLayer::new_for_http())
+        .with_state(app)
+}
+
+async fn count_requests(req: Request, next: Next) -> Response {
+    let response = next.run(req).await;
+    metrics::observe_request(response.status().as_u16());
+    response
+}
+
+/// Past the concurrency limit or the request timeout.
+async fn overloaded(err: BoxError) -> ServiceError {
+    if err.is::<tower::load_shed::error::Overloaded>() {
+        metrics::observe_shed();
+        ServiceError::Exhausted {
+            message: "too many requests in flight (limits.concurrency)".into(),
+            retry_after_s: 1,
+        }
+    } else if err.is::<tower::timeout::error::Elapsed>() {
+        ServiceError::Exhausted {
+            message: "the request took too long (limits.request_timeout_ms)".into(),
+            retry_after_s: 1,
+        }
+    } else {
+        ServiceError::Internal(err.to_string())
+    }
+}
+
+async fn not_found() -> ServiceError {
+    ServiceError::NotFound { what: "route", id: "this path and method".into() }
+}
+
+/// The body, or why it could not be read (too large, cut off).
+fn body(b: std::result::Result<Bytes, BytesRejection>) -> Result<Bytes> {
+    b.map_err(|e| {
+        if e.status() == StatusCode::PAYLOAD_TOO_LARGE {
+            ServiceError::TooLarge { message: "request body too large (limits.body_bytes)".into() }
+        } else {
+            ServiceError::Invalid { field: None, message: format!("cannot read the body: {e}") }
+        }
+    })
+}
+
+/// Runs CPU work off the async executor.
+async fn blocking<T: Send + 'static>(f: impl FnOnce() -> Result<T> + Send + 'static) -> Result<T> {
+    tokio::task::spawn_blocking(f).await.map_err(|e| ServiceError::Internal(format!("worker failed: {e}")))?
+}
+
+async fn healthz() -> Json<serde_json::Value> {
+    Json(json!({"status": "ok"}))
+}
+
+async fn readyz(State(app): State<Arc<App>>) -> Response {
+    let maps = app.maps.len();
+    let model = app.catalog.model_loaded();
+    let body = json!({"maps": maps, "model_loaded": model, "default_policy": app.catalog.default_policy()});
+    let status = if maps > 0 { StatusCode::OK } else { StatusCode::SERVICE_UNAVAILABLE };
+    (status, Json(body)).into_response()
+}
+
+async fn render_metrics(State(app): State<Arc<App>>) -> Response {
+    let gauges = Gauges {
+        sessions: app.session_count(),
+        maps: app.maps.len(),
+        cache: app.cache.stats(),
+        provider: app.catalog.provider(),
+        default_policy: app.catalog.default_policy().to_string(),
+    };
+    ([(header::CONTENT_TYPE, "text/plain; version=0.0.4")], metrics::render(&gauges)).into_response()
+}
+
+#[derive(Deserialize)]
+struct UploadQuery {
+    id: Option<String>,
+}
+
+async fn upload_map(
+    State(app): State<Arc<App>>,
+    Query(q): Query<UploadQuery>,
+    b: std::result::Result<Bytes, BytesRejection>,
+) -> Result<Response> {
+    let b = body(b)?;
+    let text = std::str::from_utf8(&b)
+        .map_err(|_| ServiceError::invalid("body", "MovingAI map text must be UTF-8"))?;
+    let (entry, created) = app.maps.upload(q.id.as_deref(), text, app.config.map_limits())?;
+    let status = if created { StatusCode::CREATED } else { StatusCode::OK };
+    Ok((status, Json(entry.info())).into_response())
+}
+
+async fn list_maps(State(app): State<Arc<App>>) -> Json<serde_json::Value> {
+    Json(json!({"maps": app.maps.list()}))
+}
+
+async fn get_map(State(app): State<Arc<App>>, Path(id): Path<String>) -> Result<Json<super::MapInfo>> {
+    Ok(Json(app.maps.find(&id)?.info()))
+}
+
+async fn list_policies(State(app): State<Arc<App>>) -> Json<serde_json::Value> {
+    Json(json!({"default": app.catalog.default_policy(), "policies": app.catalog.list()}))
+}
+
+async fn solve(
+    State(app): State<Arc<App>>,
+    b: std::result::Result<Bytes, BytesRejection>,
+) -> Result<Response> {
+    let b = body(b)?;
+    let schedule = blocking(move || {
+        let req = app.instance_request(&b)?;
+        let (name, mut lease) = app.catalog.lease(req.policy.as_deref(), req.seed)?;
+        let span = tracing::info_span!("solve", map = %req.map.id, policy = %name);
+        let _enter = span.enter();
+        let mut schedule = run_episode(&req.instance, lease.policy())
+            .map_err(|e| ServiceError::Internal(format!("episode failed: {e}")))?;
+        schedule.policy = name;
+        schedule
+            .validate(&req.instance)
+            .map_err(|e| ServiceError::Internal(format!("schedule invalid: {e}")))?;
+        Ok(schedule)
+    })
+    .await?;
+    Ok(Json(schedule).into_response())
+}
+
+async fn create_session(
+    State(app): State<Arc<App>>,
+    b: std::result::Result<Bytes, BytesRejection>,
+) -> Result<Response> {
+    let b = body(b)?;
+    let created = blocking(move || {
+        let req = app.instance_request(&b)?;
+        let (name, policy) = app.catalog.build(req.policy.as_deref(), req.seed)?;
+        let id = app.new_session_id();
+        let span = tracing::info_span!("session", session = %id, policy = %name);
+        let _enter = span.enter();
+        let (session, assignments) =
+            Session::start(id.clone(), req.map.clone(), name.clone(), req.instance, policy)?;
+        app.add_session(session)?;
+        tracing::info!(assignments = assignments.len(), "session created");
+        Ok(json!({"id": id, "map_id": req.map.id, "policy": name, "assignments": assignments}))
+    })
+    .await?;
+    Ok((StatusCode::CREATED, Json(created)).into_response())
+}
+
+async fn post_event(
+    State(app): State<Arc<App>>,
+    Path(id): Path<String>,
+    b: std::result::Result<Bytes, BytesRejection>,
+) -> Result<Json<serde_json::Value>> {
+    let b = body(b)?;
+    let event: Event = parse_json(&b)?;
+    let session = app.session(&id)?;
+    let assignments = blocking(move || {
+        let mut s = session.lock().unwrap_or_else(|e| e.into_inner());
+        let span = tracing::info_span!("event", session = %s.id, policy = %s.policy_name);
+        let _enter = span.enter();
+        s.apply(event, &app.cache)
+    })
+    .await?;
+    Ok(Json(json!({"assignments": assignments})))
+}
+
+async fn get_session(
+    State(app): State<Arc<App>>,
+    Path(id): Path<String>,
+) -> Result<Json<super::SessionView>> {
+    let session = app.session(&id)?;
+    let view = session.lock().unwrap_or_else(|e| e.into_inner()).view()?;
+    Ok(Json(view))
+}
+
+async fn delete_session(State(app): State<Arc<App>>, Path(id): Path<String>) -> Result<StatusCode> {
+    app.remove_session(&id)?;
+    Ok(StatusCode::NO_CONTENT)
+}
