@@ -97,7 +97,7 @@ pub fn parse_json<T: serde::de::DeserializeOwned>(body: &[u8]) -> Result<T, Serv
         let path = e.path().to_string();
         let inner = e.into_inner();
         let message = format!("{inner}");
-        if path == "." || path.is_empty() {
+        if matches!(path.as_str(), "." | "?" | "") {
             ServiceError::Invalid { field: None, message: format!("malformed JSON body: {message}") }
         } else {
             ServiceError::Invalid { field: Some(path.clone()), message: format!("{path}: {message}") }

@@ -37,7 +37,8 @@ pub fn router(app: Arc<App>) -> Router {
             ServiceBuilder::new()
                 .layer(HandleErrorLayer::new(overloaded))
                 .load_shed()
-                .concurrency_limit(limits.concurrency.max(1))
+                // one semaphore for every route (`concurrency_limit` would make one per route)
+                .layer(tower::limit::GlobalConcurrencyLimitLayer::new(limits.concurrency.max(1)))
                 .timeout(limits.request_timeout()),
         );
     Router::new()

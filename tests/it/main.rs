@@ -7,4 +7,5 @@ mod instance;
 mod maps;
 mod onnx;
 mod policies;
+mod service;
 mod sim;

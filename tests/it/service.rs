@@ -1,0 +1,406 @@
+//! The REST service, started for real on 127.0.0.1:0 and spoken to over HTTP.
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::time::Duration;
+
+use mrta::map::{Cell, DistanceCache};
+use mrta::policy::Edf;
+use mrta::problem::{Preset, generate_instance};
+use mrta::service::{App, ServiceConfig};
+use mrta::sim::{Schedule, run_episode};
+use serde_json::{Value, json};
+
+use crate::helpers::{maps_dir, routing, shipped};
+
+struct Server {
+    base: String,
+    agent: ureq::Agent,
+    stop: Option<tokio::sync::oneshot::Sender<()>>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+struct Reply {
+    status: u16,
+    body: Value,
+    retry_after: Option<String>,
+}
+
+fn spawn(tweak: impl FnOnce(&mut ServiceConfig)) -> Server {
+    let mut config = ServiceConfig::default();
+    config.maps_dir = maps_dir();
+    config.models_dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("models");
+    tweak(&mut config);
+    let app = App::new(config).expect("app starts");
+    let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+    let (addr_tx, addr_rx) = std::sync::mpsc::channel();
+    let thread = std::thread::spawn(move || {
+        let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap();
+        rt.block_on(async move {
+            let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+            addr_tx.send(listener.local_addr().unwrap()).unwrap();
+            mrta::service::serve(listener, app, async {
+                let _ = stopped.await;
+            })
+            .await
+            .unwrap();
+        });
+    });
+    let addr = addr_rx.recv().unwrap();
+    let agent: ureq::Agent = ureq::Agent::config_builder().http_status_as_error(false).build().into();
+    Server { base: format!("http://{addr}"), agent, stop: Some(stop), thread: Some(thread) }
+}
+
+fn reply(r: Result<ureq::http::Response<ureq::Body>, ureq::Error>) -> Reply {
+    let mut r = r.expect("the server answers");
+    let status = r.status().as_u16();
+    let retry_after = r.headers().get("retry-after").map(|v| v.to_str().unwrap().to_string());
+    let text = r.body_mut().read_to_string().unwrap();
+    let body = if text.is_empty() {
+        Value::Null
+    } else {
+        serde_json::from_str(&text).unwrap_or(Value::String(text))
+    };
+    Reply { status, body, retry_after }
+}
+
+impl Server {
+    fn get(&self, path: &str) -> Reply {
+        reply(self.agent.get(&format!("{}{path}", self.base)).call())
+    }
+
+    fn post(&self, path: &str, body: &Value) -> Reply {
+        let url = format!("{}{path}", self.base);
+        reply(self.agent.post(&url).content_type("application/json").send(body.to_string()))
+    }
+
+    fn post_text(&self, path: &str, body: &str) -> Reply {
+        let url = format!("{}{path}", self.base);
+        reply(self.agent.post(&url).content_type("text/plain").send(body))
+    }
+
+    fn delete(&self, path: &str) -> Reply {
+        reply(self.agent.delete(&format!("{}{path}", self.base)).call())
+    }
+
+    /// Stops accepting, drains what is in flight, and waits for the server to end.
+    fn shutdown(mut self) {
+        let _ = self.stop.take().map(|s| s.send(()));
+        let _ = self.thread.take().map(|t| t.join());
+    }
+}
+
+impl Drop for Server {
+    fn drop(&mut self) {
+        let _ = self.stop.take().map(|s| s.send(()));
+    }
+}
+
+/// A `basic` instance on a bundled map, as the API takes it, and the same instance locally.
+fn instance(map: &str, robots: usize, tasks: usize, seed: u64) -> (Value, mrta::problem::Instance) {
+    let grid = shipped(&format!("{map}.map"));
+    let mut p = Preset::Basic.params();
+    (p.robots, p.tasks) = (robots, tasks);
+    let spec = generate_instance(Preset::Basic, &p, &grid, map, seed).unwrap();
+    let mut body = serde_json::to_value(&spec).unwrap();
+    let obj = body.as_object_mut().unwrap();
+    obj.remove("map");
+    obj.insert("map_id".into(), json!(map));
+    let local = mrta::problem::Instance::new(spec, &routing(grid), &DistanceCache::default()).unwrap();
+    (body, local)
+}
+
+fn with(mut body: Value, key: &str, value: Value) -> Value {
+    body.as_object_mut().unwrap().insert(key.into(), value);
+    body
+}
+
+fn error_of(r: &Reply) -> (&str, Option<&str>) {
+    (r.body["error"]["code"].as_str().unwrap_or("?"), r.body["error"]["field"].as_str())
+}
+
+#[test]
+fn health_readiness_and_metrics() {
+    let s = spawn(|_| {});
+    assert_eq!(s.get("/healthz").body, json!({"status": "ok"}));
+    let ready = s.get("/readyz");
+    assert_eq!(ready.status, 200);
+    assert_eq!(ready.body["maps"], 5);
+    assert_eq!(ready.body["model_loaded"], true);
+    assert_eq!(ready.body["default_policy"], "e2an-basic");
+    let (body, _) = instance("maze-100-c10", 3, 10, 1);
+    assert_eq!(s.post("/v1/solve", &with(body, "policy", json!("edf"))).status, 200);
+    let m = s.get("/metrics");
+    let text = m.body.as_str().unwrap();
+    for name in [
+        "mrta_decision_seconds_bucket{le=\"0.001\"}",
+        "mrta_decision_seconds_count",
+        "mrta_sessions 0",
+        "mrta_distance_cache_misses_total",
+        "mrta_inference_info{provider=\"cpu\",default_policy=\"e2an-basic\"} 1",
+    ] {
+        assert!(text.contains(name), "metrics lack {name}:\n{text}");
+    }
+    assert_eq!(error_of(&s.get("/v1/nothing-here")), ("not_found", None));
+}
+
+#[test]
+fn maps_are_listed_uploaded_and_checked() {
+    let s = spawn(|_| {});
+    let list = s.get("/v1/maps");
+    let ids: Vec<&str> =
+        list.body["maps"].as_array().unwrap().iter().map(|m| m["id"].as_str().unwrap()).collect();
+    assert_eq!(ids, ["city-100-b12", "maze-100-c10", "random-100-d20", "rooms-100-r8", "warehouse-100-s10"]);
+    let text = "type octile\nheight 2\nwidth 3\nmap\n..@\n...\n";
+    let up = s.post_text("/v1/maps?id=tiny", text);
+    assert_eq!(up.status, 201, "{:?}", up.body);
+    assert_eq!(
+        (up.body["id"].as_str(), up.body["width"].as_u64(), up.body["free_cells"].as_u64()),
+        (Some("tiny"), Some(3), Some(5))
+    );
+    assert_eq!(s.post_text("/v1/maps?id=tiny", text).status, 200, "the same map again is fine");
+    let other = s.post_text("/v1/maps?id=tiny", "type octile\nheight 1\nwidth 1\nmap\n.\n");
+    assert_eq!((other.status, error_of(&other).0), (409, "already_exists"));
+    let anonymous = s.post_text("/v1/maps", text);
+    assert!(anonymous.body["id"].as_str().unwrap().starts_with("map-"));
+    let bad = s.post_text("/v1/maps", "type octile\nheight 2\nwidth 3\nmap\n..\n...\n");
+    assert_eq!((bad.status, error_of(&bad)), (400, ("invalid_argument", Some("body"))));
+    assert!(bad.body["error"]["message"].as_str().unwrap().contains("body:5"), "{:?}", bad.body);
+    assert_eq!(s.get("/v1/maps/tiny").body["height"], 2);
+    assert_eq!(error_of(&s.get("/v1/maps/none")), ("not_found", None));
+    assert_eq!(error_of(&s.post_text("/v1/maps?id=no%20spaces", text)), ("invalid_argument", Some("id")));
+}
+
+#[test]
+fn solve_returns_the_schedule_of_the_simulator() {
+    let s = spawn(|_| {});
+    let (body, local) = instance("rooms-100-r8", 4, 30, 2);
+    for policy in ["edf", "bigmrta", "e2an-basic"] {
+        let r = s.post("/v1/solve", &with(body.clone(), "policy", json!(policy)));
+        assert_eq!(r.status, 200, "{policy}: {:?}", r.body);
+        let schedule: Schedule = serde_json::from_value(r.body).unwrap();
+        schedule.validate(&local).unwrap();
+        assert_eq!(schedule.policy, policy);
+        if policy == "edf" {
+            assert_eq!(schedule.robots, run_episode(&local, &mut Edf).unwrap().robots);
+        }
+    }
+    // no policy: the bundled model
+    let r = s.post("/v1/solve", &body);
+    assert_eq!(r.body["policy"], "e2an-basic");
+}
+
+#[test]
+fn bad_requests_name_the_field_and_never_500() {
+    let s = spawn(|c| c.limits.robots = 10);
+    let (body, _) = instance("maze-100-c10", 3, 10, 3);
+    let cases: Vec<(Value, u16, &str, Option<&str>)> = vec![
+        (json!({"speed": 1}), 400, "invalid_argument", Some("map_id")),
+        (with(body.clone(), "map_id", json!("atlantis")), 404, "not_found", None),
+        (with(body.clone(), "speed", json!("fast")), 400, "invalid_argument", Some("speed")),
+        (with(body.clone(), "policy", json!("oracle")), 404, "not_found", None),
+        (with(body.clone(), "map", json!("x.map")), 400, "invalid_argument", Some("map")),
+        (with(body.clone(), "colour", json!("red")), 400, "invalid_argument", None),
+    ];
+    for (b, status, code, field) in cases {
+        let r = s.post("/v1/solve", &b);
+        assert_eq!((r.status, error_of(&r).0), (status, code), "{b}: {:?}", r.body);
+        if field.is_some() {
+            assert_eq!(error_of(&r).1, field, "{:?}", r.body);
+        }
+    }
+    let mut blocked = body.clone();
+    blocked["robots"][1]["cell"] = json!([0, 0]);
+    let r = s.post("/v1/solve", &blocked);
+    assert_eq!(error_of(&r), ("invalid_argument", Some("robots[1].cell")), "{:?}", r.body);
+    let mut deep = body.clone();
+    deep["tasks"][2]["deadline"] = json!("soon");
+    assert_eq!(error_of(&s.post("/v1/solve", &deep)), ("invalid_argument", Some("tasks[2].deadline")));
+    let (big, _) = instance("maze-100-c10", 11, 10, 3);
+    let r = s.post("/v1/solve", &big);
+    assert_eq!((r.status, error_of(&r).0), (413, "too_large"));
+    let url = format!("{}/v1/solve", s.base);
+    let r = reply(s.agent.post(&url).content_type("application/json").send("{not json"));
+    assert_eq!((r.status, error_of(&r)), (400, ("invalid_argument", None)));
+}
+
+/// Drives a live session the way a fleet would: each robot reports idle when its task ends.
+/// With the reported times equal to the predicted ones it is the offline episode.
+fn drive(s: &Server, id: &str, first: &Value, order: &BTreeMap<String, usize>) -> usize {
+    let mut queue: BTreeMap<(u64, usize), String> = BTreeMap::new();
+    let push = |a: &Value, q: &mut BTreeMap<(u64, usize), String>| {
+        if a["task"].is_string() {
+            let robot = a["robot"].as_str().unwrap().to_string();
+            q.insert((a["finish"].as_f64().unwrap().to_bits(), order[&robot]), robot);
+        }
+    };
+    for a in first.as_array().unwrap() {
+        push(a, &mut queue);
+    }
+    let mut events = 0;
+    while let Some(((finish, _), robot)) = queue.pop_first() {
+        let time = f64::from_bits(finish);
+        let r = s.post(
+            &format!("/v1/sessions/{id}/events"),
+            &json!({"type": "idle", "robot": robot, "time": time}),
+        );
+        assert_eq!(r.status, 200, "{:?}", r.body);
+        events += 1;
+        for a in r.body["assignments"].as_array().unwrap() {
+            assert_eq!(a["time"].as_f64(), Some(time));
+            push(a, &mut queue);
+        }
+    }
+    events
+}
+
+#[test]
+fn a_session_driven_to_the_end_is_the_offline_episode() {
+    let s = spawn(|_| {});
+    let (body, local) = instance("warehouse-100-s10", 4, 40, 4);
+    let order = local.robots.iter().enumerate().map(|(i, r)| (r.id.clone(), i)).collect();
+    for policy in ["edf", "e2an-basic"] {
+        let created = s.post("/v1/sessions", &with(body.clone(), "policy", json!(policy)));
+        assert_eq!(created.status, 201, "{:?}", created.body);
+        let id = created.body["id"].as_str().unwrap().to_string();
+        assert_eq!(created.body["assignments"].as_array().unwrap().len(), 4, "every robot starts at once");
+        let events = drive(&s, &id, &created.body["assignments"], &order);
+        assert!(events >= 36, "{events} idle events");
+        let view = s.get(&format!("/v1/sessions/{id}"));
+        assert_eq!(view.body["pending_tasks"], 0);
+        let schedule: Schedule = serde_json::from_value(view.body["schedule"].clone()).unwrap();
+        schedule.validate(&local).unwrap();
+        if policy == "edf" {
+            assert_eq!(schedule.robots, run_episode(&local, &mut Edf).unwrap().robots);
+        }
+        assert_eq!(s.get("/metrics").body.as_str().unwrap().contains("mrta_sessions 1"), true);
+        assert_eq!(s.delete(&format!("/v1/sessions/{id}")).status, 204);
+        assert_eq!(error_of(&s.get(&format!("/v1/sessions/{id}"))), ("not_found", None));
+        assert_eq!(s.delete(&format!("/v1/sessions/{id}")).status, 404);
+    }
+}
+
+#[test]
+fn rejected_events_leave_the_session_unchanged() {
+    let s = spawn(|_| {});
+    let (body, local) = instance("maze-100-c10", 3, 12, 5);
+    let created = s.post("/v1/sessions", &with(body, "policy", json!("edf")));
+    let id = created.body["id"].as_str().unwrap();
+    let path = format!("/v1/sessions/{id}/events");
+    let r0 = &created.body["assignments"][0];
+    let robot = r0["robot"].as_str().unwrap();
+    let finish = r0["finish"].as_f64().unwrap();
+    let ok = s.post(&path, &json!({"type": "idle", "robot": robot, "time": finish}));
+    assert_eq!(ok.status, 200);
+    let before = s.get(&format!("/v1/sessions/{id}")).body;
+    let free = local.tasks[0].cell;
+    let cases = [
+        (json!({"type": "idle", "robot": "ghost", "time": 1.0}), "invalid_argument", Some("robot")),
+        (json!({"type": "idle", "robot": robot, "time": finish - 1.0}), "failed_precondition", Some("time")),
+        (json!({"type": "idle", "robot": robot, "time": -5.0}), "invalid_argument", Some("time")),
+        (
+            json!({"type": "idle", "robot": robot, "time": finish + 1.0, "cell": [0, 0]}),
+            "invalid_argument",
+            Some("cell"),
+        ),
+        (
+            json!({"type": "idle", "robot": robot, "time": finish + 1.0, "cell": [500, 2]}),
+            "invalid_argument",
+            Some("cell"),
+        ),
+        (json!({"type": "teleport", "robot": robot}), "invalid_argument", None),
+        (json!({"type": "idle", "robot": robot}), "invalid_argument", None),
+    ];
+    for (event, code, field) in cases {
+        let r = s.post(&path, &event);
+        assert_eq!(error_of(&r).0, code, "{event}: {:?}", r.body);
+        if field.is_some() {
+            assert_eq!(error_of(&r).1, field, "{event}: {:?}", r.body);
+        }
+        assert_eq!(s.get(&format!("/v1/sessions/{id}")).body, before, "after {event}");
+    }
+    assert_eq!(
+        error_of(
+            &s.post("/v1/sessions/s-nope/events", &json!({"type": "idle", "robot": robot, "time": 1.0}))
+        )
+        .0,
+        "not_found"
+    );
+    // a robot that shows up somewhere else is routed from there
+    let later = finish + 100.0;
+    let moved =
+        s.post(&path, &json!({"type": "idle", "robot": robot, "time": later, "cell": [free.x, free.y]}));
+    assert_eq!(moved.status, 200, "{:?}", moved.body);
+    let a = &moved.body["assignments"][0];
+    let task = local.tasks.iter().find(|t| Some(t.id.as_str()) == a["task"].as_str()).unwrap();
+    let map = routing(shipped("maze-100-c10.map"));
+    let d = DistanceCache::default().field(&map, task.cell).unwrap().get(Cell::new(free.x, free.y)).unwrap();
+    let arrive = a["arrive"].as_f64().unwrap();
+    assert!(
+        (arrive - (later + d / local.speed)).abs() < 1e-9,
+        "arrive {arrive}, expected {}",
+        later + d / local.speed
+    );
+}
+
+#[test]
+fn limits_on_sessions_and_body_size() {
+    let s = spawn(|c| {
+        c.limits.sessions = 1;
+        c.limits.body_bytes = 20_000;
+    });
+    let (body, _) = instance("maze-100-c10", 3, 10, 6);
+    assert_eq!(s.post("/v1/sessions", &with(body.clone(), "policy", json!("edf"))).status, 201);
+    let full = s.post("/v1/sessions", &with(body.clone(), "policy", json!("edf")));
+    assert_eq!((full.status, error_of(&full).0), (503, "resource_exhausted"));
+    assert!(full.retry_after.is_some());
+    let (huge, _) = instance("maze-100-c10", 3, 400, 6);
+    let r = s.post("/v1/solve", &huge);
+    assert_eq!((r.status, error_of(&r).0), (413, "too_large"), "{:?}", r.body);
+}
+
+#[test]
+fn past_the_concurrency_limit_requests_are_shed() {
+    let s = spawn(|c| c.limits.concurrency = 1);
+    // one request in flight at most: a slow solve (about a second) holds the slot
+    let (slow, _) = instance("maze-100-c10", 60, 400, 7);
+    let slow = with(slow, "policy", json!("bigmrta"));
+    std::thread::scope(|scope| {
+        let first = scope.spawn(|| s.post("/v1/solve", &slow));
+        std::thread::sleep(Duration::from_millis(300));
+        let shed = s.get("/v1/maps");
+        assert_eq!((shed.status, error_of(&shed).0), (503, "resource_exhausted"), "{:?}", shed.body);
+        assert_eq!(shed.retry_after.as_deref(), Some("1"));
+        assert_eq!(first.join().unwrap().status, 200);
+    });
+    assert!(s.get("/metrics").body.as_str().unwrap().contains("mrta_shed_total 1"));
+}
+
+#[test]
+fn sessions_expire_after_their_ttl() {
+    let s = spawn(|c| c.session_ttl_s = 1);
+    let (body, _) = instance("maze-100-c10", 2, 5, 8);
+    let id =
+        s.post("/v1/sessions", &with(body, "policy", json!("edf"))).body["id"].as_str().unwrap().to_string();
+    assert_eq!(s.get(&format!("/v1/sessions/{id}")).status, 200);
+    std::thread::sleep(Duration::from_millis(2200));
+    assert_eq!(s.get(&format!("/v1/sessions/{id}")).status, 404);
+}
+
+#[test]
+fn shutdown_drains_requests_in_flight() {
+    let s = spawn(|_| {});
+    let (slow, _) = instance("maze-100-c10", 60, 400, 9);
+    let slow = with(slow, "policy", json!("bigmrta"));
+    let url = format!("{}/v1/solve", s.base);
+    let agent = s.agent.clone();
+    let first = std::thread::spawn(move || {
+        reply(agent.post(&url).content_type("application/json").send(slow.to_string()))
+    });
+    std::thread::sleep(Duration::from_millis(300));
+    let base = s.base.clone();
+    s.shutdown();
+    assert_eq!(first.join().unwrap().status, 200, "the request in flight finished");
+    let after = ureq::get(&format!("{base}/healthz")).call();
+    assert!(after.is_err(), "no longer listening");
+}
