@@ -27,9 +27,11 @@ struct Reply {
 }
 
 fn spawn(tweak: impl FnOnce(&mut ServiceConfig)) -> Server {
-    let mut config = ServiceConfig::default();
-    config.maps_dir = maps_dir();
-    config.models_dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("models");
+    let mut config = ServiceConfig {
+        maps_dir: maps_dir(),
+        models_dir: PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("models"),
+        ..Default::default()
+    };
     tweak(&mut config);
     let app = App::new(config).expect("app starts");
     let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
@@ -273,7 +275,7 @@ fn a_session_driven_to_the_end_is_the_offline_episode() {
         if policy == "edf" {
             assert_eq!(schedule.robots, run_episode(&local, &mut Edf).unwrap().robots);
         }
-        assert_eq!(s.get("/metrics").body.as_str().unwrap().contains("mrta_sessions 1"), true);
+        assert!(s.get("/metrics").body.as_str().unwrap().contains("mrta_sessions 1"));
         assert_eq!(s.delete(&format!("/v1/sessions/{id}")).status, 204);
         assert_eq!(error_of(&s.get(&format!("/v1/sessions/{id}"))), ("not_found", None));
         assert_eq!(s.delete(&format!("/v1/sessions/{id}")).status, 404);
