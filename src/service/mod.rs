@@ -18,7 +18,7 @@ pub use config::{Limits, ServiceConfig};
 pub use error::ServiceError;
 pub use maps::{MapEntry, MapInfo, MapRegistry};
 pub use models::{Catalog, PolicyInfo};
-pub use rest::router;
+pub use rest::{ROUTES, router};
 pub use session::{Assignment, Event, Session, SessionView};
 
 use crate::map::{DistanceCache, MapLimits};

@@ -22,6 +22,23 @@ use crate::sim::run_episode;
 
 type Result<T> = std::result::Result<T, ServiceError>;
 
+/// Every route `router` serves, as (method, path); openapi.yaml documents exactly these (a
+/// test checks both against each other and against the running server).
+pub const ROUTES: [(&str, &str); 12] = [
+    ("GET", "/healthz"),
+    ("GET", "/readyz"),
+    ("GET", "/metrics"),
+    ("POST", "/v1/maps"),
+    ("GET", "/v1/maps"),
+    ("GET", "/v1/maps/{id}"),
+    ("GET", "/v1/policies"),
+    ("POST", "/v1/solve"),
+    ("POST", "/v1/sessions"),
+    ("GET", "/v1/sessions/{id}"),
+    ("DELETE", "/v1/sessions/{id}"),
+    ("POST", "/v1/sessions/{id}/events"),
+];
+
 /// Every route, with the limits of `app.config`.
 pub fn router(app: Arc<App>) -> Router {
     let limits = &app.config.limits;

@@ -6,6 +6,7 @@ mod helpers;
 mod instance;
 mod maps;
 mod onnx;
+mod openapi;
 mod policies;
 mod service;
 mod sim;

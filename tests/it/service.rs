@@ -13,20 +13,20 @@ use serde_json::{Value, json};
 
 use crate::helpers::{maps_dir, routing, shipped};
 
-struct Server {
-    base: String,
-    agent: ureq::Agent,
+pub struct Server {
+    pub base: String,
+    pub agent: ureq::Agent,
     stop: Option<tokio::sync::oneshot::Sender<()>>,
     thread: Option<std::thread::JoinHandle<()>>,
 }
 
-struct Reply {
-    status: u16,
-    body: Value,
+pub struct Reply {
+    pub status: u16,
+    pub body: Value,
     retry_after: Option<String>,
 }
 
-fn spawn(tweak: impl FnOnce(&mut ServiceConfig)) -> Server {
+pub fn spawn(tweak: impl FnOnce(&mut ServiceConfig)) -> Server {
     let mut config = ServiceConfig {
         maps_dir: maps_dir(),
         models_dir: PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("models"),
@@ -67,21 +67,21 @@ fn reply(r: Result<ureq::http::Response<ureq::Body>, ureq::Error>) -> Reply {
 }
 
 impl Server {
-    fn get(&self, path: &str) -> Reply {
+    pub fn get(&self, path: &str) -> Reply {
         reply(self.agent.get(&format!("{}{path}", self.base)).call())
     }
 
-    fn post(&self, path: &str, body: &Value) -> Reply {
+    pub fn post(&self, path: &str, body: &Value) -> Reply {
         let url = format!("{}{path}", self.base);
         reply(self.agent.post(&url).content_type("application/json").send(body.to_string()))
     }
 
-    fn post_text(&self, path: &str, body: &str) -> Reply {
+    pub fn post_text(&self, path: &str, body: &str) -> Reply {
         let url = format!("{}{path}", self.base);
         reply(self.agent.post(&url).content_type("text/plain").send(body))
     }
 
-    fn delete(&self, path: &str) -> Reply {
+    pub fn delete(&self, path: &str) -> Reply {
         reply(self.agent.delete(&format!("{}{path}", self.base)).call())
     }
 
@@ -99,7 +99,7 @@ impl Drop for Server {
 }
 
 /// A `basic` instance on a bundled map, as the API takes it, and the same instance locally.
-fn instance(map: &str, robots: usize, tasks: usize, seed: u64) -> (Value, mrta::problem::Instance) {
+pub fn instance(map: &str, robots: usize, tasks: usize, seed: u64) -> (Value, mrta::problem::Instance) {
     let grid = shipped(&format!("{map}.map"));
     let mut p = Preset::Basic.params();
     (p.robots, p.tasks) = (robots, tasks);
@@ -112,7 +112,7 @@ fn instance(map: &str, robots: usize, tasks: usize, seed: u64) -> (Value, mrta::
     (body, local)
 }
 
-fn with(mut body: Value, key: &str, value: Value) -> Value {
+pub fn with(mut body: Value, key: &str, value: Value) -> Value {
     body.as_object_mut().unwrap().insert(key.into(), value);
     body
 }

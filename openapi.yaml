@@ -1,0 +1,349 @@
+openapi: 3.0.3
+info:
+  title: mrta allocation service
+  version: 0.1.0
+  description: |
+    Multi-robot task allocation on grid maps. Register a map, then either solve an instance
+    in one call or run a live session: create it with the fleet's robots and tasks (every robot
+    gets its first task), then post an `idle` event each time a robot finishes and get its next
+    task. Errors are JSON `{"error": {"code", "message", "field"}}`; past the concurrency limit
+    the server answers 503 with `Retry-After`.
+paths:
+  /healthz:
+    get:
+      summary: Liveness
+      responses:
+        "200":
+          description: The process is up
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/Health"}
+  /readyz:
+    get:
+      summary: Readiness (maps registered; whether the default model loaded)
+      responses:
+        "200":
+          description: Ready
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/Ready"}
+        "503":
+          description: No map registered
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/Ready"}
+  /metrics:
+    get:
+      summary: Prometheus metrics (decision latency, requests, cache, sessions, inference provider)
+      responses:
+        "200":
+          description: Prometheus text exposition format 0.0.4
+          content:
+            text/plain:
+              schema: {type: string}
+  /v1/maps:
+    get:
+      summary: Every registered map
+      responses:
+        "200":
+          description: The maps
+          content:
+            application/json:
+              schema:
+                type: object
+                required: [maps]
+                properties:
+                  maps:
+                    type: array
+                    items: {$ref: "#/components/schemas/Map"}
+    post:
+      summary: Register a MovingAI map
+      parameters:
+        - name: id
+          in: query
+          required: false
+          description: The id to register it under (default `map-` + its content fingerprint)
+          schema: {type: string}
+      requestBody:
+        required: true
+        content:
+          text/plain:
+            schema: {type: string, description: MovingAI .map text}
+      responses:
+        "201":
+          description: Registered
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/Map"}
+        "200":
+          description: The same map was already registered under this id
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/Map"}
+        "400": {$ref: "#/components/responses/Error"}
+        "409": {$ref: "#/components/responses/Error"}
+        "413": {$ref: "#/components/responses/Error"}
+  /v1/maps/{id}:
+    get:
+      summary: One map
+      parameters:
+        - {name: id, in: path, required: true, schema: {type: string}}
+      responses:
+        "200":
+          description: The map
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/Map"}
+        "404": {$ref: "#/components/responses/Error"}
+  /v1/policies:
+    get:
+      summary: The policies on offer (heuristics and every model with a valid card)
+      responses:
+        "200":
+          description: The policies
+          content:
+            application/json:
+              schema:
+                type: object
+                required: [default, policies]
+                properties:
+                  default: {type: string}
+                  policies:
+                    type: array
+                    items: {$ref: "#/components/schemas/Policy"}
+  /v1/solve:
+    post:
+      summary: Run the simulator to the end with a policy and return the schedule
+      requestBody:
+        required: true
+        content:
+          application/json:
+            schema: {$ref: "#/components/schemas/InstanceRequest"}
+      responses:
+        "200":
+          description: The schedule
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/Schedule"}
+        "400": {$ref: "#/components/responses/Error"}
+        "404": {$ref: "#/components/responses/Error"}
+        "413": {$ref: "#/components/responses/Error"}
+        "503": {$ref: "#/components/responses/Error"}
+  /v1/sessions:
+    post:
+      summary: Create a live session; every robot is idle at time 0 and gets its first task
+      requestBody:
+        required: true
+        content:
+          application/json:
+            schema: {$ref: "#/components/schemas/InstanceRequest"}
+      responses:
+        "201":
+          description: Created
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/SessionCreated"}
+        "400": {$ref: "#/components/responses/Error"}
+        "404": {$ref: "#/components/responses/Error"}
+        "413": {$ref: "#/components/responses/Error"}
+        "503": {$ref: "#/components/responses/Error"}
+  /v1/sessions/{id}:
+    get:
+      summary: The session's state and its schedule so far
+      parameters:
+        - {name: id, in: path, required: true, schema: {type: string}}
+      responses:
+        "200":
+          description: The session
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/Session"}
+        "404": {$ref: "#/components/responses/Error"}
+    delete:
+      summary: End the session
+      parameters:
+        - {name: id, in: path, required: true, schema: {type: string}}
+      responses:
+        "204": {description: Deleted}
+        "404": {$ref: "#/components/responses/Error"}
+  /v1/sessions/{id}/events:
+    post:
+      summary: Tell the session what happened; the answer holds the assignments it produced
+      parameters:
+        - {name: id, in: path, required: true, schema: {type: string}}
+      requestBody:
+        required: true
+        content:
+          application/json:
+            schema: {$ref: "#/components/schemas/Event"}
+      responses:
+        "200":
+          description: The assignments
+          content:
+            application/json:
+              schema:
+                type: object
+                required: [assignments]
+                properties:
+                  assignments:
+                    type: array
+                    items: {$ref: "#/components/schemas/Assignment"}
+        "400": {$ref: "#/components/responses/Error"}
+        "404": {$ref: "#/components/responses/Error"}
+        "409": {$ref: "#/components/responses/Error"}
+components:
+  responses:
+    Error:
+      description: A refused request
+      content:
+        application/json:
+          schema: {$ref: "#/components/schemas/Error"}
+  schemas:
+    Health:
+      type: object
+      required: [status]
+      properties:
+        status: {type: string}
+    Ready:
+      type: object
+      required: [maps, model_loaded, default_policy]
+      properties:
+        maps: {type: integer}
+        model_loaded: {type: boolean}
+        default_policy: {type: string}
+    Error:
+      type: object
+      required: [error]
+      properties:
+        error:
+          type: object
+          required: [code, message]
+          properties:
+            code:
+              type: string
+              enum: [invalid_argument, not_found, already_exists, failed_precondition, too_large, resource_exhausted, internal]
+            message: {type: string}
+            field: {type: string, description: "The offending field, e.g. tasks[3].deadline"}
+    Cell:
+      type: array
+      description: "[x, y]: column, row, origin top-left"
+      items: {type: integer}
+    Map:
+      type: object
+      required: [id, revision, width, height, free_cells, source]
+      properties:
+        id: {type: string}
+        revision: {type: string, description: Content fingerprint (hex)}
+        width: {type: integer}
+        height: {type: integer}
+        free_cells: {type: integer}
+        source: {type: string, enum: [bundled, uploaded]}
+    Policy:
+      type: object
+      required: [name, kind]
+      properties:
+        name: {type: string}
+        kind: {type: string, enum: [heuristic, model]}
+        payload_types: {type: integer}
+        validation_success_rate: {type: number}
+    Robot:
+      type: object
+      required: [id, cell, capacity]
+      properties:
+        id: {type: string}
+        cell: {$ref: "#/components/schemas/Cell"}
+        capacity: {type: array, items: {type: number}, description: Work per time unit per payload type (0 = not equipped)}
+    Task:
+      type: object
+      required: [id, cell, workload, payload, deadline]
+      properties:
+        id: {type: string}
+        cell: {$ref: "#/components/schemas/Cell"}
+        workload: {type: number}
+        payload: {type: integer}
+        deadline: {type: number}
+    InstanceRequest:
+      type: object
+      required: [map_id, speed, payload_types, robots, tasks]
+      properties:
+        map_id: {type: string}
+        policy: {type: string, description: "A name from /v1/policies (default: the bundled model, else edf)"}
+        seed: {type: integer, description: For policies that sample}
+        connectivity: {type: integer, enum: [4, 8]}
+        speed: {type: number}
+        payload_types: {type: integer}
+        robots: {type: array, items: {$ref: "#/components/schemas/Robot"}}
+        tasks: {type: array, items: {$ref: "#/components/schemas/Task"}}
+    Visit:
+      type: object
+      required: [task, arrive, start, finish, on_time]
+      properties:
+        task: {type: string}
+        arrive: {type: number}
+        start: {type: number}
+        finish: {type: number}
+        on_time: {type: boolean}
+    Schedule:
+      type: object
+      required: [policy, robots, unassigned, success, tasks, success_rate, reward]
+      properties:
+        policy: {type: string}
+        robots:
+          type: array
+          items:
+            type: object
+            required: [id, visits]
+            properties:
+              id: {type: string}
+              visits: {type: array, items: {$ref: "#/components/schemas/Visit"}}
+        unassigned: {type: array, items: {type: string}}
+        success: {type: integer}
+        tasks: {type: integer}
+        success_rate: {type: number}
+        reward: {type: number}
+    Assignment:
+      type: object
+      required: [robot, task, time]
+      properties:
+        robot: {type: string}
+        task: {type: string, nullable: true, description: null when the robot has nothing left to do}
+        time: {type: number, description: When the robot was told}
+        arrive: {type: number}
+        finish: {type: number}
+        on_time: {type: boolean}
+    SessionCreated:
+      type: object
+      required: [id, map_id, policy, assignments]
+      properties:
+        id: {type: string}
+        map_id: {type: string}
+        policy: {type: string}
+        assignments: {type: array, items: {$ref: "#/components/schemas/Assignment"}}
+    Session:
+      type: object
+      required: [id, map_id, policy, pending_tasks, robots, schedule]
+      properties:
+        id: {type: string}
+        map_id: {type: string}
+        policy: {type: string}
+        pending_tasks: {type: integer}
+        robots:
+          type: array
+          items:
+            type: object
+            required: [id, cell, time, active, task]
+            properties:
+              id: {type: string}
+              cell: {$ref: "#/components/schemas/Cell"}
+              time: {type: number}
+              active: {type: boolean}
+              task: {type: string, nullable: true}
+        schedule: {$ref: "#/components/schemas/Schedule"}
+    Event:
+      type: object
+      required: [type, robot, time]
+      properties:
+        type: {type: string, enum: [idle]}
+        robot: {type: string}
+        time: {type: number, description: When the robot became idle}
+        cell: {$ref: "#/components/schemas/Cell"}

@@ -1,0 +1,164 @@
+//! openapi.yaml against the server: the same routes, and every success response of a real
+//! request has the documented shape.
+
+use std::collections::BTreeSet;
+
+use mrta::service::ROUTES;
+use serde_json::{Value, json};
+
+use crate::service::{Server, instance, spawn, with};
+
+fn spec() -> Value {
+    let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/openapi.yaml")).unwrap();
+    serde_yaml::from_str(&text).expect("openapi.yaml parses")
+}
+
+fn resolve<'a>(spec: &'a Value, schema: &'a Value) -> &'a Value {
+    match schema["$ref"].as_str() {
+        Some(r) => {
+            let name = r.trim_start_matches("#/components/schemas/");
+            resolve(spec, &spec["components"]["schemas"][name])
+        }
+        None => schema,
+    }
+}
+
+/// A small JSON-schema check (type, required, properties, items, enum, nullable): enough to
+/// catch a renamed, missing or retyped field. Errors name the path.
+fn check(spec: &Value, schema: &Value, v: &Value, path: &str) -> Result<(), String> {
+    let schema = resolve(spec, schema);
+    if v.is_null() && schema["nullable"] == true {
+        return Ok(());
+    }
+    let ok = match schema["type"].as_str() {
+        Some("object") => v.is_object(),
+        Some("array") => v.is_array(),
+        Some("string") => v.is_string(),
+        Some("integer") => v.is_u64() || v.is_i64(),
+        Some("number") => v.is_number(),
+        Some("boolean") => v.is_boolean(),
+        _ => true,
+    };
+    if !ok {
+        return Err(format!("{path}: expected {}, got {v}", schema["type"]));
+    }
+    if let Some(options) = schema["enum"].as_array()
+        && !options.contains(v)
+    {
+        return Err(format!("{path}: {v} is not one of {options:?}"));
+    }
+    if let Some(required) = schema["required"].as_array() {
+        for key in required {
+            let key = key.as_str().unwrap();
+            if v.get(key).is_none() {
+                return Err(format!("{path}: missing {key}"));
+            }
+        }
+    }
+    if let (Some(props), Some(obj)) = (schema["properties"].as_object(), v.as_object()) {
+        for (key, value) in obj {
+            let Some(s) = props.get(key) else {
+                return Err(format!("{path}: {key} is not documented"));
+            };
+            check(spec, s, value, &format!("{path}.{key}"))?;
+        }
+    }
+    if let (Some(items), Some(arr)) = (schema.get("items"), v.as_array()) {
+        for (i, item) in arr.iter().enumerate() {
+            check(spec, items, item, &format!("{path}[{i}]"))?;
+        }
+    }
+    Ok(())
+}
+
+#[test]
+fn the_spec_documents_exactly_the_served_routes() {
+    let spec = spec();
+    let documented: BTreeSet<(String, String)> = spec["paths"]
+        .as_object()
+        .unwrap()
+        .iter()
+        .flat_map(|(path, ops)| {
+            ops.as_object().unwrap().keys().map(move |m| (m.to_uppercase(), path.clone()))
+        })
+        .collect();
+    let served: BTreeSet<(String, String)> =
+        ROUTES.iter().map(|(m, p)| (m.to_string(), p.to_string())).collect();
+    assert_eq!(documented, served);
+    // and the server has them: no route-level 404, and other methods on those paths are 405
+    let s = spawn(|_| {});
+    for (method, path) in ROUTES {
+        let url = format!("{}{}", s.base, path.replace("{id}", "x"));
+        let r =
+            s.agent.run(ureq::http::Request::builder().method(method).uri(&url).body(()).unwrap()).unwrap();
+        assert_ne!(r.status().as_u16(), 405, "{method} {path}");
+        let body: Value = serde_json::from_reader(r.into_body().into_reader()).unwrap_or(Value::Null);
+        assert_ne!(body["error"]["message"], "route \"this path and method\" not found", "{method} {path}");
+    }
+    let r = s.agent.run(
+        ureq::http::Request::builder().method("PUT").uri(format!("{}/v1/solve", s.base)).body(()).unwrap(),
+    );
+    assert_eq!(r.unwrap().status().as_u16(), 405);
+}
+
+fn documented_response<'a>(spec: &'a Value, method: &str, path: &str, status: u16) -> &'a Value {
+    let op = &spec["paths"][path][method.to_lowercase()];
+    let resp = &op["responses"][status.to_string()];
+    assert!(!resp.is_null(), "{method} {path}: status {status} is not documented");
+    &resp["content"]["application/json"]["schema"]
+}
+
+fn conforms(spec: &Value, s: &Server, method: &str, path: &str, real: &str, body: Option<&Value>) -> Value {
+    let r = match (method, body) {
+        ("GET", _) => s.get(real),
+        ("DELETE", _) => s.delete(real),
+        (_, Some(b)) => s.post(real, b),
+        (_, None) => panic!("{method} {path} needs a body"),
+    };
+    let schema = documented_response(spec, method, path, r.status);
+    if !schema.is_null() {
+        check(spec, schema, &r.body, "$").unwrap_or_else(|e| panic!("{method} {real} ({}): {e}", r.status));
+    }
+    r.body
+}
+
+#[test]
+fn every_response_has_the_documented_shape() {
+    let spec = spec();
+    let s = spawn(|_| {});
+    for path in ["/healthz", "/readyz", "/v1/maps", "/v1/maps/maze-100-c10", "/v1/policies", "/v1/maps/nope"]
+    {
+        let template = if path.starts_with("/v1/maps/") { "/v1/maps/{id}" } else { path };
+        conforms(&spec, &s, "GET", template, path, None);
+    }
+    let up = s.post_text("/v1/maps?id=tiny", "type octile\nheight 1\nwidth 2\nmap\n..\n");
+    check(&spec, documented_response(&spec, "POST", "/v1/maps", up.status), &up.body, "$").unwrap();
+    let (body, _) = instance("maze-100-c10", 3, 12, 1);
+    conforms(&spec, &s, "POST", "/v1/solve", "/v1/solve", Some(&with(body.clone(), "policy", json!("edf"))));
+    conforms(&spec, &s, "POST", "/v1/solve", "/v1/solve", Some(&json!({"map_id": 3})));
+    let created = conforms(&spec, &s, "POST", "/v1/sessions", "/v1/sessions", Some(&body));
+    let id = created["id"].as_str().unwrap();
+    let a = &created["assignments"][0];
+    let event = json!({"type": "idle", "robot": a["robot"], "time": a["finish"]});
+    let events = format!("/v1/sessions/{id}/events");
+    conforms(&spec, &s, "POST", "/v1/sessions/{id}/events", &events, Some(&event));
+    conforms(
+        &spec,
+        &s,
+        "POST",
+        "/v1/sessions/{id}/events",
+        &events,
+        Some(&json!({"type": "idle", "robot": "x", "time": 0})),
+    );
+    conforms(&spec, &s, "GET", "/v1/sessions/{id}", &format!("/v1/sessions/{id}"), None);
+    conforms(&spec, &s, "DELETE", "/v1/sessions/{id}", &format!("/v1/sessions/{id}"), None);
+    conforms(&spec, &s, "GET", "/v1/sessions/{id}", &format!("/v1/sessions/{id}"), None);
+    // the checker itself notices a missing, an extra and a retyped field
+    let map = json!({"$ref": "#/components/schemas/Map"});
+    let good =
+        json!({"id": "m", "revision": "0", "width": 1, "height": 1, "free_cells": 1, "source": "uploaded"});
+    assert!(check(&spec, &map, &good, "$").is_ok());
+    assert!(check(&spec, &map, &json!({"id": "m"}), "$").is_err());
+    assert!(check(&spec, &map, &with(good.clone(), "colour", json!(1)), "$").is_err());
+    assert!(check(&spec, &map, &with(good, "width", json!("wide")), "$").is_err());
+}
