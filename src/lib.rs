@@ -6,6 +6,7 @@
 pub mod bench;
 pub mod eval;
 pub mod graph;
+pub mod loadtest;
 pub mod map;
 pub mod policy;
 pub mod problem;

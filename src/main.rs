@@ -10,6 +10,7 @@ use clap::{Args, Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
 use mrta::bench::{bench_decisions, compare_with_torch};
 use mrta::eval::{Summary, instance_files};
+use mrta::loadtest::LoadSpec;
 use mrta::map::npy::write_npy;
 use mrta::map::{
     Components, Connectivity, DistanceCache, MapKind, RoutingMap, all_pairs, generate, parse_size, read_map,
@@ -59,6 +60,8 @@ enum Command {
     },
     /// Run the allocation service: REST on --http, with the maps and models folders.
     Serve(ServeArgs),
+    /// Drive live sessions against a running server and report the decision latency.
+    Loadtest(LoadtestArgs),
     /// Benchmarks.
     Bench {
         #[command(subcommand)]
@@ -175,6 +178,38 @@ impl ServeArgs {
         c.json_logs |= self.json_logs;
         Ok(c)
     }
+}
+
+/// `mrta loadtest`: N concurrent `basic` sessions, each reporting its robots idle in turn.
+#[derive(Args)]
+struct LoadtestArgs {
+    /// Base URL of the server's REST API.
+    #[arg(long, default_value = "http://127.0.0.1:8080")]
+    http: String,
+    /// Concurrent live sessions.
+    #[arg(long, default_value_t = 50)]
+    sessions: usize,
+    /// Idle events per second, all sessions together.
+    #[arg(long, default_value_t = 500.0)]
+    rate: f64,
+    /// Seconds to run.
+    #[arg(long, default_value_t = 30.0)]
+    duration: f64,
+    /// Policy the sessions use (default: the server's default).
+    #[arg(long)]
+    policy: Option<String>,
+    /// Map to generate instances on; registered on the server under its file stem.
+    #[arg(long, default_value = "maps/maze-100-c10.map")]
+    map: PathBuf,
+    #[arg(long, default_value_t = 7)]
+    robots: usize,
+    #[arg(long, default_value_t = 100)]
+    tasks: usize,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Print one JSON object instead of text.
+    #[arg(long)]
+    json: bool,
 }
 
 #[derive(Subcommand)]
@@ -452,7 +487,61 @@ fn run(command: Command) -> Result<(), Failure> {
             eval(policy, &dir, csv.as_deref(), seed, schedules.as_deref(), cache_mb, &model)
         }
         Command::Serve(args) => args.config().and_then(serve),
+        Command::Loadtest(args) => loadtest(&args),
     }
+}
+
+fn loadtest(a: &LoadtestArgs) -> Result<(), Failure> {
+    if a.sessions == 0 || a.rate <= 0.0 || a.duration <= 0.0 || a.robots == 0 || a.tasks == 0 {
+        return Err(bad("--sessions, --rate, --duration, --robots and --tasks must be positive"));
+    }
+    let text =
+        std::fs::read_to_string(&a.map).map_err(|e| bad(format!("{}: cannot read: {e}", a.map.display())))?;
+    let grid = mrta::map::parse_map(&text, &a.map, mrta::map::MapLimits::default()).map_err(bad)?;
+    let map_id = a.map.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+    let spec = LoadSpec {
+        http: a.http.clone(),
+        sessions: a.sessions,
+        rate: a.rate,
+        duration: std::time::Duration::from_secs_f64(a.duration),
+        policy: a.policy.clone(),
+        map_id: map_id.clone(),
+        robots: a.robots,
+        tasks: a.tasks,
+        seed: a.seed,
+    };
+    let bodies = Arc::new(mrta::loadtest::bodies(&spec, &grid, 4 * a.sessions).map_err(bad)?);
+    let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build().map_err(internal)?;
+    let report = runtime.block_on(async {
+        mrta::loadtest::upload_map(&spec.http, &map_id, &text).await.map_err(bad)?;
+        Ok::<_, Failure>(mrta::loadtest::run_http(&spec, bodies).await)
+    })?;
+    if a.json {
+        return print_json(&report);
+    }
+    println!(
+        "{} sessions over {} ({}), {:.1} s: {} idle events ({:.0}/s), {} sessions started, {} errors",
+        report.sessions,
+        report.transport,
+        report.policy,
+        report.duration_s,
+        report.events,
+        report.throughput_per_s,
+        report.sessions_created,
+        report.errors
+    );
+    println!(
+        "  decision round trip: p50 {:.2} ms   p95 {:.2} ms   p99 {:.2} ms   max {:.2} ms",
+        report.p50_ms, report.p95_ms, report.p99_ms, report.max_ms
+    );
+    println!(
+        "  session creation:    p50 {:.2} ms   p99 {:.2} ms",
+        report.create_p50_ms, report.create_p99_ms
+    );
+    for e in &report.error_samples {
+        println!("  error: {e}");
+    }
+    Ok(())
 }
 
 fn print_json(value: &impl serde::Serialize) -> Result<(), Failure> {

@@ -1,0 +1,277 @@
+//! `mrta loadtest`: live sessions against a running server, the way fleets drive it.
+//!
+//! Each of N workers keeps one session alive: it creates it (every robot gets its first task),
+//! then reports robots idle in the order their tasks end (the simulated clock, not the wall
+//! clock), one request at a time, and starts a new session when one ends. Workers pace their
+//! events so that all together send about `rate` per second. Every event's round trip goes
+//! into a histogram.
+
+use std::collections::BTreeMap;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use http_body_util::{BodyExt, Full};
+use hyper::body::Bytes;
+use hyper_util::client::legacy::Client;
+use hyper_util::client::legacy::connect::HttpConnector;
+use hyper_util::rt::TokioExecutor;
+use serde::Serialize;
+use serde_json::{Value, json};
+
+use crate::map::Grid;
+use crate::problem::{Preset, generate_instance, instance_seed};
+
+/// What to run.
+#[derive(Debug, Clone)]
+pub struct LoadSpec {
+    /// Base URL, e.g. http://127.0.0.1:8080
+    pub http: String,
+    pub sessions: usize,
+    /// Idle events per second, all sessions together.
+    pub rate: f64,
+    pub duration: Duration,
+    pub policy: Option<String>,
+    pub map_id: String,
+    pub robots: usize,
+    pub tasks: usize,
+    pub seed: u64,
+}
+
+/// What came back.
+#[derive(Debug, Clone, Serialize)]
+pub struct LoadReport {
+    pub transport: &'static str,
+    pub sessions: usize,
+    pub policy: String,
+    pub duration_s: f64,
+    pub events: u64,
+    pub sessions_created: u64,
+    pub errors: u64,
+    pub throughput_per_s: f64,
+    pub p50_ms: f64,
+    pub p95_ms: f64,
+    pub p99_ms: f64,
+    pub max_ms: f64,
+    pub create_p50_ms: f64,
+    pub create_p99_ms: f64,
+    /// The first few errors, verbatim.
+    pub error_samples: Vec<String>,
+}
+
+type HttpClient = Client<HttpConnector, Full<Bytes>>;
+
+struct Worker {
+    client: HttpClient,
+    base: String,
+    events: hdrhistogram::Histogram<u64>,
+    creates: hdrhistogram::Histogram<u64>,
+    errors: u64,
+    samples: Vec<String>,
+    policy: String,
+}
+
+fn histogram() -> hdrhistogram::Histogram<u64> {
+    // microseconds, 1 us to 60 s, 3 significant digits: constant, valid bounds
+    hdrhistogram::Histogram::new_with_bounds(1, 60_000_000, 3).expect("valid histogram bounds")
+}
+
+async fn request(
+    client: &HttpClient,
+    method: &str,
+    url: &str,
+    body: Option<String>,
+) -> Result<(u16, Value), String> {
+    let req = hyper::Request::builder()
+        .method(method)
+        .uri(url)
+        .header("content-type", "application/json")
+        .body(Full::new(Bytes::from(body.unwrap_or_default())))
+        .map_err(|e| e.to_string())?;
+    let resp = client.request(req).await.map_err(|e| format!("{method} {url}: {e}"))?;
+    let status = resp.status().as_u16();
+    let bytes = resp.into_body().collect().await.map_err(|e| e.to_string())?.to_bytes();
+    let v =
+        if bytes.is_empty() { Value::Null } else { serde_json::from_slice(&bytes).unwrap_or(Value::Null) };
+    Ok((status, v))
+}
+
+impl Worker {
+    fn fail(&mut self, e: String) {
+        self.errors += 1;
+        if self.samples.len() < 5 {
+            self.samples.push(e);
+        }
+    }
+
+    /// One session from creation to its last event, or until `deadline`.
+    async fn session(&mut self, body: &Value, interval: Duration, deadline: Instant) {
+        let started = Instant::now();
+        let created =
+            request(&self.client, "POST", &format!("{}/v1/sessions", self.base), Some(body.to_string()))
+                .await;
+        let created = match created {
+            Ok((201, v)) => v,
+            Ok((s, v)) => return self.fail(format!("create: {s} {v}")),
+            Err(e) => return self.fail(e),
+        };
+        let _ = self.creates.record(started.elapsed().as_micros().max(1) as u64);
+        self.policy = created["policy"].as_str().unwrap_or("?").to_string();
+        let Some(id) = created["id"].as_str().map(str::to_string) else {
+            return self.fail(format!("create: no id in {created}"));
+        };
+        // robots by the simulated time their task ends
+        let mut queue: BTreeMap<(u64, String), ()> = BTreeMap::new();
+        let push = |q: &mut BTreeMap<(u64, String), ()>, a: &Value| {
+            if let (Some(_), Some(f), Some(r)) =
+                (a["task"].as_str(), a["finish"].as_f64(), a["robot"].as_str())
+            {
+                q.insert((f.to_bits(), r.to_string()), ());
+            }
+        };
+        for a in created["assignments"].as_array().into_iter().flatten() {
+            push(&mut queue, a);
+        }
+        let url = format!("{}/v1/sessions/{id}/events", self.base);
+        let mut next = Instant::now();
+        while let Some(((finish, robot), ())) = queue.pop_first() {
+            if Instant::now() >= deadline {
+                break;
+            }
+            tokio::time::sleep_until(next.into()).await;
+            next += interval;
+            let event = json!({"type": "idle", "robot": robot, "time": f64::from_bits(finish)});
+            let t0 = Instant::now();
+            match request(&self.client, "POST", &url, Some(event.to_string())).await {
+                Ok((200, v)) => {
+                    let _ = self.events.record(t0.elapsed().as_micros().max(1) as u64);
+                    for a in v["assignments"].as_array().into_iter().flatten() {
+                        push(&mut queue, a);
+                    }
+                }
+                Ok((s, v)) => self.fail(format!("event: {s} {v}")),
+                Err(e) => self.fail(e),
+            }
+        }
+        if let Err(e) =
+            request(&self.client, "DELETE", &format!("{}/v1/sessions/{id}", self.base), None).await
+        {
+            self.fail(e);
+        }
+    }
+}
+
+/// The instance bodies the workers cycle through (one per session they start).
+pub fn bodies(spec: &LoadSpec, grid: &Grid, count: usize) -> Result<Vec<Value>, String> {
+    let mut p = Preset::Basic.params();
+    (p.robots, p.tasks) = (spec.robots, spec.tasks);
+    (0..count)
+        .map(|i| {
+            let inst =
+                generate_instance(Preset::Basic, &p, grid, &spec.map_id, instance_seed(spec.seed, i as u64))
+                    .map_err(|e| e.to_string())?;
+            let mut v = serde_json::to_value(&inst).map_err(|e| e.to_string())?;
+            let obj = v.as_object_mut().ok_or("instance is not an object")?;
+            obj.remove("map");
+            obj.insert("map_id".into(), json!(spec.map_id));
+            if let Some(p) = &spec.policy {
+                obj.insert("policy".into(), json!(p));
+            }
+            Ok(v)
+        })
+        .collect()
+}
+
+/// Registers `map_text` on the server under `id` (the same content already there is fine).
+pub async fn upload_map(base: &str, id: &str, map_text: &str) -> Result<(), String> {
+    let client: HttpClient = Client::builder(TokioExecutor::new()).build_http();
+    let url = format!("{}/v1/maps?id={id}", base.trim_end_matches('/'));
+    let req = hyper::Request::builder()
+        .method("POST")
+        .uri(&url)
+        .header("content-type", "text/plain")
+        .body(Full::new(Bytes::from(map_text.to_string())))
+        .map_err(|e| e.to_string())?;
+    let resp =
+        client.request(req).await.map_err(|e| format!("{url}: {e} (is `mrta serve` running there?)"))?;
+    let status = resp.status().as_u16();
+    let body = resp.into_body().collect().await.map_err(|e| e.to_string())?.to_bytes();
+    match status {
+        200 | 201 => Ok(()),
+        _ => Err(format!("registering the map as {id:?}: {status} {}", String::from_utf8_lossy(&body))),
+    }
+}
+
+/// Runs the load test over REST; `bodies` are instance requests (see [`bodies`]).
+pub async fn run_http(spec: &LoadSpec, bodies: Arc<Vec<Value>>) -> LoadReport {
+    let client: HttpClient =
+        Client::builder(TokioExecutor::new()).pool_max_idle_per_host(spec.sessions).build_http();
+    let interval = Duration::from_secs_f64(spec.sessions as f64 / spec.rate.max(1e-3));
+    let start = Instant::now();
+    let deadline = start + spec.duration;
+    let mut handles = Vec::new();
+    for w in 0..spec.sessions {
+        let mut worker = Worker {
+            client: client.clone(),
+            base: spec.http.trim_end_matches('/').to_string(),
+            events: histogram(),
+            creates: histogram(),
+            errors: 0,
+            samples: Vec::new(),
+            policy: String::new(),
+        };
+        let bodies = bodies.clone();
+        let n = spec.sessions;
+        handles.push(tokio::spawn(async move {
+            // spread the workers' first events over one interval
+            tokio::time::sleep(interval.mul_f64(w as f64 / n as f64)).await;
+            let mut k = w;
+            let mut created = 0u64;
+            while Instant::now() < deadline {
+                worker.session(&bodies[k % bodies.len()], interval, deadline).await;
+                created += 1;
+                k += n;
+            }
+            (worker, created)
+        }));
+    }
+    let (mut events, mut creates) = (histogram(), histogram());
+    let (mut errors, mut samples, mut created, mut policy) = (0, Vec::new(), 0, String::new());
+    for h in handles {
+        match h.await {
+            Ok((w, c)) => {
+                let _ = events.add(&w.events);
+                let _ = creates.add(&w.creates);
+                errors += w.errors;
+                samples.extend(w.samples);
+                created += c;
+                if policy.is_empty() {
+                    policy = w.policy;
+                }
+            }
+            Err(e) => {
+                errors += 1;
+                samples.push(format!("worker failed: {e}"));
+            }
+        }
+    }
+    samples.truncate(5);
+    let secs = start.elapsed().as_secs_f64();
+    let ms = |h: &hdrhistogram::Histogram<u64>, q: f64| h.value_at_quantile(q) as f64 / 1e3;
+    LoadReport {
+        transport: "http",
+        sessions: spec.sessions,
+        policy,
+        duration_s: secs,
+        events: events.len(),
+        sessions_created: created,
+        errors,
+        throughput_per_s: events.len() as f64 / secs,
+        p50_ms: ms(&events, 0.5),
+        p95_ms: ms(&events, 0.95),
+        p99_ms: ms(&events, 0.99),
+        max_ms: events.max() as f64 / 1e3,
+        create_p50_ms: ms(&creates, 0.5),
+        create_p99_ms: ms(&creates, 0.99),
+        error_samples: samples,
+    }
+}
