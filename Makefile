@@ -6,19 +6,32 @@ export MRTA_BENCH_MAPS
 PY := training/.venv/bin/python
 VENV_STAMP := training/.venv/.installed
 
-.PHONY: run test test-rust test-python bench maps results data train-cpu train-payload train-ablations train-pure export check-toolchain
+.PHONY: run demo loadtest test test-rust test-python bench maps results data train-cpu train-payload train-ablations train-pure export check-toolchain
 
 # ONNX Runtime for the e2an policy when the sidecar's environment is absent: just the
 # onnxruntime wheel from PyPI, for its shared library (ort loads it at run time).
 ORT_VENV := .ort-venv
 ORT_STAMP := $(ORT_VENV)/.installed
 
-## run: build and run the allocator end to end on a bundled map (basic preset, every policy)
+## run: build and start the service on 127.0.0.1:8080 with the bundled maps and models (Ctrl-C stops it)
 run: check-toolchain $(ORT_STAMP)
+	$(CARGO) build --release
+	@echo "serving on http://127.0.0.1:8080 -- try: curl -s localhost:8080/v1/maps (README: Service API)"
+	./target/release/mrta serve --http 127.0.0.1:8080 --maps-dir maps --models-dir models
+
+## demo: generate 20 instances on a bundled maze and evaluate every policy offline
+demo: check-toolchain $(ORT_STAMP)
 	$(CARGO) build --release
 	./target/release/mrta scenario gen --preset basic --map maps/maze-100-c10.map --count 20 --seed 1 --out target/demo
 	@for p in edf nearest bigmrta random e2an; do ./target/release/mrta eval --policy $$p target/demo > target/demo-summary-$$p.json; done
-	@echo "summaries: target/demo-summary-*.json; one schedule: ./target/release/mrta solve --policy edf target/demo/instance-0000.json"
+
+## loadtest: 50 live basic 7/100 sessions against a server started here (edf, then the bundled model)
+loadtest: check-toolchain $(ORT_STAMP)
+	$(CARGO) build --release
+	@./target/release/mrta serve --http 127.0.0.1:18080 & pid=$$!; sleep 2; \
+	./target/release/mrta loadtest --http http://127.0.0.1:18080 --sessions 50 --rate 500 --duration 30 --policy edf; \
+	./target/release/mrta loadtest --http http://127.0.0.1:18080 --sessions 50 --rate 500 --duration 30; \
+	kill $$pid
 
 ## test: formatting, lints and the whole test suite, Rust and the Python sidecar (what CI runs)
 test: test-rust test-python

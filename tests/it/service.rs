@@ -406,3 +406,50 @@ fn shutdown_drains_requests_in_flight() {
     let after = ureq::get(&format!("{base}/healthz")).call();
     assert!(after.is_err(), "no longer listening");
 }
+
+#[test]
+fn a_model_published_while_running_is_offered_and_sessions_keep_theirs() {
+    let models = tempfile::tempdir().unwrap();
+    let bundled = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("models");
+    let copy = |stem: &str, as_name: &str| {
+        for ext in ["onnx", "edges.onnx", "json", "pt"] {
+            let from = bundled.join(format!("{stem}.{ext}"));
+            if from.exists() {
+                // the trainer's way: write beside, then rename into place
+                let tmp = models.path().join(format!(".{as_name}.{ext}.tmp"));
+                std::fs::copy(&from, &tmp).unwrap();
+                std::fs::rename(&tmp, models.path().join(format!("{as_name}.{ext}"))).unwrap();
+            }
+        }
+    };
+    copy("e2an-basic", "e2an-basic");
+    let dir = models.path().to_path_buf();
+    let s = spawn(move |c| c.models_dir = dir);
+    let names = |s: &Server| -> Vec<String> {
+        s.get("/v1/policies").body["policies"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|p| p["name"].as_str().unwrap().to_string())
+            .collect()
+    };
+    assert_eq!(names(&s), ["random", "edf", "nearest", "bigmrta", "e2an-basic"]);
+    let (body, local) = instance("maze-100-c10", 3, 15, 10);
+    let order = local.robots.iter().enumerate().map(|(i, r)| (r.id.clone(), i)).collect();
+    let created = s.post("/v1/sessions", &with(body.clone(), "policy", json!("e2an-basic")));
+    assert_eq!(created.status, 201);
+    copy("ffe-basic", "e2an-next");
+    assert!(names(&s).contains(&"e2an-next".to_string()), "published without a restart");
+    assert_eq!(s.post("/v1/solve", &with(body, "policy", json!("e2an-next"))).status, 200);
+    // the running session still has its own model, even with the file gone
+    for ext in ["onnx", "edges.onnx", "json", "pt"] {
+        let _ = std::fs::remove_file(models.path().join(format!("e2an-basic.{ext}")));
+    }
+    let id = created.body["id"].as_str().unwrap();
+    drive(&s, id, &created.body["assignments"], &order);
+    let view = s.get(&format!("/v1/sessions/{id}"));
+    assert_eq!(
+        (view.body["policy"].as_str(), view.body["pending_tasks"].as_u64()),
+        (Some("e2an-basic"), Some(0))
+    );
+}
