@@ -1,6 +1,7 @@
 //! Integration tests, one binary: `cargo test --test it`.
 
 mod cli;
+mod deploy;
 mod distance;
 mod helpers;
 mod instance;

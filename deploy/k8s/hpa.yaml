@@ -1,0 +1,17 @@
+apiVersion: autoscaling/v2
+kind: HorizontalPodAutoscaler
+metadata:
+  name: mrta
+spec:
+  scaleTargetRef: {apiVersion: apps/v1, kind: Deployment, name: mrta}
+  minReplicas: 2
+  maxReplicas: 10
+  metrics:
+    - type: Resource
+      resource:
+        name: cpu
+        target: {type: Utilization, averageUtilization: 70}
+  behavior:
+    # scaling in drops the sessions of the removed replica: do it slowly
+    scaleDown:
+      stabilizationWindowSeconds: 600

@@ -1,0 +1,72 @@
+//! The deployment files cannot run here; this keeps them parseable and consistent with the
+//! service (its port, its probe routes, the models folder).
+
+use std::path::PathBuf;
+
+use serde_yaml::Value;
+
+fn deploy(file: &str) -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("deploy").join(file)
+}
+
+fn yaml(file: &str) -> Value {
+    let text = std::fs::read_to_string(deploy(file)).unwrap_or_else(|e| panic!("{file}: {e}"));
+    serde_yaml::from_str(&text).unwrap_or_else(|e| panic!("{file}: {e}"))
+}
+
+#[test]
+fn kubernetes_manifests_parse_and_agree_with_the_service() {
+    let d = yaml("k8s/deployment.yaml");
+    assert_eq!(d["kind"].as_str(), Some("Deployment"));
+    let c = &d["spec"]["template"]["spec"]["containers"][0];
+    assert_eq!(c["readinessProbe"]["httpGet"]["path"].as_str(), Some("/readyz"));
+    assert_eq!(c["livenessProbe"]["httpGet"]["path"].as_str(), Some("/healthz"));
+    assert_eq!(c["ports"][0]["containerPort"].as_u64(), Some(8080));
+    let routes: Vec<&str> = mrta::service::ROUTES.iter().map(|(_, p)| *p).collect();
+    assert!(routes.contains(&"/readyz") && routes.contains(&"/healthz"));
+    let s = yaml("k8s/service.yaml");
+    assert_eq!(s["spec"]["ports"][0]["targetPort"].as_str(), c["ports"][0]["name"].as_str());
+    assert_eq!(s["spec"]["sessionAffinity"].as_str(), Some("ClientIP"));
+    let hpa = yaml("k8s/hpa.yaml");
+    assert_eq!(hpa["spec"]["scaleTargetRef"]["name"], d["metadata"]["name"]);
+    let pvc = yaml("k8s/models-pvc.yaml");
+    let claim = &pvc["metadata"]["name"];
+    assert_eq!(&d["spec"]["template"]["spec"]["volumes"][0]["persistentVolumeClaim"]["claimName"], claim);
+    let job = yaml("k8s/training-job.yaml");
+    assert_eq!(job["kind"].as_str(), Some("Job"));
+    assert_eq!(&job["spec"]["template"]["spec"]["volumes"][0]["persistentVolumeClaim"]["claimName"], claim);
+    let script = job["spec"]["template"]["spec"]["containers"][0]["args"][0].as_str().unwrap();
+    for step in ["mrta_train.train", "mrta_train.export", "mv "] {
+        assert!(script.contains(step), "the job runs {step}");
+    }
+}
+
+#[test]
+fn compose_and_dockerfiles_are_complete() {
+    let compose = yaml("docker-compose.yml");
+    assert!(compose["services"]["mrta"]["build"]["dockerfile"].as_str().is_some());
+    assert!(compose["services"]["otel-collector"]["image"].as_str().is_some());
+    let otel = yaml("otel-collector.yaml");
+    assert!(otel["service"]["pipelines"]["traces"]["receivers"].as_sequence().is_some());
+    for file in ["Dockerfile", "Dockerfile.cuda"] {
+        let text = std::fs::read_to_string(deploy(file)).unwrap();
+        assert!(
+            text.matches("\nFROM ").count() + usize::from(text.starts_with("FROM ")) >= 3,
+            "{file}: multi-stage"
+        );
+        for needle in ["onnxruntime", "ORT_DYLIB_PATH", "mrta serve", "COPY models"] {
+            let found = text.contains(needle) || (needle == "mrta serve" && text.contains("\"serve\""));
+            assert!(found, "{file} lacks {needle}");
+        }
+        // every path it copies from the repository exists
+        for line in text.lines().filter(|l| l.starts_with("COPY ") && !l.contains("--from")) {
+            let parts: Vec<&str> = line.split_whitespace().collect();
+            for src in &parts[1..parts.len() - 1] {
+                assert!(
+                    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join(src).exists(),
+                    "{file}: {src} missing"
+                );
+            }
+        }
+    }
+}
