@@ -58,7 +58,7 @@ enum Command {
         #[command(flatten)]
         model: ModelArgs,
     },
-    /// Run the allocation service: REST on --http, with the maps and models folders.
+    /// Run the allocation service: REST on --http and gRPC on --grpc, with the maps and models folders.
     Serve(ServeArgs),
     /// Drive live sessions against a running server and report the decision latency.
     Loadtest(LoadtestArgs),
@@ -124,6 +124,9 @@ struct ServeArgs {
     /// REST listen address [default: 127.0.0.1:8080].
     #[arg(long, env = "MRTA_HTTP")]
     http: Option<std::net::SocketAddr>,
+    /// gRPC listen address [default: 127.0.0.1:50051].
+    #[arg(long, env = "MRTA_GRPC")]
+    grpc: Option<std::net::SocketAddr>,
     /// Maps registered at start: every *.map, id = file stem [default: maps].
     #[arg(long, env = "MRTA_MAPS_DIR")]
     maps_dir: Option<PathBuf>,
@@ -156,6 +159,9 @@ impl ServeArgs {
         let mut c = ServiceConfig::load(self.config.as_deref()).map_err(bad)?;
         if let Some(v) = self.http {
             c.http = v;
+        }
+        if let Some(v) = self.grpc {
+            c.grpc = Some(v);
         }
         if let Some(v) = &self.maps_dir {
             c.maps_dir = v.clone();
@@ -439,13 +445,21 @@ fn main() -> ExitCode {
 fn serve(config: ServiceConfig) -> Result<(), Failure> {
     let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build().map_err(internal)?;
     runtime.block_on(async move {
-        let addr = config.http;
+        let (addr, grpc_addr) = (config.http, config.grpc);
         let app = App::new(config).map_err(bad)?;
         let listener = tokio::net::TcpListener::bind(addr)
             .await
             .map_err(|e| bad(format!("--http {addr}: cannot listen: {e}")))?;
-        tracing::info!(http = %addr, "listening");
-        mrta::service::serve(listener, app, shutdown_signal()).await.map_err(internal)?;
+        let grpc = match grpc_addr {
+            Some(g) => Some(
+                tokio::net::TcpListener::bind(g)
+                    .await
+                    .map_err(|e| bad(format!("--grpc {g}: cannot listen: {e}")))?,
+            ),
+            None => None,
+        };
+        tracing::info!(http = %addr, grpc = ?grpc_addr, "listening");
+        mrta::service::serve(listener, grpc, app, shutdown_signal()).await.map_err(internal)?;
         tracing::info!("shut down");
         Ok(())
     })

@@ -13,6 +13,8 @@ use serde::Deserialize;
 pub struct ServiceConfig {
     /// REST listen address.
     pub http: SocketAddr,
+    /// gRPC listen address (none: no gRPC).
+    pub grpc: Option<SocketAddr>,
     /// Maps registered at start (every `*.map` file, id = file stem).
     pub maps_dir: PathBuf,
     /// Models offered as policies (every `NAME.onnx` with a valid card `NAME.json`).
@@ -48,6 +50,7 @@ impl Default for ServiceConfig {
     fn default() -> Self {
         Self {
             http: SocketAddr::from(([127, 0, 0, 1], 8080)),
+            grpc: Some(SocketAddr::from(([127, 0, 0, 1], 50051))),
             maps_dir: PathBuf::from("maps"),
             models_dir: PathBuf::from("models"),
             session_ttl_s: 3600,

@@ -1,5 +1,5 @@
-//! The service's one error type, and its mapping to HTTP statuses (one match, no catch-all arm:
-//! a new variant forces a decision).
+//! The service's one error type, and its mappings to HTTP statuses and gRPC codes (one match
+//! each, no catch-all arm: a new variant forces a decision).
 
 use axum::Json;
 use axum::http::{HeaderValue, StatusCode, header};
@@ -50,7 +50,20 @@ impl ServiceError {
         }
     }
 
-    fn field(&self) -> Option<&str> {
+    /// The gRPC status code of the same mistake.
+    pub fn grpc_code(&self) -> tonic::Code {
+        match self {
+            Self::Invalid { .. } => tonic::Code::InvalidArgument,
+            Self::NotFound { .. } => tonic::Code::NotFound,
+            Self::Duplicate { .. } => tonic::Code::AlreadyExists,
+            Self::Conflict { .. } => tonic::Code::FailedPrecondition,
+            Self::TooLarge { .. } | Self::Exhausted { .. } => tonic::Code::ResourceExhausted,
+            Self::Internal(_) => tonic::Code::Internal,
+        }
+    }
+
+    /// The offending field, when there is one.
+    pub fn field_name(&self) -> Option<&str> {
         match self {
             Self::Invalid { field, .. } | Self::Conflict { field, .. } => field.as_deref(),
             Self::NotFound { .. }
@@ -81,7 +94,7 @@ impl IntoResponse for ServiceError {
         if let Self::Internal(detail) = &self {
             tracing::error!(%detail, "internal error");
         }
-        let body = Body { error: Detail { code, message: self.to_string(), field: self.field() } };
+        let body = Body { error: Detail { code, message: self.to_string(), field: self.field_name() } };
         let mut response = (status, Json(body)).into_response();
         if let Self::Exhausted { retry_after_s, .. } = self {
             response.headers_mut().insert(header::RETRY_AFTER, HeaderValue::from(retry_after_s));

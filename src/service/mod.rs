@@ -4,6 +4,7 @@
 
 mod config;
 mod error;
+pub mod grpc;
 mod maps;
 pub mod metrics;
 mod models;
@@ -24,6 +25,16 @@ pub use session::{Assignment, Event, Session, SessionView};
 use crate::map::{DistanceCache, MapLimits};
 use crate::policy::Device;
 use crate::problem::{Instance, InstanceError, InstanceSpec};
+use crate::sim::{Schedule, run_episode};
+
+/// What creating a session answers.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct SessionCreated {
+    pub id: String,
+    pub map_id: String,
+    pub policy: String,
+    pub assignments: Vec<Assignment>,
+}
 
 /// Everything the handlers share.
 pub struct App {
@@ -95,12 +106,24 @@ impl App {
             Some(v) => v.as_u64().ok_or_else(|| ServiceError::invalid("seed", "must be an integer >= 0"))?,
             None => 0,
         };
-        let map = self.maps.find(&map_id)?;
-        obj.insert("map".into(), serde_json::Value::String(map_id));
+        self.maps.find(&map_id)?;
+        obj.insert("map".into(), serde_json::Value::String(map_id.clone()));
         let spec: InstanceSpec = serde_path_to_error::deserialize(value).map_err(|e| {
             let path = e.path().to_string();
             ServiceError::invalid(path.clone(), format!("{path}: {}", e.into_inner()))
         })?;
+        self.prepare(&map_id, policy, seed, spec)
+    }
+
+    /// Checks `spec` against the map `map_id` and the limits.
+    pub fn prepare(
+        &self,
+        map_id: &str,
+        policy: Option<String>,
+        seed: u64,
+        spec: InstanceSpec,
+    ) -> Result<InstanceRequest, ServiceError> {
+        let map = self.maps.find(map_id)?;
         let limits = &self.config.limits;
         if spec.robots.len() > limits.robots {
             return Err(ServiceError::TooLarge {
@@ -129,6 +152,42 @@ impl App {
             other => ServiceError::Internal(other.to_string()),
         })?;
         Ok(InstanceRequest { map, policy, seed, instance })
+    }
+
+    /// Runs the simulator to the end (blocking: call it off the async executor).
+    pub fn solve(&self, req: InstanceRequest) -> Result<Schedule, ServiceError> {
+        let (name, mut lease) = self.catalog.lease(req.policy.as_deref(), req.seed)?;
+        let span = tracing::info_span!("solve", map = %req.map.id, policy = %name);
+        let _enter = span.enter();
+        let mut schedule = run_episode(&req.instance, lease.policy())
+            .map_err(|e| ServiceError::Internal(format!("episode failed: {e}")))?;
+        schedule.policy = name;
+        schedule
+            .validate(&req.instance)
+            .map_err(|e| ServiceError::Internal(format!("schedule invalid: {e}")))?;
+        Ok(schedule)
+    }
+
+    /// Creates a session and hands out the first assignments (blocking).
+    pub fn create_session(&self, req: InstanceRequest) -> Result<SessionCreated, ServiceError> {
+        let (name, policy) = self.catalog.build(req.policy.as_deref(), req.seed)?;
+        let id = self.new_session_id();
+        let span = tracing::info_span!("session", session = %id, policy = %name);
+        let _enter = span.enter();
+        let (session, assignments) =
+            Session::start(id.clone(), req.map.clone(), name.clone(), req.instance, policy)?;
+        self.add_session(session)?;
+        tracing::info!(assignments = assignments.len(), "session created");
+        Ok(SessionCreated { id, map_id: req.map.id.clone(), policy: name, assignments })
+    }
+
+    /// Applies `event` to session `id` (blocking).
+    pub fn event(&self, id: &str, event: Event) -> Result<Vec<Assignment>, ServiceError> {
+        let session = self.session(id)?;
+        let mut s = session.lock().unwrap_or_else(|e| e.into_inner());
+        let span = tracing::info_span!("event", session = %s.id, policy = %s.policy_name);
+        let _enter = span.enter();
+        s.apply(event, &self.cache)
     }
 
     /// Stores a new session, unless the sessions limit is reached.
@@ -179,11 +238,30 @@ impl ServiceConfig {
     }
 }
 
-/// Serves `app` on `listener` until `shutdown` resolves, then drains requests in flight.
+/// Serves `app` over REST on `http` and, when given, over gRPC on `grpc`, until `shutdown`
+/// resolves; then both stop accepting and drain what is in flight.
 pub async fn serve(
-    listener: tokio::net::TcpListener,
+    http: tokio::net::TcpListener,
+    grpc: Option<tokio::net::TcpListener>,
     app: Arc<App>,
     shutdown: impl std::future::Future<Output = ()> + Send + 'static,
 ) -> std::io::Result<()> {
-    axum::serve(listener, router(app)).with_graceful_shutdown(shutdown).await
+    let (stop, stopped) = tokio::sync::watch::channel(false);
+    tokio::spawn(async move {
+        shutdown.await;
+        let _ = stop.send(true);
+    });
+    let wait = |mut rx: tokio::sync::watch::Receiver<bool>| async move {
+        let _ = rx.wait_for(|&s| s).await;
+    };
+    let rest = axum::serve(http, router(app.clone())).with_graceful_shutdown(wait(stopped.clone()));
+    let Some(grpc) = grpc else { return rest.await };
+    let routes = grpc::routes(app).await.map_err(std::io::Error::other)?;
+    let incoming = tokio_stream::wrappers::TcpListenerStream::new(grpc);
+    let grpc = tonic::transport::Server::builder()
+        .add_routes(routes)
+        .serve_with_incoming_shutdown(incoming, wait(stopped));
+    let (a, b) = tokio::join!(rest, grpc);
+    a?;
+    b.map_err(std::io::Error::other)
 }

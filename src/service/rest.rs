@@ -17,8 +17,7 @@ use serde_json::json;
 use tower::ServiceBuilder;
 
 use super::metrics::{self, Gauges};
-use super::{App, Event, ServiceError, Session, error::parse_json};
-use crate::sim::run_episode;
+use super::{App, Event, ServiceError, error::parse_json};
 
 type Result<T> = std::result::Result<T, ServiceError>;
 
@@ -110,7 +109,7 @@ fn body(b: std::result::Result<Bytes, BytesRejection>) -> Result<Bytes> {
 }
 
 /// Runs CPU work off the async executor.
-async fn blocking<T: Send + 'static>(f: impl FnOnce() -> Result<T> + Send + 'static) -> Result<T> {
+pub(crate) async fn blocking<T: Send + 'static>(f: impl FnOnce() -> Result<T> + Send + 'static) -> Result<T> {
     tokio::task::spawn_blocking(f).await.map_err(|e| ServiceError::Internal(format!("worker failed: {e}")))?
 }
 
@@ -172,20 +171,7 @@ async fn solve(
     b: std::result::Result<Bytes, BytesRejection>,
 ) -> Result<Response> {
     let b = body(b)?;
-    let schedule = blocking(move || {
-        let req = app.instance_request(&b)?;
-        let (name, mut lease) = app.catalog.lease(req.policy.as_deref(), req.seed)?;
-        let span = tracing::info_span!("solve", map = %req.map.id, policy = %name);
-        let _enter = span.enter();
-        let mut schedule = run_episode(&req.instance, lease.policy())
-            .map_err(|e| ServiceError::Internal(format!("episode failed: {e}")))?;
-        schedule.policy = name;
-        schedule
-            .validate(&req.instance)
-            .map_err(|e| ServiceError::Internal(format!("schedule invalid: {e}")))?;
-        Ok(schedule)
-    })
-    .await?;
+    let schedule = blocking(move || app.solve(app.instance_request(&b)?)).await?;
     Ok(Json(schedule).into_response())
 }
 
@@ -194,19 +180,7 @@ async fn create_session(
     b: std::result::Result<Bytes, BytesRejection>,
 ) -> Result<Response> {
     let b = body(b)?;
-    let created = blocking(move || {
-        let req = app.instance_request(&b)?;
-        let (name, policy) = app.catalog.build(req.policy.as_deref(), req.seed)?;
-        let id = app.new_session_id();
-        let span = tracing::info_span!("session", session = %id, policy = %name);
-        let _enter = span.enter();
-        let (session, assignments) =
-            Session::start(id.clone(), req.map.clone(), name.clone(), req.instance, policy)?;
-        app.add_session(session)?;
-        tracing::info!(assignments = assignments.len(), "session created");
-        Ok(json!({"id": id, "map_id": req.map.id, "policy": name, "assignments": assignments}))
-    })
-    .await?;
+    let created = blocking(move || app.create_session(app.instance_request(&b)?)).await?;
     Ok((StatusCode::CREATED, Json(created)).into_response())
 }
 
@@ -217,14 +191,8 @@ async fn post_event(
 ) -> Result<Json<serde_json::Value>> {
     let b = body(b)?;
     let event: Event = parse_json(&b)?;
-    let session = app.session(&id)?;
-    let assignments = blocking(move || {
-        let mut s = session.lock().unwrap_or_else(|e| e.into_inner());
-        let span = tracing::info_span!("event", session = %s.id, policy = %s.policy_name);
-        let _enter = span.enter();
-        s.apply(event, &app.cache)
-    })
-    .await?;
+    app.session(&id)?;
+    let assignments = blocking(move || app.event(&id, event)).await?;
     Ok(Json(json!({"assignments": assignments})))
 }
 

@@ -3,6 +3,7 @@
 mod cli;
 mod deploy;
 mod distance;
+mod grpc;
 mod helpers;
 mod instance;
 mod maps;

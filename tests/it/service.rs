@@ -15,6 +15,7 @@ use crate::helpers::{maps_dir, routing, shipped};
 
 pub struct Server {
     pub base: String,
+    pub grpc: String,
     pub agent: ureq::Agent,
     stop: Option<tokio::sync::oneshot::Sender<()>>,
     thread: Option<std::thread::JoinHandle<()>>,
@@ -40,17 +41,24 @@ pub fn spawn(tweak: impl FnOnce(&mut ServiceConfig)) -> Server {
         let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap();
         rt.block_on(async move {
             let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
-            addr_tx.send(listener.local_addr().unwrap()).unwrap();
-            mrta::service::serve(listener, app, async {
+            let grpc = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+            addr_tx.send((listener.local_addr().unwrap(), grpc.local_addr().unwrap())).unwrap();
+            mrta::service::serve(listener, Some(grpc), app, async {
                 let _ = stopped.await;
             })
             .await
             .unwrap();
         });
     });
-    let addr = addr_rx.recv().unwrap();
+    let (addr, grpc) = addr_rx.recv().unwrap();
     let agent: ureq::Agent = ureq::Agent::config_builder().http_status_as_error(false).build().into();
-    Server { base: format!("http://{addr}"), agent, stop: Some(stop), thread: Some(thread) }
+    Server {
+        base: format!("http://{addr}"),
+        grpc: format!("http://{grpc}"),
+        agent,
+        stop: Some(stop),
+        thread: Some(thread),
+    }
 }
 
 fn reply(r: Result<ureq::http::Response<ureq::Body>, ureq::Error>) -> Reply {

@@ -1,0 +1,225 @@
+//! The gRPC API (tonic; proto/mrta/v1/mrta.proto): a thin mirror of the REST handlers over the
+//! same [`App`], plus gRPC health checking and server reflection.
+
+use std::pin::Pin;
+use std::sync::Arc;
+
+use tokio_stream::{Stream, StreamExt};
+use tonic::{Request, Response, Status, Streaming};
+
+use super::rest::blocking;
+use super::{App, Assignment, Event, ServiceError};
+use crate::map::{Cell, Connectivity};
+use crate::problem::{InstanceSpec, Robot, Task};
+use crate::sim::Schedule;
+
+/// The generated messages and service traits.
+pub mod pb {
+    tonic::include_proto!("mrta.v1");
+    /// For server reflection.
+    pub const DESCRIPTOR: &[u8] = tonic::include_file_descriptor_set!("mrta_descriptor");
+}
+
+use pb::allocator_server::{Allocator, AllocatorServer};
+
+/// The Allocator service over `app`.
+pub struct Grpc {
+    app: Arc<App>,
+}
+
+impl From<ServiceError> for Status {
+    fn from(e: ServiceError) -> Self {
+        let message = match (&e, e.field_name()) {
+            (ServiceError::Internal(detail), _) => {
+                tracing::error!(%detail, "internal error");
+                "internal error".to_string()
+            }
+            (_, Some(field)) => format!("{e} (field {field})"),
+            (_, None) => e.to_string(),
+        };
+        Status::new(e.grpc_code(), message)
+    }
+}
+
+fn cell(c: Option<pb::Cell>, field: String) -> Result<Cell, ServiceError> {
+    c.map(|c| Cell::new(c.x, c.y)).ok_or_else(|| ServiceError::invalid(field, "missing"))
+}
+
+/// The request as the instance JSON would say it.
+fn spec(r: pb::SolveRequest) -> Result<(String, Option<String>, u64, InstanceSpec), ServiceError> {
+    let connectivity = match r.connectivity {
+        0 | 8 => Connectivity::Eight,
+        4 => Connectivity::Four,
+        other => return Err(ServiceError::invalid("connectivity", format!("must be 4 or 8, got {other}"))),
+    };
+    let robots = (r.robots.into_iter().enumerate())
+        .map(|(i, rb)| {
+            Ok(Robot { id: rb.id, cell: cell(rb.cell, format!("robots[{i}].cell"))?, capacity: rb.capacity })
+        })
+        .collect::<Result<Vec<_>, ServiceError>>()?;
+    let tasks = (r.tasks.into_iter().enumerate())
+        .map(|(i, t)| {
+            Ok(Task {
+                id: t.id,
+                cell: cell(t.cell, format!("tasks[{i}].cell"))?,
+                workload: t.workload,
+                payload: t.payload as usize,
+                deadline: t.deadline,
+            })
+        })
+        .collect::<Result<Vec<_>, ServiceError>>()?;
+    let spec = InstanceSpec {
+        map: r.map_id.clone(),
+        connectivity,
+        speed: r.speed,
+        payload_types: r.payload_types as usize,
+        robots,
+        tasks,
+        distances: None,
+    };
+    let policy = (!r.policy.is_empty()).then_some(r.policy);
+    Ok((r.map_id, policy, r.seed, spec))
+}
+
+fn schedule(s: Schedule) -> pb::Schedule {
+    pb::Schedule {
+        policy: s.policy,
+        robots: (s.robots.into_iter())
+            .map(|p| pb::RobotPlan {
+                id: p.id,
+                visits: (p.visits.into_iter())
+                    .map(|v| pb::Visit {
+                        task: v.task,
+                        arrive: v.arrive,
+                        start: v.start,
+                        finish: v.finish,
+                        on_time: v.on_time,
+                    })
+                    .collect(),
+            })
+            .collect(),
+        unassigned: s.unassigned,
+        success: s.success as u64,
+        tasks: s.tasks as u64,
+        success_rate: s.success_rate,
+        reward: s.reward,
+    }
+}
+
+fn assignment(a: Assignment) -> pb::Assignment {
+    pb::Assignment {
+        robot: a.robot,
+        task: a.task,
+        time: a.time,
+        arrive: a.arrive,
+        finish: a.finish,
+        on_time: a.on_time,
+    }
+}
+
+fn event(e: pb::FleetEvent) -> Result<(String, Event), ServiceError> {
+    match e.event {
+        Some(pb::fleet_event::Event::Idle(i)) => {
+            let cell = i.cell.map(|c| Cell::new(c.x, c.y));
+            Ok((e.session_id, Event::Idle { robot: i.robot, time: i.time, cell }))
+        }
+        None => Err(ServiceError::invalid("event", "missing: one of idle")),
+    }
+}
+
+type ReplyStream = Pin<Box<dyn Stream<Item = Result<pb::EventReply, Status>> + Send>>;
+
+#[tonic::async_trait]
+impl Allocator for Grpc {
+    async fn solve(&self, request: Request<pb::SolveRequest>) -> Result<Response<pb::Schedule>, Status> {
+        let app = self.app.clone();
+        let (map_id, policy, seed, spec) = spec(request.into_inner())?;
+        let s = blocking(move || app.solve(app.prepare(&map_id, policy, seed, spec)?)).await?;
+        Ok(Response::new(schedule(s)))
+    }
+
+    async fn create_session(
+        &self,
+        request: Request<pb::SolveRequest>,
+    ) -> Result<Response<pb::SessionCreated>, Status> {
+        let app = self.app.clone();
+        let (map_id, policy, seed, spec) = spec(request.into_inner())?;
+        let c = blocking(move || app.create_session(app.prepare(&map_id, policy, seed, spec)?)).await?;
+        Ok(Response::new(pb::SessionCreated {
+            id: c.id,
+            map_id: c.map_id,
+            policy: c.policy,
+            assignments: c.assignments.into_iter().map(assignment).collect(),
+        }))
+    }
+
+    type StreamStream = ReplyStream;
+
+    async fn stream(
+        &self,
+        request: Request<Streaming<pb::FleetEvent>>,
+    ) -> Result<Response<Self::StreamStream>, Status> {
+        let app = self.app.clone();
+        let mut inbound = request.into_inner();
+        let (tx, rx) = tokio::sync::mpsc::channel(64);
+        tokio::spawn(async move {
+            while let Some(next) = inbound.next().await {
+                let reply = match next {
+                    Ok(e) => {
+                        let id = e.session_id.clone();
+                        let result = match event(e) {
+                            Ok((sid, ev)) => {
+                                let app = app.clone();
+                                blocking(move || app.event(&sid, ev)).await
+                            }
+                            Err(err) => Err(err),
+                        };
+                        Ok(match result {
+                            Ok(a) => pb::EventReply {
+                                session_id: id,
+                                assignments: a.into_iter().map(assignment).collect(),
+                                error: None,
+                            },
+                            Err(err) => {
+                                let (_, code) = err.status();
+                                let field = err.field_name().unwrap_or_default().to_string();
+                                let message = match &err {
+                                    ServiceError::Internal(d) => {
+                                        tracing::error!(detail = %d, "internal error");
+                                        "internal error".to_string()
+                                    }
+                                    other => other.to_string(),
+                                };
+                                pb::EventReply {
+                                    session_id: id,
+                                    assignments: Vec::new(),
+                                    error: Some(pb::Error { code: code.to_string(), message, field }),
+                                }
+                            }
+                        })
+                    }
+                    Err(status) => Err(status),
+                };
+                let broken = reply.is_err();
+                if tx.send(reply).await.is_err() || broken {
+                    break;
+                }
+            }
+        });
+        Ok(Response::new(Box::pin(tokio_stream::wrappers::ReceiverStream::new(rx))))
+    }
+}
+
+/// The Allocator service, gRPC health (reporting it serving) and reflection, as one router.
+pub async fn routes(
+    app: Arc<App>,
+) -> Result<tonic::service::Routes, Box<dyn std::error::Error + Send + Sync>> {
+    let (reporter, health) = tonic_health::server::health_reporter();
+    reporter.set_serving::<AllocatorServer<Grpc>>().await;
+    let reflection = tonic_reflection::server::Builder::configure()
+        .register_encoded_file_descriptor_set(pb::DESCRIPTOR)
+        .build_v1()?;
+    let mut routes = tonic::service::Routes::new(AllocatorServer::new(Grpc { app }));
+    routes = routes.add_service(health).add_service(reflection);
+    Ok(routes)
+}

@@ -1,0 +1,164 @@
+//! The gRPC API against the real server: the same core as REST, one long-lived stream for a
+//! live fleet, health checking and reflection.
+
+use std::collections::BTreeMap;
+
+use mrta::policy::Edf;
+use mrta::service::grpc::pb;
+use mrta::service::grpc::pb::allocator_client::AllocatorClient;
+use mrta::sim::{Schedule, run_episode};
+use serde_json::Value;
+
+use crate::service::{instance, spawn};
+
+/// The REST body of an instance as the gRPC request.
+fn request(body: &Value, policy: &str) -> pb::SolveRequest {
+    let cell =
+        |v: &Value| Some(pb::Cell { x: v[0].as_u64().unwrap() as u32, y: v[1].as_u64().unwrap() as u32 });
+    pb::SolveRequest {
+        map_id: body["map_id"].as_str().unwrap().into(),
+        policy: policy.into(),
+        seed: 0,
+        connectivity: 8,
+        speed: body["speed"].as_f64().unwrap(),
+        payload_types: body["payload_types"].as_u64().unwrap() as u32,
+        robots: (body["robots"].as_array().unwrap().iter())
+            .map(|r| pb::Robot {
+                id: r["id"].as_str().unwrap().into(),
+                cell: cell(&r["cell"]),
+                capacity: r["capacity"].as_array().unwrap().iter().map(|c| c.as_f64().unwrap()).collect(),
+            })
+            .collect(),
+        tasks: (body["tasks"].as_array().unwrap().iter())
+            .map(|t| pb::Task {
+                id: t["id"].as_str().unwrap().into(),
+                cell: cell(&t["cell"]),
+                workload: t["workload"].as_f64().unwrap(),
+                payload: t["payload"].as_u64().unwrap() as u32,
+                deadline: t["deadline"].as_f64().unwrap(),
+            })
+            .collect(),
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn solve_and_errors_mirror_rest() {
+    let s = spawn(|_| {});
+    let (body, local) = instance("rooms-100-r8", 4, 30, 21);
+    let mut client = AllocatorClient::connect(s.grpc.clone()).await.unwrap();
+    let got = client.solve(request(&body, "edf")).await.unwrap().into_inner();
+    let want = run_episode(&local, &mut Edf).unwrap();
+    assert_eq!(got.success as usize, want.success);
+    let visits = |p: &pb::RobotPlan| p.visits.iter().map(|v| v.task.clone()).collect::<Vec<_>>();
+    let want_visits: Vec<Vec<String>> =
+        want.robots.iter().map(|p| p.visits.iter().map(|v| v.task.clone()).collect()).collect();
+    assert_eq!(got.robots.iter().map(visits).collect::<Vec<_>>(), want_visits);
+
+    let mut unknown = request(&body, "edf");
+    unknown.map_id = "atlantis".into();
+    assert_eq!(client.solve(unknown).await.unwrap_err().code(), tonic::Code::NotFound);
+    let mut no_cell = request(&body, "edf");
+    no_cell.tasks[2].cell = None;
+    let e = client.solve(no_cell).await.unwrap_err();
+    assert_eq!(e.code(), tonic::Code::InvalidArgument);
+    assert!(e.message().contains("tasks[2].cell"), "{}", e.message());
+    let mut blocked = request(&body, "edf");
+    blocked.robots[0].cell = Some(pb::Cell { x: 0, y: 0 });
+    let e = client.solve(blocked).await.unwrap_err();
+    assert!(e.message().contains("robots[0].cell"), "{}", e.message());
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_live_fleet_on_one_stream_is_the_offline_episode() {
+    let s = spawn(|_| {});
+    let (body, local) = instance("warehouse-100-s10", 4, 40, 22);
+    let mut client = AllocatorClient::connect(s.grpc.clone()).await.unwrap();
+    let created = client.create_session(request(&body, "edf")).await.unwrap().into_inner();
+    let order: BTreeMap<String, usize> =
+        local.robots.iter().enumerate().map(|(i, r)| (r.id.clone(), i)).collect();
+    let (tx, rx) = tokio::sync::mpsc::channel(8);
+    let mut replies =
+        client.stream(tokio_stream::wrappers::ReceiverStream::new(rx)).await.unwrap().into_inner();
+    let mut queue: BTreeMap<(u64, usize), String> = BTreeMap::new();
+    let push = |q: &mut BTreeMap<(u64, usize), String>, a: &pb::Assignment| {
+        if a.task.is_some() {
+            q.insert((a.finish.unwrap().to_bits(), order[&a.robot]), a.robot.clone());
+        }
+    };
+    for a in &created.assignments {
+        push(&mut queue, a);
+    }
+    // one bad event first: it is answered with an error and the stream goes on
+    let ghost = pb::Idle { robot: "ghost".into(), time: 1.0, cell: None };
+    tx.send(pb::FleetEvent {
+        session_id: created.id.clone(),
+        event: Some(pb::fleet_event::Event::Idle(ghost)),
+    })
+    .await
+    .unwrap();
+    let r = replies.message().await.unwrap().unwrap();
+    let err = r.error.unwrap();
+    assert_eq!((err.code.as_str(), err.field.as_str()), ("invalid_argument", "robot"));
+    let nowhere = pb::Idle { robot: "r0".into(), time: 1.0, cell: None };
+    tx.send(pb::FleetEvent {
+        session_id: "s-none".into(),
+        event: Some(pb::fleet_event::Event::Idle(nowhere)),
+    })
+    .await
+    .unwrap();
+    assert_eq!(replies.message().await.unwrap().unwrap().error.unwrap().code, "not_found");
+    let mut events = 0;
+    while let Some(((finish, _), robot)) = queue.pop_first() {
+        let idle = pb::Idle { robot, time: f64::from_bits(finish), cell: None };
+        tx.send(pb::FleetEvent {
+            session_id: created.id.clone(),
+            event: Some(pb::fleet_event::Event::Idle(idle)),
+        })
+        .await
+        .unwrap();
+        let r = replies.message().await.unwrap().unwrap();
+        assert!(r.error.is_none(), "{:?}", r.error);
+        for a in &r.assignments {
+            push(&mut queue, a);
+        }
+        events += 1;
+    }
+    assert!(events >= 36);
+    drop(tx);
+    assert!(replies.message().await.unwrap().is_none(), "the stream ends when the fleet hangs up");
+    // the same session seen over REST
+    let view = s.get(&format!("/v1/sessions/{}", created.id));
+    let schedule: Schedule = serde_json::from_value(view.body["schedule"].clone()).unwrap();
+    schedule.validate(&local).unwrap();
+    assert_eq!(schedule.robots, run_episode(&local, &mut Edf).unwrap().robots);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn health_checking_and_reflection_answer() {
+    let s = spawn(|_| {});
+    let channel = tonic::transport::Endpoint::from_shared(s.grpc.clone()).unwrap().connect().await.unwrap();
+    let mut health = tonic_health::pb::health_client::HealthClient::new(channel.clone());
+    let r = health
+        .check(tonic_health::pb::HealthCheckRequest { service: "mrta.v1.Allocator".into() })
+        .await
+        .unwrap()
+        .into_inner();
+    assert_eq!(r.status, tonic_health::pb::health_check_response::ServingStatus::Serving as i32);
+    use tonic_reflection::pb::v1::server_reflection_client::ServerReflectionClient;
+    use tonic_reflection::pb::v1::server_reflection_request::MessageRequest;
+    use tonic_reflection::pb::v1::server_reflection_response::MessageResponse;
+    let mut reflection = ServerReflectionClient::new(channel);
+    let req = tonic_reflection::pb::v1::ServerReflectionRequest {
+        host: String::new(),
+        message_request: Some(MessageRequest::ListServices(String::new())),
+    };
+    let mut replies =
+        reflection.server_reflection_info(tokio_stream::iter([req])).await.unwrap().into_inner();
+    let Some(MessageResponse::ListServicesResponse(list)) =
+        replies.message().await.unwrap().unwrap().message_response
+    else {
+        panic!("no service list")
+    };
+    let names: Vec<String> = list.service.into_iter().map(|s| s.name).collect();
+    assert!(names.contains(&"mrta.v1.Allocator".to_string()), "{names:?}");
+}
