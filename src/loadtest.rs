@@ -19,7 +19,9 @@ use serde::Serialize;
 use serde_json::{Value, json};
 
 use crate::map::Grid;
-use crate::problem::{Preset, generate_instance, instance_seed};
+use crate::problem::{InstanceSpec, Preset, generate_instance, instance_seed};
+use crate::service::grpc::pb;
+use crate::service::grpc::pb::allocator_client::AllocatorClient;
 
 /// What to run.
 #[derive(Debug, Clone)]
@@ -160,16 +162,24 @@ impl Worker {
     }
 }
 
-/// The instance bodies the workers cycle through (one per session they start).
-pub fn bodies(spec: &LoadSpec, grid: &Grid, count: usize) -> Result<Vec<Value>, String> {
+/// The instances the workers cycle through (one per session they start); `map` is the map id.
+pub fn instances(spec: &LoadSpec, grid: &Grid, count: usize) -> Result<Vec<InstanceSpec>, String> {
     let mut p = Preset::Basic.params();
     (p.robots, p.tasks) = (spec.robots, spec.tasks);
     (0..count)
         .map(|i| {
-            let inst =
-                generate_instance(Preset::Basic, &p, grid, &spec.map_id, instance_seed(spec.seed, i as u64))
-                    .map_err(|e| e.to_string())?;
-            let mut v = serde_json::to_value(&inst).map_err(|e| e.to_string())?;
+            generate_instance(Preset::Basic, &p, grid, &spec.map_id, instance_seed(spec.seed, i as u64))
+                .map_err(|e| e.to_string())
+        })
+        .collect()
+}
+
+/// The REST bodies of `instances`.
+pub fn bodies(spec: &LoadSpec, instances: &[InstanceSpec]) -> Result<Vec<Value>, String> {
+    instances
+        .iter()
+        .map(|inst| {
+            let mut v = serde_json::to_value(inst).map_err(|e| e.to_string())?;
             let obj = v.as_object_mut().ok_or("instance is not an object")?;
             obj.remove("map");
             obj.insert("map_id".into(), json!(spec.map_id));
@@ -231,26 +241,56 @@ pub async fn run_http(spec: &LoadSpec, bodies: Arc<Vec<Value>>) -> LoadReport {
                 created += 1;
                 k += n;
             }
-            (worker, created)
+            Tally {
+                events: worker.events,
+                creates: worker.creates,
+                errors: worker.errors,
+                samples: worker.samples,
+                created,
+                policy: worker.policy,
+            }
         }));
     }
+    let mut done = Vec::new();
+    for h in handles {
+        done.push(h.await.map_err(|e| format!("worker failed: {e}")));
+    }
+    report("http", spec, start, done)
+}
+
+/// What a worker hands back: its histograms, errors, sessions started, the policy it got.
+struct Tally {
+    events: hdrhistogram::Histogram<u64>,
+    creates: hdrhistogram::Histogram<u64>,
+    errors: u64,
+    samples: Vec<String>,
+    created: u64,
+    policy: String,
+}
+
+fn report(
+    transport: &'static str,
+    spec: &LoadSpec,
+    start: Instant,
+    done: Vec<Result<Tally, String>>,
+) -> LoadReport {
     let (mut events, mut creates) = (histogram(), histogram());
     let (mut errors, mut samples, mut created, mut policy) = (0, Vec::new(), 0, String::new());
-    for h in handles {
-        match h.await {
-            Ok((w, c)) => {
-                let _ = events.add(&w.events);
-                let _ = creates.add(&w.creates);
-                errors += w.errors;
-                samples.extend(w.samples);
-                created += c;
+    for t in done {
+        match t {
+            Ok(t) => {
+                let _ = events.add(&t.events);
+                let _ = creates.add(&t.creates);
+                errors += t.errors;
+                samples.extend(t.samples);
+                created += t.created;
                 if policy.is_empty() {
-                    policy = w.policy;
+                    policy = t.policy;
                 }
             }
             Err(e) => {
                 errors += 1;
-                samples.push(format!("worker failed: {e}"));
+                samples.push(e);
             }
         }
     }
@@ -258,7 +298,7 @@ pub async fn run_http(spec: &LoadSpec, bodies: Arc<Vec<Value>>) -> LoadReport {
     let secs = start.elapsed().as_secs_f64();
     let ms = |h: &hdrhistogram::Histogram<u64>, q: f64| h.value_at_quantile(q) as f64 / 1e3;
     LoadReport {
-        transport: "http",
+        transport,
         sessions: spec.sessions,
         policy,
         duration_s: secs,
@@ -274,4 +314,128 @@ pub async fn run_http(spec: &LoadSpec, bodies: Arc<Vec<Value>>) -> LoadReport {
         create_p99_ms: ms(&creates, 0.99),
         error_samples: samples,
     }
+}
+
+/// One gRPC worker: sessions created by `CreateSession`, each driven on its own `Stream`.
+async fn grpc_worker(
+    url: String,
+    requests: Arc<Vec<pb::SolveRequest>>,
+    first: usize,
+    step: usize,
+    interval: Duration,
+    deadline: Instant,
+) -> Tally {
+    let mut t = Tally {
+        events: histogram(),
+        creates: histogram(),
+        errors: 0,
+        samples: Vec::new(),
+        created: 0,
+        policy: String::new(),
+    };
+    let fail = |t: &mut Tally, e: String| {
+        t.errors += 1;
+        if t.samples.len() < 5 {
+            t.samples.push(e);
+        }
+    };
+    let mut client = match AllocatorClient::connect(url.clone()).await {
+        Ok(c) => c,
+        Err(e) => {
+            fail(&mut t, format!("{url}: {e} (is `mrta serve` running there?)"));
+            return t;
+        }
+    };
+    let mut k = first;
+    while Instant::now() < deadline {
+        let started = Instant::now();
+        let created = match client.create_session(requests[k % requests.len()].clone()).await {
+            Ok(r) => r.into_inner(),
+            Err(e) => {
+                fail(&mut t, format!("create: {e}"));
+                k += step;
+                continue;
+            }
+        };
+        k += step;
+        t.created += 1;
+        let _ = t.creates.record(started.elapsed().as_micros().max(1) as u64);
+        t.policy = created.policy.clone();
+        let mut queue: BTreeMap<(u64, String), ()> = BTreeMap::new();
+        let push = |q: &mut BTreeMap<(u64, String), ()>, a: &pb::Assignment| {
+            if let (Some(_), Some(f)) = (&a.task, a.finish) {
+                q.insert((f.to_bits(), a.robot.clone()), ());
+            }
+        };
+        for a in &created.assignments {
+            push(&mut queue, a);
+        }
+        let (tx, rx) = tokio::sync::mpsc::channel(4);
+        let mut replies = match client.stream(tokio_stream::wrappers::ReceiverStream::new(rx)).await {
+            Ok(r) => r.into_inner(),
+            Err(e) => {
+                fail(&mut t, format!("stream: {e}"));
+                continue;
+            }
+        };
+        let mut next = Instant::now();
+        while let Some(((finish, robot), ())) = queue.pop_first() {
+            if Instant::now() >= deadline {
+                break;
+            }
+            tokio::time::sleep_until(next.into()).await;
+            next += interval;
+            let idle = pb::Idle { robot, time: f64::from_bits(finish), cell: None };
+            let event = pb::FleetEvent {
+                session_id: created.id.clone(),
+                event: Some(pb::fleet_event::Event::Idle(idle)),
+            };
+            let t0 = Instant::now();
+            if tx.send(event).await.is_err() {
+                fail(&mut t, "stream closed".into());
+                break;
+            }
+            match replies.message().await {
+                Ok(Some(r)) if r.error.is_none() => {
+                    let _ = t.events.record(t0.elapsed().as_micros().max(1) as u64);
+                    for a in &r.assignments {
+                        push(&mut queue, a);
+                    }
+                }
+                Ok(Some(r)) => fail(&mut t, format!("event: {:?}", r.error)),
+                Ok(None) => {
+                    fail(&mut t, "stream ended".into());
+                    break;
+                }
+                Err(e) => {
+                    fail(&mut t, format!("event: {e}"));
+                    break;
+                }
+            }
+        }
+    }
+    t
+}
+
+/// Runs the load test over gRPC (`url` like http://127.0.0.1:50051); the map must be
+/// registered on the server already.
+pub async fn run_grpc(spec: &LoadSpec, url: &str, requests: Arc<Vec<pb::SolveRequest>>) -> LoadReport {
+    let interval = Duration::from_secs_f64(spec.sessions as f64 / spec.rate.max(1e-3));
+    let start = Instant::now();
+    let deadline = start + spec.duration;
+    let n = spec.sessions;
+    let handles: Vec<_> = (0..n)
+        .map(|w| {
+            let (url, requests) = (url.to_string(), requests.clone());
+            tokio::spawn(async move {
+                tokio::time::sleep(interval.mul_f64(w as f64 / n as f64)).await;
+                grpc_worker(url, requests, w, n, interval, deadline).await
+            })
+        })
+        .collect();
+    let mut done = Vec::new();
+    for h in handles {
+        done.push(h.await.map_err(|e| format!("worker failed: {e}")));
+    }
+    report("grpc", spec, start, done)
 }

@@ -189,9 +189,12 @@ impl ServeArgs {
 /// `mrta loadtest`: N concurrent `basic` sessions, each reporting its robots idle in turn.
 #[derive(Args)]
 struct LoadtestArgs {
-    /// Base URL of the server's REST API.
+    /// Base URL of the server's REST API (also used to register the map).
     #[arg(long, default_value = "http://127.0.0.1:8080")]
     http: String,
+    /// Drive the sessions over gRPC at this URL (e.g. http://127.0.0.1:50051) instead of REST.
+    #[arg(long)]
+    grpc: Option<String>,
     /// Concurrent live sessions.
     #[arg(long, default_value_t = 50)]
     sessions: usize,
@@ -524,11 +527,21 @@ fn loadtest(a: &LoadtestArgs) -> Result<(), Failure> {
         tasks: a.tasks,
         seed: a.seed,
     };
-    let bodies = Arc::new(mrta::loadtest::bodies(&spec, &grid, 4 * a.sessions).map_err(bad)?);
+    let instances = mrta::loadtest::instances(&spec, &grid, 4 * a.sessions).map_err(bad)?;
     let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build().map_err(internal)?;
     let report = runtime.block_on(async {
         mrta::loadtest::upload_map(&spec.http, &map_id, &text).await.map_err(bad)?;
-        Ok::<_, Failure>(mrta::loadtest::run_http(&spec, bodies).await)
+        Ok::<_, Failure>(match &a.grpc {
+            Some(url) => {
+                let requests =
+                    instances.iter().map(|i| mrta::service::grpc::request(i, a.policy.as_deref())).collect();
+                mrta::loadtest::run_grpc(&spec, url, Arc::new(requests)).await
+            }
+            None => {
+                let bodies = mrta::loadtest::bodies(&spec, &instances).map_err(bad)?;
+                mrta::loadtest::run_http(&spec, Arc::new(bodies)).await
+            }
+        })
     })?;
     if a.json {
         return print_json(&report);

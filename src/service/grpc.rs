@@ -81,6 +81,31 @@ fn spec(r: pb::SolveRequest) -> Result<(String, Option<String>, u64, InstanceSpe
     Ok((r.map_id, policy, r.seed, spec))
 }
 
+/// The gRPC request for an instance (its `map` field names the map id).
+pub fn request(spec: &InstanceSpec, policy: Option<&str>) -> pb::SolveRequest {
+    let cell = |c: Cell| Some(pb::Cell { x: c.x, y: c.y });
+    pb::SolveRequest {
+        map_id: spec.map.clone(),
+        policy: policy.unwrap_or_default().to_string(),
+        seed: 0,
+        connectivity: u32::from(u8::from(spec.connectivity)),
+        speed: spec.speed,
+        payload_types: spec.payload_types as u32,
+        robots: (spec.robots.iter())
+            .map(|r| pb::Robot { id: r.id.clone(), cell: cell(r.cell), capacity: r.capacity.clone() })
+            .collect(),
+        tasks: (spec.tasks.iter())
+            .map(|t| pb::Task {
+                id: t.id.clone(),
+                cell: cell(t.cell),
+                workload: t.workload,
+                payload: t.payload as u32,
+                deadline: t.deadline,
+            })
+            .collect(),
+    }
+}
+
 fn schedule(s: Schedule) -> pb::Schedule {
     pb::Schedule {
         policy: s.policy,
