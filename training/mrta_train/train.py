@@ -82,6 +82,7 @@ class Config:
     seed: int = 0
     mrta: str = ""  # the mrta binary (default target/release/mrta)
     threads: int = 2
+    device: str = "cpu"  # "cuda" for the GPU recipe
 
 
 # ---------------------------------------------------------------- rollouts
@@ -103,7 +104,9 @@ def policy_choice(model: E2AN, greedy: bool, generator: torch.Generator | None =
         if greedy:
             a = logits.argmax(-1)
         else:
-            a = torch.multinomial(torch.softmax(logits, -1), 1, generator=generator).squeeze(-1)
+            # sampled on the CPU, where the seeded generator lives, whatever the model's device
+            probs = torch.softmax(logits, -1).cpu()
+            a = torch.multinomial(probs, 1, generator=generator).squeeze(-1).to(logits.device)
         if store is not None:
             store.append((_select(f, live), a[live], live))
         return a
@@ -192,8 +195,10 @@ def teacher_plans(cfg: Config, batch: Batch, map_file: Path) -> torch.Tensor:
 def teacher_states(batch: Batch, plans: torch.Tensor) -> tuple[Features, torch.Tensor, Env]:
     """Replays the teacher's plans through the env: every decision state and its action."""
     B, R, T = batch.shape
-    ptr = torch.zeros(B, R, dtype=torch.long)
-    ar = torch.arange(B)
+    dev = batch.workload.device
+    plans = plans.to(dev)
+    ptr = torch.zeros(B, R, dtype=torch.long, device=dev)
+    ar = torch.arange(B, device=dev)
     states = []
 
     def choose(env, robot, mask):
@@ -234,7 +239,12 @@ class Trainer:
             robot_feature_count(P), task_feature_count(P), EDGE_FEATURES, hidden=cfg.hidden, heads=cfg.heads,
             layers=cfg.layers, edge_dim=cfg.edge_dim, encoder=cfg.encoder, decoder=cfg.decoder,
         )
-        self.val = [(Path(v).name, load_instances(instance_files(repo_path(v)), self.table)) for v in cfg.val]
+        self.device = torch.device(cfg.device)
+        self.model.to(self.device)
+        self.val = [
+            (Path(v).name, load_instances(instance_files(repo_path(v)), self.table).to(device=self.device))
+            for v in cfg.val
+        ]
         self.epoch, self.best, self.phase = 0, -1.0, "imitation"
         self.baseline = None
         self.opt = torch.optim.Adam(self.model.parameters(), lr=cfg.imitation_lr)
@@ -259,7 +269,7 @@ class Trainer:
         }
 
     def load(self, path: Path) -> None:
-        ck = torch.load(path, map_location="cpu", weights_only=False)
+        ck = torch.load(path, map_location=self.device, weights_only=False)
         self.model.load_state_dict(ck["model"])
         self.epoch, self.phase, self.best = ck["epoch"], ck["phase"], ck["best"]
         if self.phase == "reinforce":
@@ -297,7 +307,7 @@ class Trainer:
 
     def sample(self, n: int) -> Batch:
         robots = int(self.rng.choice(self.cfg.robots))
-        return SAMPLERS[self.cfg.preset](self.table, n, robots, self.cfg.tasks, self.rng)
+        return SAMPLERS[self.cfg.preset](self.table, n, robots, self.cfg.tasks, self.rng).to(device=self.device)
 
     def imitation_epoch(self) -> float:
         cfg, model = self.cfg, self.model
@@ -309,7 +319,7 @@ class Trainer:
             feats, actions, _ = teacher_states(batch, teacher_plans(cfg, batch, self.map_file))
             order = torch.randperm(len(actions), generator=self.gen)
             for i in range(0, len(order), cfg.minibatch):
-                idx = order[i : i + cfg.minibatch]
+                idx = order[i : i + cfg.minibatch].to(self.device)
                 f = _select(feats, idx)
                 logits = model(f.robot_x, f.task_x, f.edge_x, f.edge_mask, f.action_mask, f.robot)
                 loss = torch.nn.functional.cross_entropy(logits, actions[idx])
@@ -323,7 +333,8 @@ class Trainer:
     def baseline_set(self) -> Batch:
         rng = np.random.default_rng(self.cfg.seed + 1_000_003 * (self.epoch + 1))
         robots = int(rng.choice(self.cfg.robots))
-        return SAMPLERS[self.cfg.preset](self.table, self.cfg.baseline_instances, robots, self.cfg.tasks, rng)
+        batch = SAMPLERS[self.cfg.preset](self.table, self.cfg.baseline_instances, robots, self.cfg.tasks, rng)
+        return batch.to(device=self.device)
 
     def reinforce_epoch(self) -> float:
         cfg, model = self.cfg, self.model
@@ -353,7 +364,7 @@ class Trainer:
         _, cand = evaluate(model, bset)
         _, base = evaluate(self.baseline, bset)
         if cand.mean() > base.mean():
-            p = stats.ttest_rel(cand.numpy(), base.numpy(), alternative="greater").pvalue
+            p = stats.ttest_rel(cand.cpu().numpy(), base.cpu().numpy(), alternative="greater").pvalue
             if p < 0.05:
                 self.baseline.load_state_dict(model.state_dict())
                 print(f"epoch {self.epoch}: baseline replaced (p = {p:.3g})")
