@@ -37,6 +37,8 @@ pub struct LoadSpec {
     pub robots: usize,
     pub tasks: usize,
     pub seed: u64,
+    /// Events in the first `warmup` are not recorded (sessions being created all at once).
+    pub warmup: Duration,
 }
 
 /// What came back.
@@ -46,6 +48,8 @@ pub struct LoadReport {
     pub sessions: usize,
     pub policy: String,
     pub duration_s: f64,
+    pub warmup_s: f64,
+    /// Events recorded (after the warm-up).
     pub events: u64,
     pub sessions_created: u64,
     pub errors: u64,
@@ -70,6 +74,8 @@ struct Worker {
     errors: u64,
     samples: Vec<String>,
     policy: String,
+    /// Events before this instant are the warm-up: not recorded.
+    record_after: Instant,
 }
 
 fn histogram() -> hdrhistogram::Histogram<u64> {
@@ -145,7 +151,9 @@ impl Worker {
             let t0 = Instant::now();
             match request(&self.client, "POST", &url, Some(event.to_string())).await {
                 Ok((200, v)) => {
-                    let _ = self.events.record(t0.elapsed().as_micros().max(1) as u64);
+                    if t0 >= self.record_after {
+                        let _ = self.events.record(t0.elapsed().as_micros().max(1) as u64);
+                    }
                     for a in v["assignments"].as_array().into_iter().flatten() {
                         push(&mut queue, a);
                     }
@@ -228,6 +236,7 @@ pub async fn run_http(spec: &LoadSpec, bodies: Arc<Vec<Value>>) -> LoadReport {
             errors: 0,
             samples: Vec::new(),
             policy: String::new(),
+            record_after: start + spec.warmup,
         };
         let bodies = bodies.clone();
         let n = spec.sessions;
@@ -302,10 +311,11 @@ fn report(
         sessions: spec.sessions,
         policy,
         duration_s: secs,
+        warmup_s: spec.warmup.as_secs_f64(),
         events: events.len(),
         sessions_created: created,
         errors,
-        throughput_per_s: events.len() as f64 / secs,
+        throughput_per_s: events.len() as f64 / (secs - spec.warmup.as_secs_f64()).max(1e-9),
         p50_ms: ms(&events, 0.5),
         p95_ms: ms(&events, 0.95),
         p99_ms: ms(&events, 0.99),
@@ -324,6 +334,7 @@ async fn grpc_worker(
     step: usize,
     interval: Duration,
     deadline: Instant,
+    record_after: Instant,
 ) -> Tally {
     let mut t = Tally {
         events: histogram(),
@@ -397,7 +408,9 @@ async fn grpc_worker(
             }
             match replies.message().await {
                 Ok(Some(r)) if r.error.is_none() => {
-                    let _ = t.events.record(t0.elapsed().as_micros().max(1) as u64);
+                    if t0 >= record_after {
+                        let _ = t.events.record(t0.elapsed().as_micros().max(1) as u64);
+                    }
                     for a in &r.assignments {
                         push(&mut queue, a);
                     }
@@ -423,13 +436,13 @@ pub async fn run_grpc(spec: &LoadSpec, url: &str, requests: Arc<Vec<pb::SolveReq
     let interval = Duration::from_secs_f64(spec.sessions as f64 / spec.rate.max(1e-3));
     let start = Instant::now();
     let deadline = start + spec.duration;
-    let n = spec.sessions;
+    let (n, warmup) = (spec.sessions, spec.warmup);
     let handles: Vec<_> = (0..n)
         .map(|w| {
             let (url, requests) = (url.to_string(), requests.clone());
             tokio::spawn(async move {
                 tokio::time::sleep(interval.mul_f64(w as f64 / n as f64)).await;
-                grpc_worker(url, requests, w, n, interval, deadline).await
+                grpc_worker(url, requests, w, n, interval, deadline, start + warmup).await
             })
         })
         .collect();

@@ -204,6 +204,9 @@ struct LoadtestArgs {
     /// Seconds to run.
     #[arg(long, default_value_t = 30.0)]
     duration: f64,
+    /// Seconds at the start whose events are not recorded (every session is created then).
+    #[arg(long, default_value_t = 3.0)]
+    warmup: f64,
     /// Policy the sessions use (default: the server's default).
     #[arg(long)]
     policy: Option<String>,
@@ -526,6 +529,7 @@ fn loadtest(a: &LoadtestArgs) -> Result<(), Failure> {
         robots: a.robots,
         tasks: a.tasks,
         seed: a.seed,
+        warmup: std::time::Duration::from_secs_f64(a.warmup.clamp(0.0, a.duration)),
     };
     let instances = mrta::loadtest::instances(&spec, &grid, 4 * a.sessions).map_err(bad)?;
     let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build().map_err(internal)?;
@@ -547,11 +551,12 @@ fn loadtest(a: &LoadtestArgs) -> Result<(), Failure> {
         return print_json(&report);
     }
     println!(
-        "{} sessions over {} ({}), {:.1} s: {} idle events ({:.0}/s), {} sessions started, {} errors",
+        "{} sessions over {} ({}), {:.1} s ({:.0} s warm-up): {} idle events ({:.0}/s), {} sessions started, {} errors",
         report.sessions,
         report.transport,
         report.policy,
         report.duration_s,
+        report.warmup_s,
         report.events,
         report.throughput_per_s,
         report.sessions_created,
@@ -744,7 +749,9 @@ fn bench_decision(
     }
     let grid = read_map(map).map_err(bad)?.fit(100, 100);
     let routing = RoutingMap::new(map.to_string_lossy(), Arc::new(grid), Connectivity::Eight);
-    let cache = DistanceCache::default();
+    // Each task's field is read once, while its instance is built: a small cache keeps the
+    // process's peak memory about inference, not about fields nobody reads again.
+    let cache = DistanceCache::new(16 << 20);
     let mut params = Preset::Basic.params();
     (params.robots, params.tasks) = (robots, tasks);
     let instances = (0..episodes as u64)

@@ -8,7 +8,7 @@ pub mod onnx;
 
 pub use bigmrta::BigMrta;
 pub use heuristics::{Edf, Nearest, RandomPolicy};
-pub use onnx::{Device, E2anPolicy, ModelError};
+pub use onnx::{Device, E2anModel, E2anPolicy, ModelError};
 
 use crate::sim::SimState;
 

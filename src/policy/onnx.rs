@@ -212,43 +212,50 @@ struct Packing {
     action_mask: Vec<bool>,
     edge_x: Vec<f32>,
     edge_mask: Vec<bool>,
+    /// The last logits, in task order.
+    logits: Vec<f32>,
 }
 
-/// The E2AN policy: greedy over the model's logits.
-pub struct E2anPolicy {
+/// The two ONNX Runtime sessions of one model; `run` needs them exclusively.
+struct Graphs {
     nodes: Session,
-    /// The node graph's input names, in its order (FFE models take fewer).
-    node_inputs: Vec<String>,
     edges: Option<Session>,
+}
+
+/// A loaded model: its card and a pool of ONNX Runtime sessions that every policy using it
+/// shares. A decision borrows one pair of sessions and gives it back, so a thousand live
+/// sessions of a service need as many ONNX Runtime sessions as decisions run at once.
+pub struct E2anModel {
+    file: PathBuf,
+    device: Device,
     card: ModelCard,
     provider: &'static str,
-    graph: GraphState,
-    /// The edge terms of the current episode, in the card's order.
-    terms: Vec<Term>,
-    /// Scratch for the changed rows: their edge attributes.
-    rows_x: Vec<f32>,
-    packing: Packing,
+    /// The node graph's input names, in its order (FFE models take fewer).
+    node_inputs: Vec<String>,
+    pool: std::sync::Mutex<Pool>,
+    returned: std::sync::Condvar,
 }
 
-impl std::fmt::Debug for E2anPolicy {
+/// Sessions not in use, and how many exist: at most one per core, since each runs on one
+/// thread and more would only contend for the same cores.
+struct Pool {
+    idle: Vec<Graphs>,
+    open: usize,
+    max: usize,
+}
+
+impl std::fmt::Debug for E2anModel {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("E2anPolicy")
-            .field("model", &self.card.name)
-            .field("provider", &self.provider)
-            .finish()
+        f.debug_struct("E2anModel").field("model", &self.card.name).field("provider", &self.provider).finish()
     }
 }
 
-impl E2anPolicy {
-    /// Loads `model` (with its card) for one inference thread on `device`.
-    pub fn load(model: &Path, device: Device, strict: bool) -> Result<Self, ModelError> {
+impl E2anModel {
+    /// Loads `model` (with its card) for one inference thread per session on `device`.
+    pub fn load(model: &Path, device: Device, strict: bool) -> Result<std::sync::Arc<Self>, ModelError> {
         let card = read_card(model)?;
-        let (nodes, provider) = open_session(model, device, strict)?;
-        let edges = match &card.edge_graph {
-            Some(name) => Some(open_session(&model.with_file_name(name), device, strict)?.0),
-            None => None,
-        };
-        let node_inputs: Vec<String> = nodes.inputs().iter().map(|i| i.name().to_string()).collect();
+        let (graphs, provider) = Self::open(model, &card, device, strict)?;
+        let node_inputs: Vec<String> = graphs.nodes.inputs().iter().map(|i| i.name().to_string()).collect();
         let fail = |message: String| ModelError::Load { file: model.to_path_buf(), message };
         let known = ["robot_x", "task_x", "edge_x", "edge_mask", "action_mask", "robot"];
         if let Some(odd) =
@@ -258,7 +265,7 @@ impl E2anPolicy {
                 "unknown input {odd:?} (this build feeds {known:?} and the card's edge_terms)"
             )));
         }
-        if let Some(edges) = &edges {
+        if let Some(edges) = &graphs.edges {
             let outputs: Vec<&str> = edges.outputs().iter().map(|o| o.name()).collect();
             if outputs != card.edge_terms {
                 return Err(fail(format!(
@@ -267,17 +274,60 @@ impl E2anPolicy {
             }
         }
         tracing::info!(model = %card.name, provider, edge_terms = card.edge_terms.len(), "model loaded");
-        Ok(Self {
-            nodes,
-            node_inputs,
-            edges,
+        Ok(std::sync::Arc::new(Self {
+            file: model.to_path_buf(),
+            device,
             card,
             provider,
-            graph: GraphState::default(),
-            terms: Vec::new(),
-            rows_x: Vec::new(),
-            packing: Packing::default(),
-        })
+            node_inputs,
+            pool: std::sync::Mutex::new(Pool {
+                idle: vec![graphs],
+                open: 1,
+                max: std::thread::available_parallelism().map_or(1, |n| n.get()),
+            }),
+            returned: std::sync::Condvar::new(),
+        }))
+    }
+
+    fn open(
+        model: &Path,
+        card: &ModelCard,
+        device: Device,
+        strict: bool,
+    ) -> Result<(Graphs, &'static str), ModelError> {
+        let (nodes, provider) = open_session(model, device, strict)?;
+        let edges = match &card.edge_graph {
+            Some(name) => Some(open_session(&model.with_file_name(name), device, strict)?.0),
+            None => None,
+        };
+        Ok((Graphs { nodes, edges }, provider))
+    }
+
+    /// A pair of sessions from the pool: an idle one, a new one while fewer than one per core
+    /// exist, else the next one given back.
+    fn checkout(&self) -> Result<Graphs, PolicyError> {
+        let mut pool = self.pool.lock().unwrap_or_else(|e| e.into_inner());
+        loop {
+            if let Some(g) = pool.idle.pop() {
+                return Ok(g);
+            }
+            if pool.open < pool.max {
+                pool.open += 1;
+                drop(pool);
+                // the first load succeeded on this device; a fallback to the CPU is not strict here
+                let opened = Self::open(&self.file, &self.card, self.device, false);
+                if opened.is_err() {
+                    self.pool.lock().unwrap_or_else(|e| e.into_inner()).open -= 1;
+                }
+                return opened.map(|(g, _)| g).map_err(|e| PolicyError::Inference(e.to_string()));
+            }
+            pool = self.returned.wait(pool).unwrap_or_else(|e| e.into_inner());
+        }
+    }
+
+    fn checkin(&self, g: Graphs) {
+        self.pool.lock().unwrap_or_else(|e| e.into_inner()).idle.push(g);
+        self.returned.notify_one();
     }
 
     pub fn card(&self) -> &ModelCard {
@@ -288,6 +338,51 @@ impl E2anPolicy {
     pub fn provider(&self) -> &'static str {
         self.provider
     }
+}
+
+/// The E2AN policy: greedy over the model's logits, with one episode's cached features and
+/// edge terms. Cheap to create: the model and its sessions are shared.
+pub struct E2anPolicy {
+    model: std::sync::Arc<E2anModel>,
+    graph: GraphState,
+    /// The edge terms of the current episode, in the card's order.
+    terms: Vec<Term>,
+    /// Scratch for the changed rows: their edge attributes.
+    rows_x: Vec<f32>,
+    packing: Packing,
+}
+
+impl std::fmt::Debug for E2anPolicy {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("E2anPolicy").field("model", &self.model).finish()
+    }
+}
+
+impl E2anPolicy {
+    /// Loads `model` (with its card) for one inference thread on `device`.
+    pub fn load(model: &Path, device: Device, strict: bool) -> Result<Self, ModelError> {
+        Ok(Self::new(E2anModel::load(model, device, strict)?))
+    }
+
+    /// A policy over an already loaded model.
+    pub fn new(model: std::sync::Arc<E2anModel>) -> Self {
+        Self {
+            model,
+            graph: GraphState::default(),
+            terms: Vec::new(),
+            rows_x: Vec::new(),
+            packing: Packing::default(),
+        }
+    }
+
+    pub fn card(&self) -> &ModelCard {
+        &self.model.card
+    }
+
+    /// The execution provider actually in use ("cpu" or "cuda").
+    pub fn provider(&self) -> &'static str {
+        self.model.provider
+    }
 
     /// Masked logits for `state` with `robot` deciding (`-inf` where the action mask is
     /// false), with the features it used. Reuses the episode's cached features and edge terms.
@@ -296,20 +391,37 @@ impl E2anPolicy {
         state: &SimState<'_>,
         robot: usize,
     ) -> Result<(Vec<f32>, &GraphFeatures), PolicyError> {
+        let model = self.model.clone();
+        let mut graphs = model.checkout()?;
+        let result = self.logits_with(&mut graphs, state, robot);
+        model.checkin(graphs);
+        result?;
+        Ok((std::mem::take(&mut self.packing.logits), self.graph.features()))
+    }
+
+    /// `logits` on borrowed sessions; the logits go to `self.packing.logits`.
+    fn logits_with(
+        &mut self,
+        graphs: &mut Graphs,
+        state: &SimState<'_>,
+        robot: usize,
+    ) -> Result<(), PolicyError> {
         let p = state.instance().payload_types;
-        if let Some(want) = self.card.payload_types.filter(|&w| w != p) {
+        let card = &self.model.card;
+        if let Some(want) = card.payload_types.filter(|&w| w != p) {
             return Err(PolicyError::Inference(format!(
                 "model {} was trained for {want} payload type(s), the instance has {p}",
-                self.card.name
+                card.name
             )));
         }
         self.graph.update(state, robot);
         self.repack();
-        self.refresh_terms()?;
+        self.refresh_terms(graphs.edges.as_mut())?;
         let (f, k) = (self.graph.features(), &mut self.packing);
         let (r, t, live) = (f.robots, f.tasks, k.live);
         if live == 0 {
-            return Ok((vec![f32::NEG_INFINITY; t], f));
+            k.logits = vec![f32::NEG_INFINITY; t];
+            return Ok(());
         }
         // The packed node inputs.
         let (fr, ft) = (crate::graph::robot_feature_count(p), crate::graph::task_feature_count(p));
@@ -349,8 +461,8 @@ impl E2anPolicy {
         let err = |e: ort::Error| PolicyError::Inference(e.to_string());
         let robot = [f.robot as i64];
         let mut inputs: Vec<(Cow<'_, str>, SessionInputValue<'_>)> =
-            Vec::with_capacity(self.node_inputs.len());
-        for name in &self.node_inputs {
+            Vec::with_capacity(self.model.node_inputs.len());
+        for name in &self.model.node_inputs {
             let value: SessionInputValue<'_> = match name.as_str() {
                 "robot_x" => TensorRef::from_array_view(([1, r, fr], &f.robot_x[..])).map_err(err)?.into(),
                 "task_x" => TensorRef::from_array_view(([1, t, ft], &k.task_x[..])).map_err(err)?.into(),
@@ -378,13 +490,14 @@ impl E2anPolicy {
             };
             inputs.push((Cow::Borrowed(name.as_str()), value));
         }
-        let outputs = self.nodes.run(inputs).map_err(err)?;
+        let outputs = graphs.nodes.run(inputs).map_err(err)?;
         let (_, packed) = outputs[0].try_extract_tensor::<f32>().map_err(err)?;
         let mut logits = vec![f32::NEG_INFINITY; t];
         for (&task, &l) in k.order.iter().zip(packed) {
             logits[task] = l;
         }
-        Ok((logits, self.graph.features()))
+        k.logits = logits;
+        Ok(())
     }
 
     /// Forgets the cached episode: the next decision rebuilds every feature and edge term.
@@ -438,8 +551,8 @@ impl E2anPolicy {
 
     /// Runs the edge graph on the rows the last graph update changed and stores their terms
     /// (for the pending tasks, in packed order).
-    fn refresh_terms(&mut self) -> Result<(), PolicyError> {
-        let Some(edges) = self.edges.as_mut() else { return Ok(()) };
+    fn refresh_terms(&mut self, edges: Option<&mut Session>) -> Result<(), PolicyError> {
+        let Some(edges) = edges else { return Ok(()) };
         let (f, rows) = (self.graph.features(), self.graph.changed_rows());
         let (n_r, n_t) = (f.robots, f.tasks);
         if rows.is_empty() {
@@ -454,8 +567,8 @@ impl E2anPolicy {
         let input = TensorRef::from_array_view(([1, rows.len(), n_t, EDGE_FEATURES], &self.rows_x[..]))
             .map_err(err)?;
         let outputs = edges.run(ort::inputs![input]).map_err(err)?;
-        if self.terms.len() != self.card.edge_terms.len() {
-            self.terms = (self.card.edge_terms.iter())
+        if self.terms.len() != self.model.card.edge_terms.len() {
+            self.terms = (self.model.card.edge_terms.iter())
                 .filter_map(|name| {
                     let layout = TermLayout::of(name)?;
                     Some(Term {

@@ -7,7 +7,7 @@ use std::sync::Arc;
 use tokio_stream::{Stream, StreamExt};
 use tonic::{Request, Response, Status, Streaming};
 
-use super::rest::blocking;
+use super::rest::{Work, blocking};
 use super::{App, Assignment, Event, ServiceError};
 use crate::map::{Cell, Connectivity};
 use crate::problem::{InstanceSpec, Robot, Task};
@@ -159,7 +159,8 @@ impl Allocator for Grpc {
     async fn solve(&self, request: Request<pb::SolveRequest>) -> Result<Response<pb::Schedule>, Status> {
         let app = self.app.clone();
         let (map_id, policy, seed, spec) = spec(request.into_inner())?;
-        let s = blocking(move || app.solve(app.prepare(&map_id, policy, seed, spec)?)).await?;
+        let s = blocking(&self.app, Work::Bulk, move || app.solve(app.prepare(&map_id, policy, seed, spec)?))
+            .await?;
         Ok(Response::new(schedule(s)))
     }
 
@@ -169,7 +170,10 @@ impl Allocator for Grpc {
     ) -> Result<Response<pb::SessionCreated>, Status> {
         let app = self.app.clone();
         let (map_id, policy, seed, spec) = spec(request.into_inner())?;
-        let c = blocking(move || app.create_session(app.prepare(&map_id, policy, seed, spec)?)).await?;
+        let c = blocking(&self.app, Work::Bulk, move || {
+            app.create_session(app.prepare(&map_id, policy, seed, spec)?)
+        })
+        .await?;
         Ok(Response::new(pb::SessionCreated {
             id: c.id,
             map_id: c.map_id,
@@ -194,8 +198,8 @@ impl Allocator for Grpc {
                         let id = e.session_id.clone();
                         let result = match event(e) {
                             Ok((sid, ev)) => {
-                                let app = app.clone();
-                                blocking(move || app.event(&sid, ev)).await
+                                let worker = app.clone();
+                                blocking(&app, Work::Decision, move || worker.event(&sid, ev)).await
                             }
                             Err(err) => Err(err),
                         };

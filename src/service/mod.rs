@@ -44,6 +44,10 @@ pub struct App {
     pub catalog: Catalog,
     sessions: moka::sync::Cache<String, Arc<Mutex<Session>>>,
     next_session: AtomicU64,
+    /// One permit per core for CPU work (solves, session creation, decisions).
+    cpu: tokio::sync::Semaphore,
+    /// Half the cores (at least one) for bulk work: solves and session creation.
+    bulk: tokio::sync::Semaphore,
 }
 
 /// A request for an instance: the instance JSON with `map_id` in place of `map`, an optional
@@ -76,6 +80,8 @@ impl App {
             catalog,
             sessions,
             next_session: AtomicU64::new(1),
+            cpu: tokio::sync::Semaphore::new(cores()),
+            bulk: tokio::sync::Semaphore::new((cores() / 2).max(1)),
             config,
         }))
     }
@@ -156,10 +162,10 @@ impl App {
 
     /// Runs the simulator to the end (blocking: call it off the async executor).
     pub fn solve(&self, req: InstanceRequest) -> Result<Schedule, ServiceError> {
-        let (name, mut lease) = self.catalog.lease(req.policy.as_deref(), req.seed)?;
+        let (name, mut policy) = self.catalog.build(req.policy.as_deref(), req.seed)?;
         let span = tracing::info_span!("solve", map = %req.map.id, policy = %name);
         let _enter = span.enter();
-        let mut schedule = run_episode(&req.instance, lease.policy())
+        let mut schedule = run_episode(&req.instance, policy.as_mut())
             .map_err(|e| ServiceError::Internal(format!("episode failed: {e}")))?;
         schedule.policy = name;
         schedule
@@ -230,6 +236,10 @@ impl App {
         self.sessions.run_pending_tasks();
         self.sessions.entry_count()
     }
+}
+
+fn cores() -> usize {
+    std::thread::available_parallelism().map_or(1, |n| n.get())
 }
 
 impl ServiceConfig {

@@ -1,18 +1,19 @@
 //! Policies the service offers by name: the heuristics, and every model in the models folder
 //! with a valid card (`NAME.onnx` + `NAME.json`). The folder is read at each lookup, so a model
 //! the trainer publishes (write, then rename) is offered without a restart; a session keeps the
-//! model it was created with, loaded into memory.
+//! model it was created with, loaded into memory. A model is loaded once per version of its file
+//! and shared by every policy made from it (its ONNX Runtime sessions are pooled per decision).
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
-use std::sync::Mutex;
+use std::sync::{Arc, Mutex};
 use std::time::SystemTime;
 
 use serde::Serialize;
 
 use super::ServiceError;
 use crate::policy::onnx::read_card;
-use crate::policy::{Device, E2anPolicy, ModelError, Policy, PolicyName};
+use crate::policy::{Device, E2anModel, E2anPolicy, ModelError, Policy, PolicyName};
 
 /// A policy as the API lists it.
 #[derive(Debug, Clone, Serialize)]
@@ -35,41 +36,9 @@ pub struct Catalog {
     default: String,
     /// The execution provider the default model runs on ("none" without a model).
     provider: &'static str,
-    /// Loaded models not in use, by (name, file modification time): `solve` borrows one
-    /// instead of loading the model for every request.
-    idle: Mutex<HashMap<(String, SystemTime), Vec<E2anPolicy>>>,
-}
-
-/// A policy checked out of the catalog; a model goes back to the pool when the lease drops.
-pub struct Lease<'a> {
-    catalog: &'a Catalog,
-    inner: Leased,
-}
-
-enum Leased {
-    Heuristic(Box<dyn Policy>),
-    Model { key: (String, SystemTime), model: Box<E2anPolicy> },
-}
-
-impl Lease<'_> {
-    pub fn policy(&mut self) -> &mut dyn Policy {
-        match &mut self.inner {
-            Leased::Heuristic(p) => p.as_mut(),
-            Leased::Model { model, .. } => model.as_mut(),
-        }
-    }
-}
-
-impl Drop for Lease<'_> {
-    fn drop(&mut self) {
-        // EDF is a unit struct: a free placeholder for what the lease gives back
-        if let Leased::Model { key, mut model } =
-            std::mem::replace(&mut self.inner, Leased::Heuristic(Box::new(crate::policy::Edf)))
-        {
-            model.reset();
-            self.catalog.idle.lock().unwrap_or_else(|e| e.into_inner()).entry(key).or_default().push(*model);
-        }
-    }
+    /// Loaded models by name, with the modification time of the file they came from: a
+    /// model replaced on disk is loaded again, and policies made earlier keep the old one.
+    loaded: Mutex<HashMap<String, (SystemTime, Arc<E2anModel>)>>,
 }
 
 fn model_error(name: &str, e: ModelError) -> ServiceError {
@@ -91,7 +60,7 @@ impl Catalog {
             device,
             default: "edf".into(),
             provider: "none",
-            idle: Mutex::default(),
+            loaded: Mutex::default(),
         };
         match catalog.load(default_model) {
             Ok(m) => {
@@ -125,11 +94,23 @@ impl Catalog {
         (ok && !name.ends_with(".edges") && file.is_file()).then_some(file)
     }
 
-    fn load(&self, name: &str) -> Result<E2anPolicy, ServiceError> {
+    /// The model `name`, loaded once per version of its file.
+    fn load(&self, name: &str) -> Result<Arc<E2anModel>, ServiceError> {
         let file = self
             .model_file(name)
             .ok_or_else(|| ServiceError::NotFound { what: "policy", id: name.to_string() })?;
-        E2anPolicy::load(&file, self.device, false).map_err(|e| model_error(name, e))
+        let stamp = file.metadata().and_then(|m| m.modified()).unwrap_or(SystemTime::UNIX_EPOCH);
+        if let Some((when, model)) = self.loaded.lock().unwrap_or_else(|e| e.into_inner()).get(name)
+            && *when == stamp
+        {
+            return Ok(model.clone());
+        }
+        let model = E2anModel::load(&file, self.device, false).map_err(|e| model_error(name, e))?;
+        self.loaded
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .insert(name.to_string(), (stamp, model.clone()));
+        Ok(model)
     }
 
     /// A policy by name (`None`: the default), fresh for a session of its own.
@@ -140,24 +121,7 @@ impl Catalog {
             return Ok((name, p));
         }
         let model = self.load(&name)?;
-        Ok((name, Box::new(model)))
-    }
-
-    /// A policy by name for one run (`solve`): models come from the idle pool when one is there.
-    pub fn lease(&self, name: Option<&str>, seed: u64) -> Result<(String, Lease<'_>), ServiceError> {
-        let name = name.unwrap_or(&self.default).to_string();
-        let stamp = self.model_file(&name).and_then(|f| f.metadata().ok()).and_then(|m| m.modified().ok());
-        let Some(stamp) = stamp else {
-            let (name, policy) = self.build(Some(&name), seed)?;
-            return Ok((name, Lease { catalog: self, inner: Leased::Heuristic(policy) }));
-        };
-        let key = (name.clone(), stamp);
-        let pooled = self.idle.lock().unwrap_or_else(|e| e.into_inner()).get_mut(&key).and_then(Vec::pop);
-        let model = match pooled {
-            Some(m) => m,
-            None => self.load(&name)?,
-        };
-        Ok((name, Lease { catalog: self, inner: Leased::Model { key, model: Box::new(model) } }))
+        Ok((name, Box::new(E2anPolicy::new(model))))
     }
 
     /// Every policy on offer now.

@@ -108,8 +108,29 @@ fn body(b: std::result::Result<Bytes, BytesRejection>) -> Result<Bytes> {
     })
 }
 
-/// Runs CPU work off the async executor.
-pub(crate) async fn blocking<T: Send + 'static>(f: impl FnOnce() -> Result<T> + Send + 'static) -> Result<T> {
+/// How long a job may hold a core.
+#[derive(Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Work {
+    /// One decision (an event): milliseconds.
+    Decision,
+    /// A whole instance (a solve, a new session's distances): up to seconds.
+    Bulk,
+}
+
+/// Runs CPU work off the async executor, at most one job per core at a time; the rest wait
+/// their turn in arrival order (fair semaphores). Bulk work may take only half the cores, so
+/// a burst of new sessions or solves cannot hold up the decisions of running fleets.
+pub(crate) async fn blocking<T: Send + 'static>(
+    app: &App,
+    work: Work,
+    f: impl FnOnce() -> Result<T> + Send + 'static,
+) -> Result<T> {
+    let closed = |e: tokio::sync::AcquireError| ServiceError::Internal(format!("worker pool closed: {e}"));
+    let _bulk = match work {
+        Work::Bulk => Some(app.bulk.acquire().await.map_err(closed)?),
+        Work::Decision => None,
+    };
+    let _core = app.cpu.acquire().await.map_err(closed)?;
     tokio::task::spawn_blocking(f).await.map_err(|e| ServiceError::Internal(format!("worker failed: {e}")))?
 }
 
@@ -171,7 +192,7 @@ async fn solve(
     b: std::result::Result<Bytes, BytesRejection>,
 ) -> Result<Response> {
     let b = body(b)?;
-    let schedule = blocking(move || app.solve(app.instance_request(&b)?)).await?;
+    let schedule = blocking(&app.clone(), Work::Bulk, move || app.solve(app.instance_request(&b)?)).await?;
     Ok(Json(schedule).into_response())
 }
 
@@ -180,7 +201,8 @@ async fn create_session(
     b: std::result::Result<Bytes, BytesRejection>,
 ) -> Result<Response> {
     let b = body(b)?;
-    let created = blocking(move || app.create_session(app.instance_request(&b)?)).await?;
+    let created =
+        blocking(&app.clone(), Work::Bulk, move || app.create_session(app.instance_request(&b)?)).await?;
     Ok((StatusCode::CREATED, Json(created)).into_response())
 }
 
@@ -192,7 +214,7 @@ async fn post_event(
     let b = body(b)?;
     let event: Event = parse_json(&b)?;
     app.session(&id)?;
-    let assignments = blocking(move || app.event(&id, event)).await?;
+    let assignments = blocking(&app.clone(), Work::Decision, move || app.event(&id, event)).await?;
     Ok(Json(json!({"assignments": assignments})))
 }
 
