@@ -152,6 +152,10 @@ struct ServeArgs {
     /// Log JSON lines instead of text.
     #[arg(long, env = "MRTA_JSON_LOGS")]
     json_logs: bool,
+    /// Where models run inference [default: cpu]; cuda needs a build with `--features cuda`
+    /// and falls back to the CPU with a warning (the log and /metrics say which runs).
+    #[arg(long, env = "MRTA_DEVICE", value_enum)]
+    device: Option<Device>,
 }
 
 impl ServeArgs {
@@ -182,6 +186,12 @@ impl ServeArgs {
             c.cache_mb = v;
         }
         c.json_logs |= self.json_logs;
+        if let Some(d) = self.device {
+            c.device = match d {
+                Device::Cpu => "cpu".into(),
+                Device::Cuda => "cuda".into(),
+            };
+        }
         Ok(c)
     }
 }

@@ -25,6 +25,8 @@ pub struct ServiceConfig {
     pub cache_mb: u64,
     /// Log as JSON lines instead of text.
     pub json_logs: bool,
+    /// Where models run inference: "cpu" or "cuda" (falls back to the CPU with a warning).
+    pub device: String,
     pub limits: Limits,
 }
 
@@ -56,6 +58,7 @@ impl Default for ServiceConfig {
             session_ttl_s: 3600,
             cache_mb: 256,
             json_logs: false,
+            device: "cpu".into(),
             limits: Limits::default(),
         }
     }

@@ -65,7 +65,12 @@ impl App {
         let maps = MapRegistry::default();
         let n = maps.load_dir(&config.maps_dir, config.map_limits())?;
         tracing::info!(maps = n, dir = %config.maps_dir.display(), "maps registered");
-        let catalog = Catalog::new(&config.models_dir, Device::Cpu, "e2an-basic");
+        let device = match config.device.as_str() {
+            "cpu" => Device::Cpu,
+            "cuda" => Device::Cuda,
+            other => return Err(format!("device: {other:?}, expected cpu or cuda")),
+        };
+        let catalog = Catalog::new(&config.models_dir, device, "e2an-basic");
         tracing::info!(
             default_policy = catalog.default_policy(),
             provider = catalog.provider(),
