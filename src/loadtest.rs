@@ -69,11 +69,7 @@ type HttpClient = Client<HttpConnector, Full<Bytes>>;
 struct Worker {
     client: HttpClient,
     base: String,
-    events: hdrhistogram::Histogram<u64>,
-    creates: hdrhistogram::Histogram<u64>,
-    errors: u64,
-    samples: Vec<String>,
-    policy: String,
+    tally: Tally,
     /// Events before this instant are the warm-up: not recorded.
     record_after: Instant,
 }
@@ -104,13 +100,6 @@ async fn request(
 }
 
 impl Worker {
-    fn fail(&mut self, e: String) {
-        self.errors += 1;
-        if self.samples.len() < 5 {
-            self.samples.push(e);
-        }
-    }
-
     /// One session from creation to its last event, or until `deadline`.
     async fn session(&mut self, body: &Value, interval: Duration, deadline: Instant) {
         let started = Instant::now();
@@ -119,13 +108,14 @@ impl Worker {
                 .await;
         let created = match created {
             Ok((201, v)) => v,
-            Ok((s, v)) => return self.fail(format!("create: {s} {v}")),
-            Err(e) => return self.fail(e),
+            Ok((s, v)) => return self.tally.fail(format!("create: {s} {v}")),
+            Err(e) => return self.tally.fail(e),
         };
-        let _ = self.creates.record(started.elapsed().as_micros().max(1) as u64);
-        self.policy = created["policy"].as_str().unwrap_or("?").to_string();
+        self.tally.created += 1;
+        let _ = self.tally.creates.record(micros(started));
+        self.tally.policy = created["policy"].as_str().unwrap_or("?").to_string();
         let Some(id) = created["id"].as_str().map(str::to_string) else {
-            return self.fail(format!("create: no id in {created}"));
+            return self.tally.fail(format!("create: no id in {created}"));
         };
         // robots by the simulated time their task ends
         let mut queue: BTreeMap<(u64, String), ()> = BTreeMap::new();
@@ -152,20 +142,20 @@ impl Worker {
             match request(&self.client, "POST", &url, Some(event.to_string())).await {
                 Ok((200, v)) => {
                     if t0 >= self.record_after {
-                        let _ = self.events.record(t0.elapsed().as_micros().max(1) as u64);
+                        let _ = self.tally.events.record(micros(t0));
                     }
                     for a in v["assignments"].as_array().into_iter().flatten() {
                         push(&mut queue, a);
                     }
                 }
-                Ok((s, v)) => self.fail(format!("event: {s} {v}")),
-                Err(e) => self.fail(e),
+                Ok((s, v)) => self.tally.fail(format!("event: {s} {v}")),
+                Err(e) => self.tally.fail(e),
             }
         }
         if let Err(e) =
             request(&self.client, "DELETE", &format!("{}/v1/sessions/{id}", self.base), None).await
         {
-            self.fail(e);
+            self.tally.fail(e);
         }
     }
 }
@@ -231,11 +221,7 @@ pub async fn run_http(spec: &LoadSpec, bodies: Arc<Vec<Value>>) -> LoadReport {
         let mut worker = Worker {
             client: client.clone(),
             base: spec.http.trim_end_matches('/').to_string(),
-            events: histogram(),
-            creates: histogram(),
-            errors: 0,
-            samples: Vec::new(),
-            policy: String::new(),
+            tally: Tally::default(),
             record_after: start + spec.warmup,
         };
         let bodies = bodies.clone();
@@ -244,20 +230,11 @@ pub async fn run_http(spec: &LoadSpec, bodies: Arc<Vec<Value>>) -> LoadReport {
             // spread the workers' first events over one interval
             tokio::time::sleep(interval.mul_f64(w as f64 / n as f64)).await;
             let mut k = w;
-            let mut created = 0u64;
             while Instant::now() < deadline {
                 worker.session(&bodies[k % bodies.len()], interval, deadline).await;
-                created += 1;
                 k += n;
             }
-            Tally {
-                events: worker.events,
-                creates: worker.creates,
-                errors: worker.errors,
-                samples: worker.samples,
-                created,
-                policy: worker.policy,
-            }
+            worker.tally
         }));
     }
     let mut done = Vec::new();
@@ -275,6 +252,34 @@ struct Tally {
     samples: Vec<String>,
     created: u64,
     policy: String,
+}
+
+impl Default for Tally {
+    fn default() -> Self {
+        Self {
+            events: histogram(),
+            creates: histogram(),
+            errors: 0,
+            samples: Vec::new(),
+            created: 0,
+            policy: String::new(),
+        }
+    }
+}
+
+impl Tally {
+    /// Counts an error, keeping the first few verbatim.
+    fn fail(&mut self, e: String) {
+        self.errors += 1;
+        if self.samples.len() < 5 {
+            self.samples.push(e);
+        }
+    }
+}
+
+/// Microseconds since `t0`, at least 1 (the histogram's lowest value).
+fn micros(t0: Instant) -> u64 {
+    (t0.elapsed().as_micros().max(1)).try_into().unwrap_or(u64::MAX)
 }
 
 fn report(
@@ -336,24 +341,11 @@ async fn grpc_worker(
     deadline: Instant,
     record_after: Instant,
 ) -> Tally {
-    let mut t = Tally {
-        events: histogram(),
-        creates: histogram(),
-        errors: 0,
-        samples: Vec::new(),
-        created: 0,
-        policy: String::new(),
-    };
-    let fail = |t: &mut Tally, e: String| {
-        t.errors += 1;
-        if t.samples.len() < 5 {
-            t.samples.push(e);
-        }
-    };
+    let mut t = Tally::default();
     let mut client = match AllocatorClient::connect(url.clone()).await {
         Ok(c) => c,
         Err(e) => {
-            fail(&mut t, format!("{url}: {e} (is `mrta serve` running there?)"));
+            t.fail(format!("{url}: {e} (is `mrta serve` running there?)"));
             return t;
         }
     };
@@ -363,14 +355,14 @@ async fn grpc_worker(
         let created = match client.create_session(requests[k % requests.len()].clone()).await {
             Ok(r) => r.into_inner(),
             Err(e) => {
-                fail(&mut t, format!("create: {e}"));
+                t.fail(format!("create: {e}"));
                 k += step;
                 continue;
             }
         };
         k += step;
         t.created += 1;
-        let _ = t.creates.record(started.elapsed().as_micros().max(1) as u64);
+        let _ = t.creates.record(micros(started));
         t.policy = created.policy.clone();
         let mut queue: BTreeMap<(u64, String), ()> = BTreeMap::new();
         let push = |q: &mut BTreeMap<(u64, String), ()>, a: &pb::Assignment| {
@@ -385,7 +377,7 @@ async fn grpc_worker(
         let mut replies = match client.stream(tokio_stream::wrappers::ReceiverStream::new(rx)).await {
             Ok(r) => r.into_inner(),
             Err(e) => {
-                fail(&mut t, format!("stream: {e}"));
+                t.fail(format!("stream: {e}"));
                 continue;
             }
         };
@@ -403,25 +395,25 @@ async fn grpc_worker(
             };
             let t0 = Instant::now();
             if tx.send(event).await.is_err() {
-                fail(&mut t, "stream closed".into());
+                t.fail("stream closed".into());
                 break;
             }
             match replies.message().await {
                 Ok(Some(r)) if r.error.is_none() => {
                     if t0 >= record_after {
-                        let _ = t.events.record(t0.elapsed().as_micros().max(1) as u64);
+                        let _ = t.events.record(micros(t0));
                     }
                     for a in &r.assignments {
                         push(&mut queue, a);
                     }
                 }
-                Ok(Some(r)) => fail(&mut t, format!("event: {:?}", r.error)),
+                Ok(Some(r)) => t.fail(format!("event: {:?}", r.error)),
                 Ok(None) => {
-                    fail(&mut t, "stream ended".into());
+                    t.fail("stream ended".into());
                     break;
                 }
                 Err(e) => {
-                    fail(&mut t, format!("event: {e}"));
+                    t.fail(format!("event: {e}"));
                     break;
                 }
             }

@@ -212,8 +212,6 @@ struct Packing {
     action_mask: Vec<bool>,
     edge_x: Vec<f32>,
     edge_mask: Vec<bool>,
-    /// The last logits, in task order.
-    logits: Vec<f32>,
 }
 
 /// The two ONNX Runtime sessions of one model; `run` needs them exclusively.
@@ -393,19 +391,18 @@ impl E2anPolicy {
     ) -> Result<(Vec<f32>, &GraphFeatures), PolicyError> {
         let model = self.model.clone();
         let mut graphs = model.checkout()?;
-        let result = self.logits_with(&mut graphs, state, robot);
+        let logits = self.logits_with(&mut graphs, state, robot);
         model.checkin(graphs);
-        result?;
-        Ok((std::mem::take(&mut self.packing.logits), self.graph.features()))
+        Ok((logits?, self.graph.features()))
     }
 
-    /// `logits` on borrowed sessions; the logits go to `self.packing.logits`.
+    /// `logits` on borrowed sessions.
     fn logits_with(
         &mut self,
         graphs: &mut Graphs,
         state: &SimState<'_>,
         robot: usize,
-    ) -> Result<(), PolicyError> {
+    ) -> Result<Vec<f32>, PolicyError> {
         let p = state.instance().payload_types;
         let card = &self.model.card;
         if let Some(want) = card.payload_types.filter(|&w| w != p) {
@@ -420,8 +417,7 @@ impl E2anPolicy {
         let (f, k) = (self.graph.features(), &mut self.packing);
         let (r, t, live) = (f.robots, f.tasks, k.live);
         if live == 0 {
-            k.logits = vec![f32::NEG_INFINITY; t];
-            return Ok(());
+            return Ok(vec![f32::NEG_INFINITY; t]);
         }
         // The packed node inputs.
         let (fr, ft) = (crate::graph::robot_feature_count(p), crate::graph::task_feature_count(p));
@@ -496,8 +492,7 @@ impl E2anPolicy {
         for (&task, &l) in k.order.iter().zip(packed) {
             logits[task] = l;
         }
-        k.logits = logits;
-        Ok(())
+        Ok(logits)
     }
 
     /// Forgets the cached episode: the next decision rebuilds every feature and edge term.

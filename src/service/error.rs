@@ -50,6 +50,14 @@ impl ServiceError {
         }
     }
 
+    /// The message a client sees: internal details go to the log and stay out of it.
+    pub fn public_message(&self) -> String {
+        if let Self::Internal(detail) = self {
+            tracing::error!(%detail, "internal error");
+        }
+        self.to_string()
+    }
+
     /// The gRPC status code of the same mistake.
     pub fn grpc_code(&self) -> tonic::Code {
         match self {
@@ -91,10 +99,7 @@ struct Detail<'a> {
 impl IntoResponse for ServiceError {
     fn into_response(self) -> Response {
         let (status, code) = self.status();
-        if let Self::Internal(detail) = &self {
-            tracing::error!(%detail, "internal error");
-        }
-        let body = Body { error: Detail { code, message: self.to_string(), field: self.field_name() } };
+        let body = Body { error: Detail { code, message: self.public_message(), field: self.field_name() } };
         let mut response = (status, Json(body)).into_response();
         if let Self::Exhausted { retry_after_s, .. } = self {
             response.headers_mut().insert(header::RETRY_AFTER, HeaderValue::from(retry_after_s));
@@ -106,14 +111,20 @@ impl IntoResponse for ServiceError {
 /// Parses a JSON body, naming the path of the offending field (`tasks[3].deadline`).
 pub fn parse_json<T: serde::de::DeserializeOwned>(body: &[u8]) -> Result<T, ServiceError> {
     let de = &mut serde_json::Deserializer::from_slice(body);
-    serde_path_to_error::deserialize(de).map_err(|e| {
-        let path = e.path().to_string();
-        let inner = e.into_inner();
-        let message = format!("{inner}");
-        if matches!(path.as_str(), "." | "?" | "") {
-            ServiceError::Invalid { field: None, message: format!("malformed JSON body: {message}") }
-        } else {
-            ServiceError::Invalid { field: Some(path.clone()), message: format!("{path}: {message}") }
-        }
-    })
+    serde_path_to_error::deserialize(de).map_err(path_error)
+}
+
+/// A deserialisation error as the field it happened at (none at the top level).
+pub fn path_error(e: serde_path_to_error::Error<serde_json::Error>) -> ServiceError {
+    let path = e.path().to_string();
+    let inner = e.into_inner();
+    let malformed =
+        matches!(inner.classify(), serde_json::error::Category::Syntax | serde_json::error::Category::Eof);
+    let message = inner.to_string();
+    if matches!(path.as_str(), "." | "?" | "") {
+        let what = if malformed { "malformed JSON body" } else { "body" };
+        ServiceError::Invalid { field: None, message: format!("{what}: {message}") }
+    } else {
+        ServiceError::Invalid { field: Some(path.clone()), message: format!("{path}: {message}") }
+    }
 }

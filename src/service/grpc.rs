@@ -29,13 +29,9 @@ pub struct Grpc {
 
 impl From<ServiceError> for Status {
     fn from(e: ServiceError) -> Self {
-        let message = match (&e, e.field_name()) {
-            (ServiceError::Internal(detail), _) => {
-                tracing::error!(%detail, "internal error");
-                "internal error".to_string()
-            }
-            (_, Some(field)) => format!("{e} (field {field})"),
-            (_, None) => e.to_string(),
+        let message = match e.field_name() {
+            Some(field) => format!("{} (field {field})", e.public_message()),
+            None => e.public_message(),
         };
         Status::new(e.grpc_code(), message)
     }
@@ -212,13 +208,7 @@ impl Allocator for Grpc {
                             Err(err) => {
                                 let (_, code) = err.status();
                                 let field = err.field_name().unwrap_or_default().to_string();
-                                let message = match &err {
-                                    ServiceError::Internal(d) => {
-                                        tracing::error!(detail = %d, "internal error");
-                                        "internal error".to_string()
-                                    }
-                                    other => other.to_string(),
-                                };
+                                let message = err.public_message();
                                 pb::EventReply {
                                     session_id: id,
                                     assignments: Vec::new(),

@@ -119,10 +119,7 @@ impl App {
         };
         self.maps.find(&map_id)?;
         obj.insert("map".into(), serde_json::Value::String(map_id.clone()));
-        let spec: InstanceSpec = serde_path_to_error::deserialize(value).map_err(|e| {
-            let path = e.path().to_string();
-            ServiceError::invalid(path.clone(), format!("{path}: {}", e.into_inner()))
-        })?;
+        let spec: InstanceSpec = serde_path_to_error::deserialize(value).map_err(error::path_error)?;
         self.prepare(&map_id, policy, seed, spec)
     }
 
@@ -136,23 +133,14 @@ impl App {
     ) -> Result<InstanceRequest, ServiceError> {
         let map = self.maps.find(map_id)?;
         let limits = &self.config.limits;
-        if spec.robots.len() > limits.robots {
-            return Err(ServiceError::TooLarge {
-                message: format!(
-                    "robots: {} robots, at most {} (limits.robots)",
-                    spec.robots.len(),
-                    limits.robots
-                ),
-            });
-        }
-        if spec.tasks.len() > limits.tasks {
-            return Err(ServiceError::TooLarge {
-                message: format!(
-                    "tasks: {} tasks, at most {} (limits.tasks)",
-                    spec.tasks.len(),
-                    limits.tasks
-                ),
-            });
+        for (what, n, limit) in
+            [("robots", spec.robots.len(), limits.robots), ("tasks", spec.tasks.len(), limits.tasks)]
+        {
+            if n > limit {
+                return Err(ServiceError::TooLarge {
+                    message: format!("{what}: {n} {what}, at most {limit} (limits.{what})"),
+                });
+            }
         }
         let routing = map.routing(spec.connectivity);
         let instance = Instance::new(spec, routing, &self.cache).map_err(|e| match e {

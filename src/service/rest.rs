@@ -213,7 +213,6 @@ async fn post_event(
 ) -> Result<Json<serde_json::Value>> {
     let b = body(b)?;
     let event: Event = parse_json(&b)?;
-    app.session(&id)?;
     let assignments = blocking(&app.clone(), Work::Decision, move || app.event(&id, event)).await?;
     Ok(Json(json!({"assignments": assignments})))
 }

@@ -138,7 +138,9 @@ impl Session {
             ));
         }
         let progress = self.progress.take().ok_or_else(internal_state)?;
-        let at = SimState::resume(&self.instance, progress.clone()).robot(r).at;
+        let state = SimState::resume(&self.instance, progress);
+        let at = state.robot(r).at;
+        let progress = state.into_progress();
         let here = match at {
             Location::Start => self.instance.robots[r].cell,
             Location::Task(t) => self.instance.tasks[t].cell,

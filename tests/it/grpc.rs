@@ -41,6 +41,10 @@ fn request(body: &Value, policy: &str) -> pb::SolveRequest {
     }
 }
 
+fn idle_event(session_id: impl Into<String>, idle: pb::Idle) -> pb::FleetEvent {
+    pb::FleetEvent { session_id: session_id.into(), event: Some(pb::fleet_event::Event::Idle(idle)) }
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn solve_and_errors_mirror_rest() {
     let s = spawn(|_| {});
@@ -90,32 +94,17 @@ async fn a_live_fleet_on_one_stream_is_the_offline_episode() {
     }
     // one bad event first: it is answered with an error and the stream goes on
     let ghost = pb::Idle { robot: "ghost".into(), time: 1.0, cell: None };
-    tx.send(pb::FleetEvent {
-        session_id: created.id.clone(),
-        event: Some(pb::fleet_event::Event::Idle(ghost)),
-    })
-    .await
-    .unwrap();
+    tx.send(idle_event(created.id.clone(), ghost)).await.unwrap();
     let r = replies.message().await.unwrap().unwrap();
     let err = r.error.unwrap();
     assert_eq!((err.code.as_str(), err.field.as_str()), ("invalid_argument", "robot"));
     let nowhere = pb::Idle { robot: "r0".into(), time: 1.0, cell: None };
-    tx.send(pb::FleetEvent {
-        session_id: "s-none".into(),
-        event: Some(pb::fleet_event::Event::Idle(nowhere)),
-    })
-    .await
-    .unwrap();
+    tx.send(idle_event("s-none", nowhere)).await.unwrap();
     assert_eq!(replies.message().await.unwrap().unwrap().error.unwrap().code, "not_found");
     let mut events = 0;
     while let Some(((finish, _), robot)) = queue.pop_first() {
         let idle = pb::Idle { robot, time: f64::from_bits(finish), cell: None };
-        tx.send(pb::FleetEvent {
-            session_id: created.id.clone(),
-            event: Some(pb::fleet_event::Event::Idle(idle)),
-        })
-        .await
-        .unwrap();
+        tx.send(idle_event(created.id.clone(), idle)).await.unwrap();
         let r = replies.message().await.unwrap().unwrap();
         assert!(r.error.is_none(), "{:?}", r.error);
         for a in &r.assignments {

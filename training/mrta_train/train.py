@@ -305,9 +305,11 @@ class Trainer:
 
     # -------------------------------------------------------- epochs
 
-    def sample(self, n: int) -> Batch:
-        robots = int(self.rng.choice(self.cfg.robots))
-        return SAMPLERS[self.cfg.preset](self.table, n, robots, self.cfg.tasks, self.rng).to(device=self.device)
+    def sample(self, n: int, rng: np.random.Generator | None = None) -> Batch:
+        """n fresh instances of the preset, one robot count of the config for the whole batch."""
+        rng = self.rng if rng is None else rng
+        robots = int(rng.choice(self.cfg.robots))
+        return SAMPLERS[self.cfg.preset](self.table, n, robots, self.cfg.tasks, rng).to(device=self.device)
 
     def imitation_epoch(self) -> float:
         cfg, model = self.cfg, self.model
@@ -332,9 +334,7 @@ class Trainer:
 
     def baseline_set(self) -> Batch:
         rng = np.random.default_rng(self.cfg.seed + 1_000_003 * (self.epoch + 1))
-        robots = int(rng.choice(self.cfg.robots))
-        batch = SAMPLERS[self.cfg.preset](self.table, self.cfg.baseline_instances, robots, self.cfg.tasks, rng)
-        return batch.to(device=self.device)
+        return self.sample(self.cfg.baseline_instances, rng)
 
     def reinforce_epoch(self) -> float:
         cfg, model = self.cfg, self.model
