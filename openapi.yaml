@@ -6,7 +6,8 @@ info:
     Multi-robot task allocation on grid maps. Register a map, then either solve an instance
     in one call or run a live session: create it with the fleet's robots and tasks (every robot
     gets its first task), then post an `idle` event each time a robot finishes and get its next
-    task. Errors are JSON `{"error": {"code", "message", "field"}}`; past the concurrency limit
+    task. Other events keep the session in step with the fleet: tasks added or cancelled, robots
+    joining or leaving, capacities changing, map cells blocked or freed. Errors are JSON `{"error": {"code", "message", "field"}}`; past the concurrency limit
     the server answers 503 with `Retry-After`.
 paths:
   /healthz:
@@ -321,29 +322,103 @@ components:
         assignments: {type: array, items: {$ref: "#/components/schemas/Assignment"}}
     Session:
       type: object
-      required: [id, map_id, policy, pending_tasks, robots, schedule]
+      required: [id, map_id, map_revision, policy, pending_tasks, robots, schedule]
       properties:
         id: {type: string}
         map_id: {type: string}
+        map_revision: {type: string, description: The map revision the session's distances come from}
         policy: {type: string}
         pending_tasks: {type: integer}
         robots:
           type: array
           items:
             type: object
-            required: [id, cell, time, active, task]
+            required: [id, cell, time, active, status, task]
             properties:
               id: {type: string}
               cell: {$ref: "#/components/schemas/Cell"}
               time: {type: number}
               active: {type: boolean}
+              status:
+                type: string
+                enum: [assigned, waiting, left]
+                description: "assigned: on a task or done with it; waiting: told there is nothing to do (an event that brings work wakes it); left: left the fleet"
               task: {type: string, nullable: true}
         schedule: {$ref: "#/components/schemas/Schedule"}
     Event:
+      description: |
+        What happened in the fleet. Every event carries the fleet's clock `time`; robots waiting
+        with nothing to do that get work from an event are told at that time. A refused event
+        changes nothing.
+      oneOf:
+        - {$ref: "#/components/schemas/IdleEvent"}
+        - {$ref: "#/components/schemas/TaskAddedEvent"}
+        - {$ref: "#/components/schemas/TaskCancelledEvent"}
+        - {$ref: "#/components/schemas/RobotJoinedEvent"}
+        - {$ref: "#/components/schemas/RobotLeftEvent"}
+        - {$ref: "#/components/schemas/CapacityChangedEvent"}
+        - {$ref: "#/components/schemas/CellsChangedEvent"}
+      discriminator: {propertyName: type}
+    IdleEvent:
       type: object
+      description: The robot is idle and asks for its next task
       required: [type, robot, time]
       properties:
         type: {type: string, enum: [idle]}
         robot: {type: string}
         time: {type: number, description: When the robot became idle}
         cell: {$ref: "#/components/schemas/Cell"}
+    TaskAddedEvent:
+      type: object
+      description: A new task joins the pending ones
+      required: [type, time, task]
+      properties:
+        type: {type: string, enum: [task_added]}
+        time: {type: number}
+        task: {$ref: "#/components/schemas/Task"}
+    TaskCancelledEvent:
+      type: object
+      description: A pending task is withdrawn (409 when it is already assigned)
+      required: [type, time, task]
+      properties:
+        type: {type: string, enum: [task_cancelled]}
+        time: {type: number}
+        task: {type: string, description: The task id}
+    RobotJoinedEvent:
+      type: object
+      description: A robot joins idle at its cell, or one that left comes back; it gets a task at once
+      required: [type, time, robot]
+      properties:
+        type: {type: string, enum: [robot_joined]}
+        time: {type: number}
+        robot: {$ref: "#/components/schemas/Robot"}
+    RobotLeftEvent:
+      type: object
+      description: A robot leaves; a task it would finish after `time` goes back to pending
+      required: [type, time, robot]
+      properties:
+        type: {type: string, enum: [robot_left]}
+        time: {type: number}
+        robot: {type: string}
+    CapacityChangedEvent:
+      type: object
+      description: A robot's capacity per payload type changes; its current task keeps its times
+      required: [type, time, robot, capacity]
+      properties:
+        type: {type: string, enum: [capacity_changed]}
+        time: {type: number}
+        robot: {type: string}
+        capacity: {type: array, items: {type: number}}
+    CellsChangedEvent:
+      type: object
+      description: |
+        Cells of the session's map become blocked or free: the map gets a new revision (its
+        content fingerprint), distance fields are recomputed, and every session on the map moves
+        to it at its next event. Blocking a cell a robot of this session stands on or heads to is
+        refused (409).
+      required: [type, time]
+      properties:
+        type: {type: string, enum: [cells_changed]}
+        time: {type: number}
+        blocked: {type: array, items: {$ref: "#/components/schemas/Cell"}}
+        freed: {type: array, items: {$ref: "#/components/schemas/Cell"}}

@@ -155,29 +155,6 @@ impl Instance {
 
 /// Field-by-field checks of a spec against its grid.
 pub fn validate(spec: &InstanceSpec, grid: &Grid) -> Result<(), InstanceError> {
-    let positive = |field: &str, v: f64| {
-        if v.is_finite() && v > 0.0 {
-            Ok(())
-        } else {
-            Err(invalid(field, format!("must be a positive finite number, got {v}")))
-        }
-    };
-    let non_negative = |field: String, v: f64| {
-        if v.is_finite() && v >= 0.0 {
-            Ok(())
-        } else {
-            Err(invalid(field, format!("must be a finite number >= 0, got {v}")))
-        }
-    };
-    let free_cell = |field: String, c: Cell| {
-        if !grid.contains(c) {
-            Err(invalid(field, format!("cell {c} is outside the {}x{} map", grid.width(), grid.height())))
-        } else if !grid.is_free(c) {
-            Err(invalid(field, format!("cell {c} is blocked")))
-        } else {
-            Ok(())
-        }
-    };
     positive("speed", spec.speed)?;
     if spec.payload_types == 0 {
         return Err(invalid("payload_types", "must be at least 1"));
@@ -190,34 +167,83 @@ pub fn validate(spec: &InstanceSpec, grid: &Grid) -> Result<(), InstanceError> {
     }
     let mut ids = std::collections::HashMap::new();
     for (i, r) in spec.robots.iter().enumerate() {
-        let f = |name: &str| format!("robots[{i}].{name}");
-        unique_id(&mut ids, &r.id, f("id"), "robots")?;
-        free_cell(f("cell"), r.cell)?;
-        if r.capacity.len() != spec.payload_types {
-            return Err(invalid(
-                f("capacity"),
-                format!("has {} entries, expected payload_types = {}", r.capacity.len(), spec.payload_types),
-            ));
-        }
-        for (k, &c) in r.capacity.iter().enumerate() {
-            non_negative(format!("robots[{i}].capacity[{k}]"), c)?;
-        }
+        let field = format!("robots[{i}]");
+        unique_id(&mut ids, &r.id, format!("{field}.id"), "robots")?;
+        check_robot(&field, r, grid, spec.payload_types)?;
     }
     ids.clear();
     for (i, t) in spec.tasks.iter().enumerate() {
-        let f = |name: &str| format!("tasks[{i}].{name}");
-        unique_id(&mut ids, &t.id, f("id"), "tasks")?;
-        free_cell(f("cell"), t.cell)?;
-        non_negative(f("workload"), t.workload)?;
-        positive(&f("deadline"), t.deadline)?;
-        if t.payload >= spec.payload_types {
-            return Err(invalid(
-                f("payload"),
-                format!("{} is out of range: payload_types = {}", t.payload, spec.payload_types),
-            ));
-        }
+        let field = format!("tasks[{i}]");
+        unique_id(&mut ids, &t.id, format!("{field}.id"), "tasks")?;
+        check_task(&field, t, grid, spec.payload_types)?;
     }
     Ok(())
+}
+
+/// Checks one robot (named `field` in errors) against the grid, except for its id's uniqueness.
+pub fn check_robot(field: &str, r: &Robot, grid: &Grid, payload_types: usize) -> Result<(), InstanceError> {
+    if r.id.is_empty() {
+        return Err(invalid(format!("{field}.id"), "must not be empty"));
+    }
+    free_cell(format!("{field}.cell"), r.cell, grid)?;
+    check_capacity(&format!("{field}.capacity"), &r.capacity, payload_types)
+}
+
+/// Checks a capacity vector: one finite entry >= 0 per payload type.
+pub fn check_capacity(field: &str, capacity: &[f64], payload_types: usize) -> Result<(), InstanceError> {
+    if capacity.len() != payload_types {
+        return Err(invalid(
+            field,
+            format!("has {} entries, expected payload_types = {payload_types}", capacity.len()),
+        ));
+    }
+    for (k, &c) in capacity.iter().enumerate() {
+        non_negative(format!("{field}[{k}]"), c)?;
+    }
+    Ok(())
+}
+
+/// Checks one task (named `field` in errors) against the grid, except for its id's uniqueness.
+pub fn check_task(field: &str, t: &Task, grid: &Grid, payload_types: usize) -> Result<(), InstanceError> {
+    if t.id.is_empty() {
+        return Err(invalid(format!("{field}.id"), "must not be empty"));
+    }
+    free_cell(format!("{field}.cell"), t.cell, grid)?;
+    non_negative(format!("{field}.workload"), t.workload)?;
+    positive(&format!("{field}.deadline"), t.deadline)?;
+    if t.payload >= payload_types {
+        return Err(invalid(
+            format!("{field}.payload"),
+            format!("{} is out of range: payload_types = {payload_types}", t.payload),
+        ));
+    }
+    Ok(())
+}
+
+fn positive(field: &str, v: f64) -> Result<(), InstanceError> {
+    if v.is_finite() && v > 0.0 {
+        Ok(())
+    } else {
+        Err(invalid(field, format!("must be a positive finite number, got {v}")))
+    }
+}
+
+fn non_negative(field: String, v: f64) -> Result<(), InstanceError> {
+    if v.is_finite() && v >= 0.0 {
+        Ok(())
+    } else {
+        Err(invalid(field, format!("must be a finite number >= 0, got {v}")))
+    }
+}
+
+fn free_cell(field: String, c: Cell, grid: &Grid) -> Result<(), InstanceError> {
+    if !grid.contains(c) {
+        Err(invalid(field, format!("cell {c} is outside the {}x{} map", grid.width(), grid.height())))
+    } else if !grid.is_free(c) {
+        Err(invalid(field, format!("cell {c} is blocked")))
+    } else {
+        Ok(())
+    }
 }
 
 fn unique_id<'a>(

@@ -4,6 +4,7 @@ mod instance;
 mod scenario;
 
 pub use instance::{
-    Instance, InstanceError, InstanceSpec, Robot, Task, Warning, load_instance, map_path, read_spec, validate,
+    Instance, InstanceError, InstanceSpec, Robot, Task, Warning, check_capacity, check_robot, check_task,
+    load_instance, map_path, read_spec, validate,
 };
 pub use scenario::{Params, Preset, ScenarioError, generate_instance, instance_seed};

@@ -108,6 +108,18 @@ impl IntoResponse for ServiceError {
     }
 }
 
+impl From<crate::problem::InstanceError> for ServiceError {
+    fn from(e: crate::problem::InstanceError) -> Self {
+        match e {
+            crate::problem::InstanceError::Invalid { field, message } => {
+                let text = format!("{field}: {message}");
+                Self::Invalid { field: Some(field), message: text }
+            }
+            other => Self::Internal(other.to_string()),
+        }
+    }
+}
+
 /// Parses a JSON body, naming the path of the offending field (`tasks[3].deadline`).
 pub fn parse_json<T: serde::de::DeserializeOwned>(body: &[u8]) -> Result<T, ServiceError> {
     let de = &mut serde_json::Deserializer::from_slice(body);

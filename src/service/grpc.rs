@@ -41,6 +41,20 @@ fn cell(c: Option<pb::Cell>, field: String) -> Result<Cell, ServiceError> {
     c.map(|c| Cell::new(c.x, c.y)).ok_or_else(|| ServiceError::invalid(field, "missing"))
 }
 
+fn robot(r: pb::Robot, field: &str) -> Result<Robot, ServiceError> {
+    Ok(Robot { id: r.id, cell: cell(r.cell, format!("{field}.cell"))?, capacity: r.capacity })
+}
+
+fn task(t: pb::Task, field: &str) -> Result<Task, ServiceError> {
+    Ok(Task {
+        id: t.id,
+        cell: cell(t.cell, format!("{field}.cell"))?,
+        workload: t.workload,
+        payload: t.payload as usize,
+        deadline: t.deadline,
+    })
+}
+
 /// The request as the instance JSON would say it.
 fn spec(r: pb::SolveRequest) -> Result<(String, Option<String>, u64, InstanceSpec), ServiceError> {
     let connectivity = match r.connectivity {
@@ -49,20 +63,10 @@ fn spec(r: pb::SolveRequest) -> Result<(String, Option<String>, u64, InstanceSpe
         other => return Err(ServiceError::invalid("connectivity", format!("must be 4 or 8, got {other}"))),
     };
     let robots = (r.robots.into_iter().enumerate())
-        .map(|(i, rb)| {
-            Ok(Robot { id: rb.id, cell: cell(rb.cell, format!("robots[{i}].cell"))?, capacity: rb.capacity })
-        })
+        .map(|(i, rb)| robot(rb, &format!("robots[{i}]")))
         .collect::<Result<Vec<_>, ServiceError>>()?;
     let tasks = (r.tasks.into_iter().enumerate())
-        .map(|(i, t)| {
-            Ok(Task {
-                id: t.id,
-                cell: cell(t.cell, format!("tasks[{i}].cell"))?,
-                workload: t.workload,
-                payload: t.payload as usize,
-                deadline: t.deadline,
-            })
-        })
+        .map(|(i, t)| task(t, &format!("tasks[{i}]")))
         .collect::<Result<Vec<_>, ServiceError>>()?;
     let spec = InstanceSpec {
         map: r.map_id.clone(),
@@ -138,14 +142,33 @@ fn assignment(a: Assignment) -> pb::Assignment {
     }
 }
 
+/// The event as the REST body would say it.
 fn event(e: pb::FleetEvent) -> Result<(String, Event), ServiceError> {
-    match e.event {
-        Some(pb::fleet_event::Event::Idle(i)) => {
-            let cell = i.cell.map(|c| Cell::new(c.x, c.y));
-            Ok((e.session_id, Event::Idle { robot: i.robot, time: i.time, cell }))
+    use pb::fleet_event::Event as E;
+    let cells = |cs: Vec<pb::Cell>| cs.into_iter().map(|c| Cell::new(c.x, c.y)).collect();
+    let event = match e.event {
+        Some(E::Idle(i)) => {
+            Event::Idle { robot: i.robot, time: i.time, cell: i.cell.map(|c| Cell::new(c.x, c.y)) }
         }
-        None => Err(ServiceError::invalid("event", "missing: one of idle")),
-    }
+        Some(E::TaskAdded(a)) => {
+            let t = a.task.ok_or_else(|| ServiceError::invalid("task", "missing"))?;
+            Event::TaskAdded { time: a.time, task: task(t, "task")? }
+        }
+        Some(E::TaskCancelled(c)) => Event::TaskCancelled { time: c.time, task: c.task },
+        Some(E::RobotJoined(j)) => {
+            let r = j.robot.ok_or_else(|| ServiceError::invalid("robot", "missing"))?;
+            Event::RobotJoined { time: j.time, robot: robot(r, "robot")? }
+        }
+        Some(E::RobotLeft(l)) => Event::RobotLeft { time: l.time, robot: l.robot },
+        Some(E::CapacityChanged(c)) => {
+            Event::CapacityChanged { time: c.time, robot: c.robot, capacity: c.capacity }
+        }
+        Some(E::CellsChanged(c)) => {
+            Event::CellsChanged { time: c.time, blocked: cells(c.blocked), freed: cells(c.freed) }
+        }
+        None => return Err(ServiceError::invalid("event", "missing: one of the FleetEvent kinds")),
+    };
+    Ok((e.session_id, event))
 }
 
 type ReplyStream = Pin<Box<dyn Stream<Item = Result<pb::EventReply, Status>> + Send>>;

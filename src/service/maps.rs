@@ -9,7 +9,7 @@ use std::sync::{Arc, RwLock};
 use serde::Serialize;
 
 use super::ServiceError;
-use crate::map::{Connectivity, Grid, MapLimits, RoutingMap, parse_map};
+use crate::map::{Cell, Connectivity, Grid, MapLimits, RoutingMap, parse_map};
 
 /// One registered map.
 #[derive(Debug)]
@@ -134,6 +134,45 @@ impl MapRegistry {
             return Err(ServiceError::Duplicate { what: "map", id });
         }
         Ok((self.insert(MapEntry::new(id, "uploaded", grid)), true))
+    }
+
+    /// Blocks and frees cells of map `id`: a new revision under the same id, whose distance
+    /// fields are computed afresh on demand (the cache keys fields by revision). Sessions on the
+    /// map move to the new revision at their next event. Nothing changes when a cell is refused.
+    pub fn update_cells(
+        &self,
+        id: &str,
+        blocked: &[Cell],
+        freed: &[Cell],
+    ) -> Result<Arc<MapEntry>, ServiceError> {
+        let mut maps = self.maps.write().unwrap_or_else(|e| e.into_inner());
+        let old = maps.get(id).ok_or_else(|| ServiceError::NotFound { what: "map", id: id.to_string() })?;
+        let mut grid = old.grid.as_ref().clone();
+        for (list, cells) in [("blocked", blocked), ("freed", freed)] {
+            for (i, &c) in cells.iter().enumerate() {
+                if !grid.contains(c) {
+                    return Err(ServiceError::invalid(
+                        format!("{list}[{i}]"),
+                        format!("cell {c} is outside the {}x{} map", grid.width(), grid.height()),
+                    ));
+                }
+            }
+        }
+        if let Some(i) = blocked.iter().position(|c| freed.contains(c)) {
+            return Err(ServiceError::invalid(
+                format!("blocked[{i}]"),
+                format!("cell {} is both blocked and freed", blocked[i]),
+            ));
+        }
+        blocked.iter().for_each(|&c| grid.set(c, false));
+        freed.iter().for_each(|&c| grid.set(c, true));
+        if grid == *old.grid {
+            return Ok(old.clone());
+        }
+        let entry = Arc::new(MapEntry::new(id.to_string(), old.source, grid));
+        maps.insert(id.to_string(), entry.clone());
+        tracing::info!(map = id, revision = %format!("{:016x}", entry.revision()), "map cells changed");
+        Ok(entry)
     }
 
     pub fn get(&self, id: &str) -> Option<Arc<MapEntry>> {

@@ -24,7 +24,7 @@ pub use session::{Assignment, Event, Session, SessionView};
 
 use crate::map::{DistanceCache, MapLimits};
 use crate::policy::Device;
-use crate::problem::{Instance, InstanceError, InstanceSpec};
+use crate::problem::{Instance, InstanceSpec};
 use crate::sim::{Schedule, run_episode};
 
 /// What creating a session answers.
@@ -143,13 +143,7 @@ impl App {
             }
         }
         let routing = map.routing(spec.connectivity);
-        let instance = Instance::new(spec, routing, &self.cache).map_err(|e| match e {
-            InstanceError::Invalid { field, message } => {
-                let text = format!("{field}: {message}");
-                ServiceError::Invalid { field: Some(field), message: text }
-            }
-            other => ServiceError::Internal(other.to_string()),
-        })?;
+        let instance = Instance::new(spec, routing, &self.cache)?;
         Ok(InstanceRequest { map, policy, seed, instance })
     }
 
@@ -173,8 +167,14 @@ impl App {
         let id = self.new_session_id();
         let span = tracing::info_span!("session", session = %id, policy = %name);
         let _enter = span.enter();
-        let (session, assignments) =
-            Session::start(id.clone(), req.map.clone(), name.clone(), req.instance, policy)?;
+        let (session, assignments) = Session::start(
+            id.clone(),
+            req.map.clone(),
+            name.clone(),
+            req.instance,
+            policy,
+            self.config.limits.clone(),
+        )?;
         self.add_session(session)?;
         tracing::info!(assignments = assignments.len(), "session created");
         Ok(SessionCreated { id, map_id: req.map.id.clone(), policy: name, assignments })
@@ -186,7 +186,13 @@ impl App {
         let mut s = session.lock().unwrap_or_else(|e| e.into_inner());
         let span = tracing::info_span!("event", session = %s.id, policy = %s.policy_name);
         let _enter = span.enter();
-        s.apply(event, &self.cache)
+        let mut map = self.maps.find(&s.map.id)?;
+        if let Event::CellsChanged { blocked, freed, time } = &event {
+            // every check before the shared map changes, so a refused event changes nothing
+            s.check_cells(*time, blocked)?;
+            map = self.maps.update_cells(&map.id, blocked, freed)?;
+        }
+        s.apply(event, map, &self.cache)
     }
 
     /// Stores a new session, unless the sessions limit is reached.

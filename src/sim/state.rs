@@ -68,6 +68,60 @@ impl Progress {
         self.episode = EPISODES.fetch_add(1, Ordering::Relaxed);
         self
     }
+
+    pub fn robot(&self, r: usize) -> &RobotState {
+        &self.robots[r]
+    }
+
+    pub fn is_pending(&self, t: usize) -> bool {
+        self.pending[t]
+    }
+
+    /// A new pending task at the end; the caller appends it to the instance too.
+    pub fn push_task(&mut self) {
+        self.pending.push(true);
+        self.n_pending += 1;
+    }
+
+    /// Drops pending task `t`; the caller removes it from the instance too. Later tasks move
+    /// down one index, in the visits and the robots' locations alike.
+    pub fn remove_task(&mut self, t: usize) {
+        debug_assert!(self.pending[t], "only a pending task can be removed");
+        self.pending.remove(t);
+        self.n_pending -= 1;
+        let shift = |i: &mut usize| {
+            if *i > t {
+                *i -= 1;
+            }
+        };
+        self.visits.iter_mut().flatten().for_each(|v| shift(&mut v.task));
+        for robot in &mut self.robots {
+            if let Location::Task(i) = &mut robot.at {
+                shift(i);
+            }
+        }
+    }
+
+    /// A new robot at the end, idle at its start cell at `time`; the caller appends it to the
+    /// instance too.
+    pub fn push_robot(&mut self, time: f64) {
+        self.robots.push(RobotState { time, at: Location::Start, active: true });
+        self.visits.push(Vec::new());
+    }
+
+    /// Robot `r` stops at `time` for good (until reported idle again). A task it would finish
+    /// after `time` is not done: it goes back to pending and is returned.
+    pub fn retire(&mut self, r: usize, time: f64) -> Option<usize> {
+        let unfinished = self.visits[r].last().filter(|v| v.finish > time).map(|v| v.task);
+        if let Some(t) = unfinished {
+            self.visits[r].pop();
+            self.pending[t] = true;
+            self.n_pending += 1;
+        }
+        let at = self.visits[r].last().map_or(Location::Start, |v| Location::Task(v.task));
+        self.robots[r] = RobotState { time, at, active: false };
+        unfinished
+    }
 }
 
 /// The simulation state of one episode.

@@ -151,3 +151,81 @@ async fn health_checking_and_reflection_answer() {
     let names: Vec<String> = list.service.into_iter().map(|s| s.name).collect();
     assert!(names.contains(&"mrta.v1.Allocator".to_string()), "{names:?}");
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn every_fleet_event_travels_on_the_stream() {
+    use pb::fleet_event::Event as E;
+    let s = spawn(|_| {});
+    let (body, local) = instance("maze-100-c10", 2, 12, 23);
+    let mut client = AllocatorClient::connect(s.grpc.clone()).await.unwrap();
+    let created = client.create_session(request(&body, "edf")).await.unwrap().into_inner();
+    let (tx, rx) = tokio::sync::mpsc::channel(8);
+    let mut replies =
+        client.stream(tokio_stream::wrappers::ReceiverStream::new(rx)).await.unwrap().into_inner();
+    let id = created.id.clone();
+    let mut send = async |e: E| {
+        tx.send(pb::FleetEvent { session_id: id.clone(), event: Some(e) }).await.unwrap();
+        replies.message().await.unwrap().unwrap()
+    };
+    let cell = |c: mrta::map::Cell| Some(pb::Cell { x: c.x, y: c.y });
+    let task = pb::Task {
+        id: "new".into(),
+        cell: cell(local.tasks[0].cell),
+        workload: 5.0,
+        payload: 0,
+        deadline: 900.0,
+    };
+    let r = send(E::TaskAdded(pb::TaskAdded { time: 1.0, task: Some(task) })).await;
+    assert!(r.error.is_none(), "{:?}", r.error);
+    let r = send(E::TaskAdded(pb::TaskAdded { time: 1.0, task: None })).await;
+    let err = r.error.unwrap();
+    assert_eq!((err.code.as_str(), err.field.as_str()), ("invalid_argument", "task"));
+    let r = send(E::TaskCancelled(pb::TaskCancelled { time: 1.0, task: "new".into() })).await;
+    assert!(r.error.is_none(), "{:?}", r.error);
+    let robot = pb::Robot { id: "r-new".into(), cell: cell(local.tasks[1].cell), capacity: vec![1.0] };
+    let r = send(E::RobotJoined(pb::RobotJoined { time: 1.0, robot: Some(robot) })).await;
+    assert_eq!(r.assignments.len(), 1, "{r:?}");
+    assert_eq!(r.assignments[0].robot, "r-new");
+    let r = send(E::CapacityChanged(pb::CapacityChanged {
+        time: 2.0,
+        robot: "r-new".into(),
+        capacity: vec![2.0, 1.0],
+    }))
+    .await;
+    assert_eq!(r.error.unwrap().field, "capacity");
+    let r = send(E::RobotLeft(pb::RobotLeft { time: 2.0, robot: "r-new".into() })).await;
+    assert!(r.error.is_none(), "{:?}", r.error);
+    // blocking the cell a robot is heading to is refused; a far cell is fine
+    let heading =
+        local.tasks.iter().find(|t| Some(&t.id) == created.assignments[0].task.as_ref()).unwrap().cell;
+    let r = send(E::CellsChanged(pb::CellsChanged {
+        time: 3.0,
+        blocked: vec![cell(heading).unwrap()],
+        freed: vec![],
+    }))
+    .await;
+    assert_eq!(r.error.unwrap().code, "failed_precondition");
+    let grid = crate::helpers::shipped("maze-100-c10.map");
+    let far = (0..grid.len())
+        .rev()
+        .map(|i| grid.cell(i))
+        .find(|&c| {
+            grid.is_free(c)
+                && !local.tasks.iter().any(|t| t.cell == c)
+                && !local.robots.iter().any(|r| r.cell == c)
+        })
+        .unwrap();
+    let before = s.get("/v1/maps/maze-100-c10").body["revision"].clone();
+    let r = send(E::CellsChanged(pb::CellsChanged {
+        time: 3.0,
+        blocked: vec![cell(far).unwrap()],
+        freed: vec![],
+    }))
+    .await;
+    assert!(r.error.is_none(), "{:?}", r.error);
+    let view = s.get(&format!("/v1/sessions/{}", created.id)).body;
+    assert_eq!(view["robots"][2]["status"], "left");
+    let after = s.get("/v1/maps/maze-100-c10").body["revision"].clone();
+    assert_ne!(after, before);
+    assert_eq!(view["map_revision"], after);
+}

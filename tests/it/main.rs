@@ -3,6 +3,7 @@
 mod cli;
 mod deploy;
 mod distance;
+mod fleet;
 mod grpc;
 mod helpers;
 mod instance;

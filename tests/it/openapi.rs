@@ -30,6 +30,10 @@ fn check(spec: &Value, schema: &Value, v: &Value, path: &str) -> Result<(), Stri
     if v.is_null() && schema["nullable"] == true {
         return Ok(());
     }
+    if let Some(options) = schema["oneOf"].as_array() {
+        let fits = options.iter().filter(|o| check(spec, o, v, path).is_ok()).count();
+        return if fits == 1 { Ok(()) } else { Err(format!("{path}: {v} fits {fits} of the oneOf options")) };
+    }
     let ok = match schema["type"].as_str() {
         Some("object") => v.is_object(),
         Some("array") => v.is_array(),
@@ -150,6 +154,25 @@ fn every_response_has_the_documented_shape() {
         &events,
         Some(&json!({"type": "idle", "robot": "x", "time": 0})),
     );
+    // every kind of event as documented is one the server takes
+    let free = [body["tasks"][0]["cell"].clone(), body["tasks"][1]["cell"].clone()];
+    let kinds = [
+        json!({"type": "task_added", "time": 1.0, "task": {"id": "new", "cell": free[0], "workload": 5.0, "payload": 0, "deadline": 900.0}}),
+        json!({"type": "task_cancelled", "time": 1.0, "task": "new"}),
+        json!({"type": "robot_joined", "time": 1.0, "robot": {"id": "r-new", "cell": free[1], "capacity": [1.0]}}),
+        json!({"type": "capacity_changed", "time": 2.0, "robot": "r-new", "capacity": [2.0]}),
+        json!({"type": "robot_left", "time": 3.0, "robot": "r-new"}),
+        json!({"type": "cells_changed", "time": 3.0, "blocked": [], "freed": []}),
+    ];
+    let schema = json!({"$ref": "#/components/schemas/Event"});
+    for e in kinds.iter().chain([&event]) {
+        check(&spec, &schema, e, "$").unwrap_or_else(|err| panic!("{e}: {err}"));
+    }
+    for e in &kinds {
+        let r = conforms(&spec, &s, "POST", "/v1/sessions/{id}/events", &events, Some(e));
+        assert!(r["assignments"].is_array(), "{e}: {r}");
+    }
+    assert!(check(&spec, &schema, &json!({"type": "robot_left", "robot": "x"}), "$").is_err());
     conforms(&spec, &s, "GET", "/v1/sessions/{id}", &format!("/v1/sessions/{id}"), None);
     conforms(&spec, &s, "DELETE", "/v1/sessions/{id}", &format!("/v1/sessions/{id}"), None);
     conforms(&spec, &s, "GET", "/v1/sessions/{id}", &format!("/v1/sessions/{id}"), None);

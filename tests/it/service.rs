@@ -125,7 +125,7 @@ pub fn with(mut body: Value, key: &str, value: Value) -> Value {
     body
 }
 
-fn error_of(r: &Reply) -> (&str, Option<&str>) {
+pub fn error_of(r: &Reply) -> (&str, Option<&str>) {
     (r.body["error"]["code"].as_str().unwrap_or("?"), r.body["error"]["field"].as_str())
 }
 
@@ -236,7 +236,7 @@ fn bad_requests_name_the_field_and_never_500() {
 
 /// Drives a live session the way a fleet would: each robot reports idle when its task ends.
 /// With the reported times equal to the predicted ones it is the offline episode.
-fn drive(s: &Server, id: &str, first: &Value, order: &BTreeMap<String, usize>) -> usize {
+pub fn drive(s: &Server, id: &str, first: &Value, order: &BTreeMap<String, usize>) -> usize {
     let mut queue: BTreeMap<(u64, usize), String> = BTreeMap::new();
     let push = |a: &Value, q: &mut BTreeMap<(u64, usize), String>| {
         if a["task"].is_string() {
