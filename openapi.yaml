@@ -222,7 +222,7 @@ components:
           properties:
             code:
               type: string
-              enum: [invalid_argument, not_found, already_exists, failed_precondition, too_large, resource_exhausted, internal]
+              enum: [invalid_argument, not_found, already_exists, failed_precondition, too_large, resource_exhausted, deadline_exceeded, internal]
             message: {type: string}
             field: {type: string, description: "The offending field, e.g. tasks[3].deadline"}
     Cell:

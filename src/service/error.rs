@@ -24,6 +24,9 @@ pub enum ServiceError {
     /// A bound is reached (sessions, concurrency, time); retrying later may succeed.
     #[error("{message}")]
     Exhausted { message: String, retry_after_s: u64 },
+    /// The request ran past limits.request_timeout_ms.
+    #[error("{message}")]
+    Timeout { message: String },
     #[error("internal error")]
     Internal(String),
 }
@@ -46,6 +49,7 @@ impl ServiceError {
             Self::Conflict { .. } => (StatusCode::CONFLICT, "failed_precondition"),
             Self::TooLarge { .. } => (StatusCode::PAYLOAD_TOO_LARGE, "too_large"),
             Self::Exhausted { .. } => (StatusCode::SERVICE_UNAVAILABLE, "resource_exhausted"),
+            Self::Timeout { .. } => (StatusCode::SERVICE_UNAVAILABLE, "deadline_exceeded"),
             Self::Internal(_) => (StatusCode::INTERNAL_SERVER_ERROR, "internal"),
         }
     }
@@ -66,6 +70,7 @@ impl ServiceError {
             Self::Duplicate { .. } => tonic::Code::AlreadyExists,
             Self::Conflict { .. } => tonic::Code::FailedPrecondition,
             Self::TooLarge { .. } | Self::Exhausted { .. } => tonic::Code::ResourceExhausted,
+            Self::Timeout { .. } => tonic::Code::DeadlineExceeded,
             Self::Internal(_) => tonic::Code::Internal,
         }
     }
@@ -78,6 +83,7 @@ impl ServiceError {
             | Self::Duplicate { .. }
             | Self::TooLarge { .. }
             | Self::Exhausted { .. }
+            | Self::Timeout { .. }
             | Self::Internal(_) => None,
         }
     }
@@ -101,8 +107,13 @@ impl IntoResponse for ServiceError {
         let (status, code) = self.status();
         let body = Body { error: Detail { code, message: self.public_message(), field: self.field_name() } };
         let mut response = (status, Json(body)).into_response();
-        if let Self::Exhausted { retry_after_s, .. } = self {
-            response.headers_mut().insert(header::RETRY_AFTER, HeaderValue::from(retry_after_s));
+        let retry_after = match self {
+            Self::Exhausted { retry_after_s, .. } => Some(retry_after_s),
+            Self::Timeout { .. } => Some(1),
+            _ => None,
+        };
+        if let Some(s) = retry_after {
+            response.headers_mut().insert(header::RETRY_AFTER, HeaderValue::from(s));
         }
         response
     }

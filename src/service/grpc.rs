@@ -171,15 +171,29 @@ fn event(e: pb::FleetEvent) -> Result<(String, Event), ServiceError> {
     Ok((e.session_id, event))
 }
 
+/// One unit of gRPC work (a call, or one event of a stream): a slot of limits.concurrency,
+/// shared with REST, or RESOURCE_EXHAUSTED at once; then the work off the executor, within
+/// limits.request_timeout_ms (DEADLINE_EXCEEDED past it).
+async fn guarded<T: Send + 'static>(
+    app: &Arc<App>,
+    work: Work,
+    f: impl FnOnce(&App) -> Result<T, ServiceError> + Send + 'static,
+) -> Result<T, ServiceError> {
+    let _slot = app.admit()?;
+    let worker = app.clone();
+    let job = blocking(app, work, move || f(&worker));
+    tokio::time::timeout(app.config.limits.request_timeout(), job).await.map_err(|_| super::too_slow())?
+}
+
 type ReplyStream = Pin<Box<dyn Stream<Item = Result<pb::EventReply, Status>> + Send>>;
 
 #[tonic::async_trait]
 impl Allocator for Grpc {
     async fn solve(&self, request: Request<pb::SolveRequest>) -> Result<Response<pb::Schedule>, Status> {
-        let app = self.app.clone();
         let (map_id, policy, seed, spec) = spec(request.into_inner())?;
-        let s = blocking(&self.app, Work::Bulk, move || app.solve(app.prepare(&map_id, policy, seed, spec)?))
-            .await?;
+        let s =
+            guarded(&self.app, Work::Bulk, move |app| app.solve(app.prepare(&map_id, policy, seed, spec)?))
+                .await?;
         Ok(Response::new(schedule(s)))
     }
 
@@ -187,9 +201,8 @@ impl Allocator for Grpc {
         &self,
         request: Request<pb::SolveRequest>,
     ) -> Result<Response<pb::SessionCreated>, Status> {
-        let app = self.app.clone();
         let (map_id, policy, seed, spec) = spec(request.into_inner())?;
-        let c = blocking(&self.app, Work::Bulk, move || {
+        let c = guarded(&self.app, Work::Bulk, move |app| {
             app.create_session(app.prepare(&map_id, policy, seed, spec)?)
         })
         .await?;
@@ -217,8 +230,7 @@ impl Allocator for Grpc {
                         let id = e.session_id.clone();
                         let result = match event(e) {
                             Ok((sid, ev)) => {
-                                let worker = app.clone();
-                                blocking(&app, Work::Decision, move || worker.event(&sid, ev)).await
+                                guarded(&app, Work::Decision, move |app| app.event(&sid, ev)).await
                             }
                             Err(err) => Err(err),
                         };

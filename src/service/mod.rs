@@ -48,6 +48,8 @@ pub struct App {
     cpu: tokio::sync::Semaphore,
     /// Half the cores (at least one) for bulk work: solves and session creation.
     bulk: tokio::sync::Semaphore,
+    /// Requests in flight over both protocols (limits.concurrency); past it, load is shed.
+    inflight: Arc<tokio::sync::Semaphore>,
 }
 
 /// A request for an instance: the instance JSON with `map_id` in place of `map`, an optional
@@ -87,6 +89,7 @@ impl App {
             next_session: AtomicU64::new(1),
             cpu: tokio::sync::Semaphore::new(cores()),
             bulk: tokio::sync::Semaphore::new((cores() / 2).max(1)),
+            inflight: Arc::new(tokio::sync::Semaphore::new(config.limits.concurrency.max(1))),
             config,
         }))
     }
@@ -195,6 +198,15 @@ impl App {
         s.apply(event, map, &self.cache)
     }
 
+    /// A slot for one request (or one streamed event), or `Exhausted` at once when every slot
+    /// of limits.concurrency is taken: shedding instead of queueing without bound.
+    pub fn admit(&self) -> Result<tokio::sync::OwnedSemaphorePermit, ServiceError> {
+        self.inflight.clone().try_acquire_owned().map_err(|_| {
+            metrics::observe_shed();
+            overloaded()
+        })
+    }
+
     /// Stores a new session, unless the sessions limit is reached.
     pub fn add_session(&self, session: Session) -> Result<(), ServiceError> {
         self.sessions.run_pending_tasks();
@@ -235,6 +247,17 @@ impl App {
         self.sessions.run_pending_tasks();
         self.sessions.entry_count()
     }
+}
+
+fn overloaded() -> ServiceError {
+    ServiceError::Exhausted {
+        message: "too many requests in flight (limits.concurrency)".into(),
+        retry_after_s: 1,
+    }
+}
+
+fn too_slow() -> ServiceError {
+    ServiceError::Timeout { message: "the request took too long (limits.request_timeout_ms)".into() }
 }
 
 fn cores() -> usize {

@@ -53,8 +53,9 @@ pub fn router(app: Arc<App>) -> Router {
             ServiceBuilder::new()
                 .layer(HandleErrorLayer::new(overloaded))
                 .load_shed()
-                // one semaphore for every route (`concurrency_limit` would make one per route)
-                .layer(tower::limit::GlobalConcurrencyLimitLayer::new(limits.concurrency.max(1)))
+                // one semaphore for every route and the gRPC side (`concurrency_limit` would
+                // make one per route)
+                .layer(tower::limit::GlobalConcurrencyLimitLayer::with_semaphore(app.inflight.clone()))
                 .timeout(limits.request_timeout()),
         );
     Router::new()
@@ -79,15 +80,9 @@ async fn count_requests(req: Request, next: Next) -> Response {
 async fn overloaded(err: BoxError) -> ServiceError {
     if err.is::<tower::load_shed::error::Overloaded>() {
         metrics::observe_shed();
-        ServiceError::Exhausted {
-            message: "too many requests in flight (limits.concurrency)".into(),
-            retry_after_s: 1,
-        }
+        super::overloaded()
     } else if err.is::<tower::timeout::error::Elapsed>() {
-        ServiceError::Exhausted {
-            message: "the request took too long (limits.request_timeout_ms)".into(),
-            retry_after_s: 1,
-        }
+        super::too_slow()
     } else {
         ServiceError::Internal(err.to_string())
     }

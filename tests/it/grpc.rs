@@ -229,3 +229,37 @@ async fn every_fleet_event_travels_on_the_stream() {
     assert_ne!(after, before);
     assert_eq!(view["map_revision"], after);
 }
+
+// the guard only orders this test against the REST one, which runs on another thread
+#[allow(clippy::await_holding_lock)]
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn past_the_concurrency_limit_grpc_sheds_calls_and_stream_events() {
+    let _one_at_a_time = crate::helpers::SHEDDING.lock().unwrap_or_else(|e| e.into_inner());
+    let s = std::sync::Arc::new(spawn(|c| c.limits.concurrency = 1));
+    let shed = || crate::helpers::metric(s.get("/metrics").body.as_str().unwrap(), "mrta_shed_total");
+    let before = shed();
+    let (body, _) = instance("maze-100-c10", 2, 10, 24);
+    let mut client = AllocatorClient::connect(s.grpc.clone()).await.unwrap();
+    let created = client.create_session(request(&body, "edf")).await.unwrap().into_inner();
+    let (tx, rx) = tokio::sync::mpsc::channel(8);
+    let mut replies =
+        client.stream(tokio_stream::wrappers::ReceiverStream::new(rx)).await.unwrap().into_inner();
+    // a slow REST solve (about a second) holds the one slot both protocols share
+    let (slow, _) = instance("maze-100-c10", 60, 400, 7);
+    let slow = crate::service::with(slow, "policy", serde_json::json!("bigmrta"));
+    let server = s.clone();
+    let first = std::thread::spawn(move || server.post("/v1/solve", &slow).status);
+    tokio::time::sleep(std::time::Duration::from_millis(300)).await;
+    let e = client.solve(request(&body, "edf")).await.unwrap_err();
+    assert_eq!(e.code(), tonic::Code::ResourceExhausted, "{e:?}");
+    let idle = pb::Idle { robot: created.assignments[0].robot.clone(), time: 500.0, cell: None };
+    tx.send(idle_event(created.id.clone(), idle.clone())).await.unwrap();
+    let r = replies.message().await.unwrap().unwrap();
+    assert_eq!(r.error.map(|e| e.code), Some("resource_exhausted".to_string()));
+    assert_eq!(tokio::task::spawn_blocking(move || first.join().unwrap()).await.unwrap(), 200);
+    // the stream goes on once the slot is free
+    tx.send(idle_event(created.id.clone(), idle)).await.unwrap();
+    let r = replies.message().await.unwrap().unwrap();
+    assert!(r.error.is_none(), "{:?}", r.error);
+    assert_eq!(shed() - before, 2.0);
+}

@@ -85,3 +85,14 @@ pub fn gen_set(dir: &Path, extra: &[&str]) {
     let o = mrta(&args);
     assert!(o.status.success(), "{}", stderr(&o));
 }
+
+/// Held by tests that count shed requests: the metrics are per process, shared by every
+/// server a test starts.
+pub static SHEDDING: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+/// The value of an unlabelled Prometheus counter or gauge in `text`.
+pub fn metric(text: &str, name: &str) -> f64 {
+    text.lines()
+        .find_map(|l| l.strip_prefix(name)?.strip_prefix(' ')?.trim().parse().ok())
+        .unwrap_or_else(|| panic!("no metric {name} in\n{text}"))
+}

@@ -371,7 +371,10 @@ fn limits_on_sessions_and_body_size() {
 
 #[test]
 fn past_the_concurrency_limit_requests_are_shed() {
+    let _one_at_a_time = crate::helpers::SHEDDING.lock().unwrap_or_else(|e| e.into_inner());
     let s = spawn(|c| c.limits.concurrency = 1);
+    let shed = || crate::helpers::metric(s.get("/metrics").body.as_str().unwrap(), "mrta_shed_total");
+    let before = shed();
     // one request in flight at most: a slow solve (about a second) holds the slot
     let (slow, _) = instance("maze-100-c10", 60, 400, 7);
     let slow = with(slow, "policy", json!("bigmrta"));
@@ -383,7 +386,7 @@ fn past_the_concurrency_limit_requests_are_shed() {
         assert_eq!(shed.retry_after.as_deref(), Some("1"));
         assert_eq!(first.join().unwrap().status, 200);
     });
-    assert!(s.get("/metrics").body.as_str().unwrap().contains("mrta_shed_total 1"));
+    assert_eq!(shed() - before, 1.0);
 }
 
 #[test]
