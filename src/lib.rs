@@ -12,3 +12,4 @@ pub mod policy;
 pub mod problem;
 pub mod service;
 pub mod sim;
+pub mod telemetry;

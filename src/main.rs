@@ -422,25 +422,17 @@ fn internal(e: impl std::fmt::Display) -> Failure {
 }
 
 /// Logs go to stderr; RUST_LOG sets the level (default: warnings, info for the service).
-fn init_logging(default: &str, json: bool) {
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| default.into());
-    let logs = tracing_subscriber::fmt().with_writer(std::io::stderr).with_env_filter(filter);
-    if json {
-        logs.json().init();
-    } else {
-        logs.init();
-    }
-}
-
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Serve(args) => args.config().and_then(|c| {
-            init_logging("info", c.json_logs);
-            serve(c)
+            let telemetry = mrta::telemetry::init("info", c.json_logs, true);
+            let served = serve(c);
+            telemetry.shutdown();
+            served
         }),
         command => {
-            init_logging("warn", false);
+            mrta::telemetry::init("warn", false, false);
             run(command)
         }
     };

@@ -291,6 +291,7 @@ pub async fn serve(
     let routes = grpc::routes(app).await.map_err(std::io::Error::other)?;
     let incoming = tokio_stream::wrappers::TcpListenerStream::new(grpc);
     let grpc = tonic::transport::Server::builder()
+        .layer(tower_http::trace::TraceLayer::new_for_grpc().make_span_with(rest::request_span()))
         .add_routes(routes)
         .serve_with_incoming_shutdown(incoming, wait(stopped));
     let (a, b) = tokio::join!(rest, grpc);

@@ -66,8 +66,14 @@ pub fn router(app: Arc<App>) -> Router {
         .fallback(not_found)
         .layer(axum::extract::DefaultBodyLimit::max(limits.body_bytes))
         .layer(middleware::from_fn(count_requests))
-        .layer(tower_http::trace::TraceLayer::new_for_http())
+        .layer(tower_http::trace::TraceLayer::new_for_http().make_span_with(request_span()))
         .with_state(app)
+}
+
+/// One span per request at `info`, so it is exported with the rest (tower-http's default is
+/// `debug`).
+pub(crate) fn request_span() -> tower_http::trace::DefaultMakeSpan {
+    tower_http::trace::DefaultMakeSpan::new().level(tracing::Level::INFO)
 }
 
 async fn count_requests(req: Request, next: Next) -> Response {
@@ -126,7 +132,11 @@ pub(crate) async fn blocking<T: Send + 'static>(
         Work::Decision => None,
     };
     let _core = app.cpu.acquire().await.map_err(closed)?;
-    tokio::task::spawn_blocking(f).await.map_err(|e| ServiceError::Internal(format!("worker failed: {e}")))?
+    // the work's spans stay children of the request's
+    let span = tracing::Span::current();
+    tokio::task::spawn_blocking(move || span.in_scope(f))
+        .await
+        .map_err(|e| ServiceError::Internal(format!("worker failed: {e}")))?
 }
 
 async fn healthz() -> Json<serde_json::Value> {

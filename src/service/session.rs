@@ -537,11 +537,14 @@ fn decide(state: &mut SimState<'_>, policy: &mut dyn Policy, r: usize) -> Result
     if state.valid_tasks(r).next().is_none() {
         return Ok(nothing_for(&robot, time));
     }
+    let span = tracing::info_span!("decision", robot = %robot, latency_us = tracing::field::Empty);
+    let _enter = span.enter();
     let started = std::time::Instant::now();
     let choice = policy
         .choose(state, r)
         .map_err(|e| ServiceError::Internal(format!("policy {}: {e}", policy.name())))?;
     super::metrics::observe_decision(started.elapsed());
+    span.record("latency_us", started.elapsed().as_micros() as u64);
     let Some(t) = choice else {
         return Err(ServiceError::Internal(format!(
             "policy {} chose nothing for a robot with valid tasks",

@@ -13,3 +13,4 @@ mod openapi;
 mod policies;
 mod service;
 mod sim;
+mod telemetry;

@@ -1,0 +1,108 @@
+//! Logs and traces: text or JSON lines on stderr and, when `OTEL_EXPORTER_OTLP_ENDPOINT` is set,
+//! every span exported over OTLP/gRPC. Without the variable nothing is exported and nothing is
+//! started; with an endpoint that does not answer, exports fail quietly and the service runs on.
+
+use std::time::Duration;
+
+use opentelemetry::trace::TracerProvider as _;
+use opentelemetry_sdk::error::OTelSdkResult;
+use opentelemetry_sdk::trace::{SdkTracerProvider, SpanData, SpanExporter};
+use tracing_subscriber::layer::SubscriberExt;
+use tracing_subscriber::util::SubscriberInitExt;
+use tracing_subscriber::{EnvFilter, Layer};
+
+/// Keeps the trace pipeline alive; [`Telemetry::shutdown`] flushes what is still queued.
+pub struct Telemetry {
+    provider: Option<SdkTracerProvider>,
+}
+
+impl Telemetry {
+    /// Whether spans are exported.
+    pub fn exporting(&self) -> bool {
+        self.provider.is_some()
+    }
+
+    /// Exports the spans still queued (bounded by the exporter's timeout) and stops.
+    pub fn shutdown(self) {
+        if let Some(p) = self.provider
+            && let Err(e) = p.shutdown()
+        {
+            tracing::warn!(error = %e, "trace export did not finish");
+        }
+    }
+}
+
+/// Installs the global subscriber: `RUST_LOG` (else `default`) filters, `json` picks the log
+/// format, and `otlp` turns on trace export when the endpoint variable is set.
+pub fn init(default: &str, json: bool, otlp: bool) -> Telemetry {
+    let filter = || EnvFilter::try_from_default_env().unwrap_or_else(|_| default.into());
+    let logs = tracing_subscriber::fmt::layer().with_writer(std::io::stderr);
+    let logs = if json { logs.json().boxed() } else { logs.boxed() };
+    let endpoint = std::env::var("OTEL_EXPORTER_OTLP_ENDPOINT").ok().filter(|e| !e.trim().is_empty());
+    let (provider, problem) = match endpoint.filter(|_| otlp) {
+        Some(endpoint) => match provider() {
+            Ok(p) => (Some(p), None),
+            Err(e) => (None, Some(format!("OTEL_EXPORTER_OTLP_ENDPOINT={endpoint}: {e}; not exporting"))),
+        },
+        None => (None, None),
+    };
+    let traces = provider
+        .as_ref()
+        .map(|p| tracing_opentelemetry::layer().with_tracer(p.tracer("mrta")).with_filter(filter()));
+    tracing_subscriber::registry().with(logs.with_filter(filter())).with(traces).init();
+    if let Some(problem) = problem {
+        tracing::warn!("{problem}");
+    }
+    if provider.is_some() {
+        tracing::info!("exporting traces over OTLP");
+    }
+    Telemetry { provider }
+}
+
+fn provider() -> Result<SdkTracerProvider, String> {
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(1)
+        .thread_name("otlp-export")
+        .enable_all()
+        .build()
+        .map_err(|e| e.to_string())?;
+    // the tonic channel is made on this runtime, and exports run on it
+    let inner = {
+        let _inside = runtime.enter();
+        opentelemetry_otlp::SpanExporter::builder().with_tonic().build().map_err(|e| e.to_string())?
+    };
+    let service = std::env::var("OTEL_SERVICE_NAME").unwrap_or_else(|_| "mrta".into());
+    let resource = opentelemetry_sdk::Resource::builder().with_service_name(service).build();
+    Ok(SdkTracerProvider::builder()
+        .with_batch_exporter(OnRuntime { inner, runtime })
+        .with_resource(resource)
+        .build())
+}
+
+/// The OTLP exporter driven on its own Tokio runtime: the SDK's batch processor exports from
+/// a plain thread, and tonic needs a reactor.
+#[derive(Debug)]
+struct OnRuntime {
+    inner: opentelemetry_otlp::SpanExporter,
+    runtime: tokio::runtime::Runtime,
+}
+
+impl SpanExporter for OnRuntime {
+    fn export(&self, batch: Vec<SpanData>) -> impl std::future::Future<Output = OTelSdkResult> + Send {
+        std::future::ready(self.runtime.block_on(self.inner.export(batch)))
+    }
+
+    fn shutdown_with_timeout(&self, timeout: Duration) -> OTelSdkResult {
+        let _inside = self.runtime.enter();
+        self.inner.shutdown_with_timeout(timeout)
+    }
+
+    fn force_flush(&self) -> OTelSdkResult {
+        let _inside = self.runtime.enter();
+        self.inner.force_flush()
+    }
+
+    fn set_resource(&mut self, resource: &opentelemetry_sdk::Resource) {
+        self.inner.set_resource(resource);
+    }
+}

@@ -1,0 +1,176 @@
+//! OpenTelemetry export from the real `mrta serve` process: spans reach an OTLP/gRPC collector
+//! (a real tonic server here) when `OTEL_EXPORTER_OTLP_ENDPOINT` is set, and an endpoint that
+//! does not answer costs nothing but the failed exports.
+
+use std::net::TcpListener;
+use std::process::{Child, Command, Stdio};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use opentelemetry_proto::tonic::collector::trace::v1::trace_service_server::{
+    TraceService, TraceServiceServer,
+};
+use opentelemetry_proto::tonic::collector::trace::v1::{
+    ExportTraceServiceRequest, ExportTraceServiceResponse,
+};
+use opentelemetry_proto::tonic::common::v1::any_value::Value as Any;
+use serde_json::json;
+
+use crate::helpers::maps_dir;
+use crate::service::instance;
+
+/// A span as received.
+#[derive(Debug, Clone)]
+struct Got {
+    service: String,
+    name: String,
+    attributes: Vec<(String, String)>,
+    id: Vec<u8>,
+    parent: Vec<u8>,
+}
+
+impl Got {
+    fn has(&self, key: &str, value: &str) -> bool {
+        self.attributes.iter().any(|(k, v)| k == key && v == value)
+    }
+}
+
+type Received = Arc<Mutex<Vec<Got>>>;
+
+#[derive(Clone, Default)]
+struct Collector {
+    spans: Received,
+}
+
+fn text(v: Option<&opentelemetry_proto::tonic::common::v1::AnyValue>) -> String {
+    match v.and_then(|v| v.value.as_ref()) {
+        Some(Any::StringValue(s)) => s.clone(),
+        Some(Any::IntValue(i)) => i.to_string(),
+        Some(other) => format!("{other:?}"),
+        None => String::new(),
+    }
+}
+
+#[tonic::async_trait]
+impl TraceService for Collector {
+    async fn export(
+        &self,
+        request: tonic::Request<ExportTraceServiceRequest>,
+    ) -> Result<tonic::Response<ExportTraceServiceResponse>, tonic::Status> {
+        let mut spans = self.spans.lock().unwrap();
+        for rs in request.into_inner().resource_spans {
+            let attrs = rs.resource.map(|r| r.attributes).unwrap_or_default();
+            let service = attrs.iter().find(|kv| kv.key == "service.name").map(|kv| text(kv.value.as_ref()));
+            for span in rs.scope_spans.into_iter().flat_map(|s| s.spans) {
+                let attributes =
+                    span.attributes.iter().map(|kv| (kv.key.clone(), text(kv.value.as_ref()))).collect();
+                spans.push(Got {
+                    service: service.clone().unwrap_or_default(),
+                    name: span.name,
+                    attributes,
+                    id: span.span_id,
+                    parent: span.parent_span_id,
+                });
+            }
+        }
+        Ok(tonic::Response::new(ExportTraceServiceResponse { partial_success: None }))
+    }
+}
+
+fn free_port() -> u16 {
+    TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+}
+
+/// `mrta serve` on free ports with `env`, no models (so it starts at once), once it answers.
+fn serve(env: &[(&str, String)]) -> (Child, String) {
+    let (http, grpc) = (free_port(), free_port());
+    let models = tempfile::tempdir().unwrap();
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_mrta"));
+    cmd.args(["serve", "--http", &format!("127.0.0.1:{http}"), "--grpc", &format!("127.0.0.1:{grpc}")])
+        .arg("--maps-dir")
+        .arg(maps_dir())
+        .arg("--models-dir")
+        .arg(models.path())
+        .env_remove("OTEL_EXPORTER_OTLP_ENDPOINT")
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped());
+    for (k, v) in env {
+        cmd.env(k, v);
+    }
+    let child = cmd.spawn().unwrap();
+    let base = format!("http://127.0.0.1:{http}");
+    let started = Instant::now();
+    while ureq::get(&format!("{base}/healthz")).call().is_err() {
+        assert!(started.elapsed() < Duration::from_secs(30), "the server did not come up");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    (child, base)
+}
+
+/// SIGTERM, then the exit status and stderr, within `limit`.
+fn stop(mut child: Child, limit: Duration) -> (bool, String) {
+    let pid = child.id().to_string();
+    assert!(Command::new("kill").args(["-TERM", &pid]).status().unwrap().success());
+    let started = Instant::now();
+    loop {
+        if let Some(status) = child.try_wait().unwrap() {
+            let mut err = String::new();
+            std::io::Read::read_to_string(child.stderr.as_mut().unwrap(), &mut err).unwrap();
+            return (status.success(), err);
+        }
+        if started.elapsed() > limit {
+            let _ = child.kill();
+            panic!("the server did not stop within {limit:?}");
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+fn solve(base: &str) {
+    let (body, _) = instance("maze-100-c10", 3, 12, 41);
+    let mut body = body;
+    body["policy"] = json!("edf");
+    let r = ureq::post(&format!("{base}/v1/solve")).send_json(&body).unwrap();
+    assert_eq!(r.status().as_u16(), 200);
+}
+
+#[test]
+fn spans_reach_an_otlp_collector_when_an_endpoint_is_set() {
+    let collector = Collector::default();
+    let spans = collector.spans.clone();
+    let runtime = tokio::runtime::Builder::new_multi_thread().worker_threads(1).enable_all().build().unwrap();
+    let listener = runtime.block_on(tokio::net::TcpListener::bind("127.0.0.1:0")).unwrap();
+    let endpoint = format!("http://{}", listener.local_addr().unwrap());
+    runtime.spawn(
+        tonic::transport::Server::builder()
+            .add_service(TraceServiceServer::new(collector))
+            .serve_with_incoming(tokio_stream::wrappers::TcpListenerStream::new(listener)),
+    );
+    let (child, base) =
+        serve(&[("OTEL_EXPORTER_OTLP_ENDPOINT", endpoint), ("OTEL_SERVICE_NAME", "mrta-test".into())]);
+    solve(&base);
+    // queued spans are flushed at shutdown
+    let (ok, err) = stop(child, Duration::from_secs(20));
+    assert!(ok, "exit status: {err}");
+    let spans = spans.lock().unwrap();
+    let find = |name: &str, key: &str, value: &str| {
+        let hit = spans.iter().find(|g| g.name == name && g.has(key, value));
+        hit.unwrap_or_else(|| panic!("no {name} span with {key}={value} in {spans:?}")).clone()
+    };
+    let request = find("request", "uri", "/v1/solve");
+    let solve = find("solve", "policy", "edf");
+    assert_eq!(solve.service, "mrta-test");
+    assert_eq!(solve.parent, request.id, "the solve runs inside its request's trace");
+}
+
+#[test]
+fn an_endpoint_that_does_not_answer_is_harmless() {
+    let dead = format!("http://127.0.0.1:{}", free_port());
+    let (child, base) =
+        serve(&[("OTEL_EXPORTER_OTLP_ENDPOINT", dead), ("OTEL_EXPORTER_OTLP_TIMEOUT", "1000".into())]);
+    solve(&base);
+    solve(&base);
+    let (ok, err) = stop(child, Duration::from_secs(20));
+    assert!(ok, "exit status: {err}");
+    assert!(!err.contains("panicked"), "{err}");
+}
