@@ -19,7 +19,7 @@ use mrta::map::{
 use mrta::policy::{DEFAULT_MODEL, Device, E2anPolicy, Policy, PolicyName};
 use mrta::problem::{Instance, Preset, generate_instance, instance_seed, load_instance};
 use mrta::service::{App, ServiceConfig};
-use mrta::sim::run_episode;
+use mrta::sim::{Schedule, run_episode, schedule_from_plans};
 
 #[derive(Parser)]
 #[command(
@@ -88,6 +88,23 @@ enum Command {
         cache_mb: u64,
         #[command(flatten)]
         model: ModelArgs,
+    },
+    /// Score a reference solver's plans (per-robot task sequences, one JSON line per instance)
+    /// on an instance folder by the simulator's rules; prints the same summary as `eval`.
+    Replay {
+        /// Folder of instance JSON files the plans were made for.
+        dir: PathBuf,
+        /// JSON lines: {"instance": "instance-0000.json", "plans": {"r0": ["t3", ...], ...}}.
+        plans: PathBuf,
+        /// Name of the method in the summary.
+        #[arg(long, default_value = "plan")]
+        label: String,
+        /// Also write one CSV row per instance to this file.
+        #[arg(long)]
+        csv: Option<PathBuf>,
+        /// Also write every schedule to this file, one JSON object per line, in file order.
+        #[arg(long)]
+        schedules: Option<PathBuf>,
     },
 }
 
@@ -508,6 +525,12 @@ fn run(command: Command) -> Result<(), Failure> {
         Command::Eval { policy, dir, csv, seed, schedules, cache_mb, model } => {
             eval(policy, &dir, csv.as_deref(), seed, schedules.as_deref(), cache_mb, &model)
         }
+        Command::Replay { dir, plans, label, csv, schedules } => replay(
+            &dir,
+            &plans,
+            &label,
+            &SetOutputs { csv: csv.as_deref(), schedules: schedules.as_deref(), cache_mb: 256 },
+        ),
         Command::Serve(args) => args.config().and_then(serve),
         Command::Loadtest(args) => loadtest(&args),
     }
@@ -822,25 +845,10 @@ fn eval(
     cache_mb: u64,
     model: &ModelArgs,
 ) -> Result<(), Failure> {
-    let files =
-        instance_files(dir).map_err(|e| bad(format!("{}: cannot read folder: {e}", dir.display())))?;
-    if files.is_empty() {
-        return Err(bad(format!("{}: no instance .json files", dir.display())));
-    }
-    let mut csv_out = csv.map(create_file).transpose()?;
-    if let Some(f) = csv_out.as_mut() {
-        writeln!(f, "instance,tasks,success,success_rate,reward,unassigned,ms").map_err(internal)?;
-    }
-    let mut schedules_out = schedules.map(create_file).transpose()?;
-    let cache = DistanceCache::new(cache_mb << 20);
     // A learned policy is deterministic and costly to load: one for every instance.
     let mut shared = if policy == PolicyName::E2an { Some(model.policy(policy, seed)?) } else { None };
-    let bar = progress(files.len() as u64, "instances");
-    let (mut rates, mut rewards) = (Vec::new(), Vec::new());
-    let (mut decisions, mut solve_time) = (0usize, 0.0f64);
-    for (i, file) in files.iter().enumerate() {
-        let instance = load_instance(file, &cache).map_err(bad)?;
-        let start = Instant::now();
+    let out = SetOutputs { csv, schedules, cache_mb };
+    evaluate_set(dir, &policy.to_string(), &out, |i, _, instance| {
         let mut fresh;
         let current: &mut dyn Policy = match shared.as_mut() {
             Some(p) => p.as_mut(),
@@ -849,7 +857,68 @@ fn eval(
                 fresh.as_mut()
             }
         };
-        let schedule = run_episode(&instance, current).map_err(internal)?;
+        run_episode(instance, current).map_err(internal)
+    })
+}
+
+/// `mrta replay`: the plans of a reference solver, one JSON line per instance in file order
+/// (`{"instance": NAME, "plans": {ROBOT: [TASK, ...]}}`), scored by the simulator's rules.
+fn replay(dir: &Path, plans: &Path, label: &str, out: &SetOutputs) -> Result<(), Failure> {
+    let text =
+        std::fs::read_to_string(plans).map_err(|e| bad(format!("{}: cannot read: {e}", plans.display())))?;
+    #[derive(serde::Deserialize)]
+    struct Line {
+        instance: String,
+        plans: mrta::sim::Plans,
+    }
+    let lines: Vec<Line> = (text.lines().enumerate())
+        .filter(|(_, l)| !l.trim().is_empty())
+        .map(|(n, l)| serde_json::from_str(l).map_err(|e| bad(format!("{}:{}: {e}", plans.display(), n + 1))))
+        .collect::<Result<_, _>>()?;
+    let by_name: std::collections::HashMap<&str, &mrta::sim::Plans> =
+        lines.iter().map(|l| (l.instance.as_str(), &l.plans)).collect();
+    evaluate_set(dir, label, out, |_, file, instance| {
+        let name = file.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+        let plan = by_name
+            .get(name.as_str())
+            .ok_or_else(|| bad(format!("{}: no plan for {name}", plans.display())))?;
+        schedule_from_plans(instance, plan, label)
+            .map_err(|e| bad(format!("{}: {name}: {e}", plans.display())))
+    })
+}
+
+/// Where `evaluate_set` also writes.
+struct SetOutputs<'a> {
+    csv: Option<&'a Path>,
+    schedules: Option<&'a Path>,
+    cache_mb: u64,
+}
+
+/// Runs `solve` on every instance of `dir`, validates each schedule, and prints the summary.
+fn evaluate_set(
+    dir: &Path,
+    label: &str,
+    out: &SetOutputs,
+    mut solve: impl FnMut(usize, &Path, &mrta::problem::Instance) -> Result<Schedule, Failure>,
+) -> Result<(), Failure> {
+    let files =
+        instance_files(dir).map_err(|e| bad(format!("{}: cannot read folder: {e}", dir.display())))?;
+    if files.is_empty() {
+        return Err(bad(format!("{}: no instance .json files", dir.display())));
+    }
+    let mut csv_out = out.csv.map(create_file).transpose()?;
+    if let Some(f) = csv_out.as_mut() {
+        writeln!(f, "instance,tasks,success,success_rate,reward,unassigned,ms").map_err(internal)?;
+    }
+    let mut schedules_out = out.schedules.map(create_file).transpose()?;
+    let cache = DistanceCache::new(out.cache_mb << 20);
+    let bar = progress(files.len() as u64, "instances");
+    let (mut rates, mut rewards) = (Vec::new(), Vec::new());
+    let (mut decisions, mut solve_time) = (0usize, 0.0f64);
+    for (i, file) in files.iter().enumerate() {
+        let instance = load_instance(file, &cache).map_err(bad)?;
+        let start = Instant::now();
+        let schedule = solve(i, file, &instance)?;
         let secs = start.elapsed().as_secs_f64();
         schedule
             .validate(&instance)
@@ -885,7 +954,7 @@ fn eval(
     // Both are Some: there is at least one instance.
     let s = Summary::of(&rates).ok_or_else(|| internal("no rates"))?;
     eprintln!(
-        "{policy}: success rate median {:.3} (IQR {:.3}-{:.3}), mean {:.4}, min {:.3} over {} instances",
+        "{label}: success rate median {:.3} (IQR {:.3}-{:.3}), mean {:.4}, min {:.3} over {} instances",
         s.median,
         s.q1,
         s.q3,
@@ -894,7 +963,7 @@ fn eval(
         files.len()
     );
     let summary = EvalSummary {
-        policy: policy.to_string(),
+        policy: label.to_string(),
         dir: dir.display().to_string(),
         instances: files.len(),
         success_rate: s,

@@ -1,8 +1,10 @@
 //! The allocation simulator: state, episodes and schedules.
 
+mod plan;
 mod schedule;
 mod state;
 
+pub use plan::{Plans, schedule_from_plans};
 pub use schedule::{RobotPlan, Schedule, ScheduledVisit, reward};
 pub use state::{Location, Progress, RobotState, SimError, SimState, Visit};
 

@@ -1,0 +1,83 @@
+"""One instance file as plain arrays, for the reference solvers.
+
+The simulator's rules (src/sim/state.rs): a robot starts at its cell at time 0; going to task t
+takes distance / speed, doing it takes workload / capacity[payload]; the task succeeds when it
+finishes by its deadline. Robots may wait, tasks have no earliest start.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+
+@dataclass
+class Problem:
+    name: str
+    robots: list[str]
+    tasks: list[str]
+    speed: float
+    capacity: np.ndarray  # [R, P]
+    workload: np.ndarray  # [T]
+    payload: np.ndarray  # [T]
+    deadline: np.ndarray  # [T]
+    robot_task: np.ndarray  # [R, T] grid distance, inf = unreachable
+    task_task: np.ndarray  # [T, T]
+
+    @classmethod
+    def load(cls, path: str | Path) -> "Problem":
+        """An instance written by `mrta scenario gen --with-distances`."""
+        path = Path(path)
+        d = json.loads(path.read_text())
+        if "distances" not in d:
+            raise ValueError(f"{path}: no distances (write the set with `mrta scenario gen --with-distances`)")
+        grid = lambda rows: np.array([[np.inf if v is None else v for v in row] for row in rows], dtype=float)
+        return cls(
+            name=path.name,
+            robots=[r["id"] for r in d["robots"]],
+            tasks=[t["id"] for t in d["tasks"]],
+            speed=float(d["speed"]),
+            capacity=np.array([r["capacity"] for r in d["robots"]], dtype=float),
+            workload=np.array([t["workload"] for t in d["tasks"]], dtype=float),
+            payload=np.array([t["payload"] for t in d["tasks"]], dtype=int),
+            deadline=np.array([t["deadline"] for t in d["tasks"]], dtype=float),
+            robot_task=grid(d["distances"]["robot_task"]).reshape(len(d["robots"]), len(d["tasks"])),
+            task_task=grid(d["distances"]["task_task"]).reshape(len(d["tasks"]), len(d["tasks"])),
+        )
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return len(self.robots), len(self.tasks)
+
+    def service(self) -> np.ndarray:
+        """[R, T] time robot r needs at task t once there; inf when not equipped."""
+        cap = self.capacity[:, self.payload]
+        with np.errstate(divide="ignore"):
+            return np.where(cap > 0, self.workload[None, :] / np.where(cap > 0, cap, 1.0), np.inf)
+
+    def compatible(self) -> np.ndarray:
+        """[R, T] robot r is equipped for task t and can reach it."""
+        return np.isfinite(self.service()) & np.isfinite(self.robot_task)
+
+    def on_time_count(self, plans: dict[str, list[str]]) -> int:
+        """Tasks the plans finish by their deadlines, by the simulator's rules."""
+        ti = {t: i for i, t in enumerate(self.tasks)}
+        svc = self.service()
+        done = 0
+        for r, robot in enumerate(self.robots):
+            time, prev = 0.0, None
+            for tid in plans.get(robot, []):
+                t = ti[tid]
+                d = self.robot_task[r, t] if prev is None else self.task_task[prev, t]
+                time += d / self.speed + svc[r, t]
+                done += int(time <= self.deadline[t])
+                prev = t
+        return done
+
+
+def plan_line(problem: Problem, plans: dict[str, list[str]], **solver) -> str:
+    """One line of the plans file `mrta replay` reads."""
+    return json.dumps({"instance": problem.name, "plans": plans, "solver": solver})

@@ -1,0 +1,95 @@
+"""The routing solver a user would reach for: OR-Tools as a prize-collecting vehicle routing
+problem with hard deadlines.
+
+One vehicle per robot, starting at its cell, with open routes (a shared dummy end). One
+disjunction per task with the same penalty, so dropping a task costs one success and nothing
+else competes with it (travel time is only the tie-break). A per-vehicle transit callback
+charges travel plus the *destination's* service time for that robot, so the time dimension's
+cumul at a task is its finish time, and the deadline is that node's upper bound. Times are in
+integer milli-units rounded up, so a plan that meets a rounded deadline meets the real one.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from .problem import Problem
+
+SCALE = 1000  # time units -> integer milli-units
+
+
+@dataclass
+class Solution:
+    plans: dict[str, list[str]]
+    on_time: int  # tasks the solver schedules by their deadline
+    status: str
+    wall_s: float
+
+
+def solve(problem: Problem, time_limit_s: float) -> Solution:
+    """The best plan found within `time_limit_s` (guided local search runs the whole budget)."""
+    from ortools.constraint_solver import pywrapcp, routing_enums_pb2
+
+    started = time.perf_counter()
+    n_robots, n_tasks = problem.shape
+    svc = problem.service()
+    ok = problem.compatible()
+    # only tasks some robot can do on time alone can be scheduled on time
+    alone = np.where(ok, problem.robot_task / problem.speed + svc, np.inf)
+    served = [t for t in range(n_tasks) if (alone[:, t] <= problem.deadline[t]).any()]
+    if not served:
+        return Solution({r: [] for r in problem.robots}, 0, "nothing schedulable", time.perf_counter() - started)
+    # nodes: served tasks 0..k-1, robot starts k..k+R-1, the shared end k+R
+    k = len(served)
+    starts = [k + r for r in range(n_robots)]
+    end = k + n_robots
+    manager = pywrapcp.RoutingIndexManager(k + n_robots + 1, n_robots, starts, [end] * n_robots)
+    routing = pywrapcp.RoutingModel(manager)
+    horizon = int(math.ceil(problem.deadline.max() * SCALE)) + 1
+    big = 10 * horizon  # a transit no route can take
+
+    def transit_for(r: int):
+        def transit(i: int, j: int) -> int:
+            a, b = manager.IndexToNode(i), manager.IndexToNode(j)
+            if b == end or b >= k:
+                return 0
+            t = served[b]
+            d = problem.robot_task[r, t] if a >= k else problem.task_task[served[a], t]
+            x = d / problem.speed + svc[r, t]
+            return int(math.ceil(x * SCALE)) if np.isfinite(x) else big
+
+        return routing.RegisterTransitCallback(transit)
+
+    callbacks = [transit_for(r) for r in range(n_robots)]
+    for r, cb in enumerate(callbacks):
+        routing.SetArcCostEvaluatorOfVehicle(cb, r)
+    routing.AddDimensionWithVehicleTransits(callbacks, 0, horizon, True, "time")
+    clock = routing.GetDimensionOrDie("time")
+    penalty = 1000 * horizon * (k + 1)  # more than any route's total time
+    for b, t in enumerate(served):
+        index = manager.NodeToIndex(b)
+        routing.AddDisjunction([index], penalty)
+        clock.CumulVar(index).SetMax(int(math.floor(problem.deadline[t] * SCALE)))
+        # the robots equipped for it, or none (-1: dropped)
+        routing.VehicleVar(index).SetValues([-1] + [r for r in range(n_robots) if ok[r, t]])
+
+    params = pywrapcp.DefaultRoutingSearchParameters()
+    params.first_solution_strategy = routing_enums_pb2.FirstSolutionStrategy.PARALLEL_CHEAPEST_INSERTION
+    params.local_search_metaheuristic = routing_enums_pb2.LocalSearchMetaheuristic.GUIDED_LOCAL_SEARCH
+    params.time_limit.FromMilliseconds(max(1, int(time_limit_s * 1000)))
+    found = routing.SolveWithParameters(params)
+    plans: dict[str, list[str]] = {r: [] for r in problem.robots}
+    if found is None:
+        return Solution(plans, 0, "no solution", time.perf_counter() - started)
+    for r, robot in enumerate(problem.robots):
+        index = routing.Start(r)
+        while not routing.IsEnd(index):
+            node = manager.IndexToNode(index)
+            if node < k:
+                plans[robot].append(problem.tasks[served[node]])
+            index = found.Value(routing.NextVar(index))
+    return Solution(plans, problem.on_time_count(plans), "solved", time.perf_counter() - started)
