@@ -6,7 +6,7 @@ export MRTA_BENCH_MAPS
 PY := training/.venv/bin/python
 VENV_STAMP := training/.venv/.installed
 
-.PHONY: run demo loadtest test test-rust test-python bench maps results data train-cpu train-payload train-ablations train-pure export check-toolchain
+.PHONY: run demo loadtest test test-rust test-python bench maps eval eval-quick data train-cpu train-payload train-ablations train-pure export check-toolchain
 
 # ONNX Runtime for the e2an policy when the sidecar's environment is absent: just the
 # onnxruntime wheel from PyPI, for its shared library (ort loads it at run time).
@@ -44,6 +44,8 @@ test-rust: check-toolchain $(VENV_STAMP)
 test-python: $(VENV_STAMP)
 	$(CARGO) build
 	MRTA_BIN=target/debug/mrta $(PY) -m pytest -q training/tests
+	rm -rf target/eval-ci
+	MRTA_BIN=target/debug/mrta $(PY) -m mrta_train.suite --quick --out target/eval-ci
 
 $(ORT_STAMP):
 	@test -f $(VENV_STAMP) || { python3 -m venv $(ORT_VENV) && $(ORT_VENV)/bin/pip install -q onnxruntime==1.31.1; }
@@ -65,10 +67,16 @@ maps: check-toolchain
 	$(CARGO) build --release
 	maps/generate.sh
 
-## results: the tables of docs/RESULTS.md: heuristics and every model in models/ on fixed sets (cached per cell)
-results: check-toolchain
+## eval: the paper's experiments into docs/RESULTS.md and docs/figures/ (hours; cached in target/eval, resumable;
+##       EVAL_ARGS="--only 1,6 --skip-slow" runs a part)
+eval: check-toolchain $(VENV_STAMP)
 	$(CARGO) build --release
-	bench/results.sh target/results
+	$(PY) -m mrta_train.suite $(EVAL_ARGS)
+
+## eval-quick: the same suite on 3 instances per cell with short solver budgets (minutes; target/eval-quick)
+eval-quick: check-toolchain $(VENV_STAMP)
+	$(CARGO) build --release
+	$(PY) -m mrta_train.suite --quick
 
 ## data: the distance table and validation sets the training recipes read (needs the benchmark maps)
 data: check-toolchain
