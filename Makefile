@@ -6,7 +6,7 @@ export MRTA_BENCH_MAPS
 PY := training/.venv/bin/python
 VENV_STAMP := training/.venv/.installed
 
-.PHONY: run demo loadtest test test-rust test-python bench maps eval eval-quick data train-cpu train-payload train-ablations train-pure export check-toolchain
+.PHONY: run demo loadtest test test-rust test-python bench maps eval eval-quick data train-cpu train-payload train-ablations train-baselines train-pure export check-toolchain
 
 # ONNX Runtime for the e2an policy when the sidecar's environment is absent: just the
 # onnxruntime wheel from PyPI, for its shared library (ort loads it at run time).
@@ -104,6 +104,12 @@ train-ablations: $(VENV_STAMP)
 	$(PY) -m mrta_train.train --config training/configs/cpu-basic-ffe.json
 	$(PY) -m mrta_train.train --config training/configs/cpu-basic-ffd.json
 
+## train-baselines: the learned baselines CapAM and CAM (Euclidean encoders, E2AN's decoder, same training)
+train-baselines: $(VENV_STAMP)
+	@test -f data/maze-128-128-10@100/distances.npy || $(MAKE) data
+	$(PY) -m mrta_train.train --config training/configs/cpu-basic-capam.json
+	$(PY) -m mrta_train.train --config training/configs/cpu-basic-cam.json
+
 ## train-pure: the paper-pure model, REINFORCE from scratch (no imitation warm start; 40 minutes)
 train-pure: $(VENV_STAMP)
 	@test -f data/maze-128-128-10@100/distances.npy || $(MAKE) data
@@ -117,7 +123,7 @@ export: $(VENV_STAMP)
 	./target/release/mrta scenario gen --preset basic --map maps/rooms-100-r8.map --robots 5 --count 1 --seed 12 --out data/golden/hard5-rooms --with-distances
 	$(PY) -m mrta_train.export training/runs/cpu-basic/best.pt --out models/e2an-basic.onnx \
 		--golden data/golden/basic7-maze/instance-0000.json data/golden/hard5-rooms/instance-0000.json
-	@for pair in cpu-basic-ffe:ffe-basic cpu-basic-ffd:ffd-basic cpu-basic-pure:e2an-basic-pure cpu-payload:e2an-payload; do \
+	@for pair in cpu-basic-ffe:ffe-basic cpu-basic-ffd:ffd-basic cpu-basic-pure:e2an-basic-pure cpu-payload:e2an-payload cpu-basic-capam:capam-basic cpu-basic-cam:cam-basic; do \
 		run=$${pair%%:*}; name=$${pair##*:}; \
 		if [ -f training/runs/$$run/best.pt ]; then $(PY) -m mrta_train.export training/runs/$$run/best.pt --out models/$$name.onnx; fi; \
 	done

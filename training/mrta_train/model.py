@@ -206,6 +206,97 @@ class FFE(nn.Module):
         return self.r(robot_x), self.t(task_x)
 
 
+def euclidean(task_x: torch.Tensor) -> torch.Tensor:
+    """[B, T, T] straight-line distances between tasks, in normalised map units: what the
+    CapAM and CAM baselines see instead of grid paths."""
+    pos = task_x[..., :2]
+    diff = pos[:, :, None, :] - pos[:, None, :, :]
+    return (diff * diff).sum(-1).clamp(min=1e-12).sqrt()
+
+
+class CapAM(nn.Module):
+    """Learned baseline (Paul et al., capsule attention): graph capsule convolutions over a
+    homogeneous graph of the pending tasks, weighted by Euclidean proximity; each layer stacks
+    the Laplacian's powers 1..K applied to the features' statistical moments 1..P. Robots are
+    embedded by an MLP (the decoder's context sees them as in E2AN)."""
+
+    def __init__(self, robot_in, task_in, hidden, layers=2, orders=2, moments=2, scale=0.1):
+        super().__init__()
+        self.r = mlp(robot_in, hidden, hidden)
+        self.t = nn.Linear(task_in, hidden)
+        self.orders, self.moments, self.scale = orders, moments, scale
+        self.mix = nn.ModuleList(nn.Linear((1 + orders * moments) * hidden, hidden) for _ in range(layers))
+        self.norm = nn.ModuleList(nn.LayerNorm(hidden) for _ in range(layers))
+
+    def edge_terms(self, edge_x: torch.Tensor) -> dict[str, torch.Tensor]:
+        return {}
+
+    def forward(self, robot_x, task_x, edge_x, edge_mask, terms=None):
+        pending = task_x[..., 4]
+        eye = torch.eye(task_x.shape[1], dtype=task_x.dtype, device=task_x.device)
+        w = torch.exp(-euclidean(task_x) / self.scale) * pending[:, :, None] * pending[:, None, :] * (1 - eye)
+        inv = w.sum(-1).clamp(min=1e-6).rsqrt()
+        # the symmetric normalised Laplacian I - D^-1/2 W D^-1/2
+        lap = eye - inv[:, :, None] * w * inv[:, None, :]
+        h = self.t(task_x)
+        for mix, norm in zip(self.mix, self.norm):
+            feats = [h]
+            for p in range(1, self.moments + 1):
+                x = h if p == 1 else h**p
+                for _ in range(self.orders):
+                    x = lap @ x
+                    feats.append(x)
+            h = norm(h + F.leaky_relu(mix(torch.cat(feats, -1))))
+        return self.r(robot_x), h
+
+
+class CAM(nn.Module):
+    """Learned baseline (covariant compositional network): each task gathers its k nearest
+    pending tasks by Euclidean distance, in distance order (so the features are covariant with
+    the neighbourhood), with their relative positions; messages are summed and maxed over the
+    neighbourhood. Robots are embedded by an MLP."""
+
+    def __init__(self, robot_in, task_in, hidden, layers=2, k=8):
+        super().__init__()
+        self.r = mlp(robot_in, hidden, hidden)
+        self.t = nn.Linear(task_in, hidden)
+        self.k = k
+        self.msg = nn.ModuleList(mlp(2 * hidden + 3 + k, hidden, hidden) for _ in range(layers))
+        self.mix = nn.ModuleList(nn.Linear(2 * hidden, hidden) for _ in range(layers))
+        self.norm = nn.ModuleList(nn.LayerNorm(hidden) for _ in range(layers))
+
+    def edge_terms(self, edge_x: torch.Tensor) -> dict[str, torch.Tensor]:
+        return {}
+
+    def forward(self, robot_x, task_x, edge_x, edge_mask, terms=None):
+        B, T, _ = task_x.shape
+        k = self.k
+        pending = task_x[..., 4] > 0.5
+        eye = torch.eye(T, dtype=task_x.dtype, device=task_x.device) > 0.5  # (ONNX Runtime has no bool EyeLike)
+        far = 1e6
+        d = euclidean(task_x).masked_fill(~pending[:, None, :] | eye, far)
+        # k padding columns at the far distance, so top-k is defined for any T
+        d = torch.cat([d, torch.full_like(d[:, :, :1], far).expand(-1, -1, k)], -1)
+        dist, idx = torch.topk(d, k, dim=-1, largest=False)  # [B, T, k], nearest first
+        valid = (dist < far / 2).to(task_x.dtype)[..., None]
+        pos = torch.cat([task_x[..., :2], torch.zeros_like(task_x[:, :1, :2]).expand(-1, k, -1)], 1)
+        rel = pos.gather(1, idx.reshape(B, T * k, 1).expand(-1, -1, 2)).reshape(B, T, k, 2) - task_x[:, :, None, :2]
+        rank = torch.eye(k, dtype=task_x.dtype, device=task_x.device).expand(B, T, k, k)
+        geo = torch.cat([rel, dist.clamp(max=2.0)[..., None], rank], -1)
+        h = self.t(task_x)
+        for msg, mix, norm in zip(self.msg, self.mix, self.norm):
+            hp = torch.cat([h, torch.zeros_like(h[:, :1]).expand(-1, k, -1)], 1)
+            nb = hp.gather(1, idx.reshape(B, T * k, 1).expand(-1, -1, h.shape[-1])).reshape(B, T, k, -1)
+            m = msg(torch.cat([h[:, :, None].expand(-1, -1, k, -1), nb, geo], -1)) * valid
+            agg = torch.cat([m.sum(2), (m + (valid - 1) * 1e4).amax(2).clamp(min=0)], -1)
+            h = norm(h + F.leaky_relu(mix(agg)))
+        return self.r(robot_x), h
+
+
+# Encoders that ignore the edges, beside E2HGAT: the ablation and the learned baselines.
+NODE_ENCODERS = {"ffe": FFE, "capam": CapAM, "cam": CAM}
+
+
 class E2AN(nn.Module):
     """Inputs (all batched): robot_x [B, R, Fr], task_x [B, T, Ft], edge_x [B, R, T, Fe],
     edge_mask [B, R, T] bool, action_mask [B, T] bool, robot [B] long. Output: task logits
@@ -235,10 +326,10 @@ class E2AN(nn.Module):
         self.hidden, self.heads, self.clip, self.decoder = hidden, heads, clip, decoder
         if encoder == "e2hgat":
             self.encoder = E2HGAT(robot_in, task_in, edge_in, hidden, heads, layers, edge_dim)
-        elif encoder == "ffe":
-            self.encoder = FFE(robot_in, task_in, hidden)
+        elif encoder in NODE_ENCODERS:
+            self.encoder = NODE_ENCODERS[encoder](robot_in, task_in, hidden)
         else:
-            raise ValueError(f"encoder must be e2hgat or ffe, got {encoder!r}")
+            raise ValueError(f"encoder must be e2hgat, {', '.join(NODE_ENCODERS)}, got {encoder!r}")
         self.context = nn.Linear(3 * hidden, hidden)
         if decoder == "attention":
             self.glimpse_q = nn.Linear(hidden, hidden, bias=False)

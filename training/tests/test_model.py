@@ -18,7 +18,8 @@ def test_edge_term_shortcut_equals_the_literal_formula():
     assert torch.allclose(got, att.literal_scores(h_recv, h_send, e).permute(0, 3, 2, 1), atol=1e-5)
 
 
-@pytest.mark.parametrize("encoder,decoder", [("e2hgat", "attention"), ("ffe", "attention"), ("e2hgat", "ffd")])
+@pytest.mark.parametrize("encoder,decoder", [("e2hgat", "attention"), ("ffe", "attention"), ("e2hgat", "ffd"),
+                                             ("capam", "attention"), ("cam", "attention")])
 def test_logits_are_masked_and_finite_elsewhere(encoder, decoder):
     torch.manual_seed(1)
     model = E2AN(robot_in=10, task_in=6, hidden=32, heads=4, edge_dim=8, encoder=encoder, decoder=decoder)
@@ -32,9 +33,10 @@ def test_logits_are_masked_and_finite_elsewhere(encoder, decoder):
         assert logits[mask].abs().max() <= 10.0, "tanh clipping at 10"
 
 
-def test_permuting_tasks_permutes_logits():
+@pytest.mark.parametrize("encoder", ["e2hgat", "capam", "cam"])
+def test_permuting_tasks_permutes_logits(encoder):
     torch.manual_seed(2)
-    model = E2AN(robot_in=10, task_in=6, hidden=32, heads=4, edge_dim=8).eval()
+    model = E2AN(robot_in=10, task_in=6, hidden=32, heads=4, edge_dim=8, encoder=encoder).eval()
     rx, tx, ex, em, am, r = dummy_inputs(model, batch=2, robots=3, tasks=7)
     perm = torch.randperm(7)
     a = model(rx, tx, ex, em, am, r)
@@ -42,7 +44,8 @@ def test_permuting_tasks_permutes_logits():
     assert torch.allclose(a[:, perm], b, atol=1e-5)
 
 
-@pytest.mark.parametrize("encoder,decoder", [("e2hgat", "attention"), ("ffe", "attention"), ("e2hgat", "ffd")])
+@pytest.mark.parametrize("encoder,decoder", [("e2hgat", "attention"), ("ffe", "attention"), ("e2hgat", "ffd"),
+                                             ("capam", "attention"), ("cam", "attention")])
 def test_onnx_export_matches_pytorch_up_to_100_robots_and_1000_tasks(tmp_path, encoder, decoder):
     torch.manual_seed(3)
     model = E2AN(robot_in=10, task_in=6, encoder=encoder, decoder=decoder).eval()
@@ -140,3 +143,20 @@ def test_split_encoder_equals_the_literal_layers():
         for layer in enc.layers:
             h_r, h_t = literal_layer(layer, h_r, h_t, edge_x, edge_mask)
     assert torch.allclose(got_r, h_r, atol=1e-5) and torch.allclose(got_t, h_t, atol=1e-5)
+
+
+@pytest.mark.parametrize("encoder", ["capam", "cam"])
+def test_the_learned_baselines_see_straight_lines_not_paths(encoder):
+    """CapAM and CAM read task positions (Euclidean), never the grid-path edge attributes."""
+    torch.manual_seed(8)
+    model = E2AN(robot_in=10, task_in=6, hidden=32, heads=4, edge_dim=8, encoder=encoder).eval()
+    rx, tx, ex, em, am, r = dummy_inputs(model, batch=2, robots=3, tasks=11)
+    with torch.no_grad():
+        a = model(rx, tx, ex, em, am, r)
+        b = model(rx, tx, torch.rand_like(ex), em, am, r)
+        moved = tx.clone()
+        moved[:, 3, :2] += 0.3  # one task elsewhere changes the others' embeddings
+        c = model(rx, moved, ex, em, am, r)
+    assert torch.equal(a, b)
+    finite = torch.isfinite(a)
+    assert not torch.allclose(a[finite], c[finite])
