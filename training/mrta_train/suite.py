@@ -244,12 +244,16 @@ def evaluate(exps: list[Experiment], s: Settings) -> None:
 
     jobs = [(e, c, m) for e in exps for c in e.cells for m in methods_for(e, c, s)
             if not (s.skip_slow and s.slow(m))]
-    bar = tqdm(jobs, desc="cells x methods", unit="job", file=sys.stderr, mininterval=1.0)
-    for exp, cell, method in bar:
+    # a live bar on a terminal; in a log (CI), one line per finished job instead
+    tty = sys.stderr.isatty()
+    bar = tqdm(jobs, desc="cells x methods", unit="job", file=sys.stderr, mininterval=1.0, disable=not tty)
+    for n, (exp, cell, method) in enumerate(bar):
         cached = s.out / "cells" / cell.name / f"{method}.json"
         if cached.exists():
             continue
         bar.set_postfix_str(f"{cell.name} {method}")
+        if not tty:
+            print(f"[{n + 1}/{len(jobs)}] {cell.name} {method}", file=sys.stderr, flush=True)
         folder = instances(cell, s)
         if method in HEURISTICS or not (method.startswith("ortools") or method.startswith("milp")):
             res = rust_method(cell, method, folder, s)
