@@ -166,3 +166,30 @@ fn every_policy_finishes_every_servable_task() {
         s.validate(&inst).unwrap();
     }
 }
+
+#[test]
+fn a_plan_is_scored_by_the_simulator_and_leftovers_go_to_the_robot_free_first() {
+    use mrta::sim::{Plans, schedule_from_plans};
+    let inst = corridor(100.0);
+    let plans: Plans = [("r0".to_string(), vec!["t1".to_string()])].into();
+    let s = schedule_from_plans(&inst, &plans, "plan").unwrap();
+    s.validate(&inst).unwrap();
+    let visits =
+        |r: usize| s.robots[r].visits.iter().map(|v| (v.task.as_str(), v.finish)).collect::<Vec<_>>();
+    // r0 goes 8 cells to t1 (late: 5 > 3); leftovers by deadline: t0 to r1 (free at 0), t2 to r0
+    assert_eq!(visits(0), [("t1", 5.0), ("t2", 7.0)]);
+    assert_eq!(visits(1), [("t0", 7.5)]);
+    assert_eq!(s.success, 2);
+    for (plans, expect) in [
+        (vec![("r0", vec!["t9"])], "unknown task"),
+        (vec![("r0", vec!["t0", "t0"])], "not pending"),
+        (vec![("r7", vec!["t0"])], "unknown robot"),
+    ] {
+        let plans: Plans = plans
+            .into_iter()
+            .map(|(r, ts)| (r.to_string(), ts.into_iter().map(String::from).collect()))
+            .collect();
+        let err = schedule_from_plans(&inst, &plans, "plan").unwrap_err();
+        assert!(err.contains(expect), "{err}");
+    }
+}
