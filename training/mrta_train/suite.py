@@ -62,7 +62,7 @@ EXPERIMENTS = [
                [Cell("small3-maze", "basic", MAZE, 3, 15), Cell("small4-maze", "basic", MAZE, 4, 20)],
                ["milp", "ortools"]),
     Experiment("1", "In distribution: basic 7/100 on the benchmark maze",
-               "The paper's training setting.", [Cell("basic-maze", "basic", MAZE, 7)], ["ortools"]),
+               "The paper's training setting.", [Cell("basic-maze", "basic", MAZE, 7)], ["milp", "ortools"]),
     Experiment("2", "Generalisation to unseen maps: basic 7/100",
                "Learned methods and heuristics on the maps no model was trained on.",
                [Cell(f"basic-{m}", "basic", m, 7) for m in
@@ -85,6 +85,8 @@ EXPERIMENTS = [
                 Cell("hard5-complex", "basic", COMPLEX, 5), Cell("hard4-complex", "basic", COMPLEX, 4),
                 Cell("payload15-scarce2", "payload", "den520d", 15, scarcest=2)], ["ortools"]),
 ]
+# Experiment 7: per-decision latency and memory of every policy at these (robots, tasks).
+SCALES = [(4, 50), (7, 100), (10, 150), (14, 200)]
 # Stand-ins from maps/ when the benchmark maps are absent (--quick only: a smoke run).
 STAND_INS = {MAZE: "maze-100-c10", COMPLEX: "maze-100-c10", "maze-32-32-4": "maze-100-c10",
              "room-64-64-16": "rooms-100-r8", "room-64-64-8": "rooms-100-r8",
@@ -264,6 +266,39 @@ def evaluate(exps: list[Experiment], s: Settings) -> None:
         tmp.rename(cached)
 
 
+def computation(s: Settings) -> None:
+    """`mrta bench decision` for every basic policy at every scale (cached)."""
+    folder = s.out / "computation"
+    folder.mkdir(parents=True, exist_ok=True)
+    for robots, tasks in SCALES:
+        for m in HEURISTICS + models_for("basic"):
+            out = folder / f"{m}-{robots}x{tasks}.json"
+            if out.exists():
+                continue
+            print(f"[computation] {m} {robots}/{tasks}", file=sys.stderr, flush=True)
+            policy = ["--policy", m] if m in HEURISTICS else \
+                ["--policy", "e2an", "--model", REPO / "models" / f"{m}.onnx"]
+            text = run([s.mrta, "bench", "decision", *policy, "--robots", robots, "--tasks", tasks,
+                        "--map", s.map_file(MAZE), "--episodes", 1 if s.quick else 3, "--json"])
+            out.write_text(text)
+
+
+def computation_table(s: Settings) -> list[str]:
+    folder = s.out / "computation"
+    rows = {f.stem: json.loads(f.read_text()) for f in sorted(folder.glob("*.json"))} if folder.is_dir() else {}
+    if not rows:
+        return ["(not run yet)"]
+    head = "| method | " + " | ".join(f"{r}/{t} p50 / p99 ms, RSS MB" for r, t in SCALES) + " |"
+    lines = [head, "| --- |" + " --- |" * len(SCALES)]
+    for m in order(sorted({k.rsplit("-", 1)[0] for k in rows})):
+        cells = []
+        for r, t in SCALES:
+            x = rows.get(f"{m}-{r}x{t}")
+            cells.append("" if x is None else f"{x['p50_ms']:.3g} / {x['p99_ms']:.3g}, {x['peak_rss_mb']:.0f}")
+        lines.append(f"| {m} | " + " | ".join(cells) + " |")
+    return lines
+
+
 # ---------------------------------------------------------------- report
 
 
@@ -399,9 +434,11 @@ def report(exps: list[Experiment], s: Settings, md: Path, figures: Path) -> None
             "Mean success rate of the bundled model and its ablations on every basic cell above, with "
             "paired t-tests.", ""] + ablation_table(exps, data) + [""]
     out += ["## Experiment 7: computation", "",
-            "Per-decision latency and memory of every policy at every scale are in "
-            "[BENCHMARKS.md](BENCHMARKS.md) (`mrta bench decision`); the wall column of each table above is "
-            "the time per instance, including the solvers' budgets.", ""]
+            "Per-decision latency (p50 / p99 over whole episodes, one thread, features + model + mask) "
+            "and the process's peak memory, from `mrta bench decision` on the benchmark maze (timed "
+            "while the rest of the suite ran, so read them as upper bounds; quiet-machine figures are in "
+            "[BENCHMARKS.md](BENCHMARKS.md)). The solvers' time per instance is the wall column above "
+            "(their budgets).", ""] + computation_table(s) + [""]
     md.parent.mkdir(parents=True, exist_ok=True)
     md.write_text("\n".join(out))
     print(f"wrote {md} and {figures}/", file=sys.stderr)
@@ -440,13 +477,15 @@ def main(argv=None) -> None:
     s = settings(args)
     s.skip_slow = args.skip_slow
     keys = args.only.split(",") if args.only else [e.key for e in EXPERIMENTS]
-    unknown = [k for k in keys if k not in {e.key for e in EXPERIMENTS}]
+    unknown = [k for k in keys if k not in {e.key for e in EXPERIMENTS} | {"7"}]
     if unknown:
         raise SystemExit(f"error: --only {','.join(unknown)}: no such experiment "
                          f"(have {', '.join(e.key for e in EXPERIMENTS)})")
     exps = [e for e in EXPERIMENTS if e.key in keys]
     if not args.report_only:
         evaluate(exps, s)
+        if not args.only or "7" in keys:
+            computation(s)
     md, figures = (s.out / "RESULTS.md", s.out / "figures") if s.quick else \
         (REPO / "docs" / "RESULTS.md", REPO / "docs" / "figures")
     report([e for e in EXPERIMENTS if any(load(c, s) for c in e.cells)], s, md, figures)
