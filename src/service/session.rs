@@ -305,6 +305,11 @@ impl Session {
             }
             None => at,
         };
+        self.decide_idle(r, time, at)
+    }
+
+    /// Robot `r`, idle at `time` and `at`, gets its next task (or is told there is none).
+    fn decide_idle(&mut self, r: usize, time: f64, at: Location) -> Result<Assignment, ServiceError> {
         let progress = self.progress.take().ok_or_else(internal_state)?;
         let mut state = SimState::resume(&self.instance, progress);
         state.report_idle(r, time, at);
@@ -378,14 +383,7 @@ impl Session {
             }
         };
         self.refresh_distances(cache);
-        let progress = self.progress.take().ok_or_else(internal_state)?;
-        let mut state = SimState::resume(&self.instance, progress);
-        state.report_idle(r, time, Location::Start);
-        let result = decide(&mut state, self.policy.as_mut(), r);
-        self.progress = Some(state.into_progress());
-        let a = result?;
-        self.members[r] = Member { decided_at: time, status: status_of(&a) };
-        Ok(vec![a])
+        self.decide_idle(r, time, Location::Start).map(|a| vec![a])
     }
 
     fn leave(&mut self, time: f64, robot: &str) -> Result<Vec<Assignment>, ServiceError> {
