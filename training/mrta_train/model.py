@@ -261,7 +261,12 @@ class CAM(nn.Module):
         self.r = mlp(robot_in, hidden, hidden)
         self.t = nn.Linear(task_in, hidden)
         self.k = k
-        self.msg = nn.ModuleList(mlp(2 * hidden + 3 + k, hidden, hidden) for _ in range(layers))
+        # the message MLP's first layer on [h_i || h_j || geometry], split by its inputs so h_i and
+        # h_j are projected once per task rather than once per (task, neighbour) pair
+        self.own = nn.ModuleList(nn.Linear(hidden, hidden) for _ in range(layers))
+        self.nbr = nn.ModuleList(nn.Linear(hidden, hidden, bias=False) for _ in range(layers))
+        self.geo = nn.ModuleList(nn.Linear(3 + k, hidden, bias=False) for _ in range(layers))
+        self.out = nn.ModuleList(nn.Linear(hidden, hidden) for _ in range(layers))
         self.mix = nn.ModuleList(nn.Linear(2 * hidden, hidden) for _ in range(layers))
         self.norm = nn.ModuleList(nn.LayerNorm(hidden) for _ in range(layers))
 
@@ -284,10 +289,11 @@ class CAM(nn.Module):
         rank = torch.eye(k, dtype=task_x.dtype, device=task_x.device).expand(B, T, k, k)
         geo = torch.cat([rel, dist.clamp(max=2.0)[..., None], rank], -1)
         h = self.t(task_x)
-        for msg, mix, norm in zip(self.msg, self.mix, self.norm):
-            hp = torch.cat([h, torch.zeros_like(h[:, :1]).expand(-1, k, -1)], 1)
-            nb = hp.gather(1, idx.reshape(B, T * k, 1).expand(-1, -1, h.shape[-1])).reshape(B, T, k, -1)
-            m = msg(torch.cat([h[:, :, None].expand(-1, -1, k, -1), nb, geo], -1)) * valid
+        for own, nbr, geo_in, out, mix, norm in zip(self.own, self.nbr, self.geo, self.out, self.mix, self.norm):
+            hn = nbr(h)
+            hp = torch.cat([hn, torch.zeros_like(hn[:, :1]).expand(-1, k, -1)], 1)
+            nb = hp.gather(1, idx.reshape(B, T * k, 1).expand(-1, -1, hn.shape[-1])).reshape(B, T, k, -1)
+            m = out(F.leaky_relu(own(h)[:, :, None] + nb + geo_in(geo), 0.2)) * valid
             agg = torch.cat([m.sum(2), (m + (valid - 1) * 1e4).amax(2).clamp(min=0)], -1)
             h = norm(h + F.leaky_relu(mix(agg)))
         return self.r(robot_x), h

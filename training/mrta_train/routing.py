@@ -52,19 +52,18 @@ def solve(problem: Problem, time_limit_s: float) -> Solution:
     horizon = int(math.ceil(problem.deadline.max() * SCALE)) + 1
     big = 10 * horizon  # a transit no route can take
 
-    def transit_for(r: int):
-        def transit(i: int, j: int) -> int:
-            a, b = manager.IndexToNode(i), manager.IndexToNode(j)
-            if b == end or b >= k:
-                return 0
-            t = served[b]
-            d = problem.robot_task[r, t] if a >= k else problem.task_task[served[a], t]
-            x = d / problem.speed + svc[r, t]
-            return int(math.ceil(x * SCALE)) if np.isfinite(x) else big
+    def transits(r: int) -> list[list[int]]:
+        """Node-to-node transit for robot r: travel plus its service time at the destination task."""
+        origin = np.vstack([problem.task_task[np.ix_(served, served)], problem.robot_task[:, served],
+                            np.zeros((1, k))])  # rows: tasks, robot starts, the end
+        x = np.ceil((origin / problem.speed + svc[r, served]) * SCALE)
+        x = np.where(np.isfinite(x), x, big).astype(np.int64)
+        m = np.zeros((k + n_robots + 1, k + n_robots + 1), dtype=np.int64)
+        m[:, :k] = x  # arriving at a robot start or the end costs nothing
+        return m.tolist()
 
-        return routing.RegisterTransitCallback(transit)
-
-    callbacks = [transit_for(r) for r in range(n_robots)]
+    # native matrices: OR-Tools calls transits millions of times, a Python callback each time is slow
+    callbacks = [routing.RegisterTransitMatrix(transits(r)) for r in range(n_robots)]
     for r, cb in enumerate(callbacks):
         routing.SetArcCostEvaluatorOfVehicle(cb, r)
     routing.AddDimensionWithVehicleTransits(callbacks, 0, horizon, True, "time")

@@ -104,11 +104,19 @@ class Settings:
     budgets: list[float]  # OR-Tools seconds per instance
     milp_s: float
     milp_rows: int = 400_000
-    skip_slow: bool = False  # leave out OR-Tools budgets over 1 s and the MILP
+    skip_slow: bool = False  # leave out OR-Tools budgets over 1 s and the MILP where it is built
+    jobs: int = 1  # solver instances at a time
 
-    def slow(self, method: str) -> bool:
-        return method.startswith("milp") or (method.startswith("ortools") and
-                                             float(method.split("-")[1].rstrip("s")) > 1.0)
+    def slow(self, cell: Cell, method: str) -> bool:
+        if method.startswith("ortools"):
+            return float(method.split("-")[1].rstrip("s")) > 1.0
+        if method.startswith("milp"):  # where it is too big to build, it only reports so
+            from . import milp
+            from .problem import Problem
+
+            first = min(instances(cell, self).glob("*.json"))
+            return milp.size(Problem.load(first)) <= self.milp_rows
+        return False
 
     def map_file(self, stem: str) -> Path:
         if self.maps is None:
@@ -188,38 +196,43 @@ def rust_method(cell: Cell, method: str, folder: Path, s: Settings) -> dict:
     return result_from(summary, csv)
 
 
-def solver_method(cell: Cell, method: str, folder: Path, s: Settings, progress) -> dict:
-    """Plans for every instance (appended as they are made, so an interrupted cell resumes),
-    then scored by `mrta replay`."""
+def solve_one(method: str, path: Path, milp_s: float, milp_rows: int) -> str:
+    """One instance's plan line (run in a worker process)."""
     from . import milp, routing
     from .problem import Problem, plan_line
+
+    p = Problem.load(path)
+    if method.startswith("ortools"):
+        sol = routing.solve(p, float(method.split("-")[1].rstrip("s")))
+        info = dict(on_time=sol.on_time, status=sol.status, wall_s=sol.wall_s)
+    else:
+        rows = milp.size(p)
+        if rows > milp_rows:
+            return plan_line(p, {}, on_time=None, status=f"not built: {rows:,} rows", wall_s=0.0, rows=rows)
+        sol = milp.solve(p, milp_s)
+        info = dict(on_time=sol.on_time, bound=sol.bound, gap=sol.gap, status=sol.status, wall_s=sol.wall_s,
+                    rows=sol.rows)
+    return plan_line(p, sol.plans, **info)
+
+
+def solver_method(cell: Cell, method: str, folder: Path, s: Settings, progress) -> dict:
+    """Plans for every instance (appended as they are made, so an interrupted cell resumes; `s.jobs`
+    instances at a time, one solver thread each), then scored by `mrta replay`."""
+    from concurrent.futures import ProcessPoolExecutor, as_completed
 
     plans = folder.parent / f"{method}.plans.jsonl"
     done = {json.loads(line)["instance"]: json.loads(line) for line in plans.read_text().splitlines()} \
         if plans.exists() else {}
     files = sorted(folder.glob("*.json"))
-    with plans.open("a") as out:
-        for f in files:
-            if f.name in done:
-                continue
-            p = Problem.load(f)
-            if method.startswith("ortools"):
-                sol = routing.solve(p, float(method.split("-")[1].rstrip("s")))
-                info = dict(on_time=sol.on_time, status=sol.status, wall_s=sol.wall_s)
-            else:
-                rows = milp.size(p)
-                if rows > s.milp_rows:
-                    info = dict(on_time=None, status=f"not built: {rows:,} rows", wall_s=0.0, rows=rows)
-                    sol = None
-                else:
-                    sol = milp.solve(p, s.milp_s)
-                    info = dict(on_time=sol.on_time, bound=sol.bound, gap=sol.gap, status=sol.status,
-                                wall_s=sol.wall_s, rows=sol.rows)
-            line = plan_line(p, sol.plans if sol else {}, **info)
-            done[f.name] = json.loads(line)
+    todo = [f for f in files if f.name not in done]
+    with plans.open("a") as out, ProcessPoolExecutor(max_workers=s.jobs) as pool:
+        futures = {pool.submit(solve_one, method, f, s.milp_s, s.milp_rows): f for f in todo}
+        for n, fut in enumerate(as_completed(futures)):
+            line = fut.result()
+            done[futures[fut].name] = json.loads(line)
             out.write(line + "\n")
             out.flush()
-            progress(f"{cell.name} {method} {f.name}")
+            progress(f"{cell.name} {method} {n + 1}/{len(todo)}")
     if any(d["solver"]["on_time"] is None for d in done.values()):
         return dict(skipped=next(d["solver"]["status"] for d in done.values() if d["solver"]["on_time"] is None))
     csv = folder.parent / f"{method}.csv"
@@ -245,7 +258,7 @@ def evaluate(exps: list[Experiment], s: Settings) -> None:
     from tqdm import tqdm
 
     jobs = [(e, c, m) for e in exps for c in e.cells for m in methods_for(e, c, s)
-            if not (s.skip_slow and s.slow(m))]
+            if not (s.skip_slow and s.slow(c, m))]
     # a live bar on a terminal; in a log (CI), one line per finished job instead
     tty = sys.stderr.isatty()
     bar = tqdm(jobs, desc="cells x methods", unit="job", file=sys.stderr, mininterval=1.0, disable=not tty)
@@ -456,8 +469,22 @@ def settings(args) -> Settings:
         print(f"warning: no benchmark maps at {maps}; bundled maps stand in (smoke run)", file=sys.stderr)
         maps = None
     if args.quick:
-        return Settings(args.out or REPO / "target" / "eval-quick", True, mrta, maps, 3, [0.2, 1.0], 5.0)
-    return Settings(args.out or REPO / "target" / "eval", False, mrta, maps, 100, [1.0, 30.0], 60.0)
+        return Settings(args.out or REPO / "target" / "eval-quick", True, mrta, maps, 3, args.budgets or [0.2, 1.0],
+                        5.0)
+    # 10 s rather than 30 s as the long budget: 16 cells x 100 instances x 30 s is 13 hours of one
+    # core, and on a sample of hard cells 10 s already gets most of what 30 s adds over 1 s
+    return Settings(args.out or REPO / "target" / "eval", False, mrta, maps, 100, args.budgets or [1.0, 10.0],
+                    60.0)
+
+
+def budgets(text: str) -> list[float]:
+    try:
+        out = [float(x) for x in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: want seconds separated by commas, like 1,10") from None
+    if not out or any(not (x > 0) for x in out):
+        raise argparse.ArgumentTypeError(f"{text!r}: every budget must be more than 0 seconds")
+    return out
 
 
 def main(argv=None) -> None:
@@ -473,9 +500,16 @@ def main(argv=None) -> None:
     ap.add_argument("--report-only", action="store_true", help="write the report from what is cached")
     ap.add_argument("--skip-slow", action="store_true",
                     help="leave out OR-Tools budgets over 1 s and the MILP (hours); the report marks them pending")
+    ap.add_argument("--budgets", type=budgets, metavar="S,S",
+                    help="OR-Tools time budgets in seconds per instance (default 1,10; --quick 0.2,1)")
+    ap.add_argument("--jobs", type=int, default=1, metavar="N",
+                    help="solver instances at a time, one process and one thread each (default 1; the "
+                         "budgets are wall-clock, so keep N at most the idle cores)")
     args = ap.parse_args(argv)
+    if args.jobs < 1:
+        raise SystemExit(f"error: --jobs {args.jobs}: need at least 1")
     s = settings(args)
-    s.skip_slow = args.skip_slow
+    s.skip_slow, s.jobs = args.skip_slow, args.jobs
     keys = args.only.split(",") if args.only else [e.key for e in EXPERIMENTS]
     unknown = [k for k in keys if k not in {e.key for e in EXPERIMENTS} | {"7"}]
     if unknown:
