@@ -45,7 +45,7 @@ test-python: $(VENV_STAMP)
 	$(CARGO) build
 	MRTA_BIN=target/debug/mrta $(PY) -m pytest -q training/tests
 	rm -rf target/eval-ci
-	MRTA_BIN=target/debug/mrta $(PY) -m mrta_train.suite --quick --out target/eval-ci
+	MRTA_BIN=target/debug/mrta $(PY) -m mrta_train.suite --quick --jobs 2 --out target/eval-ci
 
 $(ORT_STAMP):
 	@test -f $(VENV_STAMP) || { python3 -m venv $(ORT_VENV) && $(ORT_VENV)/bin/pip install -q onnxruntime==1.31.1; }

@@ -1,0 +1,75 @@
+"""The evaluation suite's bookkeeping: solver plans resume per instance, parallel workers give
+the same plans file as one, and the report says what is pending, not built or significant."""
+
+import argparse
+import json
+
+import pytest
+
+from mrta_train import suite
+
+from .conftest import REPO
+
+CELL = suite.Cell("tiny", "basic", "maze-100-c10", 2, 6)
+
+
+@pytest.fixture
+def settings(run, mrta_bin, tmp_path):
+    s = suite.Settings(tmp_path, True, mrta_bin, None, 4, [0.1], 2.0)
+    folder = tmp_path / "cells" / CELL.name / "instances"
+    run("scenario", "gen", "--preset", "basic", "--map", REPO / "maps" / "maze-100-c10.map", "--fit", "30x30",
+        "--robots", "2", "--tasks", "6", "--count", "4", "--seed", "5", "--with-distances", "--out", folder)
+    return s, folder
+
+
+def plan_instances(folder) -> list[str]:
+    lines = (folder.parent / "ortools-0.1s.plans.jsonl").read_text().splitlines()
+    return [json.loads(line)["instance"] for line in lines]
+
+
+def test_solver_plans_resume_per_instance_and_workers_change_nothing(settings):
+    s, folder = settings
+    s.jobs = 2
+    first = suite.solver_method(CELL, "ortools-0.1s", folder, s, lambda _: None)
+    assert sorted(plan_instances(folder)) == sorted(f.name for f in folder.glob("*.json"))
+    assert len(first["success_rate"]) == 4 and all(0 <= x <= 1 for x in first["success_rate"])
+    # an interrupted run: the last instance's line is lost; only that one is solved again
+    plans = folder.parent / "ortools-0.1s.plans.jsonl"
+    kept = plans.read_text().splitlines()[:-1]
+    plans.write_text("\n".join(kept) + "\n")
+    seen = []
+    s.jobs = 1
+    again = suite.solver_method(CELL, "ortools-0.1s", folder, s, seen.append)
+    assert len(seen) == 1 and len(plan_instances(folder)) == 4
+    assert again["instances"] == first["instances"]
+
+
+def test_a_milp_too_big_to_build_is_reported_not_run(settings):
+    s, folder = settings
+    s.milp_rows = 10  # every tiny instance is over it
+    assert not s.slow(CELL, "milp-2s")  # so --skip-slow does not leave it pending
+    res = suite.solver_method(CELL, "milp-2s", folder, s, lambda _: None)
+    assert res["skipped"].startswith("not built:")
+    table = "\n".join(suite.cell_table(CELL, {"milp-2s": res}, ["milp-2s", "ortools-10s"]))
+    assert "| milp-2s | not run: not built:" in table
+    assert "| ortools-10s | pending: not run yet |" in table
+
+
+def test_the_table_marks_significant_differences_against_e2an():
+    ref = {"success_rate": [0.9, 0.95, 0.92, 0.97, 0.93, 0.96], "ms": [10.0] * 6}
+    worse = {"success_rate": [0.80, 0.86, 0.81, 0.88, 0.82, 0.87], "ms": [1.0] * 6}
+    same = {"success_rate": list(ref["success_rate"]), "ms": [1.0] * 6}
+    rows = {r.split(" | ")[0].strip("| *"): r for r in
+            suite.cell_table(CELL, {"e2an-basic": ref, "edf": worse, "nearest": same}, [])[2:]}
+    assert "**" in rows["edf"].split(" | ")[5]  # p < 0.05 in bold
+    assert rows["nearest"].split(" | ")[5] == "1"
+
+
+@pytest.mark.parametrize("text", ["1,x", "0", "-1,10", ""])
+def test_bad_budgets_are_refused_with_the_value(text):
+    with pytest.raises(argparse.ArgumentTypeError, match=repr(text)):
+        suite.budgets(text)
+
+
+def test_budgets_parse():
+    assert suite.budgets("1,10") == [1.0, 10.0]
