@@ -9,7 +9,7 @@ that the Rust simulator scores (`mrta replay`), so every number comes from the s
 every schedule is validated. Finished (cell, method) results are cached, and a solver's plans
 are appended per instance, so a rerun resumes where the last one stopped. Then the tables, the
 paired t-tests and the box plots are written (docs/RESULTS.md and docs/figures/, or under the
-output folder with --quick).
+output folder with --quick or --out).
 """
 
 from __future__ import annotations
@@ -204,15 +204,22 @@ def solve_one(method: str, path: Path, milp_s: float, milp_rows: int) -> str:
     p = Problem.load(path)
     if method.startswith("ortools"):
         sol = routing.solve(p, float(method.split("-")[1].rstrip("s")))
-        info = dict(on_time=sol.on_time, status=sol.status, wall_s=sol.wall_s)
+        info = dict(on_time=sol.on_time, status=sol.status, wall_s=sol.wall_s, rss_mb=peak_rss_mb())
     else:
         rows = milp.size(p)
         if rows > milp_rows:
             return plan_line(p, {}, on_time=None, status=f"not built: {rows:,} rows", wall_s=0.0, rows=rows)
         sol = milp.solve(p, milp_s)
         info = dict(on_time=sol.on_time, bound=sol.bound, gap=sol.gap, status=sol.status, wall_s=sol.wall_s,
-                    rows=sol.rows)
+                    rows=sol.rows, rss_mb=peak_rss_mb())
     return plan_line(p, sol.plans, **info)
+
+
+def peak_rss_mb() -> float:
+    """This worker's peak memory so far (a worker solves the instances of one cell)."""
+    import resource
+
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
 def solver_method(cell: Cell, method: str, folder: Path, s: Settings, progress) -> dict:
@@ -239,7 +246,7 @@ def solver_method(cell: Cell, method: str, folder: Path, s: Settings, progress) 
     summary = run([s.mrta, "replay", folder, plans, "--label", method, "--csv", csv])
     solver = [done[f.name]["solver"] for f in files]
     res = result_from(summary, csv, solver_wall_s=[x["wall_s"] for x in solver],
-                      status=[x["status"] for x in solver])
+                      status=[x["status"] for x in solver], rss_mb=[x.get("rss_mb") for x in solver])
     if method.startswith("milp"):
         res["gap"] = [x["gap"] for x in solver]
     return res
@@ -296,7 +303,11 @@ def computation(s: Settings) -> None:
             out.write_text(text)
 
 
-def computation_table(s: Settings) -> list[str]:
+# The cells of the benchmark maze at the computation scales, for the solvers' rows.
+SCALE_CELLS = {(4, 50): "scale4-50", (7, 100): "basic-maze", (10, 150): "scale10-150", (14, 200): "scale14-200"}
+
+
+def computation_table(s: Settings, data: dict[str, dict[str, dict]]) -> list[str]:
     folder = s.out / "computation"
     rows = {f.stem: json.loads(f.read_text()) for f in sorted(folder.glob("*.json"))} if folder.is_dir() else {}
     if not rows:
@@ -308,6 +319,18 @@ def computation_table(s: Settings) -> list[str]:
         for r, t in SCALES:
             x = rows.get(f"{m}-{r}x{t}")
             cells.append("" if x is None else f"{x['p50_ms']:.3g} / {x['p99_ms']:.3g}, {x['peak_rss_mb']:.0f}")
+        lines.append(f"| {m} | " + " | ".join(cells) + " |")
+    # the solvers plan a whole instance at once: their mean wall time per instance instead
+    solvers = sorted({m for c in SCALE_CELLS.values() for m, r in data.get(c, {}).items() if "solver_wall_s" in r})
+    for m in solvers:
+        cells = []
+        for scale in SCALES:
+            r = data.get(SCALE_CELLS[scale], {}).get(m)
+            if r is None or "solver_wall_s" not in r:
+                cells.append("")
+                continue
+            rss = [x for x in r.get("rss_mb", []) if x]
+            cells.append(f"{np.mean(r['solver_wall_s']):.3g} s per instance" + (f", {max(rss):.0f}" if rss else ""))
         lines.append(f"| {m} | " + " | ".join(cells) + " |")
     return lines
 
@@ -427,7 +450,13 @@ def report(exps: list[Experiment], s: Settings, md: Path, figures: Path) -> None
            "Success rate = tasks finished by their deadline / all tasks, per instance. p = two-sided paired "
            "t-test over the cell's instances of the reference E2AN model against each method (bold when < "
            "0.05; 1 when the two never differ). Wall = time per instance (the solver's own time for OR-Tools "
-           "and the MILP; the whole episode for policies).", ""]
+           "and the MILP; the whole episode for policies).", "",
+           "Reference solvers, one thread each: OR-Tools routing as a prize-collecting VRP (one disjunction "
+           "per task with the same penalty, hard deadlines on a finish-time dimension, per-robot transit "
+           "matrices of travel plus that robot's service time; parallel cheapest insertion, then guided "
+           "local search for the whole budget); the CLIP-MRTA MILP on HiGHS under a time limit, scored by "
+           "its best incumbent, with gap = (dual bound - incumbent) / bound in tasks, built only where it "
+           f"has at most {s.milp_rows:,} rows.", ""]
     if s.maps is None:
         out += ["**Smoke run: the benchmark maps were absent, so bundled maps stood in for them. These "
                 "figures say nothing about the paper's maps.**", ""]
@@ -451,7 +480,7 @@ def report(exps: list[Experiment], s: Settings, md: Path, figures: Path) -> None
             "and the process's peak memory, from `mrta bench decision` on the benchmark maze (timed "
             "while the rest of the suite ran, so read them as upper bounds; quiet-machine figures are in "
             "[BENCHMARKS.md](BENCHMARKS.md)). The solvers' time per instance is the wall column above "
-            "(their budgets).", ""] + computation_table(s) + [""]
+            "(their budgets).", ""] + computation_table(s, data) + [""]
     md.parent.mkdir(parents=True, exist_ok=True)
     md.write_text("\n".join(out))
     print(f"wrote {md} and {figures}/", file=sys.stderr)
@@ -496,7 +525,8 @@ def main(argv=None) -> None:
                     help="3 instances per cell, OR-Tools at 0.2 s and 1 s, the MILP at 5 s: a run of minutes "
                          "(results under the output folder, docs/ untouched)")
     ap.add_argument("--only", help="comma-separated experiment keys (default: all)")
-    ap.add_argument("--out", type=Path, help="cache folder (default target/eval, or target/eval-quick)")
+    ap.add_argument("--out", type=Path, help="cache folder (default target/eval, or target/eval-quick); with "
+                    "--out the report is written there too, not to docs/")
     ap.add_argument("--report-only", action="store_true", help="write the report from what is cached")
     ap.add_argument("--skip-slow", action="store_true",
                     help="leave out OR-Tools budgets over 1 s and the MILP (hours); the report marks them pending")
@@ -520,7 +550,8 @@ def main(argv=None) -> None:
         evaluate(exps, s)
         if not args.only or "7" in keys:
             computation(s)
-    md, figures = (s.out / "RESULTS.md", s.out / "figures") if s.quick else \
+    # docs/ holds the full suite's report from the default cache; any other run reports beside its cache
+    md, figures = (s.out / "RESULTS.md", s.out / "figures") if s.quick or args.out else \
         (REPO / "docs" / "RESULTS.md", REPO / "docs" / "figures")
     report([e for e in EXPERIMENTS if any(load(c, s) for c in e.cells)], s, md, figures)
 
