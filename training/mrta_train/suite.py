@@ -360,7 +360,13 @@ def paired_p(a: list[float], b: list[float]) -> float | None:
 
 
 def order(methods: list[str]) -> list[str]:
-    return [m for m in HEURISTICS if m in methods] + sorted(m for m in methods if m not in HEURISTICS)
+    """Heuristics first, then by name, a solver's budgets in increasing order (1 s before 10 s)."""
+    def key(m: str):
+        name, _, budget = m.rpartition("-")
+        return (name, float(budget[:-1])) if budget.endswith("s") and budget[:-1].replace(".", "").isdigit() \
+            else (m, 0.0)
+
+    return [m for m in HEURISTICS if m in methods] + sorted((m for m in methods if m not in HEURISTICS), key=key)
 
 
 def cell_table(cell: Cell, results: dict[str, dict], expected: list[str]) -> list[str]:

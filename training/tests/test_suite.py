@@ -73,3 +73,8 @@ def test_bad_budgets_are_refused_with_the_value(text):
 
 def test_budgets_parse():
     assert suite.budgets("1,10") == [1.0, 10.0]
+
+
+def test_methods_are_listed_heuristics_first_and_budgets_in_increasing_order():
+    got = suite.order(["ortools-10s", "e2an-basic", "ortools-1s", "edf", "random", "milp-60s", "ortools-0.2s"])
+    assert got == ["random", "edf", "e2an-basic", "milp-60s", "ortools-0.2s", "ortools-1s", "ortools-10s"]
