@@ -109,7 +109,7 @@ class Settings:
 
     def slow(self, cell: Cell, method: str) -> bool:
         if method.startswith("ortools"):
-            return float(method.split("-")[1].rstrip("s")) > 1.0
+            return method_seconds(method) > 1.0
         if method.startswith("milp"):  # where it is too big to build, it only reports so
             from . import milp
             from .problem import Problem
@@ -133,6 +133,14 @@ def run(cmd: list, **kw) -> str:
 
 def budget_label(s: float) -> str:
     return f"ortools-{s:g}s"
+
+
+def method_seconds(method: str) -> float | None:
+    """A solver's time budget from its label ("ortools-10s" -> 10.0), None for a policy."""
+    name, _, budget = method.rpartition("-")
+    if name in ("ortools", "milp") and budget.endswith("s"):
+        return float(budget[:-1])
+    return None
 
 
 def models_for(preset: str) -> list[str]:
@@ -203,7 +211,7 @@ def solve_one(method: str, path: Path, milp_s: float, milp_rows: int) -> str:
 
     p = Problem.load(path)
     if method.startswith("ortools"):
-        sol = routing.solve(p, float(method.split("-")[1].rstrip("s")))
+        sol = routing.solve(p, method_seconds(method))
         info = dict(on_time=sol.on_time, status=sol.status, wall_s=sol.wall_s, rss_mb=peak_rss_mb())
     else:
         rows = milp.size(p)
@@ -277,7 +285,7 @@ def evaluate(exps: list[Experiment], s: Settings) -> None:
         if not tty:
             print(f"[{n + 1}/{len(jobs)}] {cell.name} {method}", file=sys.stderr, flush=True)
         folder = instances(cell, s)
-        if method in HEURISTICS or not (method.startswith("ortools") or method.startswith("milp")):
+        if method_seconds(method) is None:  # a policy
             res = rust_method(cell, method, folder, s)
         else:
             res = solver_method(cell, method, folder, s, lambda what: bar.set_postfix_str(what))
@@ -362,9 +370,8 @@ def paired_p(a: list[float], b: list[float]) -> float | None:
 def order(methods: list[str]) -> list[str]:
     """Heuristics first, then by name, a solver's budgets in increasing order (1 s before 10 s)."""
     def key(m: str):
-        name, _, budget = m.rpartition("-")
-        return (name, float(budget[:-1])) if budget.endswith("s") and budget[:-1].replace(".", "").isdigit() \
-            else (m, 0.0)
+        seconds = method_seconds(m)
+        return (m, 0.0) if seconds is None else (m.rpartition("-")[0], seconds)
 
     return [m for m in HEURISTICS if m in methods] + sorted((m for m in methods if m not in HEURISTICS), key=key)
 
@@ -485,8 +492,8 @@ def report(exps: list[Experiment], s: Settings, md: Path, figures: Path) -> None
             "Per-decision latency (p50 / p99 over whole episodes, one thread, features + model + mask) "
             "and the process's peak memory, from `mrta bench decision` on the benchmark maze (timed "
             "while the rest of the suite ran, so read them as upper bounds; quiet-machine figures are in "
-            "[BENCHMARKS.md](BENCHMARKS.md)). The solvers' time per instance is the wall column above "
-            "(their budgets).", ""] + computation_table(s, data) + [""]
+            "[BENCHMARKS.md](BENCHMARKS.md)). The solvers plan whole instances: their rows are the mean wall "
+            "time per instance and the solver process's peak memory.", ""] + computation_table(s, data) + [""]
     md.parent.mkdir(parents=True, exist_ok=True)
     md.write_text("\n".join(out))
     print(f"wrote {md} and {figures}/", file=sys.stderr)
@@ -535,7 +542,8 @@ def main(argv=None) -> None:
                     "--out the report is written there too, not to docs/")
     ap.add_argument("--report-only", action="store_true", help="write the report from what is cached")
     ap.add_argument("--skip-slow", action="store_true",
-                    help="leave out OR-Tools budgets over 1 s and the MILP (hours); the report marks them pending")
+                    help="leave out OR-Tools budgets over 1 s and the MILP where it is built (hours); the report marks "
+                         "them pending")
     ap.add_argument("--budgets", type=budgets, metavar="S,S",
                     help="OR-Tools time budgets in seconds per instance (default 1,10; --quick 0.2,1)")
     ap.add_argument("--jobs", type=int, default=1, metavar="N",
