@@ -67,7 +67,7 @@ maps: check-toolchain
 	$(CARGO) build --release
 	maps/generate.sh
 
-## eval: the paper's experiments into docs/RESULTS.md and docs/figures/ (hours; cached in target/eval, resumable;
+## eval: the paper's experiments into docs/RESULTS.md and docs/figures/ (hours; cached in results/, committed, resumable;
 ##       EVAL_ARGS="--only 1,6 --skip-slow" runs a part)
 eval: check-toolchain $(VENV_STAMP)
 	$(CARGO) build --release

@@ -7,7 +7,9 @@ Each cell (a preset, a map, a fleet size) is a folder of instances written once 
 Rust simulator (`mrta eval`); the reference solvers (OR-Tools, the CLIP-MRTA MILP) make plans
 that the Rust simulator scores (`mrta replay`), so every number comes from the same rules and
 every schedule is validated. Finished (cell, method) results are cached, and a solver's plans
-are appended per instance, so a rerun resumes where the last one stopped. Then the tables, the
+are appended per instance, so a rerun resumes where the last one stopped. The full suite's cache
+is results/ (committed: the instances are regenerated from their seed, everything else is kept, so
+a fresh clone rewrites the report or resumes the suite without solving again). Then the tables, the
 paired t-tests and the box plots are written (docs/RESULTS.md and docs/figures/, or under the
 output folder with --quick or --out).
 """
@@ -515,7 +517,7 @@ def settings(args) -> Settings:
                         5.0)
     # 10 s rather than 30 s as the long budget: 16 cells x 100 instances x 30 s is 13 hours of one
     # core, and on a sample of hard cells 10 s already gets most of what 30 s adds over 1 s
-    return Settings(args.out or REPO / "target" / "eval", False, mrta, maps, 100, args.budgets or [1.0, 10.0],
+    return Settings(args.out or REPO / "results", False, mrta, maps, 100, args.budgets or [1.0, 10.0],
                     60.0)
 
 
@@ -538,7 +540,7 @@ def main(argv=None) -> None:
                     help="3 instances per cell, OR-Tools at 0.2 s and 1 s, the MILP at 5 s: a run of minutes "
                          "(results under the output folder, docs/ untouched)")
     ap.add_argument("--only", help="comma-separated experiment keys (default: all)")
-    ap.add_argument("--out", type=Path, help="cache folder (default target/eval, or target/eval-quick); with "
+    ap.add_argument("--out", type=Path, help="cache folder (default results/, or target/eval-quick); with "
                     "--out the report is written there too, not to docs/")
     ap.add_argument("--report-only", action="store_true", help="write the report from what is cached")
     ap.add_argument("--skip-slow", action="store_true",
