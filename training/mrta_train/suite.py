@@ -126,6 +126,10 @@ class Settings:
         return self.maps / f"{stem}.map"
 
 
+def head_commit() -> str:
+    return run(["git", "-C", REPO, "rev-parse", "--short", "HEAD"]).strip()
+
+
 def run(cmd: list, **kw) -> str:
     out = subprocess.run([str(c) for c in cmd], capture_output=True, text=True, **kw)
     if out.returncode != 0:
@@ -278,6 +282,7 @@ def evaluate(exps: list[Experiment], s: Settings) -> None:
             if not (s.skip_slow and s.slow(c, m))]
     # a live bar on a terminal; in a log (CI), one line per finished job instead
     tty = sys.stderr.isatty()
+    commit = head_commit()
     bar = tqdm(jobs, desc="cells x methods", unit="job", file=sys.stderr, mininterval=1.0, disable=not tty)
     for n, (exp, cell, method) in enumerate(bar):
         cached = s.out / "cells" / cell.name / f"{method}.json"
@@ -291,6 +296,7 @@ def evaluate(exps: list[Experiment], s: Settings) -> None:
             res = rust_method(cell, method, folder, s)
         else:
             res = solver_method(cell, method, folder, s, lambda what: bar.set_postfix_str(what))
+        res["commit"] = commit
         tmp = cached.with_suffix(".tmp")
         tmp.write_text(json.dumps(res))
         tmp.rename(cached)
@@ -451,12 +457,15 @@ def ablation_table(exps: list[Experiment], data: dict[str, dict[str, dict]]) -> 
 
 
 def report(exps: list[Experiment], s: Settings, md: Path, figures: Path) -> None:
-    commit = run(["git", "-C", REPO, "rev-parse", "--short", "HEAD"]).strip()
     data = {c.name: load(c, s) for e in EXPERIMENTS for c in e.cells}
+    # a cache fills over several runs (and sessions): say which commits its results came from
+    made = sorted({r["commit"] for cell in data.values() for r in cell.values() if r.get("commit")})
     rel = os.path.relpath(figures, md.parent)
     out = ["# Results", "",
-           f"Produced by `mrta-eval{' --quick' if s.quick else ''}` (`make eval`) at commit `{commit}` on the "
-           "2-core development machine. Every cell is a folder of instances written by `mrta scenario gen "
+           f"Produced by `mrta-eval{' --quick' if s.quick else ''}` (`make eval`) at commit `{head_commit()}` "
+           + (f"from results computed at {', '.join(f'`{c}`' for c in made)} " if made else "")
+           + "(each result records its commit) on the 2-core development machine. Every cell is a folder of "
+           "instances written by `mrta scenario gen "
            f"--preset P --map MAP --fit 100x100 --robots R --tasks T --count {s.count} --seed {SEED} "
            "--with-distances`; heuristics and models run in the Rust simulator (`mrta eval`, models through "
            "ONNX Runtime on the CPU, greedy); the reference solvers' plans are scored by the same simulator "

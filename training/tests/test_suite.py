@@ -78,3 +78,20 @@ def test_budgets_parse():
 def test_methods_are_listed_heuristics_first_and_budgets_in_increasing_order():
     got = suite.order(["ortools-10s", "e2an-basic", "ortools-1s", "edf", "random", "milp-60s", "ortools-0.2s"])
     assert got == ["random", "edf", "e2an-basic", "milp-60s", "ortools-0.2s", "ortools-1s", "ortools-10s"]
+
+
+def test_each_result_records_its_commit_and_the_report_names_them(settings, monkeypatch, tmp_path):
+    s, _ = settings
+    exp = suite.Experiment("9", "tiny", "A tiny cell.", [CELL], ["ortools"])
+    monkeypatch.setattr(suite, "EXPERIMENTS", [exp])
+    monkeypatch.setattr(suite, "methods_for", lambda *_: ["edf", "ortools-0.1s"])
+    suite.evaluate([exp], s)
+    head = suite.head_commit()
+    for method in ["edf", "ortools-0.1s"]:
+        assert json.loads((tmp_path / "cells" / CELL.name / f"{method}.json").read_text())["commit"] == head
+    # a result from an earlier session's commit is named too
+    old = tmp_path / "cells" / CELL.name / "edf.json"
+    old.write_text(json.dumps(dict(json.loads(old.read_text()), commit="0000000")))
+    suite.report([exp], s, tmp_path / "RESULTS.md", tmp_path / "figures")
+    text = (tmp_path / "RESULTS.md").read_text()
+    assert f"at commit `{head}` from results computed at `0000000`, `{head}`" in text
