@@ -88,7 +88,7 @@ data: check-toolchain
 	./target/release/mrta scenario gen --preset payload --map data/den520d@100/map.map --robots 15 --tasks 100 --count 128 --seed 7003 --out data/val/payload15-den520d --with-distances
 	./target/release/mrta scenario gen --preset payload --map data/den520d@100/map.map --robots 8 --tasks 100 --count 128 --seed 7004 --out data/val/payload8-den520d --with-distances
 
-## train-cpu: the CPU recipe (about 45 minutes on 2 cores; resumes from training/runs/cpu-basic/last.pt)
+## train-cpu: the CPU recipe (at most 58 minutes on 2 cores; resumes from training/runs/cpu-basic/last.pt)
 train-cpu: $(VENV_STAMP)
 	@test -f data/maze-128-128-10@100/distances.npy || $(MAKE) data
 	$(PY) -m mrta_train.train --config training/configs/cpu-basic.json
