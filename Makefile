@@ -98,11 +98,14 @@ train-payload: $(VENV_STAMP)
 	@test -f data/den520d@100/distances.npy || $(MAKE) data
 	$(PY) -m mrta_train.train --config training/configs/cpu-payload.json
 
-## train-ablations: FFE and FFD, the basic recipe with the encoder or the decoder swapped (30 minutes each)
+## train-ablations: FFE and FFD, the basic and payload recipes with the encoder or the decoder swapped
+## (at most 30 minutes each on basic, 58 on payload: the budgets of e2an-basic and e2an-payload)
 train-ablations: $(VENV_STAMP)
 	@test -f data/maze-128-128-10@100/distances.npy || $(MAKE) data
 	$(PY) -m mrta_train.train --config training/configs/cpu-basic-ffe.json
 	$(PY) -m mrta_train.train --config training/configs/cpu-basic-ffd.json
+	$(PY) -m mrta_train.train --config training/configs/cpu-payload-ffe.json
+	$(PY) -m mrta_train.train --config training/configs/cpu-payload-ffd.json
 
 ## train-baselines: the learned baselines CapAM and CAM (Euclidean encoders, E2AN's decoder, same training)
 train-baselines: $(VENV_STAMP)
@@ -123,7 +126,7 @@ export: $(VENV_STAMP)
 	./target/release/mrta scenario gen --preset basic --map maps/rooms-100-r8.map --robots 5 --count 1 --seed 12 --out data/golden/hard5-rooms --with-distances
 	$(PY) -m mrta_train.export training/runs/cpu-basic/best.pt --out models/e2an-basic.onnx \
 		--golden data/golden/basic7-maze/instance-0000.json data/golden/hard5-rooms/instance-0000.json
-	@for pair in cpu-basic-ffe:ffe-basic cpu-basic-ffd:ffd-basic cpu-basic-pure:e2an-basic-pure cpu-payload:e2an-payload cpu-basic-capam:capam-basic cpu-basic-cam:cam-basic; do \
+	@for pair in cpu-basic-ffe:ffe-basic cpu-basic-ffd:ffd-basic cpu-basic-pure:e2an-basic-pure cpu-payload:e2an-payload cpu-payload-ffe:ffe-payload cpu-payload-ffd:ffd-payload cpu-basic-capam:capam-basic cpu-basic-cam:cam-basic; do \
 		run=$${pair%%:*}; name=$${pair##*:}; \
 		if [ -f training/runs/$$run/best.pt ]; then $(PY) -m mrta_train.export training/runs/$$run/best.pt --out models/$$name.onnx; fi; \
 	done

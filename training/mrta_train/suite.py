@@ -442,17 +442,20 @@ def box_plot(exp: Experiment, data: dict[str, dict[str, dict]], path: Path) -> N
 
 
 def ablation_table(exps: list[Experiment], data: dict[str, dict[str, dict]]) -> list[str]:
-    lines = ["| cell | e2an-basic | ffe-basic | ffd-basic | p (e2an vs ffe) | p (e2an vs ffd) |",
+    """E2AN against FFE and FFD trained on the same preset (e2an-basic vs ffe-basic, ...)."""
+    lines = ["| cell | E2AN | FFE | FFD | p (E2AN vs FFE) | p (E2AN vs FFD) |",
              "| --- | --- | --- | --- | --- | --- |"]
     for exp in exps:
         for cell in exp.cells:
             r = data.get(cell.name, {})
-            if cell.preset != "basic" or "e2an-basic" not in r:
+            ref = cell.reference
+            if ref not in r:
                 continue
+            ffe, ffd = (ref.replace("e2an", kind, 1) for kind in ("ffe", "ffd"))
             mean = lambda m: f"{np.mean(r[m]['success_rate']):.4f}" if m in r else "n/a"
-            p = lambda m: "n/a" if m not in r else f"{paired_p(r['e2an-basic']['success_rate'], r[m]['success_rate']):.2g}"
-            lines.append(f"| {cell.name} | {mean('e2an-basic')} | {mean('ffe-basic')} | {mean('ffd-basic')} | "
-                         f"{p('ffe-basic')} | {p('ffd-basic')} |")
+            p = lambda m: "n/a" if m not in r else f"{paired_p(r[ref]['success_rate'], r[m]['success_rate']):.2g}"
+            lines.append(f"| {cell.name} ({ref.split('-', 1)[1]}) | {mean(ref)} | {mean(ffe)} | {mean(ffd)} | "
+                         f"{p(ffe)} | {p(ffd)} |")
     return lines
 
 
@@ -497,8 +500,9 @@ def report(exps: list[Experiment], s: Settings, md: Path, figures: Path) -> None
         if fig.exists():
             out += [f"![Experiment {exp.key}]({rel}/{fig.name})", ""]
     out += ["## Experiment 5: ablations (E2AN vs FFE vs FFD)", "",
-            "Mean success rate of the bundled model and its ablations on every basic cell above, with "
-            "paired t-tests.", ""] + ablation_table(exps, data) + [""]
+            "Mean success rate of E2AN and its ablations on every cell above, each trained on the cell's "
+            "preset with the same recipe and budget (basic: e2an-basic, ffe-basic, ffd-basic; payload: "
+            "e2an-payload, ffe-payload, ffd-payload), with paired t-tests.", ""] + ablation_table(exps, data) + [""]
     out += ["## Experiment 7: computation", "",
             "Per-decision latency (p50 / p99 over whole episodes, one thread, features + model + mask) "
             "and the process's peak memory, from `mrta bench decision` on the benchmark maze (timed "

@@ -65,6 +65,19 @@ def test_the_table_marks_significant_differences_against_e2an():
     assert rows["nearest"].split(" | ")[5] == "1"
 
 
+def test_ablations_compare_models_trained_on_the_cells_preset():
+    basic, payload = CELL, suite.Cell("tiny-payload", "payload", "den520d", 15)
+    ref = {"success_rate": [0.9, 0.95, 0.92, 0.97]}
+    worse = {"success_rate": [0.5, 0.6, 0.55, 0.65]}
+    data = {basic.name: {"e2an-basic": ref, "ffe-basic": worse, "ffe-payload": ref},
+            payload.name: {"e2an-payload": ref, "ffd-payload": worse, "ffd-basic": ref}}
+    exp = suite.Experiment("9", "tiny", "Tiny cells.", [basic, payload])
+    rows = {r.split(" | ")[0].strip("| "): r.split(" | ") for r in suite.ablation_table([exp], data)[2:]}
+    assert rows["tiny (basic)"][2:4] == ["0.5750", "n/a"]  # FFE trained on basic; no FFD
+    assert rows["tiny-payload (payload)"][2:4] == ["n/a", "0.5750"]
+    assert float(rows["tiny-payload (payload)"][5].strip(" |")) < 0.05
+
+
 @pytest.mark.parametrize("text", ["1,x", "0", "-1,10", ""])
 def test_bad_budgets_are_refused_with_the_value(text):
     with pytest.raises(argparse.ArgumentTypeError, match=repr(text)):
