@@ -451,10 +451,10 @@ def ablation_table(exps: list[Experiment], data: dict[str, dict[str, dict]]) -> 
             ref = cell.reference
             if ref not in r:
                 continue
-            ffe, ffd = (ref.replace("e2an", kind, 1) for kind in ("ffe", "ffd"))
+            ffe, ffd = f"ffe-{cell.preset}", f"ffd-{cell.preset}"
             mean = lambda m: f"{np.mean(r[m]['success_rate']):.4f}" if m in r else "n/a"
             p = lambda m: "n/a" if m not in r else f"{paired_p(r[ref]['success_rate'], r[m]['success_rate']):.2g}"
-            lines.append(f"| {cell.name} ({ref.split('-', 1)[1]}) | {mean(ref)} | {mean(ffe)} | {mean(ffd)} | "
+            lines.append(f"| {cell.name} ({cell.preset}) | {mean(ref)} | {mean(ffe)} | {mean(ffd)} | "
                          f"{p(ffe)} | {p(ffd)} |")
     return lines
 
