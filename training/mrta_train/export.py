@@ -93,8 +93,13 @@ def edges_path(path: str | Path) -> Path:
 def _export(module: nn.Module, args: tuple, path: Path, inputs: list[str], outputs: list[str]) -> None:
     with torch.no_grad():
         torch.onnx.export(
-            module, args, str(path), input_names=inputs, output_names=outputs,
-            dynamic_axes={n: AXES.get(n) or term_axes(n) for n in inputs + outputs}, opset_version=OPSET,
+            module,
+            args,
+            str(path),
+            input_names=inputs,
+            output_names=outputs,
+            dynamic_axes={n: AXES.get(n) or term_axes(n) for n in inputs + outputs},
+            opset_version=OPSET,
             dynamo=False,
         )
 
@@ -133,8 +138,14 @@ class OnnxModel:
         return self
 
     def __call__(self, robot_x, task_x, edge_x, edge_mask, action_mask, robot):
-        feeds = dict(robot_x=robot_x.numpy(), task_x=task_x.numpy(), edge_x=edge_x.numpy(),
-                     edge_mask=edge_mask.numpy(), action_mask=action_mask.numpy(), robot=robot.numpy())
+        feeds = {
+            "robot_x": robot_x.numpy(),
+            "task_x": task_x.numpy(),
+            "edge_x": edge_x.numpy(),
+            "edge_mask": edge_mask.numpy(),
+            "action_mask": action_mask.numpy(),
+            "robot": robot.numpy(),
+        }
         if self.edges is not None:
             names = [o.name for o in self.edges.get_outputs()]
             feeds.update(zip(names, self.edges.run(names, {"edge_x": feeds["edge_x"]})))
@@ -213,17 +224,19 @@ def write_golden(model: E2AN, instance_files: list[Path], out_dir: Path, steps=(
                 f = build(env, robot, mask)
                 with torch.no_grad():
                     logits = model(f.robot_x, f.task_x, f.edge_x, f.edge_mask, f.action_mask, f.robot)
-                cases.append({
-                    "instance": name,
-                    "history": list(history),
-                    "robot": int(robot[0]),
-                    "robot_x": f.robot_x[0].tolist(),
-                    "task_x": f.task_x[0].tolist(),
-                    "edge_x": f.edge_x[0].tolist(),
-                    "edge_mask": f.edge_mask[0].tolist(),
-                    "action_mask": f.action_mask[0].tolist(),
-                    "logits": [None if not np.isfinite(v) else v for v in logits[0].tolist()],
-                })
+                cases.append(
+                    {
+                        "instance": name,
+                        "history": list(history),
+                        "robot": int(robot[0]),
+                        "robot_x": f.robot_x[0].tolist(),
+                        "task_x": f.task_x[0].tolist(),
+                        "edge_x": f.edge_x[0].tolist(),
+                        "edge_mask": f.edge_mask[0].tolist(),
+                        "action_mask": f.action_mask[0].tolist(),
+                        "logits": [None if not np.isfinite(v) else v for v in logits[0].tolist()],
+                    }
+                )
             task = edf_choice(env, robot, mask)
             history.append([int(robot[0]), int(task[0])])
             env.step(robot, task, done)

@@ -103,29 +103,41 @@ def solve(problem: Problem, time_limit_s: float, threads: int = 1) -> Solution:
         for s in range(s_max[r]):
             row([y[r, s, i] for i in tasks_r], [1.0] * len(tasks_r), -inf, 1.0)
             if s + 1 < s_max[r]:
-                row([y[r, s + 1, i] for i in tasks_r] + [y[r, s, i] for i in tasks_r],
-                    [1.0] * len(tasks_r) + [-1.0] * len(tasks_r), -inf, 0.0)
+                row(
+                    [y[r, s + 1, i] for i in tasks_r] + [y[r, s, i] for i in tasks_r],
+                    [1.0] * len(tasks_r) + [-1.0] * len(tasks_r),
+                    -inf,
+                    0.0,
+                )
             for i in tasks_r:
                 # on time: c <= D_i + M (1 - y)  ->  c + M y <= D_i + M
                 row([c[r, s], y[r, s, i]], [1.0, big_m], -inf, problem.deadline[i] + big_m)
         if s_max[r] > 0:
             # the first task: c[r,0] - sum_i y (d/v + w/q) >= 0
-            row([c[r, 0]] + [y[r, 0, i] for i in tasks_r],
-                [1.0] + [-(travel0[r, i] + svc[r, i]) for i in tasks_r], 0.0, inf)
+            row(
+                [c[r, 0]] + [y[r, 0, i] for i in tasks_r],
+                [1.0] + [-(travel0[r, i] + svc[r, i]) for i in tasks_r],
+                0.0,
+                inf,
+            )
         for s in range(1, s_max[r]):
             for j in tasks_r:
                 for i in tasks_r:
                     if i == j:
                         continue
                     # c[s] - c[s-1] - M y[s-1,j] - M y[s,i] >= d/v + w/q - 2M
-                    row([c[r, s], c[r, s - 1], y[r, s - 1, j], y[r, s, i]], [1.0, -1.0, -big_m, -big_m],
-                        travel[j, i] + svc[r, i] - 2 * big_m, inf)
+                    row(
+                        [c[r, s], c[r, s - 1], y[r, s - 1, j], y[r, s, i]],
+                        [1.0, -1.0, -big_m, -big_m],
+                        travel[j, i] + svc[r, i] - 2 * big_m,
+                        inf,
+                    )
 
     lp = highspy.HighsLp()
     lp.num_col_ = n_cols
     lp.num_row_ = len(rows_lo)
     cost = np.zeros(n_cols)
-    cost[x0:x0 + n_tasks] = 1.0
+    cost[x0 : x0 + n_tasks] = 1.0
     lp.col_cost_ = cost
     lower = np.zeros(n_cols)
     upper = np.ones(n_cols)
@@ -162,5 +174,6 @@ def solve(problem: Problem, time_limit_s: float, threads: int = 1) -> Solution:
     on_time = problem.on_time_count(plans)
     bound = float(info.mip_dual_bound) if np.isfinite(info.mip_dual_bound) else float(n_tasks)
     bound = min(bound, float(n_tasks))
-    return Solution(plans, on_time, bound, (bound - on_time) / max(bound, 1.0), status, len(rows_lo),
-                    time.perf_counter() - started)
+    return Solution(
+        plans, on_time, bound, (bound - on_time) / max(bound, 1.0), status, len(rows_lo), time.perf_counter() - started
+    )

@@ -75,7 +75,7 @@ class RelationalAttention(nn.Module):
     def literal_scores(self, h_recv, h_send, e) -> torch.Tensor:
         """The formula as written, sender-major: [B, S, Rv, H] for e [B, S, Rv, edge_dim]."""
         S, Rv = h_send.shape[1], h_recv.shape[1]
-        split = lambda x: x.unflatten(-1, (self.heads, self.dh))  # noqa: E731
+        split = lambda x: x.unflatten(-1, (self.heads, self.dh))
         q = split(self.w_q(h_recv))[:, None].expand(-1, S, -1, -1, -1)
         k = split(self.w_k(h_send))[:, :, None].expand(-1, -1, Rv, -1, -1)
         cat = torch.cat([q, k, split(self.w_e(e))], -1)  # [B, S, Rv, H, 3 dh]
@@ -127,7 +127,7 @@ class E2HGATLayer(nn.Module):
             "weight_rt": w[1],
         }
 
-    def forward(self, h_r, h_t, terms: dict[str, torch.Tensor], g: "EdgeMasks"):
+    def forward(self, h_r, h_t, terms: dict[str, torch.Tensor], g: EdgeMasks):
         """terms: this layer's `edge_terms`, over the first P tasks (see `E2HGAT.forward`)."""
         T = h_t.shape[1]
         h_te = h_t[:, : g.m_rt.shape[2]]  # the tasks that may have edges
@@ -325,10 +325,18 @@ class E2AN(nn.Module):
         decoder: str = "attention",
     ):
         super().__init__()
-        self.config = dict(
-            robot_in=robot_in, task_in=task_in, edge_in=edge_in, hidden=hidden, heads=heads,
-            layers=layers, edge_dim=edge_dim, clip=clip, encoder=encoder, decoder=decoder,
-        )
+        self.config = {
+            "robot_in": robot_in,
+            "task_in": task_in,
+            "edge_in": edge_in,
+            "hidden": hidden,
+            "heads": heads,
+            "layers": layers,
+            "edge_dim": edge_dim,
+            "clip": clip,
+            "encoder": encoder,
+            "decoder": decoder,
+        }
         self.hidden, self.heads, self.clip, self.decoder = hidden, heads, clip, decoder
         if encoder == "e2hgat":
             self.encoder = E2HGAT(robot_in, task_in, edge_in, hidden, heads, layers, edge_dim)
@@ -356,7 +364,7 @@ class E2AN(nn.Module):
 
     def forward(self, robot_x, task_x, edge_x, edge_mask, action_mask, robot, terms=None):
         h_r, h_t = self.encoder(robot_x, task_x, edge_x, edge_mask, terms)
-        B, D = h_r.shape[0], self.hidden
+        D = self.hidden
         me = h_r.gather(1, robot.view(-1, 1, 1).expand(-1, 1, D)).squeeze(1)
         # the robot count as a tensor, so the exported graph stays correct for any count
         n_others = (torch.ones_like(h_r[:, :, :1]).sum(1) - 1).clamp(min=1)

@@ -49,13 +49,14 @@ def solve(problem: Problem, time_limit_s: float) -> Solution:
     end = k + n_robots
     manager = pywrapcp.RoutingIndexManager(k + n_robots + 1, n_robots, starts, [end] * n_robots)
     routing = pywrapcp.RoutingModel(manager)
-    horizon = int(math.ceil(problem.deadline.max() * SCALE)) + 1
+    horizon = math.ceil(problem.deadline.max() * SCALE) + 1
     big = 10 * horizon  # a transit no route can take
 
     def transits(r: int) -> list[list[int]]:
         """Node-to-node transit for robot r: travel plus its service time at the destination task."""
-        origin = np.vstack([problem.task_task[np.ix_(served, served)], problem.robot_task[:, served],
-                            np.zeros((1, k))])  # rows: tasks, robot starts, the end
+        origin = np.vstack(
+            [problem.task_task[np.ix_(served, served)], problem.robot_task[:, served], np.zeros((1, k))]
+        )  # rows: tasks, robot starts, the end
         x = np.ceil((origin / problem.speed + svc[r, served]) * SCALE)
         x = np.where(np.isfinite(x), x, big).astype(np.int64)
         m = np.zeros((k + n_robots + 1, k + n_robots + 1), dtype=np.int64)
@@ -72,7 +73,7 @@ def solve(problem: Problem, time_limit_s: float) -> Solution:
     for b, t in enumerate(served):
         index = manager.NodeToIndex(b)
         routing.AddDisjunction([index], penalty)
-        clock.CumulVar(index).SetMax(int(math.floor(problem.deadline[t] * SCALE)))
+        clock.CumulVar(index).SetMax(math.floor(problem.deadline[t] * SCALE))
         # the robots equipped for it, or none (-1: dropped)
         routing.VehicleVar(index).SetValues([-1] + [r for r in range(n_robots) if ok[r, t]])
 

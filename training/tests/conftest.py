@@ -22,7 +22,7 @@ def mrta_bin() -> Path:
 @pytest.fixture(scope="session")
 def run(mrta_bin):
     def run(*args: str) -> str:
-        out = subprocess.run([str(mrta_bin), *map(str, args)], capture_output=True, text=True)
+        out = subprocess.run([str(mrta_bin), *map(str, args)], capture_output=True, text=True, check=False)
         assert out.returncode == 0, out.stderr
         return out.stdout
 
@@ -37,5 +37,5 @@ def small_set(run, tmp_path_factory):
     run("maps", "distances", REPO / "maps" / "maze-100-c10.map", "--fit", "40x40", "--out", root / "table")
     for name, extra in (("plain", []), ("full", ["--with-distances"])):
         run("scenario", "gen", "--preset", "basic", "--map", root / "table" / "map.map", "--robots", "4",
-            "--tasks", "30", "--count", "6", "--seed", "5", "--out", root / name, *extra)
+            "--tasks", "30", "--count", "6", "--seed", "5", "--out", root / name, *extra)  # fmt: skip
     return root

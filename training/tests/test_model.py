@@ -18,8 +18,10 @@ def test_edge_term_shortcut_equals_the_literal_formula():
     assert torch.allclose(got, att.literal_scores(h_recv, h_send, e).permute(0, 3, 2, 1), atol=1e-5)
 
 
-@pytest.mark.parametrize("encoder,decoder", [("e2hgat", "attention"), ("ffe", "attention"), ("e2hgat", "ffd"),
-                                             ("capam", "attention"), ("cam", "attention")])
+@pytest.mark.parametrize(
+    "encoder,decoder",
+    [("e2hgat", "attention"), ("ffe", "attention"), ("e2hgat", "ffd"), ("capam", "attention"), ("cam", "attention")],
+)
 def test_logits_are_masked_and_finite_elsewhere(encoder, decoder):
     torch.manual_seed(1)
     model = E2AN(robot_in=10, task_in=6, hidden=32, heads=4, edge_dim=8, encoder=encoder, decoder=decoder)
@@ -44,8 +46,10 @@ def test_permuting_tasks_permutes_logits(encoder):
     assert torch.allclose(a[:, perm], b, atol=1e-5)
 
 
-@pytest.mark.parametrize("encoder,decoder", [("e2hgat", "attention"), ("ffe", "attention"), ("e2hgat", "ffd"),
-                                             ("capam", "attention"), ("cam", "attention")])
+@pytest.mark.parametrize(
+    "encoder,decoder",
+    [("e2hgat", "attention"), ("ffe", "attention"), ("e2hgat", "ffd"), ("capam", "attention"), ("cam", "attention")],
+)
 def test_onnx_export_matches_pytorch_up_to_100_robots_and_1000_tasks(tmp_path, encoder, decoder):
     torch.manual_seed(3)
     model = E2AN(robot_in=10, task_in=6, encoder=encoder, decoder=decoder).eval()
@@ -77,8 +81,9 @@ def test_pending_tasks_first_with_their_edge_columns_only_gives_the_same_logits(
     P = 12 - len(done)
     with torch.no_grad():
         dense = model(robot_x, task_x, edge_x, edge_mask, action_mask, robot)
-        packed = model(robot_x, task_x[:, order], edge_x[:, :, order[:P]], edge_mask[:, :, order[:P]],
-                       action_mask[:, order], robot)
+        packed = model(
+            robot_x, task_x[:, order], edge_x[:, :, order[:P]], edge_mask[:, :, order[:P]], action_mask[:, order], robot
+        )
     back = torch.empty_like(packed)
     back[:, order] = packed
     finite = torch.isfinite(dense)
@@ -86,8 +91,9 @@ def test_pending_tasks_first_with_their_edge_columns_only_gives_the_same_logits(
     assert torch.allclose(dense[finite], back[finite], atol=1e-5)
     path = tmp_path / "m.onnx"
     export_onnx(model, path)
-    got = OnnxModel(path)(robot_x, task_x[:, order], edge_x[:, :, order[:P]], edge_mask[:, :, order[:P]],
-                          action_mask[:, order], robot)
+    got = OnnxModel(path)(
+        robot_x, task_x[:, order], edge_x[:, :, order[:P]], edge_mask[:, :, order[:P]], action_mask[:, order], robot
+    )
     assert np.abs(got.numpy()[torch.isfinite(packed).numpy()] - packed[torch.isfinite(packed)].numpy()).max() <= 1e-4
 
 
@@ -99,8 +105,16 @@ def test_edge_graph_on_a_few_rows_equals_those_rows_of_the_whole(tmp_path):
     export_onnx(model, path)
     edges = ort.InferenceSession(str(edges_path(path)), providers=["CPUExecutionProvider"])
     names = [o.name for o in edges.get_outputs()]
-    assert names == ["scores_tr_0", "weight_tr_0", "scores_rt_0", "weight_rt_0",
-                     "scores_tr_1", "weight_tr_1", "scores_rt_1", "weight_rt_1"]
+    assert names == [
+        "scores_tr_0",
+        "weight_tr_0",
+        "scores_rt_0",
+        "weight_rt_0",
+        "scores_tr_1",
+        "weight_tr_1",
+        "scores_rt_1",
+        "weight_rt_1",
+    ]
     edge_x = dummy_inputs(model, 1, 9, 50)[2].numpy()
     whole = edges.run(names, {"edge_x": edge_x})
     rows = edges.run(names, {"edge_x": edge_x[:, [2, 7]]})
