@@ -24,6 +24,7 @@ from .data import load_instances
 from .env import Env
 from .export import load_weights
 from .features import build
+from .instances import instance_files
 
 
 def time_states(model, files: list[Path], decisions: list[list[list[int]]], max_states: int) -> list[float]:
@@ -42,7 +43,9 @@ def time_states(model, files: list[Path], decisions: list[list[list[int]]], max_
                     model(f.robot_x, f.task_x, f.edge_x, f.edge_mask, f.action_mask, f.robot)
                 times.append((time.perf_counter() - start) * 1e3)
             if int(robot[0]) != robot_want:
-                raise SystemExit(f"{path}: decision {k}: robot {int(robot[0])} decides here, the file says {robot_want}")
+                raise SystemExit(
+                    f"{path}: decision {k}: robot {int(robot[0])} decides here, the file says {robot_want}"
+                )
             env.step(robot, torch.tensor([task]), done)
             k += 1
     return times
@@ -57,18 +60,25 @@ def main(argv=None) -> None:
     ap.add_argument("--max-states", type=int, default=300)
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
-    files = sorted(Path(args.dir).glob("instance-*.json"))
+    try:
+        files = instance_files(args.dir)
+    except FileNotFoundError as e:
+        ap.error(str(e))
     decisions = json.loads(Path(args.decisions).read_text())
     if len(files) != len(decisions):
         ap.error(f"{len(files)} instance files but decisions for {len(decisions)} episodes")
     times = np.array(time_states(load_weights(args.weights), files, decisions, args.max_states))
-    print(json.dumps({
-        "p50_ms": float(np.median(times)),
-        "p99_ms": float(np.quantile(times, 0.99)),
-        "mean_ms": float(times.mean()),
-        "states": int(len(times)),
-        "threads": args.threads,
-    }))
+    print(
+        json.dumps(
+            {
+                "p50_ms": float(np.median(times)),
+                "p99_ms": float(np.quantile(times, 0.99)),
+                "mean_ms": float(times.mean()),
+                "states": len(times),
+                "threads": args.threads,
+            }
+        )
+    )
 
 
 if __name__ == "__main__":

@@ -8,12 +8,15 @@ preset's parameters and gather their distances from the table.
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, fields
 from pathlib import Path
 
 import numpy as np
 import torch
+
+from . import instances
+from .instances import map_size
+from .presets import BASIC_TYPES, SPECIFIC_TYPES, preset
 
 
 @dataclass
@@ -39,7 +42,7 @@ class Batch:
         b, r, _ = self.capacity.shape
         return b, r, self.workload.shape[1]
 
-    def to(self, dtype: torch.dtype | None = None, device: torch.device | str | None = None) -> "Batch":
+    def to(self, dtype: torch.dtype | None = None, device: torch.device | str | None = None) -> Batch:
         out = {}
         for f in fields(self):
             t = getattr(self, f.name)
@@ -47,20 +50,8 @@ class Batch:
             out[f.name] = t.to(device=device, dtype=dtype if (floating and dtype is not None) else t.dtype)
         return Batch(**out)
 
-    def index(self, idx) -> "Batch":
+    def index(self, idx) -> Batch:
         return Batch(**{f.name: getattr(self, f.name)[idx] for f in fields(self)})
-
-
-PRESETS = {
-    # the paper's `basic` parameters (see src/problem/scenario.rs)
-    "basic": dict(speed=4.0, deadline=(36.0, 540.0), capacity=(1.0, 2.0), workload=(10.0, 15.0)),
-}
-
-
-def map_size(path: Path) -> tuple[int, int]:
-    """(width, height) from a MovingAI header (`type`, `height H`, `width W`)."""
-    header = Path(path).read_text().split("\n")[:3]
-    return int(header[2].split()[1]), int(header[1].split()[1])
 
 
 class DistanceTable:
@@ -90,12 +81,12 @@ class DistanceTable:
 
 def sample_basic(table: DistanceTable, batch: int, robots: int, tasks: int, rng: np.random.Generator) -> Batch:
     """`basic`-preset instances: distinct cells of the table, the paper's uniform parameters."""
-    p = PRESETS["basic"]
+    p = preset("basic")
     picks = np.stack([rng.choice(len(table), size=robots + tasks, replace=False) for _ in range(batch)])
     r_idx, t_idx = picks[:, :robots], picks[:, robots:]
-    cap = rng.uniform(*p["capacity"], size=(batch, robots, 1))
-    work = rng.uniform(*p["workload"], size=(batch, tasks))
-    dead = rng.uniform(*p["deadline"], size=(batch, tasks))
+    cap = rng.uniform(*p.capacity, size=(batch, robots, 1))
+    work = rng.uniform(*p.workload, size=(batch, tasks))
+    dead = rng.uniform(*p.deadline, size=(batch, tasks))
     return Batch(
         robot_cell=torch.from_numpy(table.cells[r_idx]).long(),
         task_cell=torch.from_numpy(table.cells[t_idx]).long(),
@@ -105,12 +96,9 @@ def sample_basic(table: DistanceTable, batch: int, robots: int, tasks: int, rng:
         deadline=torch.from_numpy(dead),
         robot_task=torch.from_numpy(table.gather(r_idx, t_idx)),
         task_task=torch.from_numpy(table.gather(t_idx, t_idx)),
-        speed=torch.full((batch,), p["speed"], dtype=torch.float64),
+        speed=torch.full((batch,), p.speed, dtype=torch.float64),
         map_size=torch.tensor([[table.width, table.height]] * batch, dtype=torch.long),
     )
-
-
-BASIC_TYPES, SPECIFIC_TYPES = 2, 4
 
 
 def _type_counts(robots: int, rng: np.random.Generator) -> list[int]:
@@ -133,56 +121,56 @@ def sample_payload(table: DistanceTable, batch: int, robots: int, tasks: int, rn
     if robots < SPECIFIC_TYPES:
         raise ValueError(f"the payload preset needs at least {SPECIFIC_TYPES} robots, got {robots}")
     b = sample_basic(table, batch, robots, tasks, rng)
-    P = BASIC_TYPES + SPECIFIC_TYPES
-    p = PRESETS["basic"]
-    cap = np.zeros((batch, robots, P))
+    p = preset("payload")
+    cap = np.zeros((batch, robots, p.payload_types))
     for i in range(batch):
         kinds = np.repeat(np.arange(SPECIFIC_TYPES), _type_counts(robots, rng))
-        cap[i, :, :BASIC_TYPES] = rng.uniform(*p["capacity"], size=(robots, BASIC_TYPES))
-        cap[i, np.arange(robots), BASIC_TYPES + kinds] = rng.uniform(*p["capacity"], size=robots)
+        cap[i, :, :BASIC_TYPES] = rng.uniform(*p.capacity, size=(robots, BASIC_TYPES))
+        cap[i, np.arange(robots), BASIC_TYPES + kinds] = rng.uniform(*p.capacity, size=robots)
     n_basic = tasks // 4
     payload = np.concatenate(
-        [rng.integers(0, BASIC_TYPES, size=(batch, n_basic)),
-         BASIC_TYPES + rng.integers(0, SPECIFIC_TYPES, size=(batch, tasks - n_basic))], axis=1)
+        [
+            rng.integers(0, BASIC_TYPES, size=(batch, n_basic)),
+            BASIC_TYPES + rng.integers(0, SPECIFIC_TYPES, size=(batch, tasks - n_basic)),
+        ],
+        axis=1,
+    )
     b.capacity = torch.from_numpy(cap)
     b.payload = torch.from_numpy(payload).long()
     return b
 
 
-def _matrix(rows) -> np.ndarray:
-    return np.array([[np.inf if d is None else d for d in row] for row in rows], dtype=np.float64)
-
-
 def load_instances(paths, table: DistanceTable | None = None) -> Batch:
     """Instance JSON files (all the same size) as one batch. Distances come from the file's
     `distances`, else from `table`."""
-    items = [json.loads(Path(p).read_text()) for p in paths]
-    sizes = {(len(i["robots"]), len(i["tasks"]), i["payload_types"]) for i in items}
+    items = [instances.read(p) for p in paths]
+    sizes = {(len(i.robots), len(i.tasks), i.payload_types) for i in items}
     if len(sizes) != 1:
         raise ValueError(f"instances differ in size (robots, tasks, payload types): {sorted(sizes)}")
-    rt, tt, map_sizes = [], [], []
-    for path, inst in zip(paths, items):
-        rc = [r["cell"] for r in inst["robots"]]
-        tc = [t["cell"] for t in inst["tasks"]]
-        if "distances" in inst:
-            rt.append(_matrix(inst["distances"]["robot_task"]))
-            tt.append(_matrix(inst["distances"]["task_task"]))
+    rt, tt = [], []
+    for inst in items:
+        if inst.robot_task is not None:
+            rt.append(inst.robot_task)
+            tt.append(inst.task_task)
         elif table is not None:
-            ri, ti = table.indices(rc), table.indices(tc)
+            ri, ti = table.indices(inst.robot_cell), table.indices(inst.task_cell)
             rt.append(table.gather(ri[None], ti[None])[0])
             tt.append(table.gather(ti[None], ti[None])[0])
         else:
-            raise ValueError(f"{path}: no distances in the file and no table given")
-        map_sizes.append(list(map_size(Path(path).parent / inst["map"])))
+            raise ValueError(f"{inst.path}: no distances in the file and no table given")
+
+    def stack(name: str) -> torch.Tensor:
+        return torch.from_numpy(np.stack([getattr(i, name) for i in items]))
+
     return Batch(
-        robot_cell=torch.tensor([[r["cell"] for r in i["robots"]] for i in items], dtype=torch.long),
-        task_cell=torch.tensor([[t["cell"] for t in i["tasks"]] for i in items], dtype=torch.long),
-        capacity=torch.tensor([[r["capacity"] for r in i["robots"]] for i in items], dtype=torch.float64),
-        workload=torch.tensor([[t["workload"] for t in i["tasks"]] for i in items], dtype=torch.float64),
-        payload=torch.tensor([[t["payload"] for t in i["tasks"]] for i in items], dtype=torch.long),
-        deadline=torch.tensor([[t["deadline"] for t in i["tasks"]] for i in items], dtype=torch.float64),
+        robot_cell=stack("robot_cell"),
+        task_cell=stack("task_cell"),
+        capacity=stack("capacity"),
+        workload=stack("workload"),
+        payload=stack("payload"),
+        deadline=stack("deadline"),
         robot_task=torch.from_numpy(np.stack(rt)),
         task_task=torch.from_numpy(np.stack(tt)),
-        speed=torch.tensor([i["speed"] for i in items], dtype=torch.float64),
-        map_size=torch.tensor(map_sizes, dtype=torch.long),
+        speed=torch.tensor([i.speed for i in items], dtype=torch.float64),
+        map_size=torch.tensor([list(map_size(i.map)) for i in items], dtype=torch.long),
     )

@@ -13,6 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
+from . import instances
+
 
 @dataclass
 class Problem:
@@ -28,24 +30,22 @@ class Problem:
     task_task: np.ndarray  # [T, T]
 
     @classmethod
-    def load(cls, path: str | Path) -> "Problem":
+    def load(cls, path: str | Path) -> Problem:
         """An instance written by `mrta scenario gen --with-distances`."""
-        path = Path(path)
-        d = json.loads(path.read_text())
-        if "distances" not in d:
+        inst = instances.read(path)
+        if inst.robot_task is None:
             raise ValueError(f"{path}: no distances (write the set with `mrta scenario gen --with-distances`)")
-        grid = lambda rows: np.array([[np.inf if v is None else v for v in row] for row in rows], dtype=float)
         return cls(
-            name=path.name,
-            robots=[r["id"] for r in d["robots"]],
-            tasks=[t["id"] for t in d["tasks"]],
-            speed=float(d["speed"]),
-            capacity=np.array([r["capacity"] for r in d["robots"]], dtype=float),
-            workload=np.array([t["workload"] for t in d["tasks"]], dtype=float),
-            payload=np.array([t["payload"] for t in d["tasks"]], dtype=int),
-            deadline=np.array([t["deadline"] for t in d["tasks"]], dtype=float),
-            robot_task=grid(d["distances"]["robot_task"]).reshape(len(d["robots"]), len(d["tasks"])),
-            task_task=grid(d["distances"]["task_task"]).reshape(len(d["tasks"]), len(d["tasks"])),
+            name=inst.path.name,
+            robots=inst.robots,
+            tasks=inst.tasks,
+            speed=inst.speed,
+            capacity=inst.capacity,
+            workload=inst.workload,
+            payload=inst.payload,
+            deadline=inst.deadline,
+            robot_task=inst.robot_task,
+            task_task=inst.task_task,
         )
 
     @property

@@ -8,10 +8,7 @@ import torch
 
 from mrta_train.data import DistanceTable, load_instances, sample_basic
 from mrta_train.env import Env, edf_choice, rollout
-
-
-def instance_files(folder):
-    return sorted(folder.glob("instance-*.json"))
+from mrta_train.instances import instance_files
 
 
 def test_table_distances_match_scenario_gen_with_distances(small_set):

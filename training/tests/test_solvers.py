@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from mrta_train import milp, routing
+from mrta_train.instances import instance_files
 from mrta_train.problem import Problem, plan_line
 
 from .conftest import REPO
@@ -18,7 +19,7 @@ def tiny(run, tmp_path_factory):
     """Instances of 2 robots and 6 tasks on the bundled maze fitted to 30x30, with distances."""
     root = tmp_path_factory.mktemp("tiny")
     run("scenario", "gen", "--preset", "basic", "--map", REPO / "maps" / "maze-100-c10.map", "--fit", "30x30",
-        "--robots", "2", "--tasks", "6", "--count", "5", "--seed", "11", "--with-distances", "--out", root)
+        "--robots", "2", "--tasks", "6", "--count", "5", "--seed", "11", "--with-distances", "--out", root)  # fmt: skip
     return root
 
 
@@ -54,7 +55,7 @@ def tight(p: Problem) -> Problem:
 
 
 def test_the_milp_finds_the_optimum_and_proves_it(tiny):
-    for f in sorted(tiny.glob("*.json")):
+    for f in instance_files(tiny):
         p = tight(Problem.load(f))
         s = milp.solve(p, time_limit_s=30)
         assert s.status == "Optimal", (f.name, s.status)
@@ -64,14 +65,14 @@ def test_the_milp_finds_the_optimum_and_proves_it(tiny):
 
 
 def test_or_tools_never_beats_the_optimum_and_reaches_it_here(tiny):
-    for f in sorted(tiny.glob("*.json")):
+    for f in instance_files(tiny):
         p = tight(Problem.load(f))
         s = routing.solve(p, time_limit_s=1.0)
         assert s.on_time == best_possible(p), f.name
 
 
 def test_plans_are_scored_by_the_simulator(tiny, run, tmp_path):
-    files = sorted(tiny.glob("*.json"))
+    files = instance_files(tiny)
     lines, claimed = [], []
     for f in files:
         p = Problem.load(f)
@@ -92,17 +93,17 @@ def test_plans_are_scored_by_the_simulator(tiny, run, tmp_path):
 def test_a_bad_plan_is_refused_with_the_instance_named(tiny, mrta_bin, tmp_path):
     import subprocess
 
-    f = sorted(tiny.glob("*.json"))[0]
+    f = instance_files(tiny)[0]
     p = Problem.load(f)
     bad = tmp_path / "bad.jsonl"
     bad.write_text(plan_line(p, {p.robots[0]: [p.tasks[0], p.tasks[0]]}) + "\n")
-    out = subprocess.run([str(mrta_bin), "replay", str(tiny), str(bad)], capture_output=True, text=True)
+    out = subprocess.run([str(mrta_bin), "replay", str(tiny), str(bad)], capture_output=True, text=True, check=False)
     assert out.returncode == 2
     assert "no plan for" in out.stderr or "not pending" in out.stderr, out.stderr
 
 
 def test_slot_bound_is_never_below_what_an_on_time_sequence_needs(tiny):
-    p = tight(Problem.load(sorted(tiny.glob("*.json"))[0]))
+    p = tight(Problem.load(instance_files(tiny)[0]))
     s = milp.solve(p, time_limit_s=30)
     per_robot = np.array([len(s.plans[r]) for r in p.robots])
     assert (per_robot <= milp.slots(p)).all()
