@@ -17,7 +17,8 @@ import torch
 
 from .data import DistanceTable, load_instances
 from .export import OnnxModel, load_weights
-from .train import evaluate
+from .instances import instance_files
+from .rollout import evaluate
 
 
 def load_model(path: str | Path):
@@ -27,8 +28,14 @@ def load_model(path: str | Path):
 
 def summary(rates: np.ndarray) -> dict:
     q1, med, q3 = np.quantile(rates, [0.25, 0.5, 0.75])
-    return dict(median=float(med), q1=float(q1), q3=float(q3), mean=float(rates.mean()),
-                min=float(rates.min()), max=float(rates.max()))
+    return {
+        "median": float(med),
+        "q1": float(q1),
+        "q3": float(q3),
+        "mean": float(rates.mean()),
+        "min": float(rates.min()),
+        "max": float(rates.max()),
+    }
 
 
 def main(argv=None) -> None:
@@ -45,19 +52,28 @@ def main(argv=None) -> None:
     table = DistanceTable(args.table) if args.table else None
     rows = []
     for d in args.dirs:
-        files = sorted(Path(d).glob("instance-*.json"))
-        if not files:
-            ap.error(f"{d}: no instance-*.json files")
+        try:
+            files = instance_files(d)
+        except FileNotFoundError as e:
+            ap.error(str(e))
         rates, rewards = evaluate(model, load_instances(files, table))
         rates, rewards = rates.numpy(), rewards.numpy()
         rows += [(Path(d).name, f.name, r, w) for f, r, w in zip(files, rates, rewards)]
-        print(json.dumps({"policy": args.name, "dir": d, "instances": len(files), "success_rate": summary(rates),
-                          "reward": summary(rewards)}))
+        print(
+            json.dumps(
+                {
+                    "policy": args.name,
+                    "dir": d,
+                    "instances": len(files),
+                    "success_rate": summary(rates),
+                    "reward": summary(rewards),
+                }
+            )
+        )
     if args.csv:
         with open(args.csv, "w") as fh:
             fh.write("set,instance,success_rate,reward\n")
-            for s, f, r, w in rows:
-                fh.write(f"{s},{f},{r},{w}\n")
+            fh.writelines(f"{s},{f},{r},{w}\n" for s, f, r, w in rows)
 
 
 if __name__ == "__main__":

@@ -6,7 +6,7 @@ distances by the map diagonal. t0 is the decision time (the decision robot's tim
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import torch
 
@@ -33,10 +33,19 @@ class Features:
     action_mask: torch.Tensor  # [B, T] bool: valid tasks of the decision robot
     robot: torch.Tensor  # [B] long: the decision robot
 
+    def select(self, idx) -> Features:
+        """The states `idx` picks along the batch axis (a slice, indices or a bool mask)."""
+        return Features(*[getattr(self, f.name)[idx] for f in fields(self)])
+
+    @staticmethod
+    def cat(parts: list[Features]) -> Features:
+        """Batches of states one after the other."""
+        return Features(*[torch.cat([getattr(p, f.name) for p in parts]) for f in fields(Features)])
+
 
 def build(env: Env, robot: torch.Tensor, action_mask: torch.Tensor, dtype=torch.float32) -> Features:
     b = env.b
-    B, R, T = b.shape
+    B, R, _ = b.shape
     ar = torch.arange(B, device=robot.device)
     D = b.deadline.max(-1).values[:, None]  # [B, 1]
     t0 = env.time[ar, robot][:, None]  # [B, 1]
@@ -84,9 +93,9 @@ def build(env: Env, robot: torch.Tensor, action_mask: torch.Tensor, dtype=torch.
     service = torch.where(edge_mask, env.service, torch.zeros_like(dist))
     finish = env.time[:, :, None] + travel + service
     slack = ((b.deadline[:, None, :] - finish) / D[:, :, None]).clamp(-1.0, 1.0)
-    edge_x = torch.stack(
-        [1.0 - d / diag, travel / D[:, :, None], slack, service / D[:, :, None]], -1
-    ) * edge_mask[..., None]
+    edge_x = (
+        torch.stack([1.0 - d / diag, travel / D[:, :, None], slack, service / D[:, :, None]], -1) * edge_mask[..., None]
+    )
     return Features(
         robot_x=robot_x.to(dtype),
         task_x=task_x.to(dtype),

@@ -6,17 +6,19 @@ import numpy as np
 import pytest
 import torch
 
-from mrta_train import export, train
-from mrta_train.data import DistanceTable, load_instances
-from mrta_train.train import Config, Trainer, teacher_plans, teacher_states
+from mrta_train import export
+from mrta_train.config import Config, parse_args
+from mrta_train.data import load_instances
+from mrta_train.instances import instance_files
+from mrta_train.teacher import teacher_plans, teacher_states
+from mrta_train.train import Trainer
 
 
 @pytest.mark.parametrize("teacher", ["edf", "bigmrta"])
 def test_replaying_the_rust_teacher_gives_its_success(small_set, run, mrta_bin, teacher):
-    files = sorted((small_set / "full").glob("instance-*.json"))
+    files = instance_files(small_set / "full")
     batch = load_instances(files)
-    cfg = Config(teacher=teacher, mrta=str(mrta_bin))
-    plans = teacher_plans(cfg, batch, small_set / "table" / "map.map")
+    plans = teacher_plans(batch, small_set / "table" / "map.map", str(mrta_bin), teacher)
     feats, actions, env = teacher_states(batch, plans)
     assert len(actions) == len(feats.robot)
     assert feats.action_mask[torch.arange(len(actions)), actions].all(), "teacher actions are valid"
@@ -26,14 +28,26 @@ def test_replaying_the_rust_teacher_gives_its_success(small_set, run, mrta_bin, 
 
 
 def tiny(small_set, tmp_path, mrta_bin, **over) -> Config:
-    cfg = dict(
-        table=str(small_set / "table"), val=[str(small_set / "full")], out=str(tmp_path / "run"),
-        robots=[2, 3], tasks=10, batch=4, hidden=16, heads=2, edge_dim=4, imitation_epochs=1,
-        imitation_instances=4, minibatch=64, reinforce_epochs=1, reinforce_instances=4,
-        baseline_instances=4, mrta=str(mrta_bin), seed=3,
-    )
-    cfg.update(over)
-    return Config(**cfg)
+    cfg = {
+        "table": str(small_set / "table"),
+        "val": [str(small_set / "full")],
+        "out": str(tmp_path / "run"),
+        "robots": [2, 3],
+        "tasks": 10,
+        "batch": 4,
+        "hidden": 16,
+        "heads": 2,
+        "edge_dim": 4,
+        "imitation_epochs": 1,
+        "imitation_instances": 4,
+        "minibatch": 64,
+        "reinforce_epochs": 1,
+        "reinforce_instances": 4,
+        "baseline_instances": 4,
+        "mrta": str(mrta_bin),
+        "seed": 3,
+    }
+    return Config(**(cfg | over))
 
 
 def test_tiny_training_logs_checkpoints_and_resumes(small_set, tmp_path, mrta_bin):
@@ -52,7 +66,7 @@ def test_tiny_training_logs_checkpoints_and_resumes(small_set, tmp_path, mrta_bi
 def test_export_writes_onnx_card_and_golden_vectors(small_set, tmp_path, mrta_bin):
     Trainer(tiny(small_set, tmp_path, mrta_bin, reinforce_epochs=0)).fit()
     onnx_path = tmp_path / "e2an-test.onnx"
-    files = sorted((small_set / "full").glob("instance-*.json"))[:2]
+    files = instance_files(small_set / "full")[:2]
     export.main([str(tmp_path / "run" / "best.pt"), "--out", str(onnx_path), "--golden", *map(str, files)])
     card = json.loads(onnx_path.with_suffix(".json").read_text())
     assert card["feature_spec_version"] == 1
@@ -66,8 +80,12 @@ def test_export_writes_onnx_card_and_golden_vectors(small_set, tmp_path, mrta_bi
     onnx_model = export.OnnxModel(onnx_path)
     for case in golden["cases"]:
         feeds = [
-            torch.tensor([case["robot_x"]]), torch.tensor([case["task_x"]]), torch.tensor([case["edge_x"]]),
-            torch.tensor([case["edge_mask"]]), torch.tensor([case["action_mask"]]), torch.tensor([case["robot"]]),
+            torch.tensor([case["robot_x"]]),
+            torch.tensor([case["task_x"]]),
+            torch.tensor([case["edge_x"]]),
+            torch.tensor([case["edge_mask"]]),
+            torch.tensor([case["action_mask"]]),
+            torch.tensor([case["robot"]]),
         ]
         got = onnx_model(*feeds).numpy()[0]
         want = np.array([-np.inf if v is None else v for v in case["logits"]])
@@ -77,4 +95,4 @@ def test_export_writes_onnx_card_and_golden_vectors(small_set, tmp_path, mrta_bi
 
 def test_unknown_config_fields_are_refused():
     with pytest.raises(SystemExit):
-        train.parse_args(["--set", "hiden=3"])
+        parse_args(["--set", "hiden=3"])
