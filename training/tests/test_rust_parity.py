@@ -2,25 +2,22 @@
 e2an`) as in Python (features and environment here, the ONNX graph through onnxruntime)."""
 
 import csv
-import json
 
 import pytest
 
 from mrta_train.data import load_instances
 from mrta_train.evaluate import load_model
-from mrta_train.train import evaluate
+from mrta_train.instances import instance_files
+from mrta_train.rollout import evaluate
+from mrta_train.suite.catalogue import models_for
 
 from .conftest import REPO
 
 
-BASIC = sorted(p.stem for p in (REPO / "models").glob("*.json")
-               if json.loads(p.read_text()).get("payload_types", 1) == 1 and p.with_suffix(".onnx").exists())
-
-
-@pytest.mark.parametrize("name", BASIC)
+@pytest.mark.parametrize("name", models_for("basic"))
 def test_rust_and_python_evaluations_agree(small_set, run, tmp_path, name):
     model = REPO / "models" / f"{name}.onnx"
-    files = sorted((small_set / "full").glob("instance-*.json"))
+    files = instance_files(small_set / "full")
     rates, _ = evaluate(load_model(model), load_instances(files))
     out = tmp_path / "rust.csv"
     run("eval", "--policy", "e2an", "--model", model, small_set / "full", "--csv", out)

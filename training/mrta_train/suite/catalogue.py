@@ -1,0 +1,159 @@
+"""What the suite runs: the paper's experiments as cells (a preset, a map, a fleet size), and the
+methods (heuristics, models, solvers with a time budget) named by their labels."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+
+from ..paths import REPO
+from ..presets import HEURISTICS, preset
+
+SEED = 2026  # every cell's instances: `mrta scenario gen --seed 2026`
+
+
+@dataclass(frozen=True)
+class Cell:
+    name: str
+    preset: str  # basic | payload
+    map: str  # a benchmark map's file stem
+    robots: int
+    tasks: int = 100
+    # keep only instances whose scarcest specific robot type has exactly this many robots
+    scarcest: int | None = None
+
+    @property
+    def reference(self) -> str:
+        """The E2AN model the t-tests compare against."""
+        return "e2an-payload" if self.preset == "payload" else "e2an-basic"
+
+
+@dataclass(frozen=True)
+class Experiment:
+    key: str
+    title: str
+    about: str
+    cells: list[Cell]
+    solvers: list[str] = field(default_factory=list)  # "ortools", "milp"
+
+
+MAZE, COMPLEX = "maze-128-128-10", "maze-128-128-2"
+EXPERIMENTS = [
+    Experiment(
+        "0",
+        "Small instances, against the exact MILP",
+        "The CLIP-MRTA MILP only finishes on small instances, so it is compared here.",
+        [Cell("small3-maze", "basic", MAZE, 3, 15), Cell("small4-maze", "basic", MAZE, 4, 20)],
+        ["milp", "ortools"],
+    ),
+    Experiment(
+        "1",
+        "In distribution: basic 7/100 on the benchmark maze",
+        "The paper's training setting.",
+        [Cell("basic-maze", "basic", MAZE, 7)],
+        ["milp", "ortools"],
+    ),
+    Experiment(
+        "2",
+        "Generalisation to unseen maps: basic 7/100",
+        "Learned methods and heuristics on the maps no model was trained on.",
+        [
+            Cell(f"basic-{m}", "basic", m, 7)
+            for m in [COMPLEX, "maze-32-32-4", "room-64-64-16", "room-64-64-8", "Berlin_1_256", "random-64-64-20"]
+        ],
+    ),
+    Experiment(
+        "3",
+        "Scalability on the benchmark maze",
+        "Fleets and task sets smaller and larger than the training setting.",
+        [
+            Cell("scale4-50", "basic", MAZE, 4, 50),
+            Cell("scale10-150", "basic", MAZE, 10, 150),
+            Cell("scale14-200", "basic", MAZE, 14, 200),
+        ],
+        ["ortools"],
+    ),
+    Experiment(
+        "4",
+        "Diverse payloads",
+        "The payload preset: 15/100 on the wild map den520d, two other wild maps, and other sizes.",
+        [
+            Cell("payload15-den520d", "payload", "den520d", 15),
+            Cell("payload15-den001d", "payload", "den001d", 15),
+            Cell("payload15-lak202d", "payload", "lak202d", 15),
+            Cell("payload8-50", "payload", "den520d", 8, 50),
+            Cell("payload30-200", "payload", "den520d", 30, 200),
+        ],
+        ["ortools"],
+    ),
+    Experiment(
+        "6",
+        "Hard regimes, where policies differ",
+        "Fewer robots than the paper's setting, and the payload preset with its scarcest robot type at 2 robots.",
+        [
+            Cell("hard5-maze", "basic", MAZE, 5),
+            Cell("hard4-maze", "basic", MAZE, 4),
+            Cell("hard5-complex", "basic", COMPLEX, 5),
+            Cell("hard4-complex", "basic", COMPLEX, 4),
+            Cell("payload15-scarce2", "payload", "den520d", 15, scarcest=2),
+        ],
+        ["ortools"],
+    ),
+]
+# Experiment 7: per-decision latency and memory of every policy at these (robots, tasks).
+SCALES = [(4, 50), (7, 100), (10, 150), (14, 200)]
+# The cells of the benchmark maze at the computation scales, for the solvers' rows.
+SCALE_CELLS = {(4, 50): "scale4-50", (7, 100): "basic-maze", (10, 150): "scale10-150", (14, 200): "scale14-200"}
+# Stand-ins from maps/ when the benchmark maps are absent (--quick only: a smoke run).
+STAND_INS = {
+    MAZE: "maze-100-c10",
+    COMPLEX: "maze-100-c10",
+    "maze-32-32-4": "maze-100-c10",
+    "room-64-64-16": "rooms-100-r8",
+    "room-64-64-8": "rooms-100-r8",
+    "Berlin_1_256": "warehouse-100-s10",
+    "random-64-64-20": "warehouse-100-s10",
+    "den520d": "rooms-100-r8",
+    "den001d": "rooms-100-r8",
+    "lak202d": "warehouse-100-s10",
+}
+
+
+def budget_label(s: float) -> str:
+    return f"ortools-{s:g}s"
+
+
+def method_seconds(method: str) -> float | None:
+    """A solver's time budget from its label ("ortools-10s" -> 10.0), None for a policy."""
+    name, _, budget = method.rpartition("-")
+    if name in ("ortools", "milp") and budget.endswith("s"):
+        return float(budget[:-1])
+    return None
+
+
+def models_for(preset_name: str) -> list[str]:
+    """Every model in models/ whose card has the preset's payload types."""
+    want = preset(preset_name).payload_types
+    names = []
+    for card in sorted((REPO / "models").glob("*.json")):
+        meta = json.loads(card.read_text())
+        if meta.get("payload_types", 1) == want and (REPO / "models" / f"{card.stem}.onnx").exists():
+            names.append(card.stem)
+    return names
+
+
+def policy_args(method: str) -> list:
+    """The `--policy` arguments of `mrta eval` and `mrta bench decision` for a heuristic or a model."""
+    if method in HEURISTICS:
+        return ["--policy", method]
+    return ["--policy", "e2an", "--model", REPO / "models" / f"{method}.onnx"]
+
+
+def order(methods: list[str]) -> list[str]:
+    """Heuristics first, then by name, a solver's budgets in increasing order (1 s before 10 s)."""
+
+    def key(m: str):
+        seconds = method_seconds(m)
+        return (m, 0.0) if seconds is None else (m.rpartition("-")[0], seconds)
+
+    return [m for m in HEURISTICS if m in methods] + sorted((m for m in methods if m not in HEURISTICS), key=key)

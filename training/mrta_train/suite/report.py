@@ -1,0 +1,189 @@
+"""The report: per-cell tables with paired t-tests against the cell's reference E2AN model, the
+ablation table (experiment 5), the computation table (experiment 7) and the box plots, written
+as RESULTS.md from the cached results."""
+
+from __future__ import annotations
+
+import os
+import platform
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from .catalogue import EXPERIMENTS, SEED, Cell, Experiment, order
+from .computation import computation_table
+from .plots import box_plot
+from .runner import Settings, head_commit, load, methods_for
+
+
+def paired_p(a: list[float], b: list[float]) -> float | None:
+    """Two-sided paired t-test p-value; 1.0 when the two never differ."""
+    import warnings
+
+    from scipy import stats
+
+    d = np.asarray(a) - np.asarray(b)
+    if len(d) < 2:
+        return None
+    if np.allclose(d, 0):
+        return 1.0
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # near-identical samples
+        return float(stats.ttest_rel(a, b).pvalue)
+
+
+def cell_table(cell: Cell, results: dict[str, dict], expected: list[str]) -> list[str]:
+    ref = results.get(cell.reference)
+    lines = [
+        "| method | median | IQR | mean | min | p vs " + cell.reference + " | wall per instance |",
+        "| --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for m in order(list(results)):
+        r = results[m]
+        if "skipped" in r:
+            lines.append(f"| {m} | not run: {r['skipped']} | | | | | |")
+            continue
+        x = np.asarray(r["success_rate"])
+        q1, med, q3 = np.quantile(x, [0.25, 0.5, 0.75])
+        if ref is None or m == cell.reference:
+            p = "" if m == cell.reference else "n/a"
+        else:
+            pv = paired_p(ref["success_rate"], r["success_rate"])
+            p = "n/a" if pv is None else (f"**{pv:.2g}**" if pv < 0.05 else f"{pv:.2g}")
+        wall = np.mean(r.get("solver_wall_s") or np.asarray(r["ms"]) / 1e3)
+        name = f"**{m}**" if m == cell.reference else m
+        extra = ""
+        if "gap" in r:
+            extra = f" (gap mean {np.mean(r['gap']):.3f})"
+        lines.append(
+            f"| {name}{extra} | {med:.3f} | {q1:.3f}-{q3:.3f} | {x.mean():.4f} | {x.min():.3f} | {p} | {wall:.3g} s |"
+        )
+    for m in expected:
+        if m not in results:
+            lines.append(f"| {m} | pending: not run yet | | | | | |")
+    return lines
+
+
+def ablation_table(exps: list[Experiment], data: dict[str, dict[str, dict]]) -> list[str]:
+    """E2AN against FFE and FFD trained on the same preset (e2an-basic vs ffe-basic, ...)."""
+    lines = [
+        "| cell | E2AN | FFE | FFD | p (E2AN vs FFE) | p (E2AN vs FFD) |",
+        "| --- | --- | --- | --- | --- | --- |",
+    ]
+    for exp in exps:
+        for cell in exp.cells:
+            r = data.get(cell.name, {})
+            ref = cell.reference
+            if ref not in r:
+                continue
+            ffe, ffd = f"ffe-{cell.preset}", f"ffd-{cell.preset}"
+            means = " | ".join(f"{np.mean(r[m]['success_rate']):.4f}" if m in r else "n/a" for m in (ref, ffe, ffd))
+            ps = " | ".join(
+                f"{paired_p(r[ref]['success_rate'], r[m]['success_rate']):.2g}" if m in r else "n/a" for m in (ffe, ffd)
+            )
+            lines.append(f"| {cell.name} ({cell.preset}) | {means} | {ps} |")
+    return lines
+
+
+def cpu_model() -> str:
+    """The CPU's model name (Linux's /proc/cpuinfo, else what the platform module says)."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine() or "an unknown CPU"
+
+
+def machine() -> str:
+    """The machine this run is on, for the report's prose: the cores it may use and the CPU."""
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return f"a machine with {cores} core{'' if cores == 1 else 's'} ({cpu_model()})"
+
+
+def report(exps: list[Experiment], s: Settings, md: Path, figures: Path) -> None:
+    data = {c.name: load(c, s) for e in EXPERIMENTS for c in e.cells}
+    # a cache fills over several runs (and sessions): say which commits its results came from
+    made = sorted({r["commit"] for cell in data.values() for r in cell.values() if r.get("commit")})
+    rel = os.path.relpath(figures, md.parent)
+    out = [
+        "# Results",
+        "",
+        f"Produced by `mrta-eval{' --quick' if s.quick else ''}` (`make eval`) at commit `{head_commit()}` "
+        + (f"from results computed at {', '.join(f'`{c}`' for c in made)} " if made else "")
+        + f"(each result records its commit) on {machine()}. Every cell is a folder of "
+        "instances written by `mrta scenario gen "
+        f"--preset P --map MAP --fit 100x100 --robots R --tasks T --count {s.count} --seed {SEED} "
+        "--with-distances`; heuristics and models run in the Rust simulator (`mrta eval`, models through "
+        "ONNX Runtime on the CPU, greedy); the reference solvers' plans are scored by the same simulator "
+        "(`mrta replay`: each robot does its plan, tasks a plan leaves out are appended afterwards by "
+        "earliest deadline to the robot free first), and every schedule is re-validated.",
+        "",
+        (
+            "Success rate = tasks finished by their deadline / all tasks, per instance. p = two-sided paired "
+            "t-test over the cell's instances of the reference E2AN model against each method (bold when < "
+            "0.05; 1 when the two never differ). Wall = time per instance (the solver's own time for OR-Tools "
+            "and the MILP; the whole episode for policies)."
+        ),
+        "",
+        (
+            "Reference solvers, one thread each: OR-Tools routing as a prize-collecting VRP (one disjunction "
+            "per task with the same penalty, hard deadlines on a finish-time dimension, per-robot transit "
+            "matrices of travel plus that robot's service time; parallel cheapest insertion, then guided "
+            "local search for the whole budget); the CLIP-MRTA MILP on HiGHS under a time limit, scored by "
+            "its best incumbent, with gap = (dual bound - incumbent) / bound in tasks, built only where it "
+            f"has at most {s.milp_rows:,} rows."
+        ),
+        "",
+    ]
+    if s.maps is None:
+        out += [
+            (
+                "**Smoke run: the benchmark maps were absent, so bundled maps stood in for them. These "
+                "figures say nothing about the paper's maps.**"
+            ),
+            "",
+        ]
+    for exp in exps:
+        out += [f"## Experiment {exp.key}: {exp.title}", "", exp.about, ""]
+        for cell in exp.cells:
+            if not data.get(cell.name):
+                continue
+            scarce = f" (scarcest type at {cell.scarcest} robots)" if cell.scarcest else ""
+            out += [f"### {cell.name}: {cell.preset} {cell.robots}/{cell.tasks} on {cell.map}{scarce}", ""]
+            out += cell_table(cell, data[cell.name], methods_for(exp, cell, s)) + [""]
+        fig = figures / f"experiment-{exp.key}.png"
+        box_plot(exp, data, fig)
+        if fig.exists():
+            out += [f"![Experiment {exp.key}]({rel}/{fig.name})", ""]
+    out += [
+        "## Experiment 5: ablations (E2AN vs FFE vs FFD)",
+        "",
+        (
+            "Mean success rate of E2AN and its ablations on every cell above, each trained on the cell's "
+            "preset with the same recipe and budget (basic: e2an-basic, ffe-basic, ffd-basic; payload: "
+            "e2an-payload, ffe-payload, ffd-payload), with paired t-tests."
+        ),
+        "",
+        *ablation_table(exps, data),
+        "",
+    ]
+    out += [
+        "## Experiment 7: computation",
+        "",
+        (
+            "Per-decision latency (p50 / p99 over whole episodes, one thread, features + model + mask) "
+            "and the process's peak memory, from `mrta bench decision` on the benchmark maze (timed "
+            "while the rest of the suite ran, so read them as upper bounds; quiet-machine figures are in "
+            "[BENCHMARKS.md](BENCHMARKS.md)). The solvers plan whole instances: their rows are the mean wall "
+            "time per instance and the solver process's peak memory."
+        ),
+        "",
+        *computation_table(s, data),
+        "",
+    ]
+    md.parent.mkdir(parents=True, exist_ok=True)
+    md.write_text("\n".join(out))
+    print(f"wrote {md} and {figures}/", file=sys.stderr)

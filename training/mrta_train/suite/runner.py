@@ -1,0 +1,220 @@
+"""Running the cells: instances written once per cell, heuristics and models through
+`mrta eval`, the reference solvers' plans (in worker processes, appended per instance so an
+interrupted cell resumes) scored by `mrta replay`, and each finished (cell, method) cached as
+cells/CELL/METHOD.json under the output folder."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+from ..instances import PATTERN, instance_files, read
+from ..paths import REPO
+from ..presets import BASIC_TYPES, HEURISTICS
+from .catalogue import SEED, STAND_INS, Cell, Experiment, budget_label, method_seconds, models_for, policy_args
+
+
+@dataclass
+class Settings:
+    out: Path
+    quick: bool
+    mrta: Path
+    maps: Path | None  # None: stand-ins
+    count: int
+    budgets: list[float]  # OR-Tools seconds per instance
+    milp_s: float
+    milp_rows: int = 400_000
+    skip_slow: bool = False  # leave out OR-Tools budgets over 1 s and the MILP where it is built
+    jobs: int = 1  # solver instances at a time
+
+    def slow(self, cell: Cell, method: str) -> bool:
+        if method.startswith("ortools"):
+            return method_seconds(method) > 1.0
+        if method.startswith("milp"):  # where it is too big to build, it only reports so
+            from .. import milp
+            from ..problem import Problem
+
+            first = instance_files(instances(cell, self))[0]
+            return milp.size(Problem.load(first)) <= self.milp_rows
+        return False
+
+    def map_file(self, stem: str) -> Path:
+        if self.maps is None:
+            return REPO / "maps" / f"{STAND_INS[stem]}.map"
+        return self.maps / f"{stem}.map"
+
+
+def run(cmd: list, **kw) -> str:
+    """A command's stdout; a failure ends the suite with the command and its stderr."""
+    out = subprocess.run([str(c) for c in cmd], capture_output=True, text=True, check=False, **kw)
+    if out.returncode != 0:
+        raise SystemExit(f"error: {' '.join(map(str, cmd))}\n{out.stderr.strip()}")
+    return out.stdout
+
+
+def head_commit() -> str:
+    return run(["git", "-C", REPO, "rev-parse", "--short", "HEAD"]).strip()
+
+
+def methods_for(exp: Experiment, cell: Cell, s: Settings) -> list[str]:
+    out = [*HEURISTICS, *models_for(cell.preset)]
+    if "milp" in exp.solvers:
+        out.append(f"milp-{s.milp_s:g}s")
+    if "ortools" in exp.solvers:
+        out += [budget_label(b) for b in s.budgets]
+    return out
+
+
+def scarcest(capacity) -> int:
+    """Robots of the scarcest specific payload type, from an instance's [R, P] capacities."""
+    return int((capacity[:, BASIC_TYPES:] > 0).sum(0).min())
+
+
+def instances(cell: Cell, s: Settings) -> Path:
+    """The cell's instance folder, written once."""
+    folder = s.out / "cells" / cell.name / "instances"
+    if folder.is_dir() and any(folder.glob(PATTERN)):
+        return folder
+    tmp = folder.with_name("instances.tmp")
+    shutil.rmtree(tmp, ignore_errors=True)
+    count = s.count * (8 if cell.scarcest else 1)
+    run([s.mrta, "scenario", "gen", "--preset", cell.preset, "--map", s.map_file(cell.map), "--fit", "100x100",
+         "--robots", cell.robots, "--tasks", cell.tasks, "--count", count, "--seed", SEED, "--with-distances",
+         "--out", tmp])  # fmt: skip
+    if cell.scarcest:
+        files = instance_files(tmp)
+        kept = [f for f in files if scarcest(read(f).capacity) == cell.scarcest][: s.count]
+        for f in files:
+            if f not in kept:
+                f.unlink()
+    shutil.rmtree(folder, ignore_errors=True)
+    tmp.rename(folder)
+    return folder
+
+
+def result_from(summary: str, csv: Path, **extra) -> dict:
+    """A cached result: `mrta eval`/`mrta replay`'s summary and its per-instance CSV rows."""
+    lines = csv.read_text().splitlines()
+    head = lines[0].split(",")
+    rows = [dict(zip(head, line.split(","))) for line in lines[1:]]
+    return dict(
+        summary=json.loads(summary),
+        instances=[r["instance"] for r in rows],
+        success_rate=[float(r["success_rate"]) for r in rows],
+        ms=[float(r["ms"]) for r in rows],
+        **extra,
+    )
+
+
+def rust_method(cell: Cell, method: str, folder: Path, s: Settings) -> dict:
+    csv = folder.parent / f"{method}.csv"
+    summary = run([s.mrta, "eval", *policy_args(method), folder, "--csv", csv, "--seed", SEED])
+    return result_from(summary, csv)
+
+
+def solve_one(method: str, path: Path, milp_s: float, milp_rows: int) -> str:
+    """One instance's plan line (run in a worker process)."""
+    from .. import milp, routing
+    from ..problem import Problem, plan_line
+
+    p = Problem.load(path)
+    if method.startswith("ortools"):
+        sol = routing.solve(p, method_seconds(method))
+        info = {"on_time": sol.on_time, "status": sol.status, "wall_s": sol.wall_s, "rss_mb": peak_rss_mb()}
+    else:
+        rows = milp.size(p)
+        if rows > milp_rows:
+            return plan_line(p, {}, on_time=None, status=f"not built: {rows:,} rows", wall_s=0.0, rows=rows)
+        sol = milp.solve(p, milp_s)
+        info = {
+            "on_time": sol.on_time,
+            "bound": sol.bound,
+            "gap": sol.gap,
+            "status": sol.status,
+            "wall_s": sol.wall_s,
+            "rows": sol.rows,
+            "rss_mb": peak_rss_mb(),
+        }
+    return plan_line(p, sol.plans, **info)
+
+
+def peak_rss_mb() -> float:
+    """This worker's peak memory so far (a worker solves the instances of one cell)."""
+    import resource
+
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def solver_method(cell: Cell, method: str, folder: Path, s: Settings, progress) -> dict:
+    """Plans for every instance (appended as they are made, so an interrupted cell resumes; `s.jobs`
+    instances at a time, one solver thread each), then scored by `mrta replay`."""
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    plans = folder.parent / f"{method}.plans.jsonl"
+    done = {}
+    if plans.exists():
+        done = {d["instance"]: d for d in map(json.loads, plans.read_text().splitlines())}
+    files = instance_files(folder)
+    todo = [f for f in files if f.name not in done]
+    with plans.open("a") as out, ProcessPoolExecutor(max_workers=s.jobs) as pool:
+        futures = {pool.submit(solve_one, method, f, s.milp_s, s.milp_rows): f for f in todo}
+        for n, fut in enumerate(as_completed(futures)):
+            line = fut.result()
+            done[futures[fut].name] = json.loads(line)
+            out.write(line + "\n")
+            out.flush()
+            progress(f"{cell.name} {method} {n + 1}/{len(todo)}")
+    if any(d["solver"]["on_time"] is None for d in done.values()):
+        return {"skipped": next(d["solver"]["status"] for d in done.values() if d["solver"]["on_time"] is None)}
+    csv = folder.parent / f"{method}.csv"
+    summary = run([s.mrta, "replay", folder, plans, "--label", method, "--csv", csv])
+    solver = [done[f.name]["solver"] for f in files]
+    res = result_from(
+        summary,
+        csv,
+        solver_wall_s=[x["wall_s"] for x in solver],
+        status=[x["status"] for x in solver],
+        rss_mb=[x.get("rss_mb") for x in solver],
+    )
+    if method.startswith("milp"):
+        res["gap"] = [x["gap"] for x in solver]
+    return res
+
+
+def evaluate(exps: list[Experiment], s: Settings) -> None:
+    """Every (cell, method) of `exps` not cached yet, each cached as it finishes."""
+    from tqdm import tqdm
+
+    jobs = [
+        (e, c, m) for e in exps for c in e.cells for m in methods_for(e, c, s) if not (s.skip_slow and s.slow(c, m))
+    ]
+    # a live bar on a terminal; in a log (CI), one line per finished job instead
+    tty = sys.stderr.isatty()
+    commit = head_commit()
+    bar = tqdm(jobs, desc="cells x methods", unit="job", file=sys.stderr, mininterval=1.0, disable=not tty)
+    for n, (exp, cell, method) in enumerate(bar):
+        cached = s.out / "cells" / cell.name / f"{method}.json"
+        if cached.exists():
+            continue
+        bar.set_postfix_str(f"{cell.name} {method}")
+        if not tty:
+            print(f"[{n + 1}/{len(jobs)}] {cell.name} {method}", file=sys.stderr, flush=True)
+        folder = instances(cell, s)
+        if method_seconds(method) is None:  # a policy
+            res = rust_method(cell, method, folder, s)
+        else:
+            res = solver_method(cell, method, folder, s, lambda what: bar.set_postfix_str(what))
+        res["commit"] = commit
+        tmp = cached.with_suffix(".tmp")
+        tmp.write_text(json.dumps(res))
+        tmp.rename(cached)
+
+
+def load(cell: Cell, s: Settings) -> dict[str, dict]:
+    """The cell's cached results by method."""
+    folder = s.out / "cells" / cell.name
+    return {f.stem: json.loads(f.read_text()) for f in sorted(folder.glob("*.json"))} if folder.is_dir() else {}
