@@ -42,6 +42,8 @@ test-rust: check-toolchain $(VENV_STAMP)
 	$(CARGO) test
 
 test-python: $(VENV_STAMP)
+	$(PY) -m ruff check training
+	$(PY) -m ruff format --check training
 	$(CARGO) build
 	MRTA_BIN=target/debug/mrta $(PY) -m pytest -q training/tests
 	rm -rf target/eval-ci
