@@ -5,11 +5,13 @@
 
 pub mod bench;
 pub mod eval;
+pub mod fleet;
 pub mod graph;
 pub mod loadtest;
 pub mod map;
 pub mod policy;
 pub mod problem;
+pub mod proto;
 pub mod service;
 pub mod sim;
 pub mod telemetry;

@@ -20,8 +20,8 @@ use serde_json::{Value, json};
 
 use crate::map::Grid;
 use crate::problem::{InstanceSpec, Preset, generate_instance, instance_seed};
-use crate::service::grpc::pb;
-use crate::service::grpc::pb::allocator_client::AllocatorClient;
+use crate::proto as pb;
+use crate::proto::allocator_client::AllocatorClient;
 
 /// What to run.
 #[derive(Debug, Clone)]
@@ -388,11 +388,7 @@ async fn grpc_worker(
             }
             tokio::time::sleep_until(next.into()).await;
             next += interval;
-            let idle = pb::Idle { robot, time: f64::from_bits(finish), cell: None };
-            let event = pb::FleetEvent {
-                session_id: created.id.clone(),
-                event: Some(pb::fleet_event::Event::Idle(idle)),
-            };
+            let event = pb::idle_event(&created.id, &robot, f64::from_bits(finish));
             let t0 = Instant::now();
             if tx.send(event).await.is_err() {
                 t.fail("stream closed".into());

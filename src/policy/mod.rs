@@ -1,14 +1,20 @@
 //! Policies: given the state and the decision robot, pick its next task.
 //!
-//! Heuristics live here; the learned E2AN policy implements the same trait.
+//! The heuristics and the ONNX models (E2AN and the learned baselines) implement one trait;
+//! [`Catalog`] finds either by name. [`decide`] is the one decision step of offline episodes
+//! and live fleets alike.
 
 mod bigmrta;
+mod catalog;
+mod episode;
 mod heuristics;
 pub mod onnx;
 
 pub use bigmrta::BigMrta;
+pub use catalog::{Catalog, CatalogError, PolicyInfo};
+pub use episode::{EpisodeError, decide, run_episode};
 pub use heuristics::{Edf, Nearest, RandomPolicy};
-pub use onnx::{Device, E2anModel, E2anPolicy, ModelError};
+pub use onnx::{Device, ModelError, OnnxModel, OnnxPolicy};
 
 use crate::sim::SimState;
 
@@ -26,13 +32,12 @@ pub enum PolicyError {
     Inference(String),
 }
 
-/// The bundled model `--policy e2an` uses unless told otherwise.
+/// The bundled model the service and `--policy e2an` use unless told otherwise.
 pub const DEFAULT_MODEL: &str = "models/e2an-basic.onnx";
 
-/// The policies the CLI and the service can name.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize, serde::Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum PolicyName {
+/// The hand-written policies, which need no model.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Heuristic {
     /// Uniform over valid tasks (the paper's RD), seeded.
     Random,
     /// Earliest deadline among tasks still finishable on time, else earliest deadline.
@@ -41,42 +46,38 @@ pub enum PolicyName {
     Nearest,
     /// BiG-MRTA: maximum weighted bipartite matching of robots and on-time tasks.
     Bigmrta,
-    /// The learned E2AN policy (an ONNX model, `--model`, default models/e2an-basic.onnx).
-    E2an,
 }
 
-impl PolicyName {
-    /// The hand rules, which need no model.
-    pub const HEURISTICS: [PolicyName; 4] =
-        [PolicyName::Random, PolicyName::Edf, PolicyName::Nearest, PolicyName::Bigmrta];
+impl Heuristic {
+    pub const ALL: [Heuristic; 4] =
+        [Heuristic::Random, Heuristic::Edf, Heuristic::Nearest, Heuristic::Bigmrta];
 
     pub fn as_str(self) -> &'static str {
         match self {
-            PolicyName::Random => "random",
-            PolicyName::Edf => "edf",
-            PolicyName::Nearest => "nearest",
-            PolicyName::Bigmrta => "bigmrta",
-            PolicyName::E2an => "e2an",
+            Heuristic::Random => "random",
+            Heuristic::Edf => "edf",
+            Heuristic::Nearest => "nearest",
+            Heuristic::Bigmrta => "bigmrta",
         }
     }
 
-    /// A fresh policy; `seed` drives the ones that sample. `e2an` loads the bundled model
-    /// ([`DEFAULT_MODEL`], relative to the working directory) on the CPU; see
-    /// [`E2anPolicy::load`] for another model or device.
-    pub fn build(self, seed: u64) -> Result<Box<dyn Policy>, ModelError> {
-        Ok(match self {
-            PolicyName::Random => Box::new(RandomPolicy::new(seed)),
-            PolicyName::Edf => Box::new(Edf),
-            PolicyName::Nearest => Box::new(Nearest),
-            PolicyName::Bigmrta => Box::new(BigMrta),
-            PolicyName::E2an => {
-                Box::new(E2anPolicy::load(std::path::Path::new(DEFAULT_MODEL), Device::Cpu, false)?)
-            }
-        })
+    /// The heuristic called `name`, if one is.
+    pub fn named(name: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|h| h.as_str() == name)
+    }
+
+    /// A fresh policy; `seed` drives the ones that sample.
+    pub fn build(self, seed: u64) -> Box<dyn Policy> {
+        match self {
+            Heuristic::Random => Box::new(RandomPolicy::new(seed)),
+            Heuristic::Edf => Box::new(Edf),
+            Heuristic::Nearest => Box::new(Nearest),
+            Heuristic::Bigmrta => Box::new(BigMrta),
+        }
     }
 }
 
-impl std::fmt::Display for PolicyName {
+impl std::fmt::Display for Heuristic {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.write_str(self.as_str())
     }

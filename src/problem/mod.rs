@@ -7,4 +7,6 @@ pub use instance::{
     Instance, InstanceError, InstanceSpec, Robot, Task, Warning, check_capacity, check_robot, check_task,
     load_instance, map_path, read_spec, validate,
 };
-pub use scenario::{Params, Preset, ScenarioError, generate_instance, instance_seed};
+pub use scenario::{
+    BASIC_TYPES, Params, Preset, SPECIFIC_TYPES, ScenarioError, generate_instance, instance_seed,
+};

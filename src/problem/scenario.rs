@@ -8,7 +8,7 @@ use super::instance::{InstanceSpec, Robot, Task};
 use crate::map::{Cell, Components, Connectivity, Grid};
 
 /// A named family of instances.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Preset {
     /// One payload type: 7 robots, 100 tasks by default.
     Basic,
@@ -29,6 +29,15 @@ pub struct Params {
 }
 
 impl Preset {
+    pub const ALL: [Preset; 2] = [Preset::Basic, Preset::Payload];
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Preset::Basic => "basic",
+            Preset::Payload => "payload",
+        }
+    }
+
     pub fn params(self) -> Params {
         let (robots, tasks) = match self {
             Preset::Basic => (7, 100),
@@ -52,8 +61,9 @@ impl Preset {
     }
 }
 
-const BASIC_TYPES: usize = 2;
-const SPECIFIC_TYPES: usize = 4;
+/// The payload preset's types every robot carries, and those each robot carries one of.
+pub const BASIC_TYPES: usize = 2;
+pub const SPECIFIC_TYPES: usize = 4;
 
 /// Why a scenario cannot be generated.
 #[derive(Debug, thiserror::Error, PartialEq)]

@@ -7,6 +7,8 @@ use std::time::Duration;
 
 use serde::Deserialize;
 
+use crate::policy::Device;
+
 /// Everything `mrta serve` can be told.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -26,7 +28,7 @@ pub struct ServiceConfig {
     /// Log as JSON lines instead of text.
     pub json_logs: bool,
     /// Where models run inference: "cpu" or "cuda" (falls back to the CPU with a warning).
-    pub device: String,
+    pub device: Device,
     pub limits: Limits,
 }
 
@@ -58,7 +60,7 @@ impl Default for ServiceConfig {
             session_ttl_s: 3600,
             cache_mb: 256,
             json_logs: false,
-            device: "cpu".into(),
+            device: Device::Cpu,
             limits: Limits::default(),
         }
     }

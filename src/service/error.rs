@@ -119,6 +119,37 @@ impl IntoResponse for ServiceError {
     }
 }
 
+impl From<crate::policy::CatalogError> for ServiceError {
+    fn from(e: crate::policy::CatalogError) -> Self {
+        use crate::policy::{CatalogError, ModelError as M};
+        match e {
+            CatalogError::Unknown { name, .. } => Self::NotFound { what: "policy", id: name },
+            CatalogError::Model { name, source } => match source {
+                M::Runtime(_) | M::CudaUnavailable(_) => Self::Internal(format!("model {name}: {source}")),
+                M::Card { .. } | M::SpecVersion { .. } | M::Load { .. } => {
+                    Self::invalid("policy", format!("model {name} cannot be used: {source}"))
+                }
+            },
+        }
+    }
+}
+
+impl From<crate::fleet::FleetError> for ServiceError {
+    fn from(e: crate::fleet::FleetError) -> Self {
+        use crate::fleet::FleetError as F;
+        match e {
+            F::Invalid { field, message } => Self::Invalid { field: Some(field), message },
+            F::Conflict { field, message } => Self::Conflict { field: Some(field), message },
+            F::NotFound { what, id } => Self::NotFound { what, id },
+            F::Duplicate { what, id } => Self::Duplicate { what, id },
+            F::TooLarge { what, count, limit } => Self::TooLarge {
+                message: format!("{what}: {count} {what}, at most {limit} per session (limits.{what})"),
+            },
+            F::Policy(e) => Self::Internal(e.to_string()),
+        }
+    }
+}
+
 impl From<crate::problem::InstanceError> for ServiceError {
     fn from(e: crate::problem::InstanceError) -> Self {
         match e {

@@ -7,19 +7,13 @@ use std::sync::Arc;
 use tokio_stream::{Stream, StreamExt};
 use tonic::{Request, Response, Status, Streaming};
 
-use super::rest::{Work, blocking};
-use super::{App, Assignment, Event, ServiceError};
+use super::{App, ServiceError, Work, metrics};
+use crate::fleet::{Assignment, Event};
 use crate::map::{Cell, Connectivity};
 use crate::problem::{InstanceSpec, Robot, Task};
 use crate::sim::Schedule;
 
-/// The generated messages and service traits.
-pub mod pb {
-    tonic::include_proto!("mrta.v1");
-    /// For server reflection.
-    pub const DESCRIPTOR: &[u8] = tonic::include_file_descriptor_set!("mrta_descriptor");
-}
-
+use crate::proto as pb;
 use pb::allocator_server::{Allocator, AllocatorServer};
 
 /// The Allocator service over `app`.
@@ -33,8 +27,23 @@ impl From<ServiceError> for Status {
             Some(field) => format!("{} (field {field})", e.public_message()),
             None => e.public_message(),
         };
-        Status::new(e.grpc_code(), message)
+        let mut status = Status::new(e.grpc_code(), message);
+        if let ServiceError::Exhausted { retry_after_s, .. } = e {
+            // as REST's Retry-After header: seconds before a retry may succeed
+            status.metadata_mut().insert("retry-after", retry_after_s.into());
+        }
+        status
     }
+}
+
+/// Counts a call (or a streamed event) in the request metrics, as REST counts its requests.
+fn counted<T>(result: Result<T, ServiceError>) -> Result<T, ServiceError> {
+    let status = match &result {
+        Ok(_) => 200,
+        Err(e) => e.status().0.as_u16(),
+    };
+    metrics::observe_request(status);
+    result
 }
 
 fn cell(c: Option<pb::Cell>, field: String) -> Result<Cell, ServiceError> {
@@ -79,31 +88,6 @@ fn spec(r: pb::SolveRequest) -> Result<(String, Option<String>, u64, InstanceSpe
     };
     let policy = (!r.policy.is_empty()).then_some(r.policy);
     Ok((r.map_id, policy, r.seed, spec))
-}
-
-/// The gRPC request for an instance (its `map` field names the map id).
-pub fn request(spec: &InstanceSpec, policy: Option<&str>) -> pb::SolveRequest {
-    let cell = |c: Cell| Some(pb::Cell { x: c.x, y: c.y });
-    pb::SolveRequest {
-        map_id: spec.map.clone(),
-        policy: policy.unwrap_or_default().to_string(),
-        seed: 0,
-        connectivity: u32::from(u8::from(spec.connectivity)),
-        speed: spec.speed,
-        payload_types: spec.payload_types as u32,
-        robots: (spec.robots.iter())
-            .map(|r| pb::Robot { id: r.id.clone(), cell: cell(r.cell), capacity: r.capacity.clone() })
-            .collect(),
-        tasks: (spec.tasks.iter())
-            .map(|t| pb::Task {
-                id: t.id.clone(),
-                cell: cell(t.cell),
-                workload: t.workload,
-                payload: t.payload as u32,
-                deadline: t.deadline,
-            })
-            .collect(),
-    }
 }
 
 fn schedule(s: Schedule) -> pb::Schedule {
@@ -171,18 +155,20 @@ fn event(e: pb::FleetEvent) -> Result<(String, Event), ServiceError> {
     Ok((e.session_id, event))
 }
 
-/// One unit of gRPC work (a call, or one event of a stream): a slot of limits.concurrency,
-/// shared with REST, or RESOURCE_EXHAUSTED at once; then the work off the executor, within
-/// limits.request_timeout_ms (DEADLINE_EXCEEDED past it).
+/// One unit of gRPC work (a call, or one event of a stream) through [`super::Exec::call`]: a
+/// slot of limits.concurrency shared with REST, or RESOURCE_EXHAUSTED at once; then the work off
+/// the executor within limits.request_timeout_ms (DEADLINE_EXCEEDED past it); counted.
 async fn guarded<T: Send + 'static>(
     app: &Arc<App>,
+    parsed: Result<impl FnOnce(&App) -> Result<T, ServiceError> + Send + 'static, ServiceError>,
     work: Work,
-    f: impl FnOnce(&App) -> Result<T, ServiceError> + Send + 'static,
 ) -> Result<T, ServiceError> {
-    let _slot = app.admit()?;
     let worker = app.clone();
-    let job = blocking(app, work, move || f(&worker));
-    tokio::time::timeout(app.config.limits.request_timeout(), job).await.map_err(|_| super::too_slow())?
+    let result = match parsed {
+        Ok(f) => app.exec.call(work, move || f(&worker)).await,
+        Err(e) => Err(e),
+    };
+    counted(result)
 }
 
 type ReplyStream = Pin<Box<dyn Stream<Item = Result<pb::EventReply, Status>> + Send>>;
@@ -190,10 +176,10 @@ type ReplyStream = Pin<Box<dyn Stream<Item = Result<pb::EventReply, Status>> + S
 #[tonic::async_trait]
 impl Allocator for Grpc {
     async fn solve(&self, request: Request<pb::SolveRequest>) -> Result<Response<pb::Schedule>, Status> {
-        let (map_id, policy, seed, spec) = spec(request.into_inner())?;
-        let s =
-            guarded(&self.app, Work::Bulk, move |app| app.solve(app.prepare(&map_id, policy, seed, spec)?))
-                .await?;
+        let job = spec(request.into_inner()).map(|(map_id, policy, seed, spec)| {
+            move |app: &App| app.solve(app.prepare(&map_id, policy, seed, spec)?)
+        });
+        let s = guarded(&self.app, job, Work::Bulk).await?;
         Ok(Response::new(schedule(s)))
     }
 
@@ -201,11 +187,10 @@ impl Allocator for Grpc {
         &self,
         request: Request<pb::SolveRequest>,
     ) -> Result<Response<pb::SessionCreated>, Status> {
-        let (map_id, policy, seed, spec) = spec(request.into_inner())?;
-        let c = guarded(&self.app, Work::Bulk, move |app| {
-            app.create_session(app.prepare(&map_id, policy, seed, spec)?)
-        })
-        .await?;
+        let job = spec(request.into_inner()).map(|(map_id, policy, seed, spec)| {
+            move |app: &App| app.create_session(app.prepare(&map_id, policy, seed, spec)?)
+        });
+        let c = guarded(&self.app, job, Work::Bulk).await?;
         Ok(Response::new(pb::SessionCreated {
             id: c.id,
             map_id: c.map_id,
@@ -228,12 +213,8 @@ impl Allocator for Grpc {
                 let reply = match next {
                     Ok(e) => {
                         let id = e.session_id.clone();
-                        let result = match event(e) {
-                            Ok((sid, ev)) => {
-                                guarded(&app, Work::Decision, move |app| app.event(&sid, ev)).await
-                            }
-                            Err(err) => Err(err),
-                        };
+                        let job = event(e).map(|(sid, ev)| move |app: &App| app.event(&sid, ev));
+                        let result = guarded(&app, job, Work::Decision).await;
                         Ok(match result {
                             Ok(a) => pb::EventReply {
                                 session_id: id,
@@ -264,16 +245,31 @@ impl Allocator for Grpc {
     }
 }
 
-/// The Allocator service, gRPC health (reporting it serving) and reflection, as one router.
+/// The Allocator service, gRPC health and reflection (v1 and v1alpha: older clients such as
+/// grpcio-reflection and grpcurl speak only v1alpha), as one router. Health says SERVING
+/// exactly when `/readyz` says 200, and follows it.
 pub async fn routes(
     app: Arc<App>,
 ) -> Result<tonic::service::Routes, Box<dyn std::error::Error + Send + Sync>> {
     let (reporter, health) = tonic_health::server::health_reporter();
-    reporter.set_serving::<AllocatorServer<Grpc>>().await;
-    let reflection = tonic_reflection::server::Builder::configure()
-        .register_encoded_file_descriptor_set(pb::DESCRIPTOR)
-        .build_v1()?;
-    let mut routes = tonic::service::Routes::new(AllocatorServer::new(Grpc { app }));
-    routes = routes.add_service(health).add_service(reflection);
-    Ok(routes)
+    let mut ready = app.watch_ready();
+    tokio::spawn(async move {
+        loop {
+            let now = *ready.borrow_and_update();
+            if now {
+                reporter.set_serving::<AllocatorServer<Grpc>>().await;
+            } else {
+                reporter.set_not_serving::<AllocatorServer<Grpc>>().await;
+            }
+            if ready.changed().await.is_err() {
+                break;
+            }
+        }
+    });
+    let reflection = || {
+        tonic_reflection::server::Builder::configure().register_encoded_file_descriptor_set(pb::DESCRIPTOR)
+    };
+    let (v1, v1alpha) = (reflection().build_v1()?, reflection().build_v1alpha()?);
+    let routes = tonic::service::Routes::new(AllocatorServer::new(Grpc { app }));
+    Ok(routes.add_service(health).add_service(v1).add_service(v1alpha))
 }

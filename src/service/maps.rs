@@ -17,19 +17,19 @@ pub struct MapEntry {
     pub id: String,
     pub source: &'static str,
     pub grid: Arc<Grid>,
-    four: RoutingMap,
-    eight: RoutingMap,
+    four: Arc<RoutingMap>,
+    eight: Arc<RoutingMap>,
 }
 
 impl MapEntry {
     fn new(id: String, source: &'static str, grid: Grid) -> Self {
         let grid = Arc::new(grid);
-        let four = RoutingMap::new(id.as_str(), grid.clone(), Connectivity::Four);
-        let eight = RoutingMap::new(id.as_str(), grid.clone(), Connectivity::Eight);
+        let four = Arc::new(RoutingMap::new(id.as_str(), grid.clone(), Connectivity::Four));
+        let eight = Arc::new(RoutingMap::new(id.as_str(), grid.clone(), Connectivity::Eight));
         Self { id, source, grid, four, eight }
     }
 
-    pub fn routing(&self, connectivity: Connectivity) -> &RoutingMap {
+    pub fn routing(&self, connectivity: Connectivity) -> &Arc<RoutingMap> {
         match connectivity {
             Connectivity::Four => &self.four,
             Connectivity::Eight => &self.eight,

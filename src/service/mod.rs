@@ -4,10 +4,10 @@
 
 mod config;
 mod error;
-pub mod grpc;
+mod exec;
+mod grpc;
 mod maps;
 pub mod metrics;
-mod models;
 mod rest;
 mod session;
 
@@ -15,17 +15,21 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
+use crate::fleet::{Assignment, Event};
 pub use config::{Limits, ServiceConfig};
 pub use error::ServiceError;
+pub use exec::{Exec, Work};
 pub use maps::{MapEntry, MapInfo, MapRegistry};
-pub use models::{Catalog, PolicyInfo};
 pub use rest::{ROUTES, router};
-pub use session::{Assignment, Event, Session, SessionView};
+pub use session::{Session, SessionView};
 
 use crate::map::{DistanceCache, MapLimits};
-use crate::policy::Device;
+use crate::policy::{Catalog, run_episode};
 use crate::problem::{Instance, InstanceSpec};
-use crate::sim::{Schedule, run_episode};
+use crate::sim::Schedule;
+
+/// The bundled model the service decides with when a request names no policy.
+pub const DEFAULT_POLICY: &str = "e2an-basic";
 
 /// What creating a session answers.
 #[derive(Debug, Clone, serde::Serialize)]
@@ -42,14 +46,12 @@ pub struct App {
     pub maps: MapRegistry,
     pub cache: DistanceCache,
     pub catalog: Catalog,
+    /// Admission, the request timeout and the blocking pool, for both transports.
+    pub exec: Exec,
     sessions: moka::sync::Cache<String, Arc<Mutex<Session>>>,
     next_session: AtomicU64,
-    /// One permit per core for CPU work (solves, session creation, decisions).
-    cpu: tokio::sync::Semaphore,
-    /// Half the cores (at least one) for bulk work: solves and session creation.
-    bulk: tokio::sync::Semaphore,
-    /// Requests in flight over both protocols (limits.concurrency); past it, load is shed.
-    inflight: Arc<tokio::sync::Semaphore>,
+    /// Whether the service is ready (a map is registered), for gRPC health to follow.
+    ready: tokio::sync::watch::Sender<bool>,
 }
 
 /// A request for an instance: the instance JSON with `map_id` in place of `map`, an optional
@@ -67,12 +69,7 @@ impl App {
         let maps = MapRegistry::default();
         let n = maps.load_dir(&config.maps_dir, config.map_limits())?;
         tracing::info!(maps = n, dir = %config.maps_dir.display(), "maps registered");
-        let device = match config.device.as_str() {
-            "cpu" => Device::Cpu,
-            "cuda" => Device::Cuda,
-            other => return Err(format!("device: {other:?}, expected cpu or cuda")),
-        };
-        let catalog = Catalog::new(&config.models_dir, device, "e2an-basic");
+        let catalog = Catalog::new(&config.models_dir, config.device, DEFAULT_POLICY);
         tracing::info!(
             default_policy = catalog.default_policy(),
             provider = catalog.provider(),
@@ -87,11 +84,27 @@ impl App {
             catalog,
             sessions,
             next_session: AtomicU64::new(1),
-            cpu: tokio::sync::Semaphore::new(cores()),
-            bulk: tokio::sync::Semaphore::new((cores() / 2).max(1)),
-            inflight: Arc::new(tokio::sync::Semaphore::new(config.limits.concurrency.max(1))),
+            exec: Exec::new(&config.limits),
+            ready: tokio::sync::watch::Sender::new(n > 0),
             config,
         }))
+    }
+
+    /// Ready to serve: at least one map is registered (`/readyz` 200, gRPC health SERVING).
+    pub fn ready(&self) -> bool {
+        !self.maps.is_empty()
+    }
+
+    /// Readiness as it changes.
+    pub fn watch_ready(&self) -> tokio::sync::watch::Receiver<bool> {
+        self.ready.subscribe()
+    }
+
+    /// Registers an uploaded map (see [`MapRegistry::upload`]); the service may become ready.
+    pub fn upload_map(&self, id: Option<&str>, text: &str) -> Result<(Arc<MapEntry>, bool), ServiceError> {
+        let uploaded = self.maps.upload(id, text, self.config.map_limits())?;
+        self.ready.send_replace(self.ready());
+        Ok(uploaded)
     }
 
     /// Parses and checks an instance request body against its map and the limits.
@@ -155,9 +168,8 @@ impl App {
         let (name, mut policy) = self.catalog.build(req.policy.as_deref(), req.seed)?;
         let span = tracing::info_span!("solve", map = %req.map.id, policy = %name);
         let _enter = span.enter();
-        let mut schedule = run_episode(&req.instance, policy.as_mut())
+        let schedule = run_episode(&req.instance, policy.as_mut())
             .map_err(|e| ServiceError::Internal(format!("episode failed: {e}")))?;
-        schedule.policy = name;
         schedule
             .validate(&req.instance)
             .map_err(|e| ServiceError::Internal(format!("schedule invalid: {e}")))?;
@@ -176,7 +188,7 @@ impl App {
             name.clone(),
             req.instance,
             policy,
-            self.config.limits.clone(),
+            &self.config.limits,
         )?;
         self.add_session(session)?;
         tracing::info!(assignments = assignments.len(), "session created");
@@ -196,15 +208,6 @@ impl App {
             map = self.maps.update_cells(&map.id, blocked, freed)?;
         }
         s.apply(event, map, &self.cache)
-    }
-
-    /// A slot for one request (or one streamed event), or `Exhausted` at once when every slot
-    /// of limits.concurrency is taken: shedding instead of queueing without bound.
-    pub fn admit(&self) -> Result<tokio::sync::OwnedSemaphorePermit, ServiceError> {
-        self.inflight.clone().try_acquire_owned().map_err(|_| {
-            metrics::observe_shed();
-            overloaded()
-        })
     }
 
     /// Stores a new session, unless the sessions limit is reached.
@@ -232,6 +235,11 @@ impl App {
         format!("s-{:016x}", crate::problem::instance_seed(salt, n))
     }
 
+    /// The state of session `id` (blocking: it waits for the session's lock).
+    pub fn view(&self, id: &str) -> Result<SessionView, ServiceError> {
+        Ok(self.session(id)?.lock().unwrap_or_else(|e| e.into_inner()).view())
+    }
+
     pub fn session(&self, id: &str) -> Result<Arc<Mutex<Session>>, ServiceError> {
         self.sessions.get(id).ok_or_else(|| ServiceError::NotFound { what: "session", id: id.to_string() })
     }
@@ -247,21 +255,6 @@ impl App {
         self.sessions.run_pending_tasks();
         self.sessions.entry_count()
     }
-}
-
-fn overloaded() -> ServiceError {
-    ServiceError::Exhausted {
-        message: "too many requests in flight (limits.concurrency)".into(),
-        retry_after_s: 1,
-    }
-}
-
-fn too_slow() -> ServiceError {
-    ServiceError::Timeout { message: "the request took too long (limits.request_timeout_ms)".into() }
-}
-
-fn cores() -> usize {
-    std::thread::available_parallelism().map_or(1, |n| n.get())
 }
 
 impl ServiceConfig {

@@ -1,23 +1,23 @@
 //! The REST API (described in openapi.yaml). Handlers parse, hand the work to [`App`] on the
 //! blocking pool (distance fields and inference are CPU work), and map errors in one place.
+//! Admission and the request timeout come from [`super::Exec`], as for gRPC.
 
 use std::sync::Arc;
 
 use axum::body::Bytes;
-use axum::error_handling::HandleErrorLayer;
 use axum::extract::rejection::BytesRejection;
 use axum::extract::{Path, Query, Request, State};
 use axum::http::{StatusCode, header};
 use axum::middleware::{self, Next};
 use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post};
-use axum::{BoxError, Json, Router};
+use axum::{Json, Router};
 use serde::Deserialize;
 use serde_json::json;
-use tower::ServiceBuilder;
 
 use super::metrics::{self, Gauges};
-use super::{App, Event, ServiceError, error::parse_json};
+use super::{App, ServiceError, Work, error::parse_json};
+use crate::fleet::Event;
 
 type Result<T> = std::result::Result<T, ServiceError>;
 
@@ -49,15 +49,7 @@ pub fn router(app: Arc<App>) -> Router {
         .route("/v1/sessions", post(create_session))
         .route("/v1/sessions/{id}", get(get_session).delete(delete_session))
         .route("/v1/sessions/{id}/events", post(post_event))
-        .layer(
-            ServiceBuilder::new()
-                .layer(HandleErrorLayer::new(overloaded))
-                .load_shed()
-                // one semaphore for every route and the gRPC side (`concurrency_limit` would
-                // make one per route)
-                .layer(tower::limit::GlobalConcurrencyLimitLayer::with_semaphore(app.inflight.clone()))
-                .timeout(limits.request_timeout()),
-        );
+        .layer(middleware::from_fn_with_state(app.clone(), admitted));
     Router::new()
         .route("/healthz", get(healthz))
         .route("/readyz", get(readyz))
@@ -82,16 +74,14 @@ async fn count_requests(req: Request, next: Next) -> Response {
     response
 }
 
-/// Past the concurrency limit or the request timeout.
-async fn overloaded(err: BoxError) -> ServiceError {
-    if err.is::<tower::load_shed::error::Overloaded>() {
-        metrics::observe_shed();
-        super::overloaded()
-    } else if err.is::<tower::timeout::error::Elapsed>() {
-        super::too_slow()
-    } else {
-        ServiceError::Internal(err.to_string())
-    }
+/// Every API request holds a slot of limits.concurrency (shared with gRPC) and answers within
+/// limits.request_timeout_ms.
+async fn admitted(State(app): State<Arc<App>>, req: Request, next: Next) -> Response {
+    let answer = async {
+        let _slot = app.exec.admit()?;
+        app.exec.deadline(async { Ok(next.run(req).await) }).await
+    };
+    answer.await.unwrap_or_else(IntoResponse::into_response)
 }
 
 async fn not_found() -> ServiceError {
@@ -109,45 +99,14 @@ fn body(b: std::result::Result<Bytes, BytesRejection>) -> Result<Bytes> {
     })
 }
 
-/// How long a job may hold a core.
-#[derive(Clone, Copy, PartialEq, Eq)]
-pub(crate) enum Work {
-    /// One decision (an event): milliseconds.
-    Decision,
-    /// A whole instance (a solve, a new session's distances): up to seconds.
-    Bulk,
-}
-
-/// Runs CPU work off the async executor, at most one job per core at a time; the rest wait
-/// their turn in arrival order (fair semaphores). Bulk work may take only half the cores, so
-/// a burst of new sessions or solves cannot hold up the decisions of running fleets.
-pub(crate) async fn blocking<T: Send + 'static>(
-    app: &App,
-    work: Work,
-    f: impl FnOnce() -> Result<T> + Send + 'static,
-) -> Result<T> {
-    let closed = |e: tokio::sync::AcquireError| ServiceError::Internal(format!("worker pool closed: {e}"));
-    let _bulk = match work {
-        Work::Bulk => Some(app.bulk.acquire().await.map_err(closed)?),
-        Work::Decision => None,
-    };
-    let _core = app.cpu.acquire().await.map_err(closed)?;
-    // the work's spans stay children of the request's
-    let span = tracing::Span::current();
-    tokio::task::spawn_blocking(move || span.in_scope(f))
-        .await
-        .map_err(|e| ServiceError::Internal(format!("worker failed: {e}")))?
-}
-
 async fn healthz() -> Json<serde_json::Value> {
     Json(json!({"status": "ok"}))
 }
 
 async fn readyz(State(app): State<Arc<App>>) -> Response {
-    let maps = app.maps.len();
     let model = app.catalog.model_loaded();
-    let body = json!({"maps": maps, "model_loaded": model, "default_policy": app.catalog.default_policy()});
-    let status = if maps > 0 { StatusCode::OK } else { StatusCode::SERVICE_UNAVAILABLE };
+    let body = json!({"maps": app.maps.len(), "model_loaded": model, "default_policy": app.catalog.default_policy()});
+    let status = if app.ready() { StatusCode::OK } else { StatusCode::SERVICE_UNAVAILABLE };
     (status, Json(body)).into_response()
 }
 
@@ -175,7 +134,7 @@ async fn upload_map(
     let b = body(b)?;
     let text = std::str::from_utf8(&b)
         .map_err(|_| ServiceError::invalid("body", "MovingAI map text must be UTF-8"))?;
-    let (entry, created) = app.maps.upload(q.id.as_deref(), text, app.config.map_limits())?;
+    let (entry, created) = app.upload_map(q.id.as_deref(), text)?;
     let status = if created { StatusCode::CREATED } else { StatusCode::OK };
     Ok((status, Json(entry.info())).into_response())
 }
@@ -197,7 +156,8 @@ async fn solve(
     b: std::result::Result<Bytes, BytesRejection>,
 ) -> Result<Response> {
     let b = body(b)?;
-    let schedule = blocking(&app.clone(), Work::Bulk, move || app.solve(app.instance_request(&b)?)).await?;
+    let schedule =
+        app.clone().exec.blocking(Work::Bulk, move || app.solve(app.instance_request(&b)?)).await?;
     Ok(Json(schedule).into_response())
 }
 
@@ -207,7 +167,7 @@ async fn create_session(
 ) -> Result<Response> {
     let b = body(b)?;
     let created =
-        blocking(&app.clone(), Work::Bulk, move || app.create_session(app.instance_request(&b)?)).await?;
+        app.clone().exec.blocking(Work::Bulk, move || app.create_session(app.instance_request(&b)?)).await?;
     Ok((StatusCode::CREATED, Json(created)).into_response())
 }
 
@@ -218,7 +178,7 @@ async fn post_event(
 ) -> Result<Json<serde_json::Value>> {
     let b = body(b)?;
     let event: Event = parse_json(&b)?;
-    let assignments = blocking(&app.clone(), Work::Decision, move || app.event(&id, event)).await?;
+    let assignments = app.clone().exec.blocking(Work::Decision, move || app.event(&id, event)).await?;
     Ok(Json(json!({"assignments": assignments})))
 }
 
@@ -226,9 +186,8 @@ async fn get_session(
     State(app): State<Arc<App>>,
     Path(id): Path<String>,
 ) -> Result<Json<super::SessionView>> {
-    let session = app.session(&id)?;
-    let view = session.lock().unwrap_or_else(|e| e.into_inner()).view()?;
-    Ok(Json(view))
+    // the session's lock is a blocking one: taken on the pool, never on the executor
+    Ok(Json(app.clone().exec.blocking(Work::Decision, move || app.view(&id)).await?))
 }
 
 async fn delete_session(State(app): State<Arc<App>>, Path(id): Path<String>) -> Result<StatusCode> {

@@ -51,8 +51,9 @@ pub enum SimError {
 }
 
 /// An episode's progress without its instance: what a long-lived session keeps between events
-/// (the state borrows its instance, the session owns it).
-#[derive(Debug, Clone)]
+/// (the state borrows its instance, the session owns it). The default is the progress of no
+/// robots and no tasks, a placeholder while a state borrows the real one.
+#[derive(Debug, Clone, Default)]
 pub struct Progress {
     episode: u64,
     robots: Vec<RobotState>,

@@ -4,9 +4,10 @@
 use std::collections::BTreeMap;
 
 use mrta::policy::Edf;
-use mrta::service::grpc::pb;
-use mrta::service::grpc::pb::allocator_client::AllocatorClient;
-use mrta::sim::{Schedule, run_episode};
+use mrta::policy::run_episode;
+use mrta::proto as pb;
+use mrta::proto::allocator_client::AllocatorClient;
+use mrta::sim::Schedule;
 use serde_json::Value;
 
 use crate::service::{instance, spawn};

@@ -4,7 +4,7 @@ use std::path::PathBuf;
 
 use mrta::graph::{GraphFeatures, SPEC_VERSION};
 use mrta::map::DistanceCache;
-use mrta::policy::{Device, E2anPolicy, ModelError};
+use mrta::policy::{Device, ModelError, OnnxPolicy};
 use mrta::problem::load_instance;
 use mrta::sim::SimState;
 
@@ -36,7 +36,7 @@ fn features_and_logits_match_the_golden_vectors() {
     let golden: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(golden_dir.join("golden.json")).unwrap()).unwrap();
     assert_eq!(golden["feature_spec_version"], SPEC_VERSION);
-    let mut policy = E2anPolicy::load(&model(), Device::Cpu, false).unwrap_or_else(|e| panic!("{e}"));
+    let mut policy = OnnxPolicy::load(&model(), Device::Cpu, false).unwrap_or_else(|e| panic!("{e}"));
     let cache = DistanceCache::default();
     let cases = golden["cases"].as_array().unwrap();
     assert!(cases.len() >= 4);
@@ -87,8 +87,8 @@ fn incremental_inference_equals_inference_from_scratch() {
     );
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let cache = DistanceCache::default();
-    let mut incremental = E2anPolicy::load(&model(), Device::Cpu, false).unwrap();
-    let mut fresh = E2anPolicy::load(&model(), Device::Cpu, false).unwrap();
+    let mut incremental = OnnxPolicy::load(&model(), Device::Cpu, false).unwrap();
+    let mut fresh = OnnxPolicy::load(&model(), Device::Cpu, false).unwrap();
     for i in 0..2 {
         let inst = load_instance(&dir.path().join(format!("instance-000{i}.json")), &cache).unwrap();
         let mut state = SimState::new(&inst);
@@ -120,11 +120,11 @@ fn a_model_with_another_feature_version_is_refused() {
         serde_json::from_str(&std::fs::read_to_string(model().with_extension("json")).unwrap()).unwrap();
     card["feature_spec_version"] = 0.into();
     std::fs::write(copy.with_extension("json"), card.to_string()).unwrap();
-    let err = E2anPolicy::load(&copy, Device::Cpu, false).unwrap_err();
+    let err = OnnxPolicy::load(&copy, Device::Cpu, false).unwrap_err();
     assert!(matches!(err, ModelError::SpecVersion { found: 0, .. }), "{err}");
     assert!(err.to_string().contains("feature spec version 0"), "{err}");
     std::fs::remove_file(copy.with_extension("json")).unwrap();
-    let err = E2anPolicy::load(&copy, Device::Cpu, false).unwrap_err();
+    let err = OnnxPolicy::load(&copy, Device::Cpu, false).unwrap_err();
     assert!(err.to_string().contains("old.json: model card: cannot read"), "{err}");
 }
 
@@ -133,10 +133,10 @@ fn strict_cuda_without_the_feature_fails_clearly() {
     if cfg!(feature = "cuda") {
         return;
     }
-    let err = E2anPolicy::load(&model(), Device::Cuda, true).unwrap_err();
+    let err = OnnxPolicy::load(&model(), Device::Cuda, true).unwrap_err();
     assert!(err.to_string().contains("without the `cuda` feature"), "{err}");
     // without --strict it falls back to the CPU
-    let p = E2anPolicy::load(&model(), Device::Cuda, false).unwrap();
+    let p = OnnxPolicy::load(&model(), Device::Cuda, false).unwrap();
     assert_eq!(p.provider(), "cpu");
 }
 

@@ -1,5 +1,5 @@
-use mrta::policy::{BigMrta, Edf, Nearest, Policy, PolicyName};
-use mrta::sim::{SimState, run_episode};
+use mrta::policy::{BigMrta, Edf, Heuristic, Nearest, Policy, run_episode};
+use mrta::sim::SimState;
 use serde_json::json;
 
 use crate::helpers::{basic_instance, open_instance};
@@ -59,7 +59,7 @@ fn edf_prefers_on_time_tasks_then_falls_back_to_the_earliest_deadline() {
 #[test]
 fn random_is_seeded_and_uniform_over_valid_tasks() {
     let inst = basic_instance("rooms-100-r8.map", 4, 30, 2);
-    let run = |seed| run_episode(&inst, PolicyName::Random.build(seed).unwrap().as_mut()).unwrap();
+    let run = |seed| run_episode(&inst, Heuristic::Random.build(seed).as_mut()).unwrap();
     assert_eq!(run(5), run(5));
     assert_ne!(run(5).robots, run(6).robots);
     // first choice over many seeds covers many tasks
@@ -67,7 +67,7 @@ fn random_is_seeded_and_uniform_over_valid_tasks() {
     for seed in 0..200 {
         let mut state = SimState::new(&inst);
         let r = state.decision_robot().unwrap();
-        first.insert(PolicyName::Random.build(seed).unwrap().choose(&state, r).unwrap().unwrap());
+        first.insert(Heuristic::Random.build(seed).choose(&state, r).unwrap().unwrap());
     }
     assert!(first.len() > 20, "only {} distinct first picks", first.len());
 }
@@ -80,14 +80,14 @@ fn all_policies_give_valid_schedules_on_generated_instances() {
         for seed in 0..3 {
             let inst = basic_instance(map, robots, tasks, seed);
             let mut rates = Vec::new();
-            for name in PolicyName::HEURISTICS {
-                let s = run_episode(&inst, name.build(seed).unwrap().as_mut()).unwrap();
+            for name in Heuristic::ALL {
+                let s = run_episode(&inst, name.build(seed).as_mut()).unwrap();
                 s.validate(&inst).unwrap_or_else(|e| panic!("{name} on {map}: {e}"));
                 assert_eq!(s.unassigned.len(), 0);
                 rates.push((name, s.success_rate));
             }
             let rate = |n| rates.iter().find(|(m, _)| *m == n).unwrap().1;
-            assert!(rate(PolicyName::Edf) >= rate(PolicyName::Random), "{map}: {rates:?}");
+            assert!(rate(Heuristic::Edf) >= rate(Heuristic::Random), "{map}: {rates:?}");
         }
     }
 }

@@ -6,9 +6,10 @@ use std::time::Duration;
 
 use mrta::map::{Cell, DistanceCache};
 use mrta::policy::Edf;
+use mrta::policy::run_episode;
 use mrta::problem::{Preset, generate_instance};
 use mrta::service::{App, ServiceConfig};
-use mrta::sim::{Schedule, run_episode};
+use mrta::sim::Schedule;
 use serde_json::{Value, json};
 
 use crate::helpers::{maps_dir, routing, shipped};

@@ -1,5 +1,5 @@
-use mrta::policy::{Edf, Policy, PolicyName};
-use mrta::sim::{Location, Schedule, SimError, SimState, run_episode};
+use mrta::policy::{Edf, Heuristic, Policy, run_episode};
+use mrta::sim::{Location, Schedule, SimError, SimState};
 use serde_json::json;
 
 use crate::helpers::open_instance;
@@ -159,8 +159,8 @@ fn a_policy_that_picks_an_invalid_task_is_an_error() {
 #[test]
 fn every_policy_finishes_every_servable_task() {
     let inst = corridor(100.0);
-    for name in PolicyName::HEURISTICS {
-        let s = run_episode(&inst, name.build(1).unwrap().as_mut()).unwrap();
+    for name in Heuristic::ALL {
+        let s = run_episode(&inst, name.build(1).as_mut()).unwrap();
         let done: usize = s.robots.iter().map(|r| r.visits.len()).sum();
         assert_eq!(done, 3, "{name}");
         s.validate(&inst).unwrap();

@@ -1,8 +1,9 @@
-//! Policies the service offers by name: the heuristics, and every model in the models folder
-//! with a valid card (`NAME.onnx` + `NAME.json`). The folder is read at each lookup, so a model
-//! the trainer publishes (write, then rename) is offered without a restart; a session keeps the
-//! model it was created with, loaded into memory. A model is loaded once per version of its file
-//! and shared by every policy made from it (its ONNX Runtime sessions are pooled per decision).
+//! Policies by name: the heuristics, and every model in a models folder with a valid card
+//! (`NAME.onnx` + `NAME.json`). The service and the CLI offer the same names through it. The
+//! folder is read at each lookup, so a model the trainer publishes (write, then rename) is
+//! offered without a restart; a policy keeps the model it was made with, loaded into memory. A
+//! model is loaded once per version of its file and shared by every policy made from it (its
+//! ONNX Runtime sessions are pooled per decision).
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -11,11 +12,10 @@ use std::time::SystemTime;
 
 use serde::Serialize;
 
-use super::ServiceError;
-use crate::policy::onnx::read_card;
-use crate::policy::{Device, E2anModel, E2anPolicy, ModelError, Policy, PolicyName};
+use super::onnx::read_card;
+use super::{Device, Heuristic, ModelError, OnnxModel, OnnxPolicy, Policy};
 
-/// A policy as the API lists it.
+/// A policy as the API and the CLI list it.
 #[derive(Debug, Clone, Serialize)]
 pub struct PolicyInfo {
     pub name: String,
@@ -32,36 +32,46 @@ pub struct PolicyInfo {
 pub struct Catalog {
     dir: PathBuf,
     device: Device,
+    /// With `Device::Cuda`: fail instead of falling back to the CPU.
+    strict: bool,
     /// The policy used when a request names none.
     default: String,
     /// The execution provider the default model runs on ("none" without a model).
     provider: &'static str,
     /// Loaded models by name, with the modification time of the file they came from: a
     /// model replaced on disk is loaded again, and policies made earlier keep the old one.
-    loaded: Mutex<HashMap<String, (SystemTime, Arc<E2anModel>)>>,
+    loaded: Mutex<HashMap<String, (SystemTime, Arc<OnnxModel>)>>,
 }
 
-fn model_error(name: &str, e: ModelError) -> ServiceError {
-    match e {
-        ModelError::RuntimeMissing { .. } | ModelError::Runtime(_) | ModelError::CudaUnavailable(_) => {
-            ServiceError::Internal(format!("model {name}: {e}"))
-        }
-        ModelError::Card { .. } | ModelError::SpecVersion { .. } | ModelError::Load { .. } => {
-            ServiceError::invalid("policy", format!("model {name} cannot be used: {e}"))
-        }
-    }
+/// Why a name gave no policy.
+#[derive(Debug, thiserror::Error)]
+pub enum CatalogError {
+    #[error("policy {name:?} not found: not a heuristic ({}) nor a model in {}", heuristics(), dir.display())]
+    Unknown { name: String, dir: PathBuf },
+    #[error("model {name}: {source}")]
+    Model { name: String, source: ModelError },
+}
+
+fn heuristics() -> String {
+    Heuristic::ALL.map(Heuristic::as_str).join(", ")
 }
 
 impl Catalog {
-    /// The catalog over `dir`; the default policy is `default_model` when it loads, else edf.
-    pub fn new(dir: &Path, device: Device, default_model: &str) -> Self {
-        let mut catalog = Self {
+    /// The catalog over `dir`, loading nothing yet; the default policy is edf.
+    pub fn open(dir: &Path, device: Device, strict: bool) -> Self {
+        Self {
             dir: dir.to_path_buf(),
             device,
+            strict,
             default: "edf".into(),
             provider: "none",
             loaded: Mutex::default(),
-        };
+        }
+    }
+
+    /// The catalog over `dir`; the default policy is `default_model` when it loads, else edf.
+    pub fn new(dir: &Path, device: Device, default_model: &str) -> Self {
+        let mut catalog = Self::open(dir, device, false);
         match catalog.load(default_model) {
             Ok(m) => {
                 catalog.default = default_model.to_string();
@@ -95,17 +105,17 @@ impl Catalog {
     }
 
     /// The model `name`, loaded once per version of its file.
-    fn load(&self, name: &str) -> Result<Arc<E2anModel>, ServiceError> {
-        let file = self
-            .model_file(name)
-            .ok_or_else(|| ServiceError::NotFound { what: "policy", id: name.to_string() })?;
+    fn load(&self, name: &str) -> Result<Arc<OnnxModel>, CatalogError> {
+        let file = (self.model_file(name))
+            .ok_or_else(|| CatalogError::Unknown { name: name.to_string(), dir: self.dir.clone() })?;
         let stamp = file.metadata().and_then(|m| m.modified()).unwrap_or(SystemTime::UNIX_EPOCH);
         if let Some((when, model)) = self.loaded.lock().unwrap_or_else(|e| e.into_inner()).get(name)
             && *when == stamp
         {
             return Ok(model.clone());
         }
-        let model = E2anModel::load(&file, self.device, false).map_err(|e| model_error(name, e))?;
+        let model = OnnxModel::load(&file, self.device, self.strict)
+            .map_err(|source| CatalogError::Model { name: name.to_string(), source })?;
         self.loaded
             .lock()
             .unwrap_or_else(|e| e.into_inner())
@@ -113,20 +123,20 @@ impl Catalog {
         Ok(model)
     }
 
-    /// A policy by name (`None`: the default), fresh for a session of its own.
-    pub fn build(&self, name: Option<&str>, seed: u64) -> Result<(String, Box<dyn Policy>), ServiceError> {
+    /// A policy by name (`None`: the default), fresh for a session of its own; `seed` drives
+    /// the ones that sample.
+    pub fn build(&self, name: Option<&str>, seed: u64) -> Result<(String, Box<dyn Policy>), CatalogError> {
         let name = name.unwrap_or(&self.default).to_string();
-        if let Some(h) = PolicyName::HEURISTICS.iter().find(|h| h.as_str() == name) {
-            let p = h.build(seed).map_err(|e| ServiceError::Internal(e.to_string()))?;
-            return Ok((name, p));
+        if let Some(h) = Heuristic::named(&name) {
+            return Ok((name, h.build(seed)));
         }
         let model = self.load(&name)?;
-        Ok((name, Box::new(E2anPolicy::new(model))))
+        Ok((name, Box::new(OnnxPolicy::new(model))))
     }
 
     /// Every policy on offer now.
     pub fn list(&self) -> Vec<PolicyInfo> {
-        let mut out: Vec<PolicyInfo> = PolicyName::HEURISTICS
+        let mut out: Vec<PolicyInfo> = Heuristic::ALL
             .iter()
             .map(|h| PolicyInfo {
                 name: h.as_str().into(),

@@ -1,0 +1,137 @@
+//! The commands, one file each; each takes its own `Args`. What they share lives here: how a
+//! command fails, how it finds a policy, and its output helpers.
+
+pub mod bench;
+pub mod eval;
+pub mod loadtest;
+pub mod maps;
+pub mod scenario;
+pub mod serve;
+pub mod solve;
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use clap::{Args, ValueEnum};
+use indicatif::{ProgressBar, ProgressStyle};
+use mrta::policy::{Catalog, DEFAULT_MODEL, Device, Heuristic, OnnxPolicy, Policy};
+
+/// A failed command: bad input exits with 2, anything else with 1.
+pub enum Failure {
+    BadInput(String),
+    Internal(String),
+}
+
+impl std::fmt::Display for Failure {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Failure::BadInput(m) | Failure::Internal(m) => f.write_str(m),
+        }
+    }
+}
+
+pub fn bad(e: impl std::fmt::Display) -> Failure {
+    Failure::BadInput(e.to_string())
+}
+
+pub fn internal(e: impl std::fmt::Display) -> Failure {
+    Failure::Internal(e.to_string())
+}
+
+pub type Result<T = ()> = std::result::Result<T, Failure>;
+
+/// Where inference runs, as the command line says it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum DeviceArg {
+    Cpu,
+    /// The CUDA execution provider (a build with `--features cuda`); falls back to the CPU
+    /// with a warning unless `--strict`.
+    Cuda,
+}
+
+impl From<DeviceArg> for Device {
+    fn from(d: DeviceArg) -> Self {
+        match d {
+            DeviceArg::Cpu => Device::Cpu,
+            DeviceArg::Cuda => Device::Cuda,
+        }
+    }
+}
+
+/// The help of every `--policy`.
+pub const POLICY_HELP: &str = "Policy: random, edf, nearest, bigmrta, a model in --models-dir by name \
+(e2an-basic, ffe-payload, ... as GET /v1/policies lists them), or e2an for the model file at --model";
+
+/// How a command finds and runs the model a `--policy` names.
+#[derive(Args)]
+pub struct ModelArgs {
+    /// ONNX model for `--policy e2an`, for a file outside --models-dir (its card, NAME.json,
+    /// must sit beside it).
+    #[arg(long, default_value = DEFAULT_MODEL)]
+    pub model: PathBuf,
+    /// Folder of the models offered by name.
+    #[arg(long, default_value = "models")]
+    pub models_dir: PathBuf,
+    /// Where models run inference.
+    #[arg(long, value_enum, default_value_t = DeviceArg::Cpu)]
+    pub device: DeviceArg,
+    /// With `--device cuda`: fail instead of falling back to the CPU.
+    #[arg(long)]
+    pub strict: bool,
+}
+
+impl ModelArgs {
+    /// The model file `policy` names, or `None` for a heuristic.
+    pub fn model_file(&self, policy: &str) -> Option<PathBuf> {
+        match policy {
+            _ if Heuristic::named(policy).is_some() => None,
+            "e2an" => Some(self.model.clone()),
+            name => Some(self.models_dir.join(format!("{name}.onnx"))),
+        }
+    }
+
+    /// A fresh `policy`; `seed` drives the ones that sample.
+    pub fn build(&self, policy: &str, seed: u64) -> Result<Box<dyn Policy>> {
+        if policy == "e2an" {
+            let device = self.device.into();
+            return Ok(Box::new(OnnxPolicy::load(&self.model, device, self.strict).map_err(bad)?));
+        }
+        let catalog = Catalog::open(&self.models_dir, self.device.into(), self.strict);
+        Ok(catalog.build(Some(policy), seed).map_err(bad)?.1)
+    }
+}
+
+pub fn print_json(value: &impl serde::Serialize) -> Result {
+    let mut out = std::io::stdout().lock();
+    serde_json::to_writer_pretty(&mut out, value).map_err(internal)?;
+    writeln!(out).map_err(internal)
+}
+
+pub type FileWriter = std::io::BufWriter<std::fs::File>;
+
+/// Creates a file behind a buffer; the error names the file.
+pub fn create_file(path: &Path) -> Result<FileWriter> {
+    let file =
+        std::fs::File::create(path).map_err(|e| bad(format!("{}: cannot create: {e}", path.display())))?;
+    Ok(std::io::BufWriter::new(file))
+}
+
+/// Writes a whole file through a buffer; errors name the file.
+pub fn write_file(path: &Path, f: impl FnOnce(&mut FileWriter) -> std::io::Result<()>) -> Result {
+    let mut w = create_file(path)?;
+    f(&mut w).and_then(|()| w.flush()).map_err(|e| bad(format!("{}: cannot write: {e}", path.display())))
+}
+
+/// Creates a folder and its parents; the error names it.
+pub fn create_dir(dir: &Path) -> Result {
+    std::fs::create_dir_all(dir).map_err(|e| bad(format!("{}: cannot create: {e}", dir.display())))
+}
+
+pub fn progress(len: u64, what: &str) -> ProgressBar {
+    let bar = ProgressBar::new(len);
+    let style = ProgressStyle::with_template(&format!("{{bar:40}} {{pos}}/{{len}} {what} ({{eta}} left)"));
+    if let Ok(style) = style {
+        bar.set_style(style);
+    }
+    bar
+}

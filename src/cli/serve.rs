@@ -1,0 +1,139 @@
+//! `mrta serve`: the allocation service until Ctrl-C or SIGTERM, then it drains the requests
+//! in flight. Flags and `MRTA_*` variables override the `--config` file, which overrides the
+//! defaults.
+
+use std::path::PathBuf;
+
+use clap::Args;
+use mrta::service::{App, ServiceConfig};
+
+use super::{DeviceArg, Result, bad, internal};
+
+/// Run the allocation service: REST on --http and gRPC on --grpc, with the maps and models folders.
+#[derive(Args)]
+pub struct ServeArgs {
+    /// REST listen address [default: 127.0.0.1:8080].
+    #[arg(long, env = "MRTA_HTTP")]
+    http: Option<std::net::SocketAddr>,
+    /// gRPC listen address [default: 127.0.0.1:50051].
+    #[arg(long, env = "MRTA_GRPC")]
+    grpc: Option<std::net::SocketAddr>,
+    /// Maps registered at start: every *.map, id = file stem [default: maps].
+    #[arg(long, env = "MRTA_MAPS_DIR")]
+    maps_dir: Option<PathBuf>,
+    /// Models offered as policies: every NAME.onnx with its card NAME.json [default: models].
+    #[arg(long, env = "MRTA_MODELS_DIR")]
+    models_dir: Option<PathBuf>,
+    /// TOML file with any of: http, maps_dir, models_dir, session_ttl_s, cache_mb, json_logs,
+    /// device, [limits] body_bytes, map_side, robots, tasks, sessions, concurrency,
+    /// request_timeout_ms.
+    #[arg(long, env = "MRTA_CONFIG")]
+    config: Option<PathBuf>,
+    /// Seconds without events before a session expires [default: 3600].
+    #[arg(long, env = "MRTA_SESSION_TTL_S")]
+    session_ttl_s: Option<u64>,
+    /// Live sessions at most [default: 1000].
+    #[arg(long, env = "MRTA_MAX_SESSIONS")]
+    max_sessions: Option<u64>,
+    /// Requests in flight at most; past it, 503 with Retry-After [default: 64].
+    #[arg(long, env = "MRTA_CONCURRENCY")]
+    concurrency: Option<usize>,
+    /// Memory for cached distance fields, MiB [default: 256].
+    #[arg(long, env = "MRTA_CACHE_MB")]
+    cache_mb: Option<u64>,
+    /// Log JSON lines instead of text.
+    #[arg(long, env = "MRTA_JSON_LOGS")]
+    json_logs: bool,
+    /// Where models run inference [default: cpu]; cuda needs a build with `--features cuda`
+    /// and falls back to the CPU with a warning (the log and /metrics say which runs).
+    #[arg(long, env = "MRTA_DEVICE", value_enum)]
+    device: Option<DeviceArg>,
+}
+
+impl ServeArgs {
+    fn config(&self) -> Result<ServiceConfig> {
+        let mut c = ServiceConfig::load(self.config.as_deref()).map_err(bad)?;
+        if let Some(v) = self.http {
+            c.http = v;
+        }
+        if let Some(v) = self.grpc {
+            c.grpc = Some(v);
+        }
+        if let Some(v) = &self.maps_dir {
+            c.maps_dir = v.clone();
+        }
+        if let Some(v) = &self.models_dir {
+            c.models_dir = v.clone();
+        }
+        if let Some(v) = self.session_ttl_s {
+            c.session_ttl_s = v;
+        }
+        if let Some(v) = self.max_sessions {
+            c.limits.sessions = v;
+        }
+        if let Some(v) = self.concurrency {
+            c.limits.concurrency = v;
+        }
+        if let Some(v) = self.cache_mb {
+            c.cache_mb = v;
+        }
+        c.json_logs |= self.json_logs;
+        if let Some(d) = self.device {
+            c.device = d.into();
+        }
+        Ok(c)
+    }
+}
+
+/// Serves until Ctrl-C or SIGTERM, logging at `info` (RUST_LOG overrides it).
+pub fn run(args: &ServeArgs) -> Result {
+    let config = args.config()?;
+    let telemetry = mrta::telemetry::init("info", config.json_logs, true);
+    let served = serve(config);
+    telemetry.shutdown();
+    served
+}
+
+fn serve(config: ServiceConfig) -> Result {
+    let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build().map_err(internal)?;
+    runtime.block_on(async move {
+        let (addr, grpc_addr) = (config.http, config.grpc);
+        let app = App::new(config).map_err(bad)?;
+        let listener = tokio::net::TcpListener::bind(addr)
+            .await
+            .map_err(|e| bad(format!("--http {addr}: cannot listen: {e}")))?;
+        let grpc = match grpc_addr {
+            Some(g) => Some(
+                tokio::net::TcpListener::bind(g)
+                    .await
+                    .map_err(|e| bad(format!("--grpc {g}: cannot listen: {e}")))?,
+            ),
+            None => None,
+        };
+        tracing::info!(http = %addr, grpc = ?grpc_addr, "listening");
+        mrta::service::serve(listener, grpc, app, shutdown_signal()).await.map_err(internal)?;
+        tracing::info!("shut down");
+        Ok(())
+    })
+}
+
+async fn shutdown_signal() {
+    let ctrl_c = async {
+        let _ = tokio::signal::ctrl_c().await;
+    };
+    #[cfg(unix)]
+    let term = async {
+        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            Ok(mut s) => {
+                s.recv().await;
+            }
+            Err(_) => std::future::pending::<()>().await,
+        }
+    };
+    #[cfg(not(unix))]
+    let term = std::future::pending::<()>();
+    tokio::select! {
+        () = ctrl_c => {},
+        () = term => {},
+    }
+}

@@ -1,0 +1,149 @@
+//! What a fleet is told (events), what it answers (assignments), and why it refuses.
+
+use serde::{Deserialize, Serialize};
+
+use crate::map::Cell;
+use crate::policy::EpisodeError;
+use crate::problem::{InstanceError, Robot, Task};
+
+/// A decision handed to a robot: `task` is `None` when the robot has nothing left to do.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct Assignment {
+    pub robot: String,
+    pub task: Option<String>,
+    /// When the robot was told (its idle time).
+    pub time: f64,
+    /// Expected arrival at the task and finish, from the exact grid distance.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub arrive: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub finish: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub on_time: Option<bool>,
+}
+
+impl Assignment {
+    /// `robot` is told, at `time`, that there is nothing for it.
+    pub fn nothing(robot: &str, time: f64) -> Self {
+        Self { robot: robot.to_string(), task: None, time, arrive: None, finish: None, on_time: None }
+    }
+}
+
+/// What a fleet reports. Every event carries the fleet's clock (`time`); robots that were
+/// waiting with nothing to do and get work from an event are told at that time.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(tag = "type", rename_all = "snake_case", deny_unknown_fields)]
+pub enum Event {
+    /// `robot` is idle at `time`, at `cell` when given (else where the fleet expects it), and
+    /// asks for its next task.
+    Idle {
+        robot: String,
+        time: f64,
+        #[serde(default)]
+        cell: Option<Cell>,
+    },
+    /// A new task joins the pending ones.
+    TaskAdded { time: f64, task: Task },
+    /// A pending task is withdrawn (one already assigned cannot be).
+    TaskCancelled { time: f64, task: String },
+    /// A robot joins the fleet idle at its cell (or one that left comes back) and gets a task.
+    RobotJoined { time: f64, robot: Robot },
+    /// A robot leaves; a task it would finish after `time` goes back to pending.
+    RobotLeft { time: f64, robot: String },
+    /// A robot's capacity per payload type changes (payload switched, degraded); its current
+    /// task keeps its times, the next ones use the new capacity.
+    CapacityChanged { time: f64, robot: String, capacity: Vec<f64> },
+    /// Cells of the fleet's map become blocked or free: the map gets a new revision (made by
+    /// whoever owns the map, after [`crate::fleet::Fleet::check_cells`]) and the fleet
+    /// continues on it.
+    CellsChanged {
+        time: f64,
+        #[serde(default)]
+        blocked: Vec<Cell>,
+        #[serde(default)]
+        freed: Vec<Cell>,
+    },
+}
+
+impl Event {
+    pub fn time(&self) -> f64 {
+        match *self {
+            Event::Idle { time, .. }
+            | Event::TaskAdded { time, .. }
+            | Event::TaskCancelled { time, .. }
+            | Event::RobotJoined { time, .. }
+            | Event::RobotLeft { time, .. }
+            | Event::CapacityChanged { time, .. }
+            | Event::CellsChanged { time, .. } => time,
+        }
+    }
+}
+
+/// What a robot is doing, as the fleet sees it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RobotStatus {
+    /// On a task, or done with it and not yet reported idle.
+    Assigned,
+    /// Told there is nothing to do; an event that brings work wakes it.
+    Waiting,
+    /// Left the fleet.
+    Left,
+}
+
+/// One robot of the fleet now.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct RobotView {
+    pub id: String,
+    pub cell: Cell,
+    /// When it is next idle (its current task's expected finish).
+    pub time: f64,
+    pub active: bool,
+    pub status: RobotStatus,
+    pub task: Option<String>,
+}
+
+/// Why a fleet refused an event (it changed nothing), or why a decision failed.
+#[derive(Debug, thiserror::Error)]
+pub enum FleetError {
+    /// The event is malformed or names something impossible (a blocked cell, a bad capacity).
+    #[error("{message}")]
+    Invalid { field: String, message: String },
+    /// The event contradicts the fleet's state (a robot that left, a time in the past).
+    #[error("{message}")]
+    Conflict { field: String, message: String },
+    #[error("{what} {id:?} not found")]
+    NotFound { what: &'static str, id: String },
+    #[error("{what} {id:?} already exists")]
+    Duplicate { what: &'static str, id: String },
+    /// The fleet would outgrow its limits.
+    #[error("{what}: {count} {what}, at most {limit}")]
+    TooLarge { what: &'static str, count: usize, limit: usize },
+    /// The policy failed or broke the rules: not the client's mistake.
+    #[error(transparent)]
+    Policy(#[from] EpisodeError),
+}
+
+impl FleetError {
+    pub(crate) fn invalid(field: impl Into<String>, message: impl Into<String>) -> Self {
+        Self::Invalid { field: field.into(), message: message.into() }
+    }
+
+    pub(crate) fn conflict(field: impl Into<String>, message: impl Into<String>) -> Self {
+        Self::Conflict { field: field.into(), message: message.into() }
+    }
+}
+
+impl From<InstanceError> for FleetError {
+    /// The checks of robots, tasks and capacities only ever return `Invalid`; its message
+    /// names the field, as an instance's errors do.
+    fn from(e: InstanceError) -> Self {
+        match e {
+            InstanceError::Invalid { field, message } => {
+                let message = format!("{field}: {message}");
+                Self::Invalid { field, message }
+            }
+            other => Self::Invalid { field: "event".into(), message: other.to_string() },
+        }
+    }
+}

@@ -1,0 +1,480 @@
+//! A live fleet: an instance and the simulator's progress on it, driven by typed events.
+//!
+//! [`Fleet`] owns both and changes them together, so they never disagree. Every event is
+//! checked against the state before anything changes: a refused event leaves the fleet as it
+//! was. Decisions go through [`crate::policy::decide`], the step offline episodes use, so a
+//! fleet driven by idle events at the times the simulator predicts is the offline episode. No
+//! I/O and no clock: the same events give the same assignments.
+
+mod event;
+
+pub use event::{Assignment, Event, FleetError, RobotStatus, RobotView};
+
+use std::collections::HashMap;
+use std::sync::Arc;
+
+use crate::map::{Cell, DistanceCache, RoutingMap};
+use crate::policy::{Policy, decide};
+use crate::problem::{Instance, Robot, Task, check_capacity, check_robot, check_task};
+use crate::sim::{Location, Progress, Schedule, SimState};
+
+/// How large a fleet may grow through events.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct FleetLimits {
+    pub robots: usize,
+    pub tasks: usize,
+}
+
+/// The fleet's bookkeeping of one robot, beside the simulator's.
+#[derive(Debug, Clone, Copy)]
+struct Member {
+    /// When it was last given a task: an idle report before that contradicts it.
+    decided_at: f64,
+    status: RobotStatus,
+}
+
+/// One live fleet on one map revision.
+#[derive(Debug)]
+pub struct Fleet {
+    instance: Instance,
+    progress: Progress,
+    routing: Arc<RoutingMap>,
+    members: Vec<Member>,
+    robots: HashMap<String, usize>,
+    limits: FleetLimits,
+}
+
+type Result<T> = std::result::Result<T, FleetError>;
+
+impl Fleet {
+    /// A fleet on `instance` (checked on `routing`); every robot is idle at time 0 and gets
+    /// its first task from `policy`, or is told there is none.
+    pub fn start(
+        instance: Instance,
+        routing: Arc<RoutingMap>,
+        limits: FleetLimits,
+        policy: &mut dyn Policy,
+    ) -> Result<(Self, Vec<Assignment>)> {
+        let n = instance.robots.len();
+        let robots = instance.robots.iter().enumerate().map(|(i, r)| (r.id.clone(), i)).collect();
+        let mut fleet = Self {
+            progress: SimState::new(&instance).into_progress(),
+            instance,
+            routing,
+            members: vec![Member { decided_at: 0.0, status: RobotStatus::Waiting }; n],
+            robots,
+            limits,
+        };
+        let mut out = Vec::new();
+        let mut state = SimState::resume(&fleet.instance, std::mem::take(&mut fleet.progress));
+        let mut result = Ok(());
+        while let Some(r) = state.decision_robot() {
+            if state.robot(r).time > 0.0 {
+                break;
+            }
+            match assign(&mut state, policy, r) {
+                Ok(a) => {
+                    fleet.members[r].status = RobotStatus::Assigned;
+                    out.push(a);
+                }
+                Err(e) => {
+                    result = Err(e);
+                    break;
+                }
+            }
+        }
+        fleet.progress = state.into_progress();
+        result?;
+        // robots with nothing to do from the start are told so
+        for (r, m) in fleet.members.iter().enumerate() {
+            if m.status == RobotStatus::Waiting {
+                out.push(Assignment::nothing(&fleet.instance.robots[r].id, 0.0));
+            }
+        }
+        Ok((fleet, out))
+    }
+
+    pub fn instance(&self) -> &Instance {
+        &self.instance
+    }
+
+    /// The map revision the fleet's distances come from.
+    pub fn revision(&self) -> u64 {
+        self.routing.revision()
+    }
+
+    /// Applies `event` on `routing` (the current revision of the fleet's map: the fleet moves
+    /// to it first when it changed), returning the assignments it produced.
+    pub fn apply(
+        &mut self,
+        event: Event,
+        routing: Arc<RoutingMap>,
+        cache: &DistanceCache,
+        policy: &mut dyn Policy,
+    ) -> Result<Vec<Assignment>> {
+        let rebased = routing.revision() != self.routing.revision();
+        if rebased {
+            tracing::info!(revision = %format!("{:016x}", routing.revision()), "fleet moves to a new map revision");
+            self.routing = routing;
+            self.refresh_distances(cache);
+        }
+        let time = event.time();
+        check_time(time)?;
+        let wakes = matches!(event, Event::CellsChanged { .. } | Event::TaskAdded { .. });
+        let mut out = match event {
+            Event::Idle { robot, time, cell } => {
+                self.idle(&robot, time, cell, cache, policy).map(|a| vec![a])
+            }
+            Event::TaskAdded { time, task } => self.add_task(time, task, cache, policy),
+            Event::TaskCancelled { task, .. } => self.cancel_task(&task, cache),
+            Event::RobotJoined { time, robot } => self.join(time, robot, cache, policy),
+            Event::RobotLeft { time, robot } => self.leave(time, &robot, policy),
+            Event::CapacityChanged { time, robot, capacity } => {
+                self.set_capacity(time, &robot, capacity, policy)
+            }
+            // the map itself was changed by its owner (`check_cells` first) and rebased above
+            Event::CellsChanged { time, .. } => self.wake(time, policy),
+        }?;
+        if rebased && !wakes {
+            // someone else changed the map: robots with nothing to do may reach a task now
+            out.extend(self.wake(time, policy)?);
+        }
+        Ok(out)
+    }
+
+    /// Checks a `cells_changed` event before the map's owner changes the map: refuses to
+    /// block a cell where a robot of this fleet stands or is heading.
+    pub fn check_cells(&self, time: f64, blocked: &[Cell]) -> Result<()> {
+        check_time(time)?;
+        for (r, robot) in self.instance.robots.iter().enumerate() {
+            if self.members[r].status == RobotStatus::Left {
+                continue;
+            }
+            let here = self.cell_of(self.progress.robot(r).at, r);
+            if let Some(i) = blocked.iter().position(|&c| c == here) {
+                return Err(FleetError::conflict(
+                    format!("blocked[{i}]"),
+                    format!("robot {:?} stands on or is heading to {here}", robot.id),
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// Every robot now: where it is or is heading, and what it does.
+    pub fn robots(&self) -> Vec<RobotView> {
+        (0..self.instance.robots.len())
+            .map(|r| {
+                let rs = self.progress.robot(r);
+                let task = match rs.at {
+                    Location::Start => None,
+                    Location::Task(t) => Some(self.instance.tasks[t].id.clone()),
+                };
+                RobotView {
+                    id: self.instance.robots[r].id.clone(),
+                    cell: self.cell_of(rs.at, r),
+                    time: rs.time,
+                    active: rs.active,
+                    status: self.members[r].status,
+                    task,
+                }
+            })
+            .collect()
+    }
+
+    pub fn pending_count(&self) -> usize {
+        self.state().pending_count()
+    }
+
+    /// The schedule so far, labelled with `policy`.
+    pub fn schedule(&self, policy: &str) -> Schedule {
+        Schedule::from_state(&self.state(), policy)
+    }
+
+    /// A copy of the state, for reading.
+    fn state(&self) -> SimState<'_> {
+        SimState::resume(&self.instance, self.progress.clone())
+    }
+
+    fn cell_of(&self, at: Location, r: usize) -> Cell {
+        match at {
+            Location::Start => self.instance.robots[r].cell,
+            Location::Task(t) => self.instance.tasks[t].cell,
+        }
+    }
+
+    fn robot_index(&self, robot: &str) -> Result<usize> {
+        (self.robots.get(robot).copied())
+            .ok_or_else(|| FleetError::invalid("robot", format!("no robot {robot:?} in this session")))
+    }
+
+    /// Robot `r` as a live member: present, and not reporting a time before its last task.
+    fn member(&self, robot: &str, time: f64) -> Result<usize> {
+        let r = self.robot_index(robot)?;
+        let m = self.members[r];
+        if m.status == RobotStatus::Left {
+            return Err(FleetError::conflict(
+                "robot",
+                format!("robot {robot:?} has left the fleet (a robot_joined event brings it back)"),
+            ));
+        }
+        if time < m.decided_at {
+            return Err(FleetError::conflict(
+                "time",
+                format!(
+                    "robot {robot:?} reports {time}, before it was given its current task at {}",
+                    m.decided_at
+                ),
+            ));
+        }
+        Ok(r)
+    }
+
+    fn checked_cell(&self, c: Cell) -> Result<()> {
+        let grid = self.routing.grid();
+        if !grid.contains(c) {
+            Err(FleetError::invalid(
+                "cell",
+                format!("[{}, {}] is outside the {}x{} map", c.x, c.y, grid.width(), grid.height()),
+            ))
+        } else if !grid.is_free(c) {
+            Err(FleetError::invalid("cell", format!("[{}, {}] is blocked", c.x, c.y)))
+        } else {
+            Ok(())
+        }
+    }
+
+    fn idle(
+        &mut self,
+        robot: &str,
+        time: f64,
+        cell: Option<Cell>,
+        cache: &DistanceCache,
+        policy: &mut dyn Policy,
+    ) -> Result<Assignment> {
+        let r = self.member(robot, time)?;
+        let at = self.progress.robot(r).at;
+        let moved = cell.filter(|&c| c != self.cell_of(at, r));
+        if let Some(c) = moved {
+            self.checked_cell(c)?;
+        }
+        // Checked: from here on the event is applied.
+        let at = match moved {
+            Some(c) => {
+                // the robot is somewhere new: its row comes from the task fields there
+                let tasks: Vec<Cell> = self.instance.tasks.iter().map(|t| t.cell).collect();
+                self.instance.robots[r].cell = c;
+                let routing = &self.routing;
+                (self.instance.distances.robot_task)
+                    .set_row(r, |t| cache.field(routing, tasks[t]).and_then(|f| f.get(c)));
+                self.renew();
+                Location::Start
+            }
+            None => at,
+        };
+        self.decide_idle(r, time, at, policy)
+    }
+
+    /// Robot `r`, idle at `time` and `at`, gets its next task (or is told there is none).
+    fn decide_idle(
+        &mut self,
+        r: usize,
+        time: f64,
+        at: Location,
+        policy: &mut dyn Policy,
+    ) -> Result<Assignment> {
+        let mut state = SimState::resume(&self.instance, std::mem::take(&mut self.progress));
+        state.report_idle(r, time, at);
+        let result = assign(&mut state, policy, r);
+        self.progress = state.into_progress();
+        let a = result?;
+        self.members[r] = Member { decided_at: time, status: status_of(&a) };
+        Ok(a)
+    }
+
+    fn add_task(
+        &mut self,
+        time: f64,
+        task: Task,
+        cache: &DistanceCache,
+        policy: &mut dyn Policy,
+    ) -> Result<Vec<Assignment>> {
+        check_task("task", &task, self.routing.grid(), self.instance.payload_types)?;
+        if self.instance.tasks.iter().any(|t| t.id == task.id) {
+            return Err(FleetError::Duplicate { what: "task", id: task.id });
+        }
+        self.check_limit("tasks", self.instance.tasks.len() + 1, self.limits.tasks)?;
+        self.instance.tasks.push(task);
+        self.progress.push_task();
+        self.refresh_distances(cache);
+        self.wake(time, policy)
+    }
+
+    fn cancel_task(&mut self, task: &str, cache: &DistanceCache) -> Result<Vec<Assignment>> {
+        let t = (self.instance.tasks.iter().position(|x| x.id == task))
+            .ok_or_else(|| FleetError::NotFound { what: "task", id: task.to_string() })?;
+        if !self.progress.is_pending(t) {
+            return Err(FleetError::conflict(
+                "task",
+                format!("task {task:?} is already assigned; only a pending task can be cancelled"),
+            ));
+        }
+        if self.instance.tasks.len() == 1 {
+            return Err(FleetError::conflict("task", "a session keeps at least one task"));
+        }
+        self.instance.tasks.remove(t);
+        self.progress.remove_task(t);
+        self.refresh_distances(cache);
+        Ok(Vec::new())
+    }
+
+    fn join(
+        &mut self,
+        time: f64,
+        robot: Robot,
+        cache: &DistanceCache,
+        policy: &mut dyn Policy,
+    ) -> Result<Vec<Assignment>> {
+        check_robot("robot", &robot, self.routing.grid(), self.instance.payload_types)?;
+        let r = match self.robots.get(&robot.id).copied() {
+            Some(r) if self.members[r].status != RobotStatus::Left => {
+                return Err(FleetError::Duplicate { what: "robot", id: robot.id });
+            }
+            Some(r) => {
+                // back again: where it is now, with what it carries now
+                self.instance.robots[r] = robot;
+                r
+            }
+            None => {
+                self.check_limit("robots", self.instance.robots.len() + 1, self.limits.robots)?;
+                let r = self.instance.robots.len();
+                self.robots.insert(robot.id.clone(), r);
+                self.instance.robots.push(robot);
+                self.members.push(Member { decided_at: time, status: RobotStatus::Waiting });
+                self.progress.push_robot(time);
+                r
+            }
+        };
+        self.refresh_distances(cache);
+        self.decide_idle(r, time, Location::Start, policy).map(|a| vec![a])
+    }
+
+    fn leave(&mut self, time: f64, robot: &str, policy: &mut dyn Policy) -> Result<Vec<Assignment>> {
+        let r = self.member(robot, time)?;
+        let released = self.progress.retire(r, time);
+        self.members[r].status = RobotStatus::Left;
+        if released.is_some() {
+            // the task it will not finish is pending again: a waiting robot may take it
+            self.wake(time, policy)
+        } else {
+            Ok(Vec::new())
+        }
+    }
+
+    fn set_capacity(
+        &mut self,
+        time: f64,
+        robot: &str,
+        capacity: Vec<f64>,
+        policy: &mut dyn Policy,
+    ) -> Result<Vec<Assignment>> {
+        let r = self.member(robot, time)?;
+        check_capacity("capacity", &capacity, self.instance.payload_types)?;
+        self.instance.robots[r].capacity = capacity;
+        // features depend on capacities: policies start their caches over
+        self.renew();
+        self.wake(time, policy)
+    }
+
+    /// Recomputes the distance matrices from the cached fields of the current map revision and
+    /// starts the policies' per-episode caches over (the graph is rebuilt at the next decision).
+    fn refresh_distances(&mut self, cache: &DistanceCache) {
+        let robots: Vec<Cell> = self.instance.robots.iter().map(|r| r.cell).collect();
+        let tasks: Vec<Cell> = self.instance.tasks.iter().map(|t| t.cell).collect();
+        self.instance.distances = cache.matrices(&self.routing, &robots, &tasks);
+        self.renew();
+    }
+
+    /// A new episode id for the same progress: the instance changed under it.
+    fn renew(&mut self) {
+        self.progress = std::mem::take(&mut self.progress).renewed();
+    }
+
+    fn check_limit(&self, what: &'static str, count: usize, limit: usize) -> Result<()> {
+        if count > limit {
+            return Err(FleetError::TooLarge { what, count, limit });
+        }
+        Ok(())
+    }
+
+    /// Waiting robots with work again (earliest first) decide, told at `time` or when they
+    /// became idle, whichever is later.
+    fn wake(&mut self, time: f64, policy: &mut dyn Policy) -> Result<Vec<Assignment>> {
+        let mut state = SimState::resume(&self.instance, std::mem::take(&mut self.progress));
+        let mut waiting: Vec<usize> =
+            (0..self.members.len()).filter(|&r| self.members[r].status == RobotStatus::Waiting).collect();
+        waiting.sort_by(|&a, &b| state.robot(a).time.total_cmp(&state.robot(b).time).then(a.cmp(&b)));
+        let mut out = Vec::new();
+        let mut result = Ok(());
+        for r in waiting {
+            if state.valid_tasks(r).next().is_none() {
+                continue;
+            }
+            let rs = state.robot(r).clone();
+            state.report_idle(r, time.max(rs.time), rs.at);
+            match assign(&mut state, policy, r) {
+                Ok(a) => {
+                    self.members[r] = Member { decided_at: a.time, status: status_of(&a) };
+                    out.push(a);
+                }
+                Err(e) => {
+                    result = Err(e);
+                    break;
+                }
+            }
+        }
+        self.progress = state.into_progress();
+        result.map(|()| out)
+    }
+}
+
+fn check_time(time: f64) -> Result<()> {
+    if time.is_finite() && time >= 0.0 {
+        Ok(())
+    } else {
+        Err(FleetError::invalid("time", format!("must be a finite time >= 0, got {time}")))
+    }
+}
+
+fn status_of(a: &Assignment) -> RobotStatus {
+    if a.task.is_some() { RobotStatus::Assigned } else { RobotStatus::Waiting }
+}
+
+/// Robot `r` decides through the shared step, and is told the result.
+fn assign(state: &mut SimState<'_>, policy: &mut dyn Policy, r: usize) -> Result<Assignment> {
+    let time = state.robot(r).time;
+    let inst = state.instance();
+    let robot = &inst.robots[r].id;
+    if state.valid_tasks(r).next().is_none() {
+        return Ok(Assignment::nothing(robot, time));
+    }
+    let span = tracing::info_span!("decision", robot = %robot, latency_us = tracing::field::Empty);
+    let _enter = span.enter();
+    let started = std::time::Instant::now();
+    let visit = decide(state, policy, r)?;
+    span.record("latency_us", started.elapsed().as_micros() as u64);
+    Ok(match visit {
+        Some(v) => Assignment {
+            robot: robot.clone(),
+            task: Some(inst.tasks[v.task].id.clone()),
+            time,
+            arrive: Some(v.arrive),
+            finish: Some(v.finish),
+            on_time: Some(v.on_time),
+        },
+        None => Assignment::nothing(robot, time),
+    })
+}
+
+#[cfg(test)]
+mod tests;

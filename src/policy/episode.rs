@@ -1,0 +1,48 @@
+//! The decision step every caller shares, and whole episodes built from it: offline runs
+//! (`run_episode`) and live fleets (`crate::fleet`) decide through the same function.
+
+use super::{Policy, PolicyError};
+use crate::problem::Instance;
+use crate::sim::{Schedule, SimError, SimState, Visit};
+
+/// A policy that broke the rules of the episode.
+#[derive(Debug, thiserror::Error)]
+pub enum EpisodeError {
+    #[error("policy {policy} returned no task for robot {robot}, which has valid tasks")]
+    NoChoice { policy: String, robot: usize },
+    #[error("policy {policy}: {source}")]
+    Invalid { policy: String, source: SimError },
+    #[error("policy {policy}: {source}")]
+    Failed { policy: String, source: PolicyError },
+}
+
+/// Robot `r` decides: the policy's task, assigned. `None` when `r` has no valid task (the
+/// policy is not asked).
+pub fn decide(
+    state: &mut SimState<'_>,
+    policy: &mut dyn Policy,
+    r: usize,
+) -> Result<Option<Visit>, EpisodeError> {
+    if state.valid_tasks(r).next().is_none() {
+        return Ok(None);
+    }
+    let t = policy
+        .choose(state, r)
+        .map_err(|source| EpisodeError::Failed { policy: policy.name().to_string(), source })?
+        .ok_or_else(|| EpisodeError::NoChoice { policy: policy.name().to_string(), robot: r })?;
+    let visit = state
+        .assign(r, t)
+        .map_err(|source| EpisodeError::Invalid { policy: policy.name().to_string(), source })?;
+    Ok(Some(visit))
+}
+
+/// Runs one episode to the end: the decision robot asks `policy` for its next task until no
+/// task is pending or no robot is active.
+pub fn run_episode(instance: &Instance, policy: &mut dyn Policy) -> Result<Schedule, EpisodeError> {
+    let mut state = SimState::new(instance);
+    // `decision_robot` only returns robots with a valid task, so each step assigns one
+    while let Some(r) = state.decision_robot() {
+        decide(&mut state, policy, r)?;
+    }
+    Ok(Schedule::from_state(&state, policy.name()))
+}
