@@ -39,7 +39,12 @@ test: test-rust test-python
 test-rust: check-toolchain $(VENV_STAMP)
 	$(CARGO) fmt --check
 	$(CARGO) clippy --all-targets -- -D warnings
+	@rm -f target/tmp/skipped-tests.txt
 	$(CARGO) test
+	@if [ -s target/tmp/skipped-tests.txt ]; then \
+		echo "skipped: $$(wc -l < target/tmp/skipped-tests.txt) test(s) skipped part of their work:"; \
+		cat target/tmp/skipped-tests.txt; \
+	else echo "skipped: none"; fi
 
 test-python: $(VENV_STAMP)
 	$(PY) -m ruff check training

@@ -6,7 +6,7 @@
 //! events so that all together send about `rate` per second. Every event's round trip goes
 //! into a histogram.
 
-use std::collections::BTreeMap;
+use crate::fleet::IdleReplay;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
@@ -118,12 +118,10 @@ impl Worker {
             return self.tally.fail(format!("create: no id in {created}"));
         };
         // robots by the simulated time their task ends
-        let mut queue: BTreeMap<(u64, String), ()> = BTreeMap::new();
-        let push = |q: &mut BTreeMap<(u64, String), ()>, a: &Value| {
-            if let (Some(_), Some(f), Some(r)) =
-                (a["task"].as_str(), a["finish"].as_f64(), a["robot"].as_str())
-            {
-                q.insert((f.to_bits(), r.to_string()), ());
+        let mut queue = IdleReplay::default();
+        let push = |q: &mut IdleReplay, a: &Value| {
+            if let (Some(_), Some(r)) = (a["task"].as_str(), a["robot"].as_str()) {
+                q.assigned(r, a["finish"].as_f64());
             }
         };
         for a in created["assignments"].as_array().into_iter().flatten() {
@@ -131,13 +129,13 @@ impl Worker {
         }
         let url = format!("{}/v1/sessions/{id}/events", self.base);
         let mut next = Instant::now();
-        while let Some(((finish, robot), ())) = queue.pop_first() {
+        while let Some((robot, time)) = queue.next_idle() {
             if Instant::now() >= deadline {
                 break;
             }
             tokio::time::sleep_until(next.into()).await;
             next += interval;
-            let event = json!({"type": "idle", "robot": robot, "time": f64::from_bits(finish)});
+            let event = json!({"type": "idle", "robot": robot, "time": time});
             let t0 = Instant::now();
             match request(&self.client, "POST", &url, Some(event.to_string())).await {
                 Ok((200, v)) => {
@@ -364,12 +362,9 @@ async fn grpc_worker(
         t.created += 1;
         let _ = t.creates.record(micros(started));
         t.policy = created.policy.clone();
-        let mut queue: BTreeMap<(u64, String), ()> = BTreeMap::new();
-        let push = |q: &mut BTreeMap<(u64, String), ()>, a: &pb::Assignment| {
-            if let (Some(_), Some(f)) = (&a.task, a.finish) {
-                q.insert((f.to_bits(), a.robot.clone()), ());
-            }
-        };
+        let mut queue = IdleReplay::default();
+        let push =
+            |q: &mut IdleReplay, a: &pb::Assignment| q.assigned(&a.robot, a.task.as_ref().and(a.finish));
         for a in &created.assignments {
             push(&mut queue, a);
         }
@@ -382,13 +377,13 @@ async fn grpc_worker(
             }
         };
         let mut next = Instant::now();
-        while let Some(((finish, robot), ())) = queue.pop_first() {
+        while let Some((robot, time)) = queue.next_idle() {
             if Instant::now() >= deadline {
                 break;
             }
             tokio::time::sleep_until(next.into()).await;
             next += interval;
-            let event = pb::idle_event(&created.id, &robot, f64::from_bits(finish));
+            let event = pb::idle_event(&created.id, &robot, time);
             let t0 = Instant::now();
             if tx.send(event).await.is_err() {
                 t.fail("stream closed".into());

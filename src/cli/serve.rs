@@ -110,7 +110,10 @@ fn serve(config: ServiceConfig) -> Result {
             ),
             None => None,
         };
-        tracing::info!(http = %addr, grpc = ?grpc_addr, "listening");
+        // the bound addresses: port 0 in the config means any free port
+        let bound = |l: &tokio::net::TcpListener| l.local_addr().map(|a| a.to_string()).unwrap_or_default();
+        let grpc_bound = grpc.as_ref().map(bound).unwrap_or_else(|| "off".into());
+        tracing::info!(http = %bound(&listener), grpc = %grpc_bound, "listening");
         mrta::service::serve(listener, grpc, app, shutdown_signal()).await.map_err(internal)?;
         tracing::info!("shut down");
         Ok(())

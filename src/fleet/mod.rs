@@ -7,8 +7,10 @@
 //! I/O and no clock: the same events give the same assignments.
 
 mod event;
+mod replay;
 
 pub use event::{Assignment, Event, FleetError, RobotStatus, RobotView};
+pub use replay::IdleReplay;
 
 use std::collections::HashMap;
 use std::sync::Arc;

@@ -22,6 +22,7 @@ pub enum Work {
 pub struct Exec {
     /// Requests in flight over both protocols (limits.concurrency).
     inflight: Arc<Semaphore>,
+    concurrency: usize,
     /// One permit per core for CPU work (solves, session creation, decisions).
     cpu: Arc<Semaphore>,
     /// Half the cores (at least one) for bulk work: solves and session creation.
@@ -32,8 +33,10 @@ pub struct Exec {
 impl Exec {
     pub fn new(limits: &Limits) -> Self {
         let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+        let concurrency = limits.concurrency.max(1);
         Self {
-            inflight: Arc::new(Semaphore::new(limits.concurrency.max(1))),
+            inflight: Arc::new(Semaphore::new(concurrency)),
+            concurrency,
             cpu: Arc::new(Semaphore::new(cores)),
             bulk: Arc::new(Semaphore::new((cores / 2).max(1))),
             timeout: limits.request_timeout(),
@@ -100,7 +103,12 @@ impl Exec {
         self.deadline(self.blocking(work, f)).await
     }
 
-    /// Cores free for CPU work now (for tests of the pool's bound).
+    /// Requests (and streamed events) admitted and not yet answered.
+    pub fn in_flight(&self) -> usize {
+        self.concurrency - self.inflight.available_permits()
+    }
+
+    /// Cores free for CPU work now.
     pub fn idle_cores(&self) -> usize {
         self.cpu.available_permits()
     }

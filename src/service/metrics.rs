@@ -54,6 +54,8 @@ pub fn observe_shed() {
 /// Gauges the caller reads at scrape time.
 pub struct Gauges {
     pub sessions: u64,
+    /// Requests admitted and not yet answered, both protocols.
+    pub in_flight: usize,
     pub maps: usize,
     pub cache: crate::map::CacheStats,
     pub provider: &'static str,
@@ -89,6 +91,7 @@ pub fn render(g: &Gauges) -> String {
     }
     let gauges = [
         ("mrta_sessions", "Live sessions.", g.sessions as f64),
+        ("mrta_requests_in_flight", "Requests (and streamed events) being answered.", g.in_flight as f64),
         ("mrta_maps", "Registered maps.", g.maps as f64),
         ("mrta_distance_cache_entries", "Distance fields cached.", g.cache.entries as f64),
         ("mrta_distance_cache_bytes", "Bytes of distance fields cached.", g.cache.bytes as f64),

@@ -107,38 +107,6 @@ impl App {
         Ok(uploaded)
     }
 
-    /// Parses and checks an instance request body against its map and the limits.
-    pub fn instance_request(&self, body: &[u8]) -> Result<InstanceRequest, ServiceError> {
-        let mut value: serde_json::Value = error::parse_json(body)?;
-        let Some(obj) = value.as_object_mut() else {
-            return Err(ServiceError::Invalid {
-                field: None,
-                message: "the body must be a JSON object".into(),
-            });
-        };
-        let map_id = match obj.remove("map_id") {
-            Some(serde_json::Value::String(s)) => s,
-            Some(_) => return Err(ServiceError::invalid("map_id", "must be a string")),
-            None => return Err(ServiceError::invalid("map_id", "missing: the id of a registered map")),
-        };
-        if obj.contains_key("map") {
-            return Err(ServiceError::invalid("map", "not used here: name the map by `map_id`"));
-        }
-        let policy = match obj.remove("policy") {
-            Some(serde_json::Value::String(s)) => Some(s),
-            None | Some(serde_json::Value::Null) => None,
-            Some(_) => return Err(ServiceError::invalid("policy", "must be a string")),
-        };
-        let seed = match obj.remove("seed") {
-            Some(v) => v.as_u64().ok_or_else(|| ServiceError::invalid("seed", "must be an integer >= 0"))?,
-            None => 0,
-        };
-        self.maps.find(&map_id)?;
-        obj.insert("map".into(), serde_json::Value::String(map_id.clone()));
-        let spec: InstanceSpec = serde_path_to_error::deserialize(value).map_err(error::path_error)?;
-        self.prepare(&map_id, policy, seed, spec)
-    }
-
     /// Checks `spec` against the map `map_id` and the limits.
     pub fn prepare(
         &self,

@@ -15,9 +15,11 @@ use axum::{Json, Router};
 use serde::Deserialize;
 use serde_json::json;
 
+use super::error::{parse_json, path_error};
 use super::metrics::{self, Gauges};
-use super::{App, ServiceError, Work, error::parse_json};
+use super::{App, InstanceRequest, ServiceError, Work};
 use crate::fleet::Event;
+use crate::problem::InstanceSpec;
 
 type Result<T> = std::result::Result<T, ServiceError>;
 
@@ -113,6 +115,7 @@ async fn readyz(State(app): State<Arc<App>>) -> Response {
 async fn render_metrics(State(app): State<Arc<App>>) -> Response {
     let gauges = Gauges {
         sessions: app.session_count(),
+        in_flight: app.exec.in_flight(),
         maps: app.maps.len(),
         cache: app.cache.stats(),
         provider: app.catalog.provider(),
@@ -151,13 +154,41 @@ async fn list_policies(State(app): State<Arc<App>>) -> Json<serde_json::Value> {
     Json(json!({"default": app.catalog.default_policy(), "policies": app.catalog.list()}))
 }
 
+/// The body of `POST /v1/solve` and `POST /v1/sessions`: the instance JSON with `map_id` in
+/// place of `map`, and optionally the policy and the seed of policies that sample.
+#[derive(Deserialize)]
+struct InstanceBody {
+    map_id: Option<String>,
+    policy: Option<String>,
+    #[serde(default)]
+    seed: u64,
+    /// The instance's own fields, checked as [`InstanceSpec`] once the map is known.
+    #[serde(flatten)]
+    instance: serde_json::Map<String, serde_json::Value>,
+}
+
+/// Parses and checks an instance request body against its map and the limits.
+fn instance_request(app: &App, body: &[u8]) -> Result<InstanceRequest> {
+    let InstanceBody { map_id, policy, seed, mut instance } = parse_json(body)?;
+    let map_id =
+        map_id.ok_or_else(|| ServiceError::invalid("map_id", "missing: the id of a registered map"))?;
+    if instance.contains_key("map") {
+        return Err(ServiceError::invalid("map", "not used here: name the map by `map_id`"));
+    }
+    app.maps.find(&map_id)?;
+    instance.insert("map".into(), serde_json::Value::String(map_id.clone()));
+    let spec: InstanceSpec =
+        serde_path_to_error::deserialize(serde_json::Value::Object(instance)).map_err(path_error)?;
+    app.prepare(&map_id, policy, seed, spec)
+}
+
 async fn solve(
     State(app): State<Arc<App>>,
     b: std::result::Result<Bytes, BytesRejection>,
 ) -> Result<Response> {
     let b = body(b)?;
     let schedule =
-        app.clone().exec.blocking(Work::Bulk, move || app.solve(app.instance_request(&b)?)).await?;
+        app.clone().exec.blocking(Work::Bulk, move || app.solve(instance_request(&app, &b)?)).await?;
     Ok(Json(schedule).into_response())
 }
 
@@ -166,8 +197,11 @@ async fn create_session(
     b: std::result::Result<Bytes, BytesRejection>,
 ) -> Result<Response> {
     let b = body(b)?;
-    let created =
-        app.clone().exec.blocking(Work::Bulk, move || app.create_session(app.instance_request(&b)?)).await?;
+    let created = app
+        .clone()
+        .exec
+        .blocking(Work::Bulk, move || app.create_session(instance_request(&app, &b)?))
+        .await?;
     Ok((StatusCode::CREATED, Json(created)).into_response())
 }
 

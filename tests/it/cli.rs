@@ -1,4 +1,4 @@
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::process::Output;
 
 use mrta::map::DistanceCache;
@@ -62,9 +62,16 @@ fn help_explains_every_command() {
     let o = mrta(&["--help"]);
     assert!(o.status.success());
     let text = String::from_utf8_lossy(&o.stdout);
-    for cmd in ["maps", "scenario", "solve", "eval"] {
-        assert!(text.contains(cmd), "{text}");
-    }
+    // the "Commands:" section, one "  NAME  description" line each (not the examples' text)
+    let commands: Vec<(&str, &str)> = (text.lines())
+        .skip_while(|l| !l.starts_with("Commands:"))
+        .skip(1)
+        .take_while(|l| l.starts_with("  "))
+        .filter_map(|l| l.trim().split_once(' ').map(|(name, help)| (name, help.trim())))
+        .collect();
+    let names: Vec<&str> = commands.iter().map(|c| c.0).collect();
+    assert_eq!(names, ["maps", "scenario", "solve", "serve", "loadtest", "bench", "eval", "replay", "help"]);
+    assert!(commands.iter().all(|(_, help)| !help.is_empty()), "{commands:?}");
     let o = mrta(&["scenario", "gen", "--help"]);
     assert!(String::from_utf8_lossy(&o.stdout).contains("--with-distances"));
 }
@@ -232,4 +239,43 @@ fn bench_decision_reports_latency_percentiles_and_memory() {
     assert!(0.0 <= p50 && p50 <= p99 && p99 <= max, "{b}");
     assert!(b["peak_rss_mb"].as_f64().unwrap() > 1.0);
     assert_bad_input(&mrta(&["bench", "decision", "--tasks", "0"]), "at least 1");
+}
+
+#[test]
+fn every_policy_the_service_offers_is_a_cli_policy() {
+    let dir = tempfile::tempdir().unwrap();
+    let map = maps_dir().join("rooms-100-r8.map");
+    let out = dir.path().to_str().unwrap();
+    let args = ["scenario", "gen", "--preset", "payload", "--map", map.to_str().unwrap(), "--count", "1"];
+    let o = mrta(&[&args[..], &["--robots", "6", "--tasks", "12", "--out", out]].concat());
+    assert!(o.status.success(), "{}", stderr(&o));
+    let file = dir.path().join("instance-0000.json");
+    let models = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("models");
+    let catalog = mrta::policy::Catalog::open(&models, mrta::policy::Device::Cpu, false);
+    let payload: Vec<String> = (catalog.list().into_iter())
+        .filter(|p| p.payload_types.is_none_or(|n| n == 6))
+        .map(|p| p.name)
+        .collect();
+    assert!(payload.contains(&"e2an-payload".to_string()), "{payload:?}");
+    for name in payload {
+        let o = mrta(&["solve", "--policy", &name, file.to_str().unwrap()]);
+        assert!(o.status.success(), "--policy {name}: {}", stderr(&o));
+        let schedule: Schedule = serde_json::from_slice(&o.stdout).unwrap();
+        assert_eq!(schedule.policy, name, "the schedule names the model from its card");
+    }
+    assert_bad_input(&mrta(&["solve", "--policy", "e2an-nothing", file.to_str().unwrap()]), "e2an-nothing");
+}
+
+#[test]
+fn scenario_presets_prints_what_the_trainer_reads() {
+    let o = mrta(&["scenario", "presets", "--json"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let printed: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let file = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("training/mrta_train/presets.json");
+    let committed: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(file).unwrap()).unwrap();
+    assert_eq!(
+        printed, committed,
+        "regenerate: mrta scenario presets --json > training/mrta_train/presets.json"
+    );
+    assert_eq!(printed["presets"]["payload"]["payload_types"], 6);
 }

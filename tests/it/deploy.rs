@@ -22,8 +22,12 @@ fn kubernetes_manifests_parse_and_agree_with_the_service() {
     assert_eq!(c["readinessProbe"]["httpGet"]["path"].as_str(), Some("/readyz"));
     assert_eq!(c["livenessProbe"]["httpGet"]["path"].as_str(), Some("/healthz"));
     assert_eq!(c["ports"][0]["containerPort"].as_u64(), Some(8080));
-    let routes: Vec<&str> = mrta::service::ROUTES.iter().map(|(_, p)| *p).collect();
-    assert!(routes.contains(&"/readyz") && routes.contains(&"/healthz"));
+    // the probes and the port are the running server's
+    let server = crate::helpers::spawn(|_| {});
+    assert_eq!(server.get("/readyz").status, 200);
+    assert_eq!(server.get("/healthz").status, 200);
+    let default_port = mrta::service::ServiceConfig::default().http.port();
+    assert_eq!(c["ports"][0]["containerPort"].as_u64(), Some(u64::from(default_port)));
     let s = yaml("k8s/service.yaml");
     assert_eq!(s["spec"]["ports"][0]["targetPort"].as_str(), c["ports"][0]["name"].as_str());
     assert_eq!(s["spec"]["sessionAffinity"].as_str(), Some("ClientIP"));

@@ -1,13 +1,11 @@
 //! Fleet events beyond `idle` against the real server: tasks added and cancelled, robots
 //! joining and leaving, capacities changing, and map cells blocked and freed mid-session.
 
-use std::collections::BTreeMap;
-
 use mrta::map::{Cell, DistanceCache, Grid};
 use serde_json::{Value, json};
 
+use crate::helpers::{Reply, Server, drive, error_of, instance, spawn, with};
 use crate::helpers::{routing, shipped};
-use crate::service::{Reply, Server, drive, error_of, instance, spawn, with};
 
 fn create(s: &Server, body: &Value) -> (String, Value) {
     let created = s.post("/v1/sessions", &with(body.clone(), "policy", json!("edf")));
@@ -36,10 +34,6 @@ fn cell_of(v: &Value) -> Cell {
 /// Exact grid distance between two cells of `grid`.
 fn distance(grid: &Grid, from: Cell, to: Cell) -> Option<f64> {
     DistanceCache::default().field(&routing(grid.clone()), to)?.get(from)
-}
-
-fn robot_order(local: &mrta::problem::Instance) -> BTreeMap<String, usize> {
-    local.robots.iter().enumerate().map(|(i, r)| (r.id.clone(), i)).collect()
 }
 
 /// A refused event answers `code` on `field` and changes nothing.
@@ -74,7 +68,7 @@ fn tasks_are_cancelled_and_added_and_waiting_robots_take_new_ones() {
     refused(&s, &id, json!({"type": "task_cancelled", "time": 0.0, "task": pending[0]}), "not_found", None);
 
     // every task done: both robots wait
-    drive(&s, &id, &first, &robot_order(&local));
+    drive(&s, &id, &first, &local);
     let v = view(&s, &id);
     assert!(v["robots"].as_array().unwrap().iter().all(|r| r["status"] == "waiting"), "{v}");
     let idle_at: Vec<f64> =
@@ -311,9 +305,8 @@ fn the_learned_policy_follows_a_changing_fleet() {
         assert_eq!(r.status, 200, "{e}: {:?}", r.body);
         handed.extend(r.body["assignments"].as_array().unwrap().iter().cloned());
     }
-    let mut order = robot_order(&local);
-    order.insert("r-new".into(), 3);
-    drive(&s, &id, &Value::Array(handed), &order);
+    // r-new joined after the instance's robots: its ties come after theirs
+    drive(&s, &id, &Value::Array(handed), &local);
     let v = view(&s, &id);
     assert_eq!(v["pending_tasks"].as_u64(), Some(0), "{v}");
     let schedule = &v["schedule"];

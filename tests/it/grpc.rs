@@ -1,8 +1,7 @@
 //! The gRPC API against the real server: the same core as REST, one long-lived stream for a
 //! live fleet, health checking and reflection.
 
-use std::collections::BTreeMap;
-
+use mrta::fleet::IdleReplay;
 use mrta::policy::Edf;
 use mrta::policy::run_episode;
 use mrta::proto as pb;
@@ -10,40 +9,14 @@ use mrta::proto::allocator_client::AllocatorClient;
 use mrta::sim::Schedule;
 use serde_json::Value;
 
-use crate::service::{instance, spawn};
+use crate::helpers::{instance, spawn};
 
-/// The REST body of an instance as the gRPC request.
+/// The REST body of an instance as the gRPC request, through the client builder.
 fn request(body: &Value, policy: &str) -> pb::SolveRequest {
-    let cell =
-        |v: &Value| Some(pb::Cell { x: v[0].as_u64().unwrap() as u32, y: v[1].as_u64().unwrap() as u32 });
-    pb::SolveRequest {
-        map_id: body["map_id"].as_str().unwrap().into(),
-        policy: policy.into(),
-        seed: 0,
-        connectivity: 8,
-        speed: body["speed"].as_f64().unwrap(),
-        payload_types: body["payload_types"].as_u64().unwrap() as u32,
-        robots: (body["robots"].as_array().unwrap().iter())
-            .map(|r| pb::Robot {
-                id: r["id"].as_str().unwrap().into(),
-                cell: cell(&r["cell"]),
-                capacity: r["capacity"].as_array().unwrap().iter().map(|c| c.as_f64().unwrap()).collect(),
-            })
-            .collect(),
-        tasks: (body["tasks"].as_array().unwrap().iter())
-            .map(|t| pb::Task {
-                id: t["id"].as_str().unwrap().into(),
-                cell: cell(&t["cell"]),
-                workload: t["workload"].as_f64().unwrap(),
-                payload: t["payload"].as_u64().unwrap() as u32,
-                deadline: t["deadline"].as_f64().unwrap(),
-            })
-            .collect(),
-    }
-}
-
-fn idle_event(session_id: impl Into<String>, idle: pb::Idle) -> pb::FleetEvent {
-    pb::FleetEvent { session_id: session_id.into(), event: Some(pb::fleet_event::Event::Idle(idle)) }
+    let mut spec = body.clone();
+    let map_id = spec.as_object_mut().unwrap().remove("map_id").unwrap();
+    spec["map"] = map_id;
+    pb::solve_request(&serde_json::from_value(spec).unwrap(), Some(policy))
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -79,33 +52,24 @@ async fn a_live_fleet_on_one_stream_is_the_offline_episode() {
     let (body, local) = instance("warehouse-100-s10", 4, 40, 22);
     let mut client = AllocatorClient::connect(s.grpc.clone()).await.unwrap();
     let created = client.create_session(request(&body, "edf")).await.unwrap().into_inner();
-    let order: BTreeMap<String, usize> =
-        local.robots.iter().enumerate().map(|(i, r)| (r.id.clone(), i)).collect();
     let (tx, rx) = tokio::sync::mpsc::channel(8);
     let mut replies =
         client.stream(tokio_stream::wrappers::ReceiverStream::new(rx)).await.unwrap().into_inner();
-    let mut queue: BTreeMap<(u64, usize), String> = BTreeMap::new();
-    let push = |q: &mut BTreeMap<(u64, usize), String>, a: &pb::Assignment| {
-        if a.task.is_some() {
-            q.insert((a.finish.unwrap().to_bits(), order[&a.robot]), a.robot.clone());
-        }
-    };
+    let mut queue = IdleReplay::new(local.robots.iter().map(|r| r.id.clone()));
+    let push = |q: &mut IdleReplay, a: &pb::Assignment| q.assigned(&a.robot, a.task.as_ref().and(a.finish));
     for a in &created.assignments {
         push(&mut queue, a);
     }
     // one bad event first: it is answered with an error and the stream goes on
-    let ghost = pb::Idle { robot: "ghost".into(), time: 1.0, cell: None };
-    tx.send(idle_event(created.id.clone(), ghost)).await.unwrap();
+    tx.send(pb::idle_event(&created.id, "ghost", 1.0)).await.unwrap();
     let r = replies.message().await.unwrap().unwrap();
     let err = r.error.unwrap();
     assert_eq!((err.code.as_str(), err.field.as_str()), ("invalid_argument", "robot"));
-    let nowhere = pb::Idle { robot: "r0".into(), time: 1.0, cell: None };
-    tx.send(idle_event("s-none", nowhere)).await.unwrap();
+    tx.send(pb::idle_event("s-none", "r0", 1.0)).await.unwrap();
     assert_eq!(replies.message().await.unwrap().unwrap().error.unwrap().code, "not_found");
     let mut events = 0;
-    while let Some(((finish, _), robot)) = queue.pop_first() {
-        let idle = pb::Idle { robot, time: f64::from_bits(finish), cell: None };
-        tx.send(idle_event(created.id.clone(), idle)).await.unwrap();
+    while let Some((robot, time)) = queue.next_idle() {
+        tx.send(pb::idle_event(&created.id, &robot, time)).await.unwrap();
         let r = replies.message().await.unwrap().unwrap();
         assert!(r.error.is_none(), "{:?}", r.error);
         for a in &r.assignments {
@@ -137,7 +101,7 @@ async fn health_checking_and_reflection_answer() {
     use tonic_reflection::pb::v1::server_reflection_client::ServerReflectionClient;
     use tonic_reflection::pb::v1::server_reflection_request::MessageRequest;
     use tonic_reflection::pb::v1::server_reflection_response::MessageResponse;
-    let mut reflection = ServerReflectionClient::new(channel);
+    let mut reflection = ServerReflectionClient::new(channel.clone());
     let req = tonic_reflection::pb::v1::ServerReflectionRequest {
         host: String::new(),
         message_request: Some(MessageRequest::ListServices(String::new())),
@@ -151,6 +115,52 @@ async fn health_checking_and_reflection_answer() {
     };
     let names: Vec<String> = list.service.into_iter().map(|s| s.name).collect();
     assert!(names.contains(&"mrta.v1.Allocator".to_string()), "{names:?}");
+    // v1alpha too: grpcio-reflection's client and older grpcurl speak only it
+    use tonic_reflection::pb::v1alpha as alpha;
+    let mut reflection = alpha::server_reflection_client::ServerReflectionClient::new(channel);
+    let req = alpha::ServerReflectionRequest {
+        host: String::new(),
+        message_request: Some(alpha::server_reflection_request::MessageRequest::ListServices(String::new())),
+    };
+    let mut replies =
+        reflection.server_reflection_info(tokio_stream::iter([req])).await.unwrap().into_inner();
+    let Some(alpha::server_reflection_response::MessageResponse::ListServicesResponse(list)) =
+        replies.message().await.unwrap().unwrap().message_response
+    else {
+        panic!("no v1alpha service list")
+    };
+    assert!(list.service.iter().any(|s| s.name == "mrta.v1.Allocator"), "{list:?}");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn health_says_not_serving_while_readyz_says_503() {
+    use tonic_health::pb::health_check_response::ServingStatus;
+    let empty = tempfile::tempdir().unwrap();
+    let dir = empty.path().to_path_buf();
+    let s = std::sync::Arc::new(spawn(move |c| c.maps_dir = dir));
+    let channel = tonic::transport::Endpoint::from_shared(s.grpc.clone()).unwrap().connect().await.unwrap();
+    let mut health = tonic_health::pb::health_client::HealthClient::new(channel);
+    let mut status = async || {
+        let req = tonic_health::pb::HealthCheckRequest { service: "mrta.v1.Allocator".into() };
+        health.check(req).await.unwrap().into_inner().status
+    };
+    let server = s.clone();
+    let readyz = move || server.get("/readyz").status;
+    assert_eq!(tokio::task::spawn_blocking(readyz.clone()).await.unwrap(), 503);
+    assert_eq!(status().await, ServingStatus::NotServing as i32);
+    let map = std::fs::read_to_string(crate::helpers::maps_dir().join("maze-100-c10.map")).unwrap();
+    let server = s.clone();
+    let uploaded = tokio::task::spawn_blocking(move || server.post_text("/v1/maps?id=m", &map).status);
+    assert_eq!(uploaded.await.unwrap(), 201);
+    assert_eq!(tokio::task::spawn_blocking(readyz).await.unwrap(), 200);
+    // health follows readiness as it changes (the reporter is updated asynchronously)
+    for _ in 0..1000 {
+        if status().await == ServingStatus::Serving as i32 {
+            return;
+        }
+        tokio::time::sleep(std::time::Duration::from_millis(10)).await;
+    }
+    panic!("gRPC health never said SERVING once a map was registered");
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -237,8 +247,8 @@ async fn every_fleet_event_travels_on_the_stream() {
 async fn past_the_concurrency_limit_grpc_sheds_calls_and_stream_events() {
     let _one_at_a_time = crate::helpers::SHEDDING.lock().unwrap_or_else(|e| e.into_inner());
     let s = std::sync::Arc::new(spawn(|c| c.limits.concurrency = 1));
-    let shed = || crate::helpers::metric(s.get("/metrics").body.as_str().unwrap(), "mrta_shed_total");
-    let before = shed();
+    let shed = || s.metric("mrta_shed_total");
+    let before = (shed(), s.metric("mrta_requests_total"));
     let (body, _) = instance("maze-100-c10", 2, 10, 24);
     let mut client = AllocatorClient::connect(s.grpc.clone()).await.unwrap();
     let created = client.create_session(request(&body, "edf")).await.unwrap().into_inner();
@@ -247,20 +257,25 @@ async fn past_the_concurrency_limit_grpc_sheds_calls_and_stream_events() {
         client.stream(tokio_stream::wrappers::ReceiverStream::new(rx)).await.unwrap().into_inner();
     // a slow REST solve (about a second) holds the one slot both protocols share
     let (slow, _) = instance("maze-100-c10", 60, 400, 7);
-    let slow = crate::service::with(slow, "policy", serde_json::json!("bigmrta"));
+    let slow = crate::helpers::with(slow, "policy", serde_json::json!("bigmrta"));
     let server = s.clone();
     let first = std::thread::spawn(move || server.post("/v1/solve", &slow).status);
-    tokio::time::sleep(std::time::Duration::from_millis(300)).await;
+    let waiting = s.clone();
+    tokio::task::spawn_blocking(move || waiting.wait_for_request_in_flight()).await.unwrap();
     let e = client.solve(request(&body, "edf")).await.unwrap_err();
     assert_eq!(e.code(), tonic::Code::ResourceExhausted, "{e:?}");
-    let idle = pb::Idle { robot: created.assignments[0].robot.clone(), time: 500.0, cell: None };
-    tx.send(idle_event(created.id.clone(), idle.clone())).await.unwrap();
+    assert_eq!(e.metadata().get("retry-after").map(|v| v.to_str().unwrap()), Some("1"), "as REST's header");
+    let robot = created.assignments[0].robot.clone();
+    tx.send(pb::idle_event(&created.id, &robot, 500.0)).await.unwrap();
     let r = replies.message().await.unwrap().unwrap();
     assert_eq!(r.error.map(|e| e.code), Some("resource_exhausted".to_string()));
     assert_eq!(tokio::task::spawn_blocking(move || first.join().unwrap()).await.unwrap(), 200);
     // the stream goes on once the slot is free
-    tx.send(idle_event(created.id.clone(), idle)).await.unwrap();
+    tx.send(pb::idle_event(&created.id, &robot, 500.0)).await.unwrap();
     let r = replies.message().await.unwrap().unwrap();
     assert!(r.error.is_none(), "{:?}", r.error);
-    assert_eq!(shed() - before, 2.0);
+    assert_eq!(shed() - before.0, 2.0);
+    // gRPC calls and streamed events are counted as REST requests are: the shed call, two
+    // events, and the REST solve and the metrics reads in between
+    assert!(s.metric("mrta_requests_total") - before.1 >= 3.0);
 }

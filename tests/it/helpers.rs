@@ -1,11 +1,14 @@
-//! Shared fixtures.
+//! Shared fixtures: maps and instances, the CLI, and a real server on 127.0.0.1:0 with a client.
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 use std::sync::Arc;
 
+use mrta::fleet::IdleReplay;
 use mrta::map::{Connectivity, DistanceCache, Grid, RoutingMap, read_map};
 use mrta::problem::{Instance, InstanceSpec, Preset, generate_instance};
+use mrta::service::{App, ServiceConfig};
+use serde_json::{Value, json};
 
 /// The project's own maps folder.
 pub fn maps_dir() -> PathBuf {
@@ -20,9 +23,28 @@ pub fn bench_maps() -> Option<PathBuf> {
     if dir.is_dir() {
         Some(dir)
     } else {
-        eprintln!("skipping: benchmark maps not found at {} (set MRTA_BENCH_MAPS)", dir.display());
+        skipped(&format!("benchmark maps not found at {} (set MRTA_BENCH_MAPS)", dir.display()));
         None
     }
+}
+
+/// Where skipped tests are listed, one line each; `make test` prints the list and its count.
+pub fn skipped_list() -> PathBuf {
+    PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("skipped-tests.txt")
+}
+
+/// Records that the current test skips (part of) its work for `reason`: said on stderr and
+/// listed in [`skipped_list`], so no test passes silently. Under CI (`CI` set) a skip fails.
+pub fn skipped(reason: &str) {
+    let test = std::thread::current().name().unwrap_or("?").to_string();
+    assert!(std::env::var_os("CI").is_none(), "{test} would skip under CI: {reason}");
+    eprintln!("SKIPPED {test}: {reason}");
+    let line = format!("{test}: {reason}\n");
+    let _ = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(skipped_list())
+        .and_then(|mut f| std::io::Write::write_all(&mut f, line.as_bytes()));
 }
 
 pub fn shipped(name: &str) -> Grid {
@@ -95,4 +117,171 @@ pub fn metric(text: &str, name: &str) -> f64 {
     text.lines()
         .find_map(|l| l.strip_prefix(name)?.strip_prefix(' ')?.trim().parse().ok())
         .unwrap_or_else(|| panic!("no metric {name} in\n{text}"))
+}
+
+pub struct Server {
+    pub base: String,
+    pub grpc: String,
+    pub agent: ureq::Agent,
+    stop: Option<tokio::sync::oneshot::Sender<()>>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+pub struct Reply {
+    pub status: u16,
+    pub body: Value,
+    pub retry_after: Option<String>,
+}
+
+pub fn spawn(tweak: impl FnOnce(&mut ServiceConfig)) -> Server {
+    let mut config = ServiceConfig {
+        maps_dir: maps_dir(),
+        models_dir: PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("models"),
+        ..Default::default()
+    };
+    tweak(&mut config);
+    let app = App::new(config).expect("app starts");
+    let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+    let (addr_tx, addr_rx) = std::sync::mpsc::channel();
+    let thread = std::thread::spawn(move || {
+        let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap();
+        rt.block_on(async move {
+            let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+            let grpc = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+            addr_tx.send((listener.local_addr().unwrap(), grpc.local_addr().unwrap())).unwrap();
+            mrta::service::serve(listener, Some(grpc), app, async {
+                let _ = stopped.await;
+            })
+            .await
+            .unwrap();
+        });
+    });
+    let (addr, grpc) = addr_rx.recv().unwrap();
+    let agent: ureq::Agent = ureq::Agent::config_builder().http_status_as_error(false).build().into();
+    Server {
+        base: format!("http://{addr}"),
+        grpc: format!("http://{grpc}"),
+        agent,
+        stop: Some(stop),
+        thread: Some(thread),
+    }
+}
+
+pub fn reply(r: Result<ureq::http::Response<ureq::Body>, ureq::Error>) -> Reply {
+    let mut r = r.expect("the server answers");
+    let status = r.status().as_u16();
+    let retry_after = r.headers().get("retry-after").map(|v| v.to_str().unwrap().to_string());
+    let text = r.body_mut().read_to_string().unwrap();
+    let body = if text.is_empty() {
+        Value::Null
+    } else {
+        serde_json::from_str(&text).unwrap_or(Value::String(text))
+    };
+    Reply { status, body, retry_after }
+}
+
+impl Server {
+    pub fn get(&self, path: &str) -> Reply {
+        reply(self.agent.get(&format!("{}{path}", self.base)).call())
+    }
+
+    pub fn post(&self, path: &str, body: &Value) -> Reply {
+        let url = format!("{}{path}", self.base);
+        reply(self.agent.post(&url).content_type("application/json").send(body.to_string()))
+    }
+
+    pub fn post_text(&self, path: &str, body: &str) -> Reply {
+        let url = format!("{}{path}", self.base);
+        reply(self.agent.post(&url).content_type("text/plain").send(body))
+    }
+
+    pub fn delete(&self, path: &str) -> Reply {
+        reply(self.agent.delete(&format!("{}{path}", self.base)).call())
+    }
+
+    /// Stops accepting, drains what is in flight, and waits for the server to end.
+    pub fn shutdown(mut self) {
+        let _ = self.stop.take().map(|s| s.send(()));
+        let _ = self.thread.take().map(|t| t.join());
+    }
+}
+
+impl Drop for Server {
+    fn drop(&mut self) {
+        let _ = self.stop.take().map(|s| s.send(()));
+    }
+}
+
+/// A `basic` instance on a bundled map, as the API takes it, and the same instance locally.
+pub fn instance(map: &str, robots: usize, tasks: usize, seed: u64) -> (Value, Instance) {
+    let grid = shipped(&format!("{map}.map"));
+    let mut p = Preset::Basic.params();
+    (p.robots, p.tasks) = (robots, tasks);
+    let spec = generate_instance(Preset::Basic, &p, &grid, map, seed).unwrap();
+    let mut body = serde_json::to_value(&spec).unwrap();
+    let obj = body.as_object_mut().unwrap();
+    obj.remove("map");
+    obj.insert("map_id".into(), json!(map));
+    let local = Instance::new(spec, &routing(grid), &DistanceCache::default()).unwrap();
+    (body, local)
+}
+
+pub fn with(mut body: Value, key: &str, value: Value) -> Value {
+    body.as_object_mut().unwrap().insert(key.into(), value);
+    body
+}
+
+pub fn error_of(r: &Reply) -> (&str, Option<&str>) {
+    (r.body["error"]["code"].as_str().unwrap_or("?"), r.body["error"]["field"].as_str())
+}
+
+/// Drives a live session the way a fleet would: each robot reports idle when its task ends
+/// ([`IdleReplay`]). With the reported times equal to the predicted ones it is the offline
+/// episode of `local`. Returns the number of idle events sent.
+pub fn drive(s: &Server, id: &str, first: &Value, local: &Instance) -> usize {
+    let mut queue = IdleReplay::new(local.robots.iter().map(|r| r.id.clone()));
+    let push = |q: &mut IdleReplay, a: &Value| {
+        if a["task"].is_string() {
+            q.assigned(a["robot"].as_str().unwrap(), a["finish"].as_f64());
+        }
+    };
+    for a in first.as_array().unwrap() {
+        push(&mut queue, a);
+    }
+    let mut events = 0;
+    while let Some((robot, time)) = queue.next_idle() {
+        let r = s.post(
+            &format!("/v1/sessions/{id}/events"),
+            &json!({"type": "idle", "robot": robot, "time": time}),
+        );
+        assert_eq!(r.status, 200, "{:?}", r.body);
+        events += 1;
+        for a in r.body["assignments"].as_array().unwrap() {
+            assert_eq!(a["time"].as_f64(), Some(time));
+            push(&mut queue, a);
+        }
+    }
+    events
+}
+
+/// Waits until `done` holds (polling), failing with `what` after 30 s: tests wait on
+/// conditions, never on guessed durations.
+pub fn wait_until(what: &str, mut done: impl FnMut() -> bool) {
+    let started = std::time::Instant::now();
+    while !done() {
+        assert!(started.elapsed() < std::time::Duration::from_secs(30), "timed out waiting until {what}");
+        std::thread::sleep(std::time::Duration::from_millis(10));
+    }
+}
+
+impl Server {
+    /// A gauge or counter of the server's `/metrics`.
+    pub fn metric(&self, name: &str) -> f64 {
+        metric(self.get("/metrics").body.as_str().unwrap(), name)
+    }
+
+    /// Waits until a request is being answered (it holds a concurrency slot).
+    pub fn wait_for_request_in_flight(&self) {
+        wait_until("a request is in flight", || self.metric("mrta_requests_in_flight") >= 1.0);
+    }
 }

@@ -131,7 +131,7 @@ fn a_model_with_another_feature_version_is_refused() {
 #[test]
 fn strict_cuda_without_the_feature_fails_clearly() {
     if cfg!(feature = "cuda") {
-        return;
+        return crate::helpers::skipped("a build with the cuda feature has the provider: nothing to refuse");
     }
     let err = OnnxPolicy::load(&model(), Device::Cuda, true).unwrap_err();
     assert!(err.to_string().contains("without the `cuda` feature"), "{err}");

@@ -6,7 +6,7 @@ use std::collections::BTreeSet;
 use mrta::service::ROUTES;
 use serde_json::{Value, json};
 
-use crate::service::{Server, instance, spawn, with};
+use crate::helpers::{Server, instance, spawn, with};
 
 fn spec() -> Value {
     let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/openapi.yaml")).unwrap();

@@ -1,134 +1,15 @@
 //! The REST service, started for real on 127.0.0.1:0 and spoken to over HTTP.
 
-use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::time::Duration;
 
 use mrta::map::{Cell, DistanceCache};
 use mrta::policy::Edf;
 use mrta::policy::run_episode;
-use mrta::problem::{Preset, generate_instance};
-use mrta::service::{App, ServiceConfig};
 use mrta::sim::Schedule;
 use serde_json::{Value, json};
 
-use crate::helpers::{maps_dir, routing, shipped};
-
-pub struct Server {
-    pub base: String,
-    pub grpc: String,
-    pub agent: ureq::Agent,
-    stop: Option<tokio::sync::oneshot::Sender<()>>,
-    thread: Option<std::thread::JoinHandle<()>>,
-}
-
-pub struct Reply {
-    pub status: u16,
-    pub body: Value,
-    retry_after: Option<String>,
-}
-
-pub fn spawn(tweak: impl FnOnce(&mut ServiceConfig)) -> Server {
-    let mut config = ServiceConfig {
-        maps_dir: maps_dir(),
-        models_dir: PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("models"),
-        ..Default::default()
-    };
-    tweak(&mut config);
-    let app = App::new(config).expect("app starts");
-    let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
-    let (addr_tx, addr_rx) = std::sync::mpsc::channel();
-    let thread = std::thread::spawn(move || {
-        let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap();
-        rt.block_on(async move {
-            let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
-            let grpc = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
-            addr_tx.send((listener.local_addr().unwrap(), grpc.local_addr().unwrap())).unwrap();
-            mrta::service::serve(listener, Some(grpc), app, async {
-                let _ = stopped.await;
-            })
-            .await
-            .unwrap();
-        });
-    });
-    let (addr, grpc) = addr_rx.recv().unwrap();
-    let agent: ureq::Agent = ureq::Agent::config_builder().http_status_as_error(false).build().into();
-    Server {
-        base: format!("http://{addr}"),
-        grpc: format!("http://{grpc}"),
-        agent,
-        stop: Some(stop),
-        thread: Some(thread),
-    }
-}
-
-fn reply(r: Result<ureq::http::Response<ureq::Body>, ureq::Error>) -> Reply {
-    let mut r = r.expect("the server answers");
-    let status = r.status().as_u16();
-    let retry_after = r.headers().get("retry-after").map(|v| v.to_str().unwrap().to_string());
-    let text = r.body_mut().read_to_string().unwrap();
-    let body = if text.is_empty() {
-        Value::Null
-    } else {
-        serde_json::from_str(&text).unwrap_or(Value::String(text))
-    };
-    Reply { status, body, retry_after }
-}
-
-impl Server {
-    pub fn get(&self, path: &str) -> Reply {
-        reply(self.agent.get(&format!("{}{path}", self.base)).call())
-    }
-
-    pub fn post(&self, path: &str, body: &Value) -> Reply {
-        let url = format!("{}{path}", self.base);
-        reply(self.agent.post(&url).content_type("application/json").send(body.to_string()))
-    }
-
-    pub fn post_text(&self, path: &str, body: &str) -> Reply {
-        let url = format!("{}{path}", self.base);
-        reply(self.agent.post(&url).content_type("text/plain").send(body))
-    }
-
-    pub fn delete(&self, path: &str) -> Reply {
-        reply(self.agent.delete(&format!("{}{path}", self.base)).call())
-    }
-
-    /// Stops accepting, drains what is in flight, and waits for the server to end.
-    fn shutdown(mut self) {
-        let _ = self.stop.take().map(|s| s.send(()));
-        let _ = self.thread.take().map(|t| t.join());
-    }
-}
-
-impl Drop for Server {
-    fn drop(&mut self) {
-        let _ = self.stop.take().map(|s| s.send(()));
-    }
-}
-
-/// A `basic` instance on a bundled map, as the API takes it, and the same instance locally.
-pub fn instance(map: &str, robots: usize, tasks: usize, seed: u64) -> (Value, mrta::problem::Instance) {
-    let grid = shipped(&format!("{map}.map"));
-    let mut p = Preset::Basic.params();
-    (p.robots, p.tasks) = (robots, tasks);
-    let spec = generate_instance(Preset::Basic, &p, &grid, map, seed).unwrap();
-    let mut body = serde_json::to_value(&spec).unwrap();
-    let obj = body.as_object_mut().unwrap();
-    obj.remove("map");
-    obj.insert("map_id".into(), json!(map));
-    let local = mrta::problem::Instance::new(spec, &routing(grid), &DistanceCache::default()).unwrap();
-    (body, local)
-}
-
-pub fn with(mut body: Value, key: &str, value: Value) -> Value {
-    body.as_object_mut().unwrap().insert(key.into(), value);
-    body
-}
-
-pub fn error_of(r: &Reply) -> (&str, Option<&str>) {
-    (r.body["error"]["code"].as_str().unwrap_or("?"), r.body["error"]["field"].as_str())
-}
+use crate::helpers::{Server, drive, error_of, instance, reply, routing, shipped, spawn, wait_until, with};
 
 #[test]
 fn health_readiness_and_metrics() {
@@ -235,47 +116,16 @@ fn bad_requests_name_the_field_and_never_500() {
     assert_eq!((r.status, error_of(&r)), (400, ("invalid_argument", None)));
 }
 
-/// Drives a live session the way a fleet would: each robot reports idle when its task ends.
-/// With the reported times equal to the predicted ones it is the offline episode.
-pub fn drive(s: &Server, id: &str, first: &Value, order: &BTreeMap<String, usize>) -> usize {
-    let mut queue: BTreeMap<(u64, usize), String> = BTreeMap::new();
-    let push = |a: &Value, q: &mut BTreeMap<(u64, usize), String>| {
-        if a["task"].is_string() {
-            let robot = a["robot"].as_str().unwrap().to_string();
-            q.insert((a["finish"].as_f64().unwrap().to_bits(), order[&robot]), robot);
-        }
-    };
-    for a in first.as_array().unwrap() {
-        push(a, &mut queue);
-    }
-    let mut events = 0;
-    while let Some(((finish, _), robot)) = queue.pop_first() {
-        let time = f64::from_bits(finish);
-        let r = s.post(
-            &format!("/v1/sessions/{id}/events"),
-            &json!({"type": "idle", "robot": robot, "time": time}),
-        );
-        assert_eq!(r.status, 200, "{:?}", r.body);
-        events += 1;
-        for a in r.body["assignments"].as_array().unwrap() {
-            assert_eq!(a["time"].as_f64(), Some(time));
-            push(a, &mut queue);
-        }
-    }
-    events
-}
-
 #[test]
 fn a_session_driven_to_the_end_is_the_offline_episode() {
     let s = spawn(|_| {});
     let (body, local) = instance("warehouse-100-s10", 4, 40, 4);
-    let order = local.robots.iter().enumerate().map(|(i, r)| (r.id.clone(), i)).collect();
     for policy in ["edf", "e2an-basic"] {
         let created = s.post("/v1/sessions", &with(body.clone(), "policy", json!(policy)));
         assert_eq!(created.status, 201, "{:?}", created.body);
         let id = created.body["id"].as_str().unwrap().to_string();
         assert_eq!(created.body["assignments"].as_array().unwrap().len(), 4, "every robot starts at once");
-        let events = drive(&s, &id, &created.body["assignments"], &order);
+        let events = drive(&s, &id, &created.body["assignments"], &local);
         assert!(events >= 36, "{events} idle events");
         let view = s.get(&format!("/v1/sessions/{id}"));
         assert_eq!(view.body["pending_tasks"], 0);
@@ -374,20 +224,19 @@ fn limits_on_sessions_and_body_size() {
 fn past_the_concurrency_limit_requests_are_shed() {
     let _one_at_a_time = crate::helpers::SHEDDING.lock().unwrap_or_else(|e| e.into_inner());
     let s = spawn(|c| c.limits.concurrency = 1);
-    let shed = || crate::helpers::metric(s.get("/metrics").body.as_str().unwrap(), "mrta_shed_total");
-    let before = shed();
+    let before = s.metric("mrta_shed_total");
     // one request in flight at most: a slow solve (about a second) holds the slot
     let (slow, _) = instance("maze-100-c10", 60, 400, 7);
     let slow = with(slow, "policy", json!("bigmrta"));
     std::thread::scope(|scope| {
         let first = scope.spawn(|| s.post("/v1/solve", &slow));
-        std::thread::sleep(Duration::from_millis(300));
+        s.wait_for_request_in_flight();
         let shed = s.get("/v1/maps");
         assert_eq!((shed.status, error_of(&shed).0), (503, "resource_exhausted"), "{:?}", shed.body);
         assert_eq!(shed.retry_after.as_deref(), Some("1"));
         assert_eq!(first.join().unwrap().status, 200);
     });
-    assert_eq!(shed() - before, 1.0);
+    assert_eq!(s.metric("mrta_shed_total") - before, 1.0);
 }
 
 #[test]
@@ -396,8 +245,11 @@ fn sessions_expire_after_their_ttl() {
     let (body, _) = instance("maze-100-c10", 2, 5, 8);
     let id =
         s.post("/v1/sessions", &with(body, "policy", json!("edf"))).body["id"].as_str().unwrap().to_string();
+    let started = std::time::Instant::now();
     assert_eq!(s.get(&format!("/v1/sessions/{id}")).status, 200);
-    std::thread::sleep(Duration::from_millis(2200));
+    // a second after it was last used (watched through the metrics, which do not touch it)
+    wait_until("the session expires", || s.metric("mrta_sessions") == 0.0);
+    assert!(started.elapsed() >= Duration::from_millis(900), "expired after {:?}", started.elapsed());
     assert_eq!(s.get(&format!("/v1/sessions/{id}")).status, 404);
 }
 
@@ -411,7 +263,7 @@ fn shutdown_drains_requests_in_flight() {
     let first = std::thread::spawn(move || {
         reply(agent.post(&url).content_type("application/json").send(slow.to_string()))
     });
-    std::thread::sleep(Duration::from_millis(300));
+    s.wait_for_request_in_flight();
     let base = s.base.clone();
     s.shutdown();
     assert_eq!(first.join().unwrap().status, 200, "the request in flight finished");
@@ -447,7 +299,6 @@ fn a_model_published_while_running_is_offered_and_sessions_keep_theirs() {
     };
     assert_eq!(names(&s), ["random", "edf", "nearest", "bigmrta", "e2an-basic"]);
     let (body, local) = instance("maze-100-c10", 3, 15, 10);
-    let order = local.robots.iter().enumerate().map(|(i, r)| (r.id.clone(), i)).collect();
     let created = s.post("/v1/sessions", &with(body.clone(), "policy", json!("e2an-basic")));
     assert_eq!(created.status, 201);
     copy("ffe-basic", "e2an-next");
@@ -458,7 +309,7 @@ fn a_model_published_while_running_is_offered_and_sessions_keep_theirs() {
         let _ = std::fs::remove_file(models.path().join(format!("e2an-basic.{ext}")));
     }
     let id = created.body["id"].as_str().unwrap();
-    drive(&s, id, &created.body["assignments"], &order);
+    drive(&s, id, &created.body["assignments"], &local);
     let view = s.get(&format!("/v1/sessions/{id}"));
     assert_eq!(
         (view.body["policy"].as_str(), view.body["pending_tasks"].as_u64()),

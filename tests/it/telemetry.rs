@@ -16,8 +16,8 @@ use opentelemetry_proto::tonic::collector::trace::v1::{
 use opentelemetry_proto::tonic::common::v1::any_value::Value as Any;
 use serde_json::json;
 
+use crate::helpers::instance;
 use crate::helpers::maps_dir;
-use crate::service::instance;
 
 /// A span as received.
 #[derive(Debug, Clone)]
@@ -77,46 +77,71 @@ impl TraceService for Collector {
     }
 }
 
-fn free_port() -> u16 {
-    TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+/// A running `mrta serve` and everything it has logged so far (read as it comes, so the
+/// server never blocks on a full pipe).
+struct Served {
+    child: Child,
+    log: Arc<Mutex<String>>,
+    reader: std::thread::JoinHandle<()>,
 }
 
-/// `mrta serve` on free ports with `env`, no models (so it starts at once), once it answers.
-fn serve(env: &[(&str, String)]) -> (Child, String) {
-    let (http, grpc) = (free_port(), free_port());
+/// `mrta serve` on ports the OS picks, with `env` and no models (so it starts at once); the
+/// REST address is read from its "listening" log line, and it is returned once it answers.
+fn serve(env: &[(&str, String)]) -> (Served, String) {
     let models = tempfile::tempdir().unwrap();
     let mut cmd = Command::new(env!("CARGO_BIN_EXE_mrta"));
-    cmd.args(["serve", "--http", &format!("127.0.0.1:{http}"), "--grpc", &format!("127.0.0.1:{grpc}")])
+    cmd.args(["serve", "--http", "127.0.0.1:0", "--grpc", "127.0.0.1:0"])
         .arg("--maps-dir")
         .arg(maps_dir())
         .arg("--models-dir")
         .arg(models.path())
         .env_remove("OTEL_EXPORTER_OTLP_ENDPOINT")
+        .env("NO_COLOR", "1")
         .stdout(Stdio::null())
         .stderr(Stdio::piped());
     for (k, v) in env {
         cmd.env(k, v);
     }
-    let child = cmd.spawn().unwrap();
-    let base = format!("http://127.0.0.1:{http}");
+    let mut child = cmd.spawn().unwrap();
+    let stderr = child.stderr.take().unwrap();
+    let log = Arc::new(Mutex::new(String::new()));
+    let (addr_tx, addr_rx) = std::sync::mpsc::channel();
+    let reader = {
+        let log = log.clone();
+        std::thread::spawn(move || {
+            for line in std::io::BufRead::lines(std::io::BufReader::new(stderr)).map_while(Result::ok) {
+                if line.contains("listening")
+                    && let Some(addr) = line.split("http=").nth(1).and_then(|s| s.split_whitespace().next())
+                {
+                    let _ = addr_tx.send(addr.to_string());
+                }
+                log.lock().unwrap().push_str(&(line + "\n"));
+            }
+        })
+    };
+    let addr = addr_rx
+        .recv_timeout(Duration::from_secs(30))
+        .unwrap_or_else(|_| panic!("the server did not say where it listens: {}", log.lock().unwrap()));
+    let base = format!("http://{addr}");
     let started = Instant::now();
     while ureq::get(&format!("{base}/healthz")).call().is_err() {
         assert!(started.elapsed() < Duration::from_secs(30), "the server did not come up");
         std::thread::sleep(Duration::from_millis(50));
     }
-    (child, base)
+    (Served { child, log, reader }, base)
 }
 
-/// SIGTERM, then the exit status and stderr, within `limit`.
-fn stop(mut child: Child, limit: Duration) -> (bool, String) {
+/// SIGTERM, then the exit status and everything logged, within `limit`.
+fn stop(served: Served, limit: Duration) -> (bool, String) {
+    let Served { mut child, log, reader } = served;
     let pid = child.id().to_string();
     assert!(Command::new("kill").args(["-TERM", &pid]).status().unwrap().success());
     let started = Instant::now();
     loop {
         if let Some(status) = child.try_wait().unwrap() {
-            let mut err = String::new();
-            std::io::Read::read_to_string(child.stderr.as_mut().unwrap(), &mut err).unwrap();
-            return (status.success(), err);
+            reader.join().unwrap();
+            let log = log.lock().unwrap().clone();
+            return (status.success(), log);
         }
         if started.elapsed() > limit {
             let _ = child.kill();
@@ -165,7 +190,8 @@ fn spans_reach_an_otlp_collector_when_an_endpoint_is_set() {
 
 #[test]
 fn an_endpoint_that_does_not_answer_is_harmless() {
-    let dead = format!("http://127.0.0.1:{}", free_port());
+    // a port that was free a moment ago: nothing answers there
+    let dead = format!("http://{}", TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap());
     let (child, base) =
         serve(&[("OTEL_EXPORTER_OTLP_ENDPOINT", dead), ("OTEL_EXPORTER_OTLP_TIMEOUT", "1000".into())]);
     solve(&base);
