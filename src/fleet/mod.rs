@@ -6,6 +6,7 @@
 //! fleet driven by idle events at the times the simulator predicts is the offline episode. No
 //! I/O and no clock: the same events give the same assignments.
 
+mod changes;
 mod event;
 mod replay;
 
@@ -17,7 +18,7 @@ use std::sync::Arc;
 
 use crate::map::{Cell, DistanceCache, RoutingMap};
 use crate::policy::{Policy, decide};
-use crate::problem::{Instance, Robot, Task, check_capacity, check_robot, check_task};
+use crate::problem::Instance;
 use crate::sim::{Location, Progress, Schedule, SimState};
 
 /// How large a fleet may grow through events.
@@ -292,121 +293,6 @@ impl Fleet {
         let a = result?;
         self.members[r] = Member { decided_at: time, status: status_of(&a) };
         Ok(a)
-    }
-
-    fn add_task(
-        &mut self,
-        time: f64,
-        task: Task,
-        cache: &DistanceCache,
-        policy: &mut dyn Policy,
-    ) -> Result<Vec<Assignment>> {
-        check_task("task", &task, self.routing.grid(), self.instance.payload_types)?;
-        if self.instance.tasks.iter().any(|t| t.id == task.id) {
-            return Err(FleetError::Duplicate { what: "task", id: task.id });
-        }
-        self.check_limit("tasks", self.instance.tasks.len() + 1, self.limits.tasks)?;
-        self.instance.tasks.push(task);
-        self.progress.push_task();
-        self.refresh_distances(cache);
-        self.wake(time, policy)
-    }
-
-    fn cancel_task(&mut self, task: &str, cache: &DistanceCache) -> Result<Vec<Assignment>> {
-        let t = (self.instance.tasks.iter().position(|x| x.id == task))
-            .ok_or_else(|| FleetError::NotFound { what: "task", id: task.to_string() })?;
-        if !self.progress.is_pending(t) {
-            return Err(FleetError::conflict(
-                "task",
-                format!("task {task:?} is already assigned; only a pending task can be cancelled"),
-            ));
-        }
-        if self.instance.tasks.len() == 1 {
-            return Err(FleetError::conflict("task", "a session keeps at least one task"));
-        }
-        self.instance.tasks.remove(t);
-        self.progress.remove_task(t);
-        self.refresh_distances(cache);
-        Ok(Vec::new())
-    }
-
-    fn join(
-        &mut self,
-        time: f64,
-        robot: Robot,
-        cache: &DistanceCache,
-        policy: &mut dyn Policy,
-    ) -> Result<Vec<Assignment>> {
-        check_robot("robot", &robot, self.routing.grid(), self.instance.payload_types)?;
-        let r = match self.robots.get(&robot.id).copied() {
-            Some(r) if self.members[r].status != RobotStatus::Left => {
-                return Err(FleetError::Duplicate { what: "robot", id: robot.id });
-            }
-            Some(r) => {
-                // back again: where it is now, with what it carries now
-                self.instance.robots[r] = robot;
-                r
-            }
-            None => {
-                self.check_limit("robots", self.instance.robots.len() + 1, self.limits.robots)?;
-                let r = self.instance.robots.len();
-                self.robots.insert(robot.id.clone(), r);
-                self.instance.robots.push(robot);
-                self.members.push(Member { decided_at: time, status: RobotStatus::Waiting });
-                self.progress.push_robot(time);
-                r
-            }
-        };
-        self.refresh_distances(cache);
-        self.decide_idle(r, time, Location::Start, policy).map(|a| vec![a])
-    }
-
-    fn leave(&mut self, time: f64, robot: &str, policy: &mut dyn Policy) -> Result<Vec<Assignment>> {
-        let r = self.member(robot, time)?;
-        let released = self.progress.retire(r, time);
-        self.members[r].status = RobotStatus::Left;
-        if released.is_some() {
-            // the task it will not finish is pending again: a waiting robot may take it
-            self.wake(time, policy)
-        } else {
-            Ok(Vec::new())
-        }
-    }
-
-    fn set_capacity(
-        &mut self,
-        time: f64,
-        robot: &str,
-        capacity: Vec<f64>,
-        policy: &mut dyn Policy,
-    ) -> Result<Vec<Assignment>> {
-        let r = self.member(robot, time)?;
-        check_capacity("capacity", &capacity, self.instance.payload_types)?;
-        self.instance.robots[r].capacity = capacity;
-        // features depend on capacities: policies start their caches over
-        self.renew();
-        self.wake(time, policy)
-    }
-
-    /// Recomputes the distance matrices from the cached fields of the current map revision and
-    /// starts the policies' per-episode caches over (the graph is rebuilt at the next decision).
-    fn refresh_distances(&mut self, cache: &DistanceCache) {
-        let robots: Vec<Cell> = self.instance.robots.iter().map(|r| r.cell).collect();
-        let tasks: Vec<Cell> = self.instance.tasks.iter().map(|t| t.cell).collect();
-        self.instance.distances = cache.matrices(&self.routing, &robots, &tasks);
-        self.renew();
-    }
-
-    /// A new episode id for the same progress: the instance changed under it.
-    fn renew(&mut self) {
-        self.progress = std::mem::take(&mut self.progress).renewed();
-    }
-
-    fn check_limit(&self, what: &'static str, count: usize, limit: usize) -> Result<()> {
-        if count > limit {
-            return Err(FleetError::TooLarge { what, count, limit });
-        }
-        Ok(())
     }
 
     /// Waiting robots with work again (earliest first) decide, told at `time` or when they

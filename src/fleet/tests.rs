@@ -8,7 +8,7 @@ use serde_json::json;
 use super::*;
 use crate::map::{Connectivity, Grid, read_map};
 use crate::policy::{Edf, Heuristic, run_episode};
-use crate::problem::{InstanceSpec, Preset, generate_instance};
+use crate::problem::{InstanceSpec, Preset, Robot, Task, generate_instance};
 
 const LIMITS: FleetLimits = FleetLimits { robots: 10, tasks: 50 };
 

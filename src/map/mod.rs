@@ -1,5 +1,6 @@
 //! Grid maps: the grid itself, MovingAI files, generators, components and exact distances.
 
+mod cache;
 mod components;
 pub mod distance;
 mod generate;
@@ -7,10 +8,9 @@ mod grid;
 mod movingai;
 pub mod npy;
 
+pub use cache::{CacheStats, DEFAULT_CACHE_BYTES, DistanceCache};
 pub use components::Components;
-pub use distance::{
-    CacheStats, DistanceCache, DistanceField, DistanceMatrices, Matrix, RoutingMap, all_pairs, astar_distance,
-};
+pub use distance::{DistanceField, DistanceMatrices, Matrix, RoutingMap, all_pairs, astar_distance};
 pub use generate::{MapKind, generate};
 pub use grid::{Cell, Connectivity, Grid};
 pub use movingai::{MapError, MapLimits, parse_map, read_map, read_map_with, to_movingai, write_map};

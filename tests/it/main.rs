@@ -13,4 +13,5 @@ mod openapi;
 mod policies;
 mod service;
 mod sim;
+mod structure;
 mod telemetry;

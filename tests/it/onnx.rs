@@ -160,3 +160,20 @@ fn e2an_runs_through_the_cli_like_any_policy() {
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("/no/model.json: model card: cannot read"));
 }
+
+/// `tests/fixtures/malformed-logits.onnx` (made with the `onnx` package's helper API: one
+/// Constant node) takes `task_x` and answers two logits whatever the number of tasks.
+#[test]
+fn a_model_with_malformed_outputs_is_an_error_not_a_panic() {
+    let file = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/malformed-logits.onnx");
+    let mut policy = OnnxPolicy::load(&file, Device::Cpu, false).unwrap();
+    let inst = crate::helpers::basic_instance("maze-100-c10.map", 3, 10, 1);
+    let state = SimState::new(&inst);
+    let err = mrta::policy::Policy::choose(&mut policy, &state, 0).unwrap_err();
+    assert!(
+        err.to_string().contains("malformed model output: the node graph gave 2 logits for 10 tasks"),
+        "{err}"
+    );
+    let err = mrta::policy::run_episode(&inst, &mut policy).unwrap_err();
+    assert!(matches!(err, mrta::policy::EpisodeError::Failed { .. }), "{err}");
+}

@@ -1,0 +1,71 @@
+//! The layout docs/ARCHITECTURE.md promises: data flows one way through the library's modules,
+//! and files stay small enough to read.
+
+use std::path::{Path, PathBuf};
+
+/// The library's data flow: a module may use those before it, never one after it.
+const FLOW: [&str; 8] = ["map", "problem", "sim", "graph", "policy", "fleet", "proto", "service"];
+
+fn src() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("src")
+}
+
+fn rust_files(dir: &Path, out: &mut Vec<PathBuf>) {
+    for entry in std::fs::read_dir(dir).unwrap().flatten() {
+        let path = entry.path();
+        if path.is_dir() {
+            rust_files(&path, out);
+        } else if path.extension().is_some_and(|e| e == "rs") {
+            out.push(path);
+        }
+    }
+}
+
+/// The `crate::NAME` paths in the code of `file` (comments left out).
+fn crate_paths(file: &Path) -> Vec<String> {
+    let text = std::fs::read_to_string(file).unwrap();
+    let mut out = Vec::new();
+    for line in text.lines().filter(|l| !l.trim_start().starts_with("//")) {
+        for (at, _) in line.match_indices("crate::") {
+            let name: String =
+                line[at + 7..].chars().take_while(|c| c.is_alphanumeric() || *c == '_').collect();
+            out.push(name);
+        }
+    }
+    out
+}
+
+#[test]
+fn no_module_imports_from_a_later_one() {
+    let mut broken = Vec::new();
+    for (rank, module) in FLOW.iter().enumerate() {
+        let mut files = Vec::new();
+        let dir = src().join(module);
+        if dir.is_dir() {
+            rust_files(&dir, &mut files);
+        } else {
+            files.push(src().join(format!("{module}.rs")));
+        }
+        for file in files {
+            for used in crate_paths(&file) {
+                if FLOW.iter().position(|m| *m == used).is_some_and(|r| r > rank) {
+                    broken.push(format!("{} uses crate::{used}", file.display()));
+                }
+            }
+        }
+    }
+    assert!(broken.is_empty(), "data flows {}: {broken:#?}", FLOW.join(" -> "));
+}
+
+#[test]
+fn source_files_stay_small() {
+    let mut files = Vec::new();
+    rust_files(&src(), &mut files);
+    let lines = |f: &Path| std::fs::read_to_string(f).unwrap().lines().count();
+    let long: Vec<String> = (files.iter())
+        .filter(|f| lines(f) > 450)
+        .map(|f| format!("{}: {} lines", f.display(), lines(f)))
+        .collect();
+    assert!(long.is_empty(), "split these by concern: {long:?}");
+    assert!(lines(&src().join("main.rs")) < 150, "main.rs only dispatches");
+}
