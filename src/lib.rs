@@ -1,7 +1,11 @@
 //! mrta: multi-robot task allocation with spatiotemporal constraints on grid maps.
 //!
-//! Data flows one way: [`map`] (grids and exact distances) -> [`problem`] (validated
-//! instances) -> [`sim`] (the asynchronous allocation MDP) -> [`policy`] (who does what next).
+//! Data flows one way, and no module imports from a later one: [`map`] (grids and exact
+//! distances) -> [`problem`] (validated instances) -> [`sim`] (the asynchronous allocation MDP)
+//! -> [`graph`] (the model's features) -> [`policy`] (who does what next) -> [`fleet`] (a live
+//! fleet driven by events) -> [`proto`] (the gRPC contract) -> [`service`] (REST and gRPC).
+//! [`eval`], [`bench`], [`loadtest`] and [`telemetry`] use them; the `mrta` binary is a thin CLI
+//! over the same functions.
 
 pub mod bench;
 pub mod eval;

@@ -1,6 +1,8 @@
-//! The allocation service: a map registry, live sessions and one-shot solves behind a REST API
-//! (axum). Handlers are thin; the work is in [`App`], which owns everything shared: maps, the
-//! distance-field cache, the policy catalog and the sessions.
+//! The allocation service: a map registry, live sessions and one-shot solves behind REST (axum,
+//! `rest.rs`) and gRPC (tonic, `grpc.rs`), thin mirrors over one core. The work is in [`App`],
+//! which owns everything shared: maps, the distance-field cache, the policy catalog, the
+//! sessions, and [`Exec`] (admission, the request timeout and the blocking pool). A session's
+//! semantics are the library's [`crate::fleet::Fleet`]; this module adds only serving.
 
 mod config;
 mod error;
