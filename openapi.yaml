@@ -170,8 +170,19 @@ paths:
   /v1/sessions/{id}/events:
     post:
       summary: Tell the session what happened; the answer holds the assignments it produced
+      description: |
+        Safe to retry with an event id (`event_id` in the body, or the `Idempotency-Key`
+        header): a repeat gets the recorded reply and changes nothing; the same id with another
+        event is refused (422 idempotency_key_reused). A session keeps its ids for its whole
+        life, at most limits.event_ids (100,000 by default; past it, 413). Without an id, a
+        repeated idle report is stale (409 stale_event, with the robot's current assignment).
       parameters:
         - {name: id, in: path, required: true, schema: {type: string}}
+        - name: Idempotency-Key
+          in: header
+          required: false
+          description: The event id, when the body has none (both given, they must be equal)
+          schema: {type: string, minLength: 1, maxLength: 200}
       requestBody:
         required: true
         content:
@@ -192,6 +203,8 @@ paths:
         "400": {$ref: "#/components/responses/Error"}
         "404": {$ref: "#/components/responses/Error"}
         "409": {$ref: "#/components/responses/Error"}
+        "413": {$ref: "#/components/responses/Error"}
+        "422": {$ref: "#/components/responses/Error"}
 components:
   responses:
     Error:
@@ -222,9 +235,12 @@ components:
           properties:
             code:
               type: string
-              enum: [invalid_argument, not_found, already_exists, failed_precondition, too_large, resource_exhausted, deadline_exceeded, internal]
+              enum: [invalid_argument, not_found, already_exists, failed_precondition, stale_event, idempotency_key_reused, too_large, resource_exhausted, deadline_exceeded, internal]
             message: {type: string}
             field: {type: string, description: "The offending field, e.g. tasks[3].deadline"}
+            current:
+              description: "With stale_event: what the robot was last told (its current assignment)"
+              allOf: [{$ref: "#/components/schemas/Assignment"}]
     Cell:
       type: array
       description: "[x, y]: column, row, origin top-left"
@@ -359,21 +375,29 @@ components:
         - {$ref: "#/components/schemas/CapacityChangedEvent"}
         - {$ref: "#/components/schemas/CellsChangedEvent"}
       discriminator: {propertyName: type}
+    EventId:
+      type: string
+      minLength: 1
+      maxLength: 200
+      description: The client's id of the event, which makes it safe to retry
     IdleEvent:
       type: object
       description: The robot is idle and asks for its next task
       required: [type, robot, time]
       properties:
         type: {type: string, enum: [idle]}
+        event_id: {$ref: "#/components/schemas/EventId"}
         robot: {type: string}
-        time: {type: number, description: When the robot became idle}
+        time: {type: number, description: "When the robot became idle: later than it was given its current task, or the report is stale (409 stale_event)"}
         cell: {$ref: "#/components/schemas/Cell"}
+        finished: {type: string, description: "The task the robot finished; another than its current task makes the report stale (409 stale_event)"}
     TaskAddedEvent:
       type: object
       description: A new task joins the pending ones
       required: [type, time, task]
       properties:
         type: {type: string, enum: [task_added]}
+        event_id: {$ref: "#/components/schemas/EventId"}
         time: {type: number}
         task: {$ref: "#/components/schemas/Task"}
     TaskCancelledEvent:
@@ -382,6 +406,7 @@ components:
       required: [type, time, task]
       properties:
         type: {type: string, enum: [task_cancelled]}
+        event_id: {$ref: "#/components/schemas/EventId"}
         time: {type: number}
         task: {type: string, description: The task id}
     RobotJoinedEvent:
@@ -390,6 +415,7 @@ components:
       required: [type, time, robot]
       properties:
         type: {type: string, enum: [robot_joined]}
+        event_id: {$ref: "#/components/schemas/EventId"}
         time: {type: number}
         robot: {$ref: "#/components/schemas/Robot"}
     RobotLeftEvent:
@@ -398,6 +424,7 @@ components:
       required: [type, time, robot]
       properties:
         type: {type: string, enum: [robot_left]}
+        event_id: {$ref: "#/components/schemas/EventId"}
         time: {type: number}
         robot: {type: string}
     CapacityChangedEvent:
@@ -406,6 +433,7 @@ components:
       required: [type, time, robot, capacity]
       properties:
         type: {type: string, enum: [capacity_changed]}
+        event_id: {$ref: "#/components/schemas/EventId"}
         time: {type: number}
         robot: {type: string}
         capacity: {type: array, items: {type: number}}
@@ -419,6 +447,7 @@ components:
       required: [type, time]
       properties:
         type: {type: string, enum: [cells_changed]}
+        event_id: {$ref: "#/components/schemas/EventId"}
         time: {type: number}
         blocked: {type: array, items: {$ref: "#/components/schemas/Cell"}}
         freed: {type: array, items: {$ref: "#/components/schemas/Cell"}}

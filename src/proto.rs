@@ -40,6 +40,7 @@ pub fn solve_request(spec: &InstanceSpec, policy: Option<&str>) -> SolveRequest 
 
 /// `robot` of session `session_id` is idle at `time`, where the session expects it.
 pub fn idle_event(session_id: &str, robot: &str, time: f64) -> FleetEvent {
-    let idle = Idle { robot: robot.to_string(), time, cell: None };
-    FleetEvent { session_id: session_id.to_string(), event: Some(fleet_event::Event::Idle(idle)) }
+    let idle = Idle { robot: robot.to_string(), time, cell: None, finished: None };
+    let event = Some(fleet_event::Event::Idle(idle));
+    FleetEvent { session_id: session_id.to_string(), event_id: None, event }
 }

@@ -65,8 +65,8 @@ impl Fleet {
                 self.check_limit("robots", self.instance.robots.len() + 1, self.limits.robots)?;
                 let r = self.instance.robots.len();
                 self.robots.insert(robot.id.clone(), r);
+                self.members.push(Member::new(Assignment::nothing(&robot.id, time)));
                 self.instance.robots.push(robot);
-                self.members.push(Member { decided_at: time, status: RobotStatus::Waiting });
                 self.progress.push_robot(time);
                 r
             }

@@ -34,13 +34,17 @@ impl Assignment {
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(tag = "type", rename_all = "snake_case", deny_unknown_fields)]
 pub enum Event {
-    /// `robot` is idle at `time`, at `cell` when given (else where the fleet expects it), and
-    /// asks for its next task.
+    /// `robot` is idle at `time`, later than it was given its current task, at `cell` when
+    /// given (else where the fleet expects it), and asks for its next task.
     Idle {
         robot: String,
         time: f64,
         #[serde(default)]
         cell: Option<Cell>,
+        /// The task the robot finished, when the fleet says: another than its current one
+        /// makes the report stale.
+        #[serde(default)]
+        finished: Option<String>,
     },
     /// A new task joins the pending ones.
     TaskAdded { time: f64, task: Task },
@@ -66,6 +70,11 @@ pub enum Event {
 }
 
 impl Event {
+    /// `robot` is idle at `time` where the fleet expects it, naming no task.
+    pub fn idle(robot: impl Into<String>, time: f64) -> Self {
+        Event::Idle { robot: robot.into(), time, cell: None, finished: None }
+    }
+
     pub fn time(&self) -> f64 {
         match *self {
             Event::Idle { time, .. }
@@ -119,6 +128,11 @@ pub enum FleetError {
     /// The fleet would outgrow its limits.
     #[error("{what}: {count} {what}, at most {limit}")]
     TooLarge { what: &'static str, count: usize, limit: usize },
+    /// An idle report that is not news: at or before the moment the robot was last told its
+    /// task, or naming another task than its current one (a retry, a duplicate, a report out of
+    /// order). `current` is what the robot was last told.
+    #[error("{message}")]
+    Stale { message: String, current: Assignment },
     /// The policy failed or broke the rules: not the client's mistake.
     #[error(transparent)]
     Policy(#[from] EpisodeError),

@@ -29,11 +29,19 @@ pub struct FleetLimits {
 }
 
 /// The fleet's bookkeeping of one robot, beside the simulator's.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone)]
 struct Member {
-    /// When it was last given a task: an idle report before that contradicts it.
-    decided_at: f64,
+    /// What it was last told (its current task, or that there was none) and when: an idle
+    /// report at or before that moment, or naming another task, is stale.
+    told: Assignment,
     status: RobotStatus,
+}
+
+impl Member {
+    fn new(a: Assignment) -> Self {
+        let status = if a.task.is_some() { RobotStatus::Assigned } else { RobotStatus::Waiting };
+        Self { told: a, status }
+    }
 }
 
 /// One live fleet on one map revision.
@@ -58,13 +66,12 @@ impl Fleet {
         limits: FleetLimits,
         policy: &mut dyn Policy,
     ) -> Result<(Self, Vec<Assignment>)> {
-        let n = instance.robots.len();
         let robots = instance.robots.iter().enumerate().map(|(i, r)| (r.id.clone(), i)).collect();
         let mut fleet = Self {
             progress: SimState::new(&instance).into_progress(),
+            members: (instance.robots.iter()).map(|r| Member::new(Assignment::nothing(&r.id, 0.0))).collect(),
             instance,
             routing,
-            members: vec![Member { decided_at: 0.0, status: RobotStatus::Waiting }; n],
             robots,
             limits,
         };
@@ -77,7 +84,7 @@ impl Fleet {
             }
             match assign(&mut state, policy, r) {
                 Ok(a) => {
-                    fleet.members[r].status = RobotStatus::Assigned;
+                    fleet.members[r] = Member::new(a.clone());
                     out.push(a);
                 }
                 Err(e) => {
@@ -89,9 +96,9 @@ impl Fleet {
         fleet.progress = state.into_progress();
         result?;
         // robots with nothing to do from the start are told so
-        for (r, m) in fleet.members.iter().enumerate() {
+        for m in &fleet.members {
             if m.status == RobotStatus::Waiting {
-                out.push(Assignment::nothing(&fleet.instance.robots[r].id, 0.0));
+                out.push(m.told.clone());
             }
         }
         Ok((fleet, out))
@@ -125,8 +132,8 @@ impl Fleet {
         check_time(time)?;
         let wakes = matches!(event, Event::CellsChanged { .. } | Event::TaskAdded { .. });
         let mut out = match event {
-            Event::Idle { robot, time, cell } => {
-                self.idle(&robot, time, cell, cache, policy).map(|a| vec![a])
+            Event::Idle { robot, time, cell, finished } => {
+                self.idle(&robot, time, (cell, finished.as_deref()), cache, policy).map(|a| vec![a])
             }
             Event::TaskAdded { time, task } => self.add_task(time, task, cache, policy),
             Event::TaskCancelled { task, .. } => self.cancel_task(&task, cache),
@@ -211,26 +218,54 @@ impl Fleet {
             .ok_or_else(|| FleetError::invalid("robot", format!("no robot {robot:?} in this session")))
     }
 
-    /// Robot `r` as a live member: present, and not reporting a time before its last task.
-    fn member(&self, robot: &str, time: f64) -> Result<usize> {
+    /// Robot `robot` as a member that has not left the fleet.
+    fn present(&self, robot: &str) -> Result<usize> {
         let r = self.robot_index(robot)?;
-        let m = self.members[r];
-        if m.status == RobotStatus::Left {
+        if self.members[r].status == RobotStatus::Left {
             return Err(FleetError::conflict(
                 "robot",
                 format!("robot {robot:?} has left the fleet (a robot_joined event brings it back)"),
             ));
         }
-        if time < m.decided_at {
+        Ok(r)
+    }
+
+    /// Robot `r` as a live member: present, and not reporting a time before its last task.
+    fn member(&self, robot: &str, time: f64) -> Result<usize> {
+        let r = self.present(robot)?;
+        let told = self.members[r].told.time;
+        if time < told {
             return Err(FleetError::conflict(
                 "time",
-                format!(
-                    "robot {robot:?} reports {time}, before it was given its current task at {}",
-                    m.decided_at
-                ),
+                format!("robot {robot:?} reports {time}, before it was given its current task at {told}"),
             ));
         }
         Ok(r)
+    }
+
+    /// Robot `r`'s idle report is news: later than the moment it was last told something (a
+    /// task always takes time, so a report at or before it is a duplicate or out of order), and
+    /// naming, when it names one, the task it was given.
+    fn check_fresh(&self, r: usize, time: f64, finished: Option<&str>) -> Result<()> {
+        let told = &self.members[r].told;
+        let stale = |message: String| FleetError::Stale { message, current: told.clone() };
+        if time <= told.time {
+            return Err(stale(format!(
+                "robot {:?} reports idle at {time}, not after it was last told its task at {} \
+                 (a repeat, or a report out of order)",
+                told.robot, told.time
+            )));
+        }
+        if let Some(done) = finished
+            && told.task.as_deref() != Some(done)
+        {
+            let current = told.task.as_deref().map_or("none".to_string(), |t| format!("{t:?}"));
+            return Err(stale(format!(
+                "robot {:?} reports finishing {done:?}, but its current task is {current}",
+                told.robot
+            )));
+        }
+        Ok(())
     }
 
     fn checked_cell(&self, c: Cell) -> Result<()> {
@@ -251,11 +286,13 @@ impl Fleet {
         &mut self,
         robot: &str,
         time: f64,
-        cell: Option<Cell>,
+        report: (Option<Cell>, Option<&str>),
         cache: &DistanceCache,
         policy: &mut dyn Policy,
     ) -> Result<Assignment> {
-        let r = self.member(robot, time)?;
+        let (cell, finished) = report;
+        let r = self.present(robot)?;
+        self.check_fresh(r, time, finished)?;
         let at = self.progress.robot(r).at;
         let moved = cell.filter(|&c| c != self.cell_of(at, r));
         if let Some(c) = moved {
@@ -291,7 +328,7 @@ impl Fleet {
         let result = assign(&mut state, policy, r);
         self.progress = state.into_progress();
         let a = result?;
-        self.members[r] = Member { decided_at: time, status: status_of(&a) };
+        self.members[r] = Member::new(a.clone());
         Ok(a)
     }
 
@@ -312,7 +349,7 @@ impl Fleet {
             state.report_idle(r, time.max(rs.time), rs.at);
             match assign(&mut state, policy, r) {
                 Ok(a) => {
-                    self.members[r] = Member { decided_at: a.time, status: status_of(&a) };
+                    self.members[r] = Member::new(a.clone());
                     out.push(a);
                 }
                 Err(e) => {
@@ -332,10 +369,6 @@ fn check_time(time: f64) -> Result<()> {
     } else {
         Err(FleetError::invalid("time", format!("must be a finite time >= 0, got {time}")))
     }
-}
-
-fn status_of(a: &Assignment) -> RobotStatus {
-    if a.task.is_some() { RobotStatus::Assigned } else { RobotStatus::Waiting }
 }
 
 /// Robot `r` decides through the shared step, and is told the result.

@@ -65,7 +65,7 @@ fn every_robot_gets_a_first_task_or_is_told_there_is_none() {
 fn an_idle_robot_gets_its_next_task_and_then_nothing() {
     let (mut fleet, first, routing, cache) = started();
     let finish = first[0].finish.unwrap();
-    let idle = |robot: &str, time| Event::Idle { robot: robot.into(), time, cell: None };
+    let idle = |robot: &str, time| Event::idle(robot, time);
     let a = fleet.apply(idle("r0", finish), routing.clone(), &cache, &mut Edf).unwrap();
     assert_eq!(task_of(&a, "r0").as_deref(), Some("t2"));
     assert_eq!(a[0].arrive, Some(finish + 3.0));
@@ -78,7 +78,7 @@ fn an_idle_robot_gets_its_next_task_and_then_nothing() {
 fn a_robot_reporting_another_cell_is_routed_from_there() {
     let (mut fleet, first, routing, cache) = started();
     let time = first[0].finish.unwrap();
-    let e = Event::Idle { robot: "r0".into(), time, cell: Some(Cell::new(5, 3)) };
+    let e = Event::Idle { robot: "r0".into(), time, cell: Some(Cell::new(5, 3)), finished: None };
     let a = fleet.apply(e, routing, &cache, &mut Edf).unwrap();
     assert_eq!(task_of(&a, "r0").as_deref(), Some("t2"));
     // octile distance from (5, 3) to (5, 0)
@@ -88,7 +88,7 @@ fn a_robot_reporting_another_cell_is_routed_from_there() {
 #[test]
 fn an_added_task_wakes_a_waiting_robot_and_a_cancelled_one_is_gone() {
     let (mut fleet, _, routing, cache) = started();
-    let idle = Event::Idle { robot: "r1".into(), time: 10.0, cell: None };
+    let idle = Event::idle("r1", 10.0);
     assert_eq!(fleet.apply(idle, routing.clone(), &cache, &mut Edf).unwrap()[0].task, None);
     let task = Task { id: "t3".into(), cell: Cell::new(19, 10), workload: 2.0, payload: 1, deadline: 200.0 };
     let a = fleet.apply(Event::TaskAdded { time: 12.0, task }, routing.clone(), &cache, &mut Edf).unwrap();
@@ -120,8 +120,7 @@ fn a_new_capacity_applies_from_the_next_task() {
     let change = Event::CapacityChanged { time: 0.5, robot: "r0".into(), capacity: vec![0.5, 0.0] };
     assert!(fleet.apply(change, routing.clone(), &cache, &mut Edf).unwrap().is_empty());
     let time = first[0].finish.unwrap();
-    let a =
-        fleet.apply(Event::Idle { robot: "r0".into(), time, cell: None }, routing, &cache, &mut Edf).unwrap();
+    let a = fleet.apply(Event::idle("r0", time), routing, &cache, &mut Edf).unwrap();
     // workload 1 at capacity 0.5
     assert_eq!(a[0].finish.unwrap() - a[0].arrive.unwrap(), 2.0);
 }
@@ -138,8 +137,7 @@ fn a_new_map_revision_reroutes_the_fleet() {
     fleet.apply(e, rebased.clone(), &cache, &mut Edf).unwrap();
     assert_eq!(fleet.revision(), rebased.revision());
     let time = first[0].finish.unwrap();
-    let a =
-        fleet.apply(Event::Idle { robot: "r0".into(), time, cell: None }, rebased, &cache, &mut Edf).unwrap();
+    let a = fleet.apply(Event::idle("r0", time), rebased, &cache, &mut Edf).unwrap();
     assert!(a[0].arrive.unwrap() - time > 30.0, "{a:?}");
 }
 
@@ -150,9 +148,12 @@ fn refused_events_change_nothing() {
     let task =
         |id: &str, cell: Cell, payload| Task { id: id.into(), cell, workload: 1.0, payload, deadline: 9.0 };
     let refused: Vec<(Event, &str)> = vec![
-        (Event::Idle { robot: "nobody".into(), time: 1.0, cell: None }, "robot"),
-        (Event::Idle { robot: "r0".into(), time: f64::NAN, cell: None }, "time"),
-        (Event::Idle { robot: "r0".into(), time: finish, cell: Some(Cell::new(20, 0)) }, "cell"),
+        (Event::idle("nobody", 1.0), "robot"),
+        (Event::idle("r0", f64::NAN), "time"),
+        (
+            Event::Idle { robot: "r0".into(), time: finish, cell: Some(Cell::new(20, 0)), finished: None },
+            "cell",
+        ),
         (Event::TaskAdded { time: 1.0, task: task("t0", Cell::new(1, 1), 0) }, "duplicate"),
         (Event::TaskAdded { time: 1.0, task: task("t9", Cell::new(1, 1), 2) }, "task.payload"),
         (Event::TaskCancelled { time: 1.0, task: "t0".into() }, "task"),
@@ -175,16 +176,22 @@ fn refused_events_change_nothing() {
     // r0 heads to t0 at (2, 0): that cell cannot be blocked
     let err = fleet.check_cells(1.0, &[Cell::new(9, 9), Cell::new(2, 0)]).unwrap_err();
     assert!(matches!(err, FleetError::Conflict { ref field, .. } if field == "blocked[1]"), "{err}");
-    // an idle report before the robot's current task began, and a robot that left
-    let idle = Event::Idle { robot: "r0".into(), time: finish, cell: None };
+    // r0 finishes t0 and gets t2 at `finish`: a repeat of that report (or one before it), or
+    // one naming another task than t2, is stale and answers what r0 was told
+    let idle = Event::idle("r0", finish);
     fleet.apply(idle, routing.clone(), &cache, &mut Edf).unwrap();
     let before = snapshot(&fleet);
-    let early = Event::Idle { robot: "r0".into(), time: finish - 1.0, cell: None };
-    assert!(matches!(
-        fleet.apply(early, routing.clone(), &cache, &mut Edf),
-        Err(FleetError::Conflict { .. })
-    ));
-    assert_eq!(snapshot(&fleet), before);
+    let naming =
+        |done: &str| Event::Idle { robot: "r0".into(), time: 50.0, cell: None, finished: Some(done.into()) };
+    for event in [Event::idle("r0", finish - 1.0), Event::idle("r0", finish), naming("t0"), naming("t1")] {
+        let err = fleet.apply(event.clone(), routing.clone(), &cache, &mut Edf).unwrap_err();
+        let FleetError::Stale { current, .. } = &err else { panic!("{event:?}: {err}") };
+        assert_eq!((current.task.as_deref(), current.time), (Some("t2"), finish), "{event:?}");
+        assert_eq!(snapshot(&fleet), before, "{event:?}");
+    }
+    // naming the right task is news
+    let a = fleet.apply(naming("t2"), routing.clone(), &cache, &mut Edf).unwrap();
+    assert_eq!(a, vec![Assignment::nothing("r0", 50.0)]);
 }
 
 #[test]
@@ -210,7 +217,7 @@ fn drive(fleet: &mut Fleet, routing: &Arc<RoutingMap>, cache: &DistanceCache, po
             .min_by(|a, b| a.time.total_cmp(&b.time))
             .map(|r| (r.id.clone(), r.time));
         let Some((robot, time)) = next else { break };
-        fleet.apply(Event::Idle { robot, time, cell: None }, routing.clone(), cache, policy).unwrap();
+        fleet.apply(Event::idle(robot, time), routing.clone(), cache, policy).unwrap();
     }
 }
 

@@ -44,6 +44,8 @@ pub struct Limits {
     pub tasks: usize,
     /// Live sessions at once.
     pub sessions: u64,
+    /// Event ids (and their replies) a session keeps for retries, for its whole life.
+    pub event_ids: usize,
     /// Requests in flight at once; past it the server answers 503 with Retry-After.
     pub concurrency: usize,
     /// Longest a request may take, in milliseconds.
@@ -74,6 +76,7 @@ impl Default for Limits {
             robots: 200,
             tasks: 2000,
             sessions: 1000,
+            event_ids: 100_000,
             concurrency: 64,
             request_timeout_ms: 30_000,
         }

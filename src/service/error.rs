@@ -19,6 +19,13 @@ pub enum ServiceError {
     /// Well-formed, but contradicts the current state (an event out of order, say).
     #[error("{message}")]
     Conflict { field: Option<String>, message: String },
+    /// An idle report that is not news (a retry without an event id, a duplicate, one out of
+    /// order): `current` is what the robot was last told.
+    #[error("{message}")]
+    Stale { message: String, current: Box<crate::fleet::Assignment> },
+    /// An event id already used by a different event of the same session.
+    #[error("{message}")]
+    IdempotencyKeyReused { message: String },
     #[error("{message}")]
     TooLarge { message: String },
     /// A bound is reached (sessions, concurrency, time); retrying later may succeed.
@@ -47,6 +54,8 @@ impl ServiceError {
             Self::NotFound { .. } => (StatusCode::NOT_FOUND, "not_found"),
             Self::Duplicate { .. } => (StatusCode::CONFLICT, "already_exists"),
             Self::Conflict { .. } => (StatusCode::CONFLICT, "failed_precondition"),
+            Self::Stale { .. } => (StatusCode::CONFLICT, "stale_event"),
+            Self::IdempotencyKeyReused { .. } => (StatusCode::UNPROCESSABLE_ENTITY, "idempotency_key_reused"),
             Self::TooLarge { .. } => (StatusCode::PAYLOAD_TOO_LARGE, "too_large"),
             Self::Exhausted { .. } => (StatusCode::SERVICE_UNAVAILABLE, "resource_exhausted"),
             Self::Timeout { .. } => (StatusCode::SERVICE_UNAVAILABLE, "deadline_exceeded"),
@@ -68,7 +77,8 @@ impl ServiceError {
             Self::Invalid { .. } => tonic::Code::InvalidArgument,
             Self::NotFound { .. } => tonic::Code::NotFound,
             Self::Duplicate { .. } => tonic::Code::AlreadyExists,
-            Self::Conflict { .. } => tonic::Code::FailedPrecondition,
+            Self::Conflict { .. } | Self::Stale { .. } => tonic::Code::FailedPrecondition,
+            Self::IdempotencyKeyReused { .. } => tonic::Code::InvalidArgument,
             Self::TooLarge { .. } | Self::Exhausted { .. } => tonic::Code::ResourceExhausted,
             Self::Timeout { .. } => tonic::Code::DeadlineExceeded,
             Self::Internal(_) => tonic::Code::Internal,
@@ -79,7 +89,9 @@ impl ServiceError {
     pub fn field_name(&self) -> Option<&str> {
         match self {
             Self::Invalid { field, .. } | Self::Conflict { field, .. } => field.as_deref(),
-            Self::NotFound { .. }
+            Self::IdempotencyKeyReused { .. } => Some("event_id"),
+            Self::Stale { .. }
+            | Self::NotFound { .. }
             | Self::Duplicate { .. }
             | Self::TooLarge { .. }
             | Self::Exhausted { .. }
@@ -100,12 +112,20 @@ struct Detail<'a> {
     message: String,
     #[serde(skip_serializing_if = "Option::is_none")]
     field: Option<&'a str>,
+    /// With `stale_event`: the robot's current assignment.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    current: Option<&'a crate::fleet::Assignment>,
 }
 
 impl IntoResponse for ServiceError {
     fn into_response(self) -> Response {
         let (status, code) = self.status();
-        let body = Body { error: Detail { code, message: self.public_message(), field: self.field_name() } };
+        let current = match &self {
+            Self::Stale { current, .. } => Some(current.as_ref()),
+            _ => None,
+        };
+        let detail = Detail { code, message: self.public_message(), field: self.field_name(), current };
+        let body = Body { error: detail };
         let mut response = (status, Json(body)).into_response();
         let retry_after = match self {
             Self::Exhausted { retry_after_s, .. } => Some(retry_after_s),
@@ -140,6 +160,7 @@ impl From<crate::fleet::FleetError> for ServiceError {
         match e {
             F::Invalid { field, message } => Self::Invalid { field: Some(field), message },
             F::Conflict { field, message } => Self::Conflict { field: Some(field), message },
+            F::Stale { message, current } => Self::Stale { message, current: Box::new(current) },
             F::NotFound { what, id } => Self::NotFound { what, id },
             F::Duplicate { what, id } => Self::Duplicate { what, id },
             F::TooLarge { what, count, limit } => Self::TooLarge {

@@ -127,12 +127,13 @@ fn assignment(a: Assignment) -> pb::Assignment {
 }
 
 /// The event as the REST body would say it.
-fn event(e: pb::FleetEvent) -> Result<(String, Event), ServiceError> {
+fn event(e: pb::FleetEvent) -> Result<Received, ServiceError> {
     use pb::fleet_event::Event as E;
     let cells = |cs: Vec<pb::Cell>| cs.into_iter().map(|c| Cell::new(c.x, c.y)).collect();
     let event = match e.event {
         Some(E::Idle(i)) => {
-            Event::Idle { robot: i.robot, time: i.time, cell: i.cell.map(|c| Cell::new(c.x, c.y)) }
+            let cell = i.cell.map(|c| Cell::new(c.x, c.y));
+            Event::Idle { robot: i.robot, time: i.time, cell, finished: i.finished }
         }
         Some(E::TaskAdded(a)) => {
             let t = a.task.ok_or_else(|| ServiceError::invalid("task", "missing"))?;
@@ -152,7 +153,14 @@ fn event(e: pb::FleetEvent) -> Result<(String, Event), ServiceError> {
         }
         None => return Err(ServiceError::invalid("event", "missing: one of the FleetEvent kinds")),
     };
-    Ok((e.session_id, event))
+    Ok(Received { session_id: e.session_id, event_id: e.event_id, event })
+}
+
+/// A streamed event as the core takes it.
+struct Received {
+    session_id: String,
+    event_id: Option<String>,
+    event: Event,
 }
 
 /// One unit of gRPC work (a call, or one event of a stream) through [`super::Exec::call`]: a
@@ -213,7 +221,8 @@ impl Allocator for Grpc {
                 let reply = match next {
                     Ok(e) => {
                         let id = e.session_id.clone();
-                        let job = event(e).map(|(sid, ev)| move |app: &App| app.event(&sid, ev));
+                        let job =
+                            event(e).map(|r| move |app: &App| app.event(&r.session_id, r.event_id, r.event));
                         let result = guarded(&app, job, Work::Decision).await;
                         Ok(match result {
                             Ok(a) => pb::EventReply {
@@ -225,11 +234,12 @@ impl Allocator for Grpc {
                                 let (_, code) = err.status();
                                 let field = err.field_name().unwrap_or_default().to_string();
                                 let message = err.public_message();
-                                pb::EventReply {
-                                    session_id: id,
-                                    assignments: Vec::new(),
-                                    error: Some(pb::Error { code: code.to_string(), message, field }),
-                                }
+                                let current = match err {
+                                    ServiceError::Stale { current, .. } => Some(assignment(*current)),
+                                    _ => None,
+                                };
+                                let error = pb::Error { code: code.to_string(), message, field, current };
+                                pb::EventReply { session_id: id, assignments: Vec::new(), error: Some(error) }
                             }
                         })
                     }

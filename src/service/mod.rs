@@ -13,7 +13,6 @@ pub mod metrics;
 mod rest;
 mod session;
 
-use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
@@ -51,7 +50,6 @@ pub struct App {
     /// Admission, the request timeout and the blocking pool, for both transports.
     pub exec: Exec,
     sessions: moka::sync::Cache<String, Arc<Mutex<Session>>>,
-    next_session: AtomicU64,
     /// Whether the service is ready (a map is registered), for gRPC health to follow.
     ready: tokio::sync::watch::Sender<bool>,
 }
@@ -85,7 +83,6 @@ impl App {
             maps,
             catalog,
             sessions,
-            next_session: AtomicU64::new(1),
             exec: Exec::new(&config.limits),
             ready: tokio::sync::watch::Sender::new(n > 0),
             config,
@@ -149,7 +146,7 @@ impl App {
     /// Creates a session and hands out the first assignments (blocking).
     pub fn create_session(&self, req: InstanceRequest) -> Result<SessionCreated, ServiceError> {
         let (name, policy) = self.catalog.build(req.policy.as_deref(), req.seed)?;
-        let id = self.new_session_id();
+        let id = self.new_session_id()?;
         let span = tracing::info_span!("session", session = %id, policy = %name);
         let _enter = span.enter();
         let (session, assignments) = Session::start(
@@ -165,19 +162,29 @@ impl App {
         Ok(SessionCreated { id, map_id: req.map.id.clone(), policy: name, assignments })
     }
 
-    /// Applies `event` to session `id` (blocking).
-    pub fn event(&self, id: &str, event: Event) -> Result<Vec<Assignment>, ServiceError> {
+    /// Applies `event` to session `id` (blocking). An event carrying an `event_id` the session
+    /// has seen gets the recorded reply and changes nothing, the shared map included.
+    pub fn event(
+        &self,
+        id: &str,
+        event_id: Option<String>,
+        event: Event,
+    ) -> Result<Vec<Assignment>, ServiceError> {
         let session = self.session(id)?;
         let mut s = session.lock().unwrap_or_else(|e| e.into_inner());
         let span = tracing::info_span!("event", session = %s.id, policy = %s.policy_name);
         let _enter = span.enter();
+        if let Some(reply) = s.replay(event_id.as_deref(), &event)? {
+            tracing::debug!("a retried event: the recorded reply");
+            return Ok(reply);
+        }
         let mut map = self.maps.find(&s.map.id)?;
         if let Event::CellsChanged { blocked, freed, time } = &event {
             // every check before the shared map changes, so a refused event changes nothing
             s.check_cells(*time, blocked)?;
             map = self.maps.update_cells(&map.id, blocked, freed)?;
         }
-        s.apply(event, map, &self.cache)
+        s.apply(event_id, event, map, &self.cache)
     }
 
     /// Stores a new session, unless the sessions limit is reached.
@@ -196,13 +203,15 @@ impl App {
         Ok(())
     }
 
-    pub fn new_session_id(&self) -> String {
-        let n = self.next_session.fetch_add(1, Ordering::Relaxed);
-        // a counter mixed with the start time: unique here, not guessable across restarts
-        let salt = std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .map_or(0, |d| d.as_nanos() as u64);
-        format!("s-{:016x}", crate::problem::instance_seed(salt, n))
+    /// 128 bits from the operating system's generator, as `s-` and 26 base32 characters:
+    /// unique, and nothing about one id tells another.
+    pub fn new_session_id(&self) -> Result<String, ServiceError> {
+        use rand::TryRngCore;
+        let mut bytes = [0u8; 16];
+        rand::rngs::OsRng
+            .try_fill_bytes(&mut bytes)
+            .map_err(|e| ServiceError::Internal(format!("the operating system's random generator: {e}")))?;
+        Ok(format!("s-{}", base32(u128::from_be_bytes(bytes))))
     }
 
     /// The state of session `id` (blocking: it waits for the session's lock).
@@ -260,4 +269,10 @@ pub async fn serve(
     let (a, b) = tokio::join!(rest, grpc);
     a?;
     b.map_err(std::io::Error::other)
+}
+
+/// `v` in 26 characters of lowercase RFC 4648 base32 (5 bits each, the first holding 3).
+fn base32(v: u128) -> String {
+    const ALPHABET: &[u8; 32] = b"abcdefghijklmnopqrstuvwxyz234567";
+    (0..26).rev().map(|i| ALPHABET[((v >> (5 * i)) & 31) as usize] as char).collect()
 }

@@ -205,14 +205,50 @@ async fn create_session(
     Ok((StatusCode::CREATED, Json(created)).into_response())
 }
 
+/// The body of `POST /v1/sessions/{id}/events`: an event, and the client's id for it that
+/// makes it safe to retry (or the `Idempotency-Key` header).
+#[derive(Deserialize)]
+struct EventBody {
+    event_id: Option<String>,
+    #[serde(flatten)]
+    event: serde_json::Map<String, serde_json::Value>,
+}
+
+/// The event id a request gives, from its body or its `Idempotency-Key` header (both: equal).
+fn event_id(body: Option<String>, headers: &axum::http::HeaderMap) -> Result<Option<String>> {
+    let header = match headers.get("idempotency-key") {
+        Some(v) => Some(
+            v.to_str()
+                .map_err(|_| ServiceError::invalid("Idempotency-Key", "must be visible ASCII"))?
+                .to_string(),
+        ),
+        None => None,
+    };
+    let id = match (body, header) {
+        (Some(b), Some(h)) if b != h => {
+            return Err(ServiceError::invalid("event_id", "differs from the Idempotency-Key header"));
+        }
+        (b, h) => b.or(h),
+    };
+    if id.as_ref().is_some_and(|id| id.is_empty() || id.len() > 200) {
+        return Err(ServiceError::invalid("event_id", "must be 1 to 200 characters"));
+    }
+    Ok(id)
+}
+
 async fn post_event(
     State(app): State<Arc<App>>,
     Path(id): Path<String>,
+    headers: axum::http::HeaderMap,
     b: std::result::Result<Bytes, BytesRejection>,
 ) -> Result<Json<serde_json::Value>> {
     let b = body(b)?;
-    let event: Event = parse_json(&b)?;
-    let assignments = app.clone().exec.blocking(Work::Decision, move || app.event(&id, event)).await?;
+    let EventBody { event_id: in_body, event } = parse_json(&b)?;
+    let event_id = event_id(in_body, &headers)?;
+    let event: Event =
+        serde_path_to_error::deserialize(serde_json::Value::Object(event)).map_err(path_error)?;
+    let assignments =
+        app.clone().exec.blocking(Work::Decision, move || app.event(&id, event_id, event)).await?;
     Ok(Json(json!({"assignments": assignments})))
 }
 

@@ -1,6 +1,7 @@
 //! A live session: a [`Fleet`] (the domain: instance, progress, events) with what serving it
 //! needs beside: its id, its map entry, and the policy it was created with.
 
+use std::collections::HashMap;
 use std::sync::Arc;
 
 use serde::Serialize;
@@ -32,6 +33,10 @@ pub struct Session {
     pub policy_name: String,
     fleet: Fleet,
     policy: Timed,
+    /// Accepted events that carried a client id, with the reply they got: a retry is answered
+    /// from here and changes nothing. Kept for the session's life, at most limits.event_ids.
+    replies: HashMap<String, (Event, Vec<Assignment>)>,
+    max_event_ids: usize,
 }
 
 impl Session {
@@ -47,22 +52,59 @@ impl Session {
     ) -> Result<(Self, Vec<Assignment>), ServiceError> {
         let mut policy = Timed(policy);
         let routing = map.routing(instance.connectivity).clone();
+        let max_event_ids = limits.event_ids;
         let limits = FleetLimits { robots: limits.robots, tasks: limits.tasks };
         let (fleet, first) = Fleet::start(instance, routing, limits, &mut policy)?;
-        Ok((Self { id, map, policy_name, fleet, policy }, first))
+        let replies = HashMap::new();
+        Ok((Self { id, map, policy_name, fleet, policy, replies, max_event_ids }, first))
+    }
+
+    /// The recorded reply when `event_id` was seen with this very event; `None` when the id is
+    /// new (or absent); refused when the id came with another event.
+    pub fn replay(
+        &self,
+        event_id: Option<&str>,
+        event: &Event,
+    ) -> Result<Option<Vec<Assignment>>, ServiceError> {
+        let Some((seen, reply)) = event_id.and_then(|id| self.replies.get(id)) else { return Ok(None) };
+        if seen != event {
+            return Err(ServiceError::IdempotencyKeyReused {
+                message: format!(
+                    "event_id {:?} was already used by another event of this session",
+                    event_id.unwrap_or_default()
+                ),
+            });
+        }
+        Ok(Some(reply.clone()))
     }
 
     /// Applies `event` on `map` (the registry's current revision of the session's map; the
-    /// session moves to it first when it changed), returning the assignments it produced.
+    /// session moves to it first when it changed), returning the assignments it produced. With
+    /// an `event_id` (checked new by [`Session::replay`]) the reply is recorded for retries.
     pub fn apply(
         &mut self,
+        event_id: Option<String>,
         event: Event,
         map: Arc<MapEntry>,
         cache: &DistanceCache,
     ) -> Result<Vec<Assignment>, ServiceError> {
+        if event_id.is_some() && self.replies.len() >= self.max_event_ids {
+            return Err(ServiceError::TooLarge {
+                message: format!(
+                    "event ids: this session keeps {} already, at most {} (limits.event_ids)",
+                    self.replies.len(),
+                    self.max_event_ids
+                ),
+            });
+        }
         let routing = map.routing(self.fleet.instance().connectivity).clone();
         self.map = map;
-        Ok(self.fleet.apply(event, routing, cache, &mut self.policy)?)
+        let seen = event_id.map(|id| (id, event.clone()));
+        let reply = self.fleet.apply(event, routing, cache, &mut self.policy)?;
+        if let Some((id, event)) = seen {
+            self.replies.insert(id, (event, reply.clone()));
+        }
+        Ok(reply)
     }
 
     /// Checks a `cells_changed` event before the shared map changes.

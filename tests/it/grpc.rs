@@ -175,7 +175,7 @@ async fn every_fleet_event_travels_on_the_stream() {
         client.stream(tokio_stream::wrappers::ReceiverStream::new(rx)).await.unwrap().into_inner();
     let id = created.id.clone();
     let mut send = async |e: E| {
-        tx.send(pb::FleetEvent { session_id: id.clone(), event: Some(e) }).await.unwrap();
+        tx.send(pb::FleetEvent { session_id: id.clone(), event_id: None, event: Some(e) }).await.unwrap();
         replies.message().await.unwrap().unwrap()
     };
     let cell = |c: mrta::map::Cell| Some(pb::Cell { x: c.x, y: c.y });

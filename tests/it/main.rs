@@ -11,6 +11,7 @@ mod maps;
 mod onnx;
 mod openapi;
 mod policies;
+mod retries;
 mod service;
 mod sim;
 mod structure;

@@ -157,7 +157,7 @@ fn rejected_events_leave_the_session_unchanged() {
     let free = local.tasks[0].cell;
     let cases = [
         (json!({"type": "idle", "robot": "ghost", "time": 1.0}), "invalid_argument", Some("robot")),
-        (json!({"type": "idle", "robot": robot, "time": finish - 1.0}), "failed_precondition", Some("time")),
+        (json!({"type": "idle", "robot": robot, "time": finish - 1.0}), "stale_event", None),
         (json!({"type": "idle", "robot": robot, "time": -5.0}), "invalid_argument", Some("time")),
         (
             json!({"type": "idle", "robot": robot, "time": finish + 1.0, "cell": [0, 0]}),
