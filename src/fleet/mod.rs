@@ -9,9 +9,11 @@
 mod changes;
 mod event;
 mod replay;
+mod restore;
 
 pub use event::{Assignment, Event, FleetError, RobotStatus, RobotView};
 pub use replay::IdleReplay;
+pub use restore::{Logged, RestoreError};
 
 use std::collections::HashMap;
 use std::sync::Arc;

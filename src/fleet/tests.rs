@@ -248,3 +248,71 @@ fn idle_events_at_the_predicted_times_replay_the_offline_episode() {
 }
 
 const LIMITS_BIG: FleetLimits = FleetLimits { robots: 200, tasks: 2000 };
+
+/// A fleet driven by a live policy, its log recorded as a store would keep it.
+struct Recording {
+    fleet: Fleet,
+    first: Vec<Assignment>,
+    log: Vec<Logged>,
+}
+
+impl Recording {
+    fn apply(
+        &mut self,
+        event: Event,
+        routing: &Arc<RoutingMap>,
+        cache: &DistanceCache,
+        policy: &mut dyn Policy,
+    ) {
+        let reply = self.fleet.apply(event.clone(), routing.clone(), cache, policy).unwrap();
+        self.log.push(Logged { event, revision: routing.revision(), reply });
+    }
+}
+
+#[test]
+fn a_fleet_restored_from_its_log_is_the_fleet_that_was() {
+    let (routing, cache) = (open_map(20), DistanceCache::default());
+    let instance = small(&routing, &cache);
+    let mut live = Heuristic::Random.build(3);
+    let (fleet, first) = Fleet::start(instance.clone(), routing.clone(), LIMITS_BIG, live.as_mut()).unwrap();
+    let mut rec = Recording { fleet, first, log: Vec::new() };
+    let task = Task { id: "t3".into(), cell: Cell::new(10, 10), workload: 2.0, payload: 0, deadline: 90.0 };
+    rec.apply(Event::TaskAdded { time: 0.5, task }, &routing, &cache, live.as_mut());
+    // the map changes: later entries are on another revision
+    let wall = Arc::new(RoutingMap::new(
+        "open",
+        Arc::new(Grid::from_fn(20, 20, |c| c != Cell::new(4, 1))),
+        Connectivity::Eight,
+    ));
+    let blocked = Event::CellsChanged { time: 1.0, blocked: vec![Cell::new(4, 1)], freed: vec![] };
+    rec.apply(blocked, &wall, &cache, live.as_mut());
+    for _ in 0..4 {
+        let Some(r) = rec
+            .fleet
+            .robots()
+            .into_iter()
+            .filter(|r| r.status == RobotStatus::Assigned)
+            .min_by(|a, b| a.time.total_cmp(&b.time))
+        else {
+            break;
+        };
+        rec.apply(Event::idle(r.id, r.time), &wall, &cache, live.as_mut());
+    }
+    let revisions = [routing.clone(), wall.clone()];
+    let at = |rev: u64| revisions.iter().find(|m| m.revision() == rev).cloned();
+    let start = (routing.revision(), rec.first.as_slice());
+    let restored = Fleet::restore(instance.clone(), LIMITS_BIG, start, &rec.log, &at, &cache).unwrap();
+    assert_eq!(snapshot(&restored), snapshot(&rec.fleet));
+    assert!(rec.log.len() >= 4, "{:?}", rec.log);
+    // a log that says something else is refused, not followed
+    let mut forged = rec.log.clone();
+    let decided = (forged.iter_mut().rev().flat_map(|l| l.reply.iter_mut()))
+        .find(|a| a.finish.is_some())
+        .expect("a decision in the log");
+    decided.finish = decided.finish.map(|f| f + 1.0);
+    let err = Fleet::restore(instance.clone(), LIMITS_BIG, start, &forged, &at, &cache).unwrap_err();
+    assert!(matches!(err, RestoreError::Diverged { .. }), "{err}");
+    let unknown = |_: u64| None;
+    let err = Fleet::restore(instance, LIMITS_BIG, start, &rec.log, &unknown, &cache).unwrap_err();
+    assert!(matches!(err, RestoreError::UnknownRevision(_)), "{err}");
+}
