@@ -152,12 +152,15 @@ impl From<InstanceError> for FleetError {
     /// The checks of robots, tasks and capacities only ever return `Invalid`; its message
     /// names the field, as an instance's errors do.
     fn from(e: InstanceError) -> Self {
-        match e {
+        match &e {
             InstanceError::Invalid { field, message } => {
                 let message = format!("{field}: {message}");
-                Self::Invalid { field, message }
+                Self::Invalid { field: field.clone(), message }
             }
-            other => Self::Invalid { field: "event".into(), message: other.to_string() },
+            // reading files and maps is not what the checks of an event do
+            InstanceError::Io { .. } | InstanceError::Json { .. } | InstanceError::Map(_) => {
+                Self::Invalid { field: "event".into(), message: e.to_string() }
+            }
         }
     }
 }

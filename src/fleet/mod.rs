@@ -2,9 +2,11 @@
 //!
 //! [`Fleet`] owns both and changes them together, so they never disagree. Every event is
 //! checked against the state before anything changes: a refused event leaves the fleet as it
-//! was. Decisions go through [`crate::policy::decide`], the step offline episodes use, so a
-//! fleet driven by idle events at the times the simulator predicts is the offline episode. No
-//! I/O and no clock: the same events give the same assignments.
+//! was (it may only move the fleet to the map's current revision, which is no event's doing).
+//! Decisions go through [`crate::policy::decide`], the step offline episodes use, so a fleet
+//! driven by idle events at the times the simulator predicts is the offline episode. No I/O,
+//! and time is the fleet's clock, never the machine's (which only times decisions for the
+//! trace): the same events give the same assignments.
 
 mod changes;
 mod event;
@@ -55,6 +57,9 @@ pub struct Fleet {
     members: Vec<Member>,
     robots: HashMap<String, usize>,
     limits: FleetLimits,
+    /// The map changed under the fleet and waiting robots have not been woken since: the next
+    /// accepted event wakes them (a refused one leaves this set).
+    rewake: bool,
 }
 
 type Result<T> = std::result::Result<T, FleetError>;
@@ -76,6 +81,7 @@ impl Fleet {
             routing,
             robots,
             limits,
+            rewake: false,
         };
         let mut out = Vec::new();
         let mut state = SimState::resume(&fleet.instance, std::mem::take(&mut fleet.progress));
@@ -124,11 +130,11 @@ impl Fleet {
         cache: &DistanceCache,
         policy: &mut dyn Policy,
     ) -> Result<Vec<Assignment>> {
-        let rebased = routing.revision() != self.routing.revision();
-        if rebased {
+        if routing.revision() != self.routing.revision() {
             tracing::info!(revision = %format!("{:016x}", routing.revision()), "fleet moves to a new map revision");
             self.routing = routing;
             self.refresh_distances(cache);
+            self.rewake = true;
         }
         let time = event.time();
         check_time(time)?;
@@ -147,10 +153,11 @@ impl Fleet {
             // the map itself was changed by its owner (`check_cells` first) and rebased above
             Event::CellsChanged { time, .. } => self.wake(time, policy),
         }?;
-        if rebased && !wakes {
+        if self.rewake && !wakes {
             // someone else changed the map: robots with nothing to do may reach a task now
             out.extend(self.wake(time, policy)?);
         }
+        self.rewake = false;
         Ok(out)
     }
 

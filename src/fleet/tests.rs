@@ -316,3 +316,33 @@ fn a_fleet_restored_from_its_log_is_the_fleet_that_was() {
     let err = Fleet::restore(instance, LIMITS_BIG, start, &rec.log, &unknown, &cache).unwrap_err();
     assert!(matches!(err, RestoreError::UnknownRevision(_)), "{err}");
 }
+
+#[test]
+fn a_refused_event_on_a_new_map_revision_leaves_the_wake_to_the_next_accepted_one() {
+    let cache = DistanceCache::default();
+    let walled = |gap: bool| {
+        let grid = Grid::from_fn(20, 20, move |c| c.x != 10 || (gap && c.y == 5));
+        Arc::new(RoutingMap::new("walled", Arc::new(grid), Connectivity::Eight))
+    };
+    let (closed, open) = (walled(false), walled(true));
+    let spec: InstanceSpec = serde_json::from_value(json!({
+        "map": "walled", "speed": 1.0, "payload_types": 2,
+        "robots": [{"id": "r0", "cell": [0, 0], "capacity": [1.0, 0.0]}],
+        "tasks": [
+            {"id": "far", "cell": [15, 5], "workload": 1.0, "payload": 0, "deadline": 100.0},
+            {"id": "nobody", "cell": [1, 1], "workload": 1.0, "payload": 1, "deadline": 100.0}
+        ]
+    }))
+    .unwrap();
+    let instance = Instance::new(spec, &closed, &cache).unwrap();
+    let (mut fleet, first) = Fleet::start(instance, closed, LIMITS, &mut Edf).unwrap();
+    assert_eq!(first, vec![Assignment::nothing("r0", 0.0)], "the task is behind the wall");
+    // the wall opens (another session's cells_changed); the first event on it is refused
+    let err = fleet.apply(Event::idle("ghost", 1.0), open.clone(), &cache, &mut Edf).unwrap_err();
+    assert!(matches!(err, FleetError::Invalid { .. }), "{err}");
+    // the next accepted event wakes r0, which can reach the task now
+    let cancel = Event::TaskCancelled { time: 2.0, task: "nobody".into() };
+    let a = fleet.apply(cancel, open, &cache, &mut Edf).unwrap();
+    assert_eq!(a.len(), 1, "{a:?}");
+    assert_eq!((a[0].robot.as_str(), a[0].task.as_deref(), a[0].time), ("r0", Some("far"), 2.0));
+}

@@ -209,7 +209,8 @@ pub fn check_task(field: &str, t: &Task, grid: &Grid, payload_types: usize) -> R
         return Err(invalid(format!("{field}.id"), "must not be empty"));
     }
     free_cell(format!("{field}.cell"), t.cell, grid)?;
-    non_negative(format!("{field}.workload"), t.workload)?;
+    // a task always takes time: an idle report at the moment a task was given is a repeat
+    positive(&format!("{field}.workload"), t.workload)?;
     positive(&format!("{field}.deadline"), t.deadline)?;
     if t.payload >= payload_types {
         return Err(invalid(

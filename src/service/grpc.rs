@@ -234,11 +234,16 @@ impl Allocator for Grpc {
                                 let (_, code) = err.status();
                                 let field = err.field_name().unwrap_or_default().to_string();
                                 let message = err.public_message();
+                                let retry_after_s = match &err {
+                                    ServiceError::Exhausted { retry_after_s, .. } => Some(*retry_after_s),
+                                    _ => None,
+                                };
                                 let current = match err {
                                     ServiceError::Stale { current, .. } => Some(assignment(*current)),
                                     _ => None,
                                 };
-                                let error = pb::Error { code: code.to_string(), message, field, current };
+                                let code = code.to_string();
+                                let error = pb::Error { code, message, field, current, retry_after_s };
                                 pb::EventReply { session_id: id, assignments: Vec::new(), error: Some(error) }
                             }
                         })
@@ -265,11 +270,14 @@ pub async fn routes(
     let mut ready = app.watch_ready();
     tokio::spawn(async move {
         loop {
-            let now = *ready.borrow_and_update();
-            if now {
-                reporter.set_serving::<AllocatorServer<Grpc>>().await;
+            let status = if *ready.borrow_and_update() {
+                tonic_health::ServingStatus::Serving
             } else {
-                reporter.set_not_serving::<AllocatorServer<Grpc>>().await;
+                tonic_health::ServingStatus::NotServing
+            };
+            // the whole server ("", what probes ask without a service name) and the Allocator
+            for service in ["", "mrta.v1.Allocator"] {
+                reporter.set_service_status(service, status).await;
             }
             if ready.changed().await.is_err() {
                 break;

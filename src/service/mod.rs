@@ -171,10 +171,10 @@ impl App {
         event: Event,
     ) -> Result<Vec<Assignment>, ServiceError> {
         let session = self.session(id)?;
-        let mut s = session.lock().unwrap_or_else(|e| e.into_inner());
+        let mut s = self.lock(id, &session)?;
         let span = tracing::info_span!("event", session = %s.id, policy = %s.policy_name);
         let _enter = span.enter();
-        if let Some(reply) = s.replay(event_id.as_deref(), &event)? {
+        if let Some(reply) = s.admit(event_id.as_deref(), &event)? {
             tracing::debug!("a retried event: the recorded reply");
             return Ok(reply);
         }
@@ -216,7 +216,21 @@ impl App {
 
     /// The state of session `id` (blocking: it waits for the session's lock).
     pub fn view(&self, id: &str) -> Result<SessionView, ServiceError> {
-        Ok(self.session(id)?.lock().unwrap_or_else(|e| e.into_inner()).view())
+        let session = self.session(id)?;
+        Ok(self.lock(id, &session)?.view())
+    }
+
+    /// Session `id`'s lock. A decision that panicked (a bug) left its state half-changed: the
+    /// session is dropped rather than served wrong.
+    fn lock<'a>(
+        &self,
+        id: &str,
+        session: &'a Mutex<Session>,
+    ) -> Result<std::sync::MutexGuard<'a, Session>, ServiceError> {
+        session.lock().map_err(|_| {
+            self.sessions.invalidate(id);
+            ServiceError::Internal(format!("session {id} was dropped after a failed decision"))
+        })
     }
 
     pub fn session(&self, id: &str) -> Result<Arc<Mutex<Session>>, ServiceError> {

@@ -224,16 +224,12 @@ fn event_id(body: Option<String>, headers: &axum::http::HeaderMap) -> Result<Opt
         ),
         None => None,
     };
-    let id = match (body, header) {
+    match (body, header) {
         (Some(b), Some(h)) if b != h => {
-            return Err(ServiceError::invalid("event_id", "differs from the Idempotency-Key header"));
+            Err(ServiceError::invalid("event_id", "differs from the Idempotency-Key header"))
         }
-        (b, h) => b.or(h),
-    };
-    if id.as_ref().is_some_and(|id| id.is_empty() || id.len() > 200) {
-        return Err(ServiceError::invalid("event_id", "must be 1 to 200 characters"));
+        (b, h) => Ok(b.or(h)),
     }
-    Ok(id)
 }
 
 async fn post_event(

@@ -14,6 +14,9 @@ use crate::policy::{Policy, PolicyError};
 use crate::problem::Instance;
 use crate::sim::{Schedule, SimState};
 
+/// The longest event id a client may give, in bytes.
+pub const MAX_EVENT_ID: usize = 200;
+
 /// The whole state of a session, as `GET /v1/sessions/{id}` shows it.
 #[derive(Debug, Clone, Serialize)]
 pub struct SessionView {
@@ -59,20 +62,33 @@ impl Session {
         Ok((Self { id, map, policy_name, fleet, policy, replies, max_event_ids }, first))
     }
 
-    /// The recorded reply when `event_id` was seen with this very event; `None` when the id is
-    /// new (or absent); refused when the id came with another event.
-    pub fn replay(
+    /// Checks an event's id before anything changes: the recorded reply when the id was seen
+    /// with this very event; `None` when the id is new (or absent) and may be kept; refused when
+    /// the id came with another event, is malformed, or would pass limits.event_ids.
+    pub fn admit(
         &self,
         event_id: Option<&str>,
         event: &Event,
     ) -> Result<Option<Vec<Assignment>>, ServiceError> {
-        let Some((seen, reply)) = event_id.and_then(|id| self.replies.get(id)) else { return Ok(None) };
+        let Some(id) = event_id else { return Ok(None) };
+        if id.is_empty() || id.len() > MAX_EVENT_ID {
+            return Err(ServiceError::invalid("event_id", format!("must be 1 to {MAX_EVENT_ID} bytes")));
+        }
+        let Some((seen, reply)) = self.replies.get(id) else {
+            if self.replies.len() >= self.max_event_ids {
+                return Err(ServiceError::TooLarge {
+                    message: format!(
+                        "event ids: this session keeps {} already, at most {} (limits.event_ids)",
+                        self.replies.len(),
+                        self.max_event_ids
+                    ),
+                });
+            }
+            return Ok(None);
+        };
         if seen != event {
             return Err(ServiceError::IdempotencyKeyReused {
-                message: format!(
-                    "event_id {:?} was already used by another event of this session",
-                    event_id.unwrap_or_default()
-                ),
+                message: format!("event_id {id:?} was already used by another event of this session"),
             });
         }
         Ok(Some(reply.clone()))
@@ -80,7 +96,7 @@ impl Session {
 
     /// Applies `event` on `map` (the registry's current revision of the session's map; the
     /// session moves to it first when it changed), returning the assignments it produced. With
-    /// an `event_id` (checked new by [`Session::replay`]) the reply is recorded for retries.
+    /// an `event_id` (checked by [`Session::admit`] first) the reply is recorded for retries.
     pub fn apply(
         &mut self,
         event_id: Option<String>,
@@ -88,15 +104,6 @@ impl Session {
         map: Arc<MapEntry>,
         cache: &DistanceCache,
     ) -> Result<Vec<Assignment>, ServiceError> {
-        if event_id.is_some() && self.replies.len() >= self.max_event_ids {
-            return Err(ServiceError::TooLarge {
-                message: format!(
-                    "event ids: this session keeps {} already, at most {} (limits.event_ids)",
-                    self.replies.len(),
-                    self.max_event_ids
-                ),
-            });
-        }
         let routing = map.routing(self.fleet.instance().connectivity).clone();
         self.map = map;
         let seen = event_id.map(|id| (id, event.clone()));
@@ -121,7 +128,7 @@ impl Session {
             policy: self.policy_name.clone(),
             pending_tasks: self.fleet.pending_count(),
             robots: self.fleet.robots(),
-            schedule: self.fleet.schedule(&self.policy_name),
+            schedule: self.fleet.schedule(self.policy.name()),
         }
     }
 }

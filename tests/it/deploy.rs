@@ -24,8 +24,10 @@ fn kubernetes_manifests_parse_and_agree_with_the_service() {
     assert_eq!(c["ports"][0]["containerPort"].as_u64(), Some(8080));
     // the probes and the port are the running server's
     let server = crate::helpers::spawn(|_| {});
-    assert_eq!(server.get("/readyz").status, 200);
-    assert_eq!(server.get("/healthz").status, 200);
+    for probe in ["readinessProbe", "livenessProbe"] {
+        let path = c[probe]["httpGet"]["path"].as_str().unwrap();
+        assert_eq!(server.get(path).status, 200, "{probe} {path}");
+    }
     let default_port = mrta::service::ServiceConfig::default().http.port();
     assert_eq!(c["ports"][0]["containerPort"].as_u64(), Some(u64::from(default_port)));
     let s = yaml("k8s/service.yaml");

@@ -140,14 +140,19 @@ async fn health_says_not_serving_while_readyz_says_503() {
     let s = std::sync::Arc::new(spawn(move |c| c.maps_dir = dir));
     let channel = tonic::transport::Endpoint::from_shared(s.grpc.clone()).unwrap().connect().await.unwrap();
     let mut health = tonic_health::pb::health_client::HealthClient::new(channel);
+    // the whole server ("", as probes ask) and the Allocator alike
     let mut status = async || {
-        let req = tonic_health::pb::HealthCheckRequest { service: "mrta.v1.Allocator".into() };
-        health.check(req).await.unwrap().into_inner().status
+        let mut both = Vec::new();
+        for service in ["", "mrta.v1.Allocator"] {
+            let req = tonic_health::pb::HealthCheckRequest { service: service.into() };
+            both.push(health.check(req).await.unwrap().into_inner().status);
+        }
+        both
     };
     let server = s.clone();
     let readyz = move || server.get("/readyz").status;
     assert_eq!(tokio::task::spawn_blocking(readyz.clone()).await.unwrap(), 503);
-    assert_eq!(status().await, ServingStatus::NotServing as i32);
+    assert_eq!(status().await, [ServingStatus::NotServing as i32; 2]);
     let map = std::fs::read_to_string(crate::helpers::maps_dir().join("maze-100-c10.map")).unwrap();
     let server = s.clone();
     let uploaded = tokio::task::spawn_blocking(move || server.post_text("/v1/maps?id=m", &map).status);
@@ -155,7 +160,7 @@ async fn health_says_not_serving_while_readyz_says_503() {
     assert_eq!(tokio::task::spawn_blocking(readyz).await.unwrap(), 200);
     // health follows readiness as it changes (the reporter is updated asynchronously)
     for _ in 0..1000 {
-        if status().await == ServingStatus::Serving as i32 {
+        if status().await == [ServingStatus::Serving as i32; 2] {
             return;
         }
         tokio::time::sleep(std::time::Duration::from_millis(10)).await;
@@ -268,7 +273,12 @@ async fn past_the_concurrency_limit_grpc_sheds_calls_and_stream_events() {
     let robot = created.assignments[0].robot.clone();
     tx.send(pb::idle_event(&created.id, &robot, 500.0)).await.unwrap();
     let r = replies.message().await.unwrap().unwrap();
-    assert_eq!(r.error.map(|e| e.code), Some("resource_exhausted".to_string()));
+    let e = r.error.unwrap();
+    assert_eq!(
+        (e.code.as_str(), e.retry_after_s),
+        ("resource_exhausted", Some(1)),
+        "a shed event says when to retry"
+    );
     assert_eq!(tokio::task::spawn_blocking(move || first.join().unwrap()).await.unwrap(), 200);
     // the stream goes on once the slot is free
     tx.send(pb::idle_event(&created.id, &robot, 500.0)).await.unwrap();

@@ -34,10 +34,12 @@ pub fn skipped_list() -> PathBuf {
 }
 
 /// Records that the current test skips (part of) its work for `reason`: said on stderr and
-/// listed in [`skipped_list`], so no test passes silently. Under CI (`CI` set) a skip fails.
+/// listed in [`skipped_list`], so no test passes silently. With `MRTA_REQUIRE_ALL_TESTS` set
+/// (this project's `.ci/run` sets it) a skip fails.
 pub fn skipped(reason: &str) {
     let test = std::thread::current().name().unwrap_or("?").to_string();
-    assert!(std::env::var_os("CI").is_none(), "{test} would skip under CI: {reason}");
+    let required = std::env::var_os("MRTA_REQUIRE_ALL_TESTS").is_some();
+    assert!(!required, "{test} would skip, and MRTA_REQUIRE_ALL_TESTS is set: {reason}");
     eprintln!("SKIPPED {test}: {reason}");
     let line = format!("{test}: {reason}\n");
     let _ = std::fs::OpenOptions::new()

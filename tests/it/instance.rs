@@ -49,7 +49,12 @@ fn validation_names_the_field() {
         ),
         (
             Box::new(|v| v["tasks"][0]["workload"] = json!(-1.0)),
-            "tasks[0].workload: must be a finite number >= 0, got -1",
+            "tasks[0].workload: must be a positive finite number, got -1",
+        ),
+        (
+            // a task always takes time (an idle report at the moment it was given is a repeat)
+            Box::new(|v| v["tasks"][0]["workload"] = json!(0.0)),
+            "tasks[0].workload: must be a positive finite number, got 0",
         ),
         (
             Box::new(|v| v["tasks"][1]["deadline"] = json!(0.0)),

@@ -71,10 +71,9 @@ fn a_retried_event_gets_its_recorded_reply_and_changes_nothing() {
     assert_eq!(s.get(&format!("/v1/sessions/{id}")).body, view, "refusals changed nothing");
     // naming the current one is news
     let current = &reply.body["assignments"][0];
-    if let Some(next_finish) = current["finish"].as_f64() {
-        let done = json!({"type": "idle", "robot": robot, "time": next_finish, "finished": current["task"]});
-        assert_eq!(post_event(&s, &id, &done).status, 200);
-    }
+    let next_finish = current["finish"].as_f64().expect("15 tasks for 3 robots: a second task");
+    let done = json!({"type": "idle", "robot": robot, "time": next_finish, "finished": current["task"]});
+    assert_eq!(post_event(&s, &id, &done).status, 200);
     let r = post_event(&s, &id, &json!({"type": "idle", "robot": robot, "time": 1e6, "event_id": ""}));
     assert_eq!(error_of(&r), ("invalid_argument", Some("event_id")));
 }
@@ -181,8 +180,8 @@ fn session_ids_are_128_random_bits() {
         (0..128).for_each(|b| ones[b] += (v >> b & 1) as usize);
         assert_eq!(s.get(&format!("/v1/sessions/{id}")).status, 200);
     }
-    // ids made one after the other, milliseconds apart, share no structure: every bit is set
-    // in about half of them (a clock or a counter would leave high bits constant)
+    // all 128 bits vary: every bit is set in about half of the ids (a 64-bit id, or a clock
+    // or counter in plain sight, would leave some constant)
     let n = app_ids.len();
     assert!(ones.iter().all(|&k| k > n * 3 / 10 && k < n * 7 / 10), "{ones:?}");
 }

@@ -27,9 +27,15 @@ fn crate_paths(file: &Path) -> Vec<String> {
     let mut out = Vec::new();
     for line in text.lines().filter(|l| !l.trim_start().starts_with("//")) {
         for (at, _) in line.match_indices("crate::") {
-            let name: String =
-                line[at + 7..].chars().take_while(|c| c.is_alphanumeric() || *c == '_').collect();
-            out.push(name);
+            let rest = &line[at + 7..];
+            // `crate::{a::X, b}` names several modules at once
+            let names = match rest.strip_prefix('{') {
+                Some(group) => group.split([',', '}']).map(str::trim).collect(),
+                None => vec![rest],
+            };
+            for name in names {
+                out.push(name.chars().take_while(|c| c.is_alphanumeric() || *c == '_').collect());
+            }
         }
     }
     out
