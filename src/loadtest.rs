@@ -39,6 +39,14 @@ pub struct LoadSpec {
     pub seed: u64,
     /// Events in the first `warmup` are not recorded (sessions being created all at once).
     pub warmup: Duration,
+    /// Give every event an id, as a client that retries safely does (the server records each
+    /// reply).
+    pub event_ids: bool,
+}
+
+/// The id of `robot`'s idle report at `time`: unique in a session.
+fn event_id(robot: &str, time: f64) -> String {
+    format!("{robot}@{time}")
 }
 
 /// What came back.
@@ -72,6 +80,7 @@ struct Worker {
     tally: Tally,
     /// Events before this instant are the warm-up: not recorded.
     record_after: Instant,
+    event_ids: bool,
 }
 
 fn histogram() -> hdrhistogram::Histogram<u64> {
@@ -135,7 +144,10 @@ impl Worker {
             }
             tokio::time::sleep_until(next.into()).await;
             next += interval;
-            let event = json!({"type": "idle", "robot": robot, "time": time});
+            let mut event = json!({"type": "idle", "robot": robot, "time": time});
+            if self.event_ids {
+                event["event_id"] = json!(event_id(&robot, time));
+            }
             let t0 = Instant::now();
             match request(&self.client, "POST", &url, Some(event.to_string())).await {
                 Ok((200, v)) => {
@@ -221,6 +233,7 @@ pub async fn run_http(spec: &LoadSpec, bodies: Arc<Vec<Value>>) -> LoadReport {
             base: spec.http.trim_end_matches('/').to_string(),
             tally: Tally::default(),
             record_after: start + spec.warmup,
+            event_ids: spec.event_ids,
         };
         let bodies = bodies.clone();
         let n = spec.sessions;
@@ -330,15 +343,23 @@ fn report(
 }
 
 /// One gRPC worker: sessions created by `CreateSession`, each driven on its own `Stream`.
+/// How a gRPC worker paces and labels its events.
+#[derive(Clone, Copy)]
+struct Pace {
+    interval: Duration,
+    deadline: Instant,
+    /// Events before this instant are the warm-up: not recorded.
+    record_after: Instant,
+    event_ids: bool,
+}
+
 async fn grpc_worker(
     url: String,
     requests: Arc<Vec<pb::SolveRequest>>,
-    first: usize,
-    step: usize,
-    interval: Duration,
-    deadline: Instant,
-    record_after: Instant,
+    (first, step): (usize, usize),
+    pace: Pace,
 ) -> Tally {
+    let Pace { interval, deadline, record_after, event_ids } = pace;
     let mut t = Tally::default();
     let mut client = match AllocatorClient::connect(url.clone()).await {
         Ok(c) => c,
@@ -383,7 +404,10 @@ async fn grpc_worker(
             }
             tokio::time::sleep_until(next.into()).await;
             next += interval;
-            let event = pb::idle_event(&created.id, &robot, time);
+            let event = pb::FleetEvent {
+                event_id: event_ids.then(|| event_id(&robot, time)),
+                ..pb::idle_event(&created.id, &robot, time)
+            };
             let t0 = Instant::now();
             if tx.send(event).await.is_err() {
                 t.fail("stream closed".into());
@@ -419,13 +443,14 @@ pub async fn run_grpc(spec: &LoadSpec, url: &str, requests: Arc<Vec<pb::SolveReq
     let interval = Duration::from_secs_f64(spec.sessions as f64 / spec.rate.max(1e-3));
     let start = Instant::now();
     let deadline = start + spec.duration;
-    let (n, warmup) = (spec.sessions, spec.warmup);
+    let n = spec.sessions;
+    let pace = Pace { interval, deadline, record_after: start + spec.warmup, event_ids: spec.event_ids };
     let handles: Vec<_> = (0..n)
         .map(|w| {
             let (url, requests) = (url.to_string(), requests.clone());
             tokio::spawn(async move {
                 tokio::time::sleep(interval.mul_f64(w as f64 / n as f64)).await;
-                grpc_worker(url, requests, w, n, interval, deadline, start + warmup).await
+                grpc_worker(url, requests, (w, n), pace).await
             })
         })
         .collect();

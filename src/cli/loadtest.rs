@@ -42,6 +42,10 @@ pub struct LoadtestArgs {
     tasks: usize,
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// Send events without ids (by default each carries one, as a client that retries safely
+    /// does, and the server records each reply).
+    #[arg(long)]
+    without_event_ids: bool,
     /// Print one JSON object instead of text.
     #[arg(long)]
     json: bool,
@@ -66,6 +70,7 @@ pub fn run(a: &LoadtestArgs) -> Result {
         tasks: a.tasks,
         seed: a.seed,
         warmup: Duration::from_secs_f64(a.warmup.clamp(0.0, a.duration)),
+        event_ids: !a.without_event_ids,
     };
     let instances = mrta::loadtest::instances(&spec, &grid, 4 * a.sessions).map_err(bad)?;
     let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build().map_err(internal)?;
