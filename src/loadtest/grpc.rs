@@ -1,0 +1,129 @@
+//! The load test over gRPC: each worker creates sessions with `CreateSession` and drives each
+//! on its own bidirectional `Stream`, paced like the REST workers.
+
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use super::{LoadReport, LoadSpec, Tally, event_id, micros, report};
+use crate::fleet::IdleReplay;
+use crate::proto as pb;
+use crate::proto::allocator_client::AllocatorClient;
+
+/// How a gRPC worker paces and labels its events.
+#[derive(Clone, Copy)]
+struct Pace {
+    interval: Duration,
+    deadline: Instant,
+    /// Events before this instant are the warm-up: not recorded.
+    record_after: Instant,
+    event_ids: bool,
+}
+
+/// One gRPC worker: sessions created by `CreateSession`, each driven on its own `Stream`.
+async fn grpc_worker(
+    url: String,
+    requests: Arc<Vec<pb::SolveRequest>>,
+    (first, step): (usize, usize),
+    pace: Pace,
+) -> Tally {
+    let Pace { interval, deadline, record_after, event_ids } = pace;
+    let mut t = Tally::default();
+    let mut client = match AllocatorClient::connect(url.clone()).await {
+        Ok(c) => c,
+        Err(e) => {
+            t.fail(format!("{url}: {e} (is `mrta serve` running there?)"));
+            return t;
+        }
+    };
+    let mut k = first;
+    while Instant::now() < deadline {
+        let started = Instant::now();
+        let created = match client.create_session(requests[k % requests.len()].clone()).await {
+            Ok(r) => r.into_inner(),
+            Err(e) => {
+                t.fail(format!("create: {e}"));
+                k += step;
+                continue;
+            }
+        };
+        k += step;
+        t.created += 1;
+        let _ = t.creates.record(micros(started));
+        t.policy = created.policy.clone();
+        let mut queue = IdleReplay::default();
+        let push =
+            |q: &mut IdleReplay, a: &pb::Assignment| q.assigned(&a.robot, a.task.as_ref().and(a.finish));
+        for a in &created.assignments {
+            push(&mut queue, a);
+        }
+        let (tx, rx) = tokio::sync::mpsc::channel(4);
+        let mut replies = match client.stream(tokio_stream::wrappers::ReceiverStream::new(rx)).await {
+            Ok(r) => r.into_inner(),
+            Err(e) => {
+                t.fail(format!("stream: {e}"));
+                continue;
+            }
+        };
+        let mut next = Instant::now();
+        while let Some((robot, time)) = queue.next_idle() {
+            if Instant::now() >= deadline {
+                break;
+            }
+            tokio::time::sleep_until(next.into()).await;
+            next += interval;
+            let event = pb::FleetEvent {
+                event_id: event_ids.then(|| event_id(&robot, time)),
+                ..pb::idle_event(&created.id, &robot, time)
+            };
+            let t0 = Instant::now();
+            if tx.send(event).await.is_err() {
+                t.fail("stream closed".into());
+                break;
+            }
+            match replies.message().await {
+                Ok(Some(r)) if r.error.is_none() => {
+                    if t0 >= record_after {
+                        let _ = t.events.record(micros(t0));
+                    }
+                    for a in &r.assignments {
+                        push(&mut queue, a);
+                    }
+                }
+                Ok(Some(r)) => t.fail(format!("event: {:?}", r.error)),
+                Ok(None) => {
+                    t.fail("stream ended".into());
+                    break;
+                }
+                Err(e) => {
+                    t.fail(format!("event: {e}"));
+                    break;
+                }
+            }
+        }
+    }
+    t
+}
+
+/// Runs the load test over gRPC (`url` like http://127.0.0.1:50051); the map must be
+/// registered on the server already.
+pub async fn run_grpc(spec: &LoadSpec, url: &str, requests: Arc<Vec<pb::SolveRequest>>) -> LoadReport {
+    let interval = Duration::from_secs_f64(spec.sessions as f64 / spec.rate.max(1e-3));
+    let start = Instant::now();
+    let deadline = start + spec.duration;
+    let n = spec.sessions;
+    let pace = Pace { interval, deadline, record_after: start + spec.warmup, event_ids: spec.event_ids };
+    let handles: Vec<_> = (0..n)
+        .map(|w| {
+            let (url, requests) = (url.to_string(), requests.clone());
+            tokio::spawn(async move {
+                tokio::time::sleep(interval.mul_f64(w as f64 / n as f64)).await;
+                grpc_worker(url, requests, (w, n), pace).await
+            })
+        })
+        .collect();
+    let mut done = Vec::new();
+    for h in handles {
+        done.push(h.await.map_err(|e| format!("worker failed: {e}")));
+    }
+    report("grpc", spec, start, done)
+}
