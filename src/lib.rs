@@ -18,4 +18,5 @@ pub mod problem;
 pub mod proto;
 pub mod service;
 pub mod sim;
+pub mod store;
 pub mod telemetry;

@@ -24,9 +24,9 @@ pub struct ServeArgs {
     /// Models offered as policies: every NAME.onnx with its card NAME.json [default: models].
     #[arg(long, env = "MRTA_MODELS_DIR")]
     models_dir: Option<PathBuf>,
-    /// TOML file with any of: http, maps_dir, models_dir, session_ttl_s, cache_mb, json_logs,
-    /// device, [limits] body_bytes, map_side, robots, tasks, sessions, concurrency,
-    /// request_timeout_ms.
+    /// TOML file with any of: http, grpc, maps_dir, models_dir, session_ttl_s, cache_mb,
+    /// json_logs, device, store, [limits] body_bytes, map_side, robots, tasks, sessions,
+    /// event_ids, concurrency, request_timeout_ms.
     #[arg(long, env = "MRTA_CONFIG")]
     config: Option<PathBuf>,
     /// Seconds without events before a session expires [default: 3600].
@@ -41,6 +41,11 @@ pub struct ServeArgs {
     /// Memory for cached distance fields, MiB [default: 256].
     #[arg(long, env = "MRTA_CACHE_MB")]
     cache_mb: Option<u64>,
+    /// Where sessions and maps are kept, so a restart loses none: sqlite://PATH (one server;
+    /// the folder is created), postgres://USER:PASSWORD@HOST/DB (any number of replicas on one
+    /// database), or memory (nothing survives the process) [default: sqlite://data/mrta.db].
+    #[arg(long, env = "MRTA_STORE")]
+    store: Option<String>,
     /// Log JSON lines instead of text.
     #[arg(long, env = "MRTA_JSON_LOGS")]
     json_logs: bool,
@@ -74,6 +79,9 @@ impl ServeArgs {
         if let Some(v) = self.concurrency {
             c.limits.concurrency = v;
         }
+        if let Some(v) = &self.store {
+            c.store = v.clone();
+        }
         if let Some(v) = self.cache_mb {
             c.cache_mb = v;
         }
@@ -98,7 +106,7 @@ fn serve(config: ServiceConfig) -> Result {
     let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build().map_err(internal)?;
     runtime.block_on(async move {
         let (addr, grpc_addr) = (config.http, config.grpc);
-        let app = App::new(config).map_err(bad)?;
+        let app = App::open(config).await.map_err(bad)?;
         let listener = tokio::net::TcpListener::bind(addr)
             .await
             .map_err(|e| bad(format!("--http {addr}: cannot listen: {e}")))?;

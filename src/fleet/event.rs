@@ -31,7 +31,7 @@ impl Assignment {
 
 /// What a fleet reports. Every event carries the fleet's clock (`time`); robots that were
 /// waiting with nothing to do and get work from an event are told at that time.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "type", rename_all = "snake_case", deny_unknown_fields)]
 pub enum Event {
     /// `robot` is idle at `time`, later than it was given its current task, at `cell` when

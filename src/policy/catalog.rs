@@ -38,10 +38,14 @@ pub struct Catalog {
     default: String,
     /// The execution provider the default model runs on ("none" without a model).
     provider: &'static str,
-    /// Loaded models by name, with the modification time of the file they came from: a
-    /// model replaced on disk is loaded again, and policies made earlier keep the old one.
-    loaded: Mutex<HashMap<String, (SystemTime, Arc<OnnxModel>)>>,
+    /// Loaded models by name, with the modification time and the SHA-256 of the file they
+    /// came from: a model replaced on disk is loaded again, and policies made earlier keep the
+    /// old one.
+    loaded: Mutex<HashMap<String, Loaded>>,
 }
+
+/// A loaded model: its file's modification time and SHA-256, and the model.
+type Loaded = (SystemTime, String, Arc<OnnxModel>);
 
 /// Why a name gave no policy.
 #[derive(Debug, thiserror::Error)]
@@ -109,18 +113,28 @@ impl Catalog {
         let file = (self.model_file(name))
             .ok_or_else(|| CatalogError::Unknown { name: name.to_string(), dir: self.dir.clone() })?;
         let stamp = file.metadata().and_then(|m| m.modified()).unwrap_or(SystemTime::UNIX_EPOCH);
-        if let Some((when, model)) = self.loaded.lock().unwrap_or_else(|e| e.into_inner()).get(name)
+        if let Some((when, _, model)) = self.loaded.lock().unwrap_or_else(|e| e.into_inner()).get(name)
             && *when == stamp
         {
             return Ok(model.clone());
         }
-        let model = OnnxModel::load(&file, self.device, self.strict)
-            .map_err(|source| CatalogError::Model { name: name.to_string(), source })?;
+        let failed = |source| CatalogError::Model { name: name.to_string(), source };
+        let model = OnnxModel::load(&file, self.device, self.strict).map_err(failed)?;
+        let bytes =
+            std::fs::read(&file).map_err(|e| failed(ModelError::Load { file, message: e.to_string() }))?;
+        let sha256 = hex::encode(<sha2::Sha256 as sha2::Digest>::digest(&bytes));
         self.loaded
             .lock()
             .unwrap_or_else(|e| e.into_inner())
-            .insert(name.to_string(), (stamp, model.clone()));
+            .insert(name.to_string(), (stamp, sha256, model.clone()));
         Ok(model)
+    }
+
+    /// The SHA-256 of the file model `name` was last loaded from (none for a heuristic, or a
+    /// model not loaded yet): what a session records it started with.
+    pub fn model_sha256(&self, name: &str) -> Option<String> {
+        let loaded = self.loaded.lock().unwrap_or_else(|e| e.into_inner());
+        loaded.get(name).map(|(_, sha256, _)| sha256.clone())
     }
 
     /// A policy by name (`None`: the default), fresh for a session of its own; `seed` drives

@@ -9,6 +9,9 @@ use serde::Deserialize;
 
 use crate::policy::Device;
 
+/// The store `mrta serve` keeps its sessions in unless told otherwise.
+pub const DEFAULT_STORE: &str = "sqlite://data/mrta.db";
+
 /// Everything `mrta serve` can be told.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -29,6 +32,9 @@ pub struct ServiceConfig {
     pub json_logs: bool,
     /// Where models run inference: "cpu" or "cuda" (falls back to the CPU with a warning).
     pub device: Device,
+    /// Where sessions and maps are kept: `sqlite://PATH` (one server), `postgres://...` (any
+    /// number of replicas) or `memory` (nothing survives the process).
+    pub store: String,
     pub limits: Limits,
 }
 
@@ -63,6 +69,7 @@ impl Default for ServiceConfig {
             cache_mb: 256,
             json_logs: false,
             device: Device::Cpu,
+            store: DEFAULT_STORE.into(),
             limits: Limits::default(),
         }
     }

@@ -34,6 +34,9 @@ pub enum ServiceError {
     /// The request ran past limits.request_timeout_ms.
     #[error("{message}")]
     Timeout { message: String },
+    /// The store cannot be reached or refused to write: nothing was accepted, retry later.
+    #[error("the session store is unavailable; nothing was changed, retry later")]
+    Unavailable(String),
     #[error("internal error")]
     Internal(String),
 }
@@ -45,6 +48,16 @@ impl ServiceError {
 
     pub fn conflict(field: impl Into<String>, message: impl Into<String>) -> Self {
         Self::Conflict { field: Some(field.into()), message: message.into() }
+    }
+
+    /// An error several waiting requests share (one restore answered them all): the one
+    /// itself when no other holds it, else the same status and message.
+    pub fn shared(e: std::sync::Arc<Self>) -> Self {
+        std::sync::Arc::try_unwrap(e).unwrap_or_else(|e| match e.as_ref() {
+            Self::NotFound { what, id } => Self::NotFound { what, id: id.clone() },
+            Self::Unavailable(m) => Self::Unavailable(m.clone()),
+            other => Self::Internal(other.to_string()),
+        })
     }
 
     /// The HTTP status and the stable error code clients can match on.
@@ -59,14 +72,17 @@ impl ServiceError {
             Self::TooLarge { .. } => (StatusCode::PAYLOAD_TOO_LARGE, "too_large"),
             Self::Exhausted { .. } => (StatusCode::SERVICE_UNAVAILABLE, "resource_exhausted"),
             Self::Timeout { .. } => (StatusCode::SERVICE_UNAVAILABLE, "deadline_exceeded"),
+            Self::Unavailable(_) => (StatusCode::SERVICE_UNAVAILABLE, "unavailable"),
             Self::Internal(_) => (StatusCode::INTERNAL_SERVER_ERROR, "internal"),
         }
     }
 
     /// The message a client sees: internal details go to the log and stay out of it.
     pub fn public_message(&self) -> String {
-        if let Self::Internal(detail) = self {
-            tracing::error!(%detail, "internal error");
+        match self {
+            Self::Internal(detail) => tracing::error!(%detail, "internal error"),
+            Self::Unavailable(detail) => tracing::error!(%detail, "store unavailable"),
+            _ => {}
         }
         self.to_string()
     }
@@ -81,6 +97,7 @@ impl ServiceError {
             Self::IdempotencyKeyReused { .. } => tonic::Code::InvalidArgument,
             Self::TooLarge { .. } | Self::Exhausted { .. } => tonic::Code::ResourceExhausted,
             Self::Timeout { .. } => tonic::Code::DeadlineExceeded,
+            Self::Unavailable(_) => tonic::Code::Unavailable,
             Self::Internal(_) => tonic::Code::Internal,
         }
     }
@@ -96,6 +113,7 @@ impl ServiceError {
             | Self::TooLarge { .. }
             | Self::Exhausted { .. }
             | Self::Timeout { .. }
+            | Self::Unavailable(_)
             | Self::Internal(_) => None,
         }
     }
@@ -129,7 +147,7 @@ impl IntoResponse for ServiceError {
         let mut response = (status, Json(body)).into_response();
         let retry_after = match self {
             Self::Exhausted { retry_after_s, .. } => Some(retry_after_s),
-            Self::Timeout { .. } => Some(1),
+            Self::Timeout { .. } | Self::Unavailable(_) => Some(1),
             _ => None,
         };
         if let Some(s) = retry_after {
@@ -167,6 +185,16 @@ impl From<crate::fleet::FleetError> for ServiceError {
                 message: format!("{what}: {count} {what}, at most {limit} per session (limits.{what})"),
             },
             F::Policy(e) => Self::Internal(e.to_string()),
+        }
+    }
+}
+
+impl From<crate::store::StoreError> for ServiceError {
+    fn from(e: crate::store::StoreError) -> Self {
+        use crate::store::StoreError as S;
+        match e {
+            S::Open { .. } | S::Db(_) => Self::Unavailable(e.to_string()),
+            S::Corrupt(_) => Self::Internal(e.to_string()),
         }
     }
 }

@@ -9,7 +9,8 @@ use std::sync::{Arc, RwLock};
 use serde::Serialize;
 
 use super::ServiceError;
-use crate::map::{Cell, Connectivity, Grid, MapLimits, RoutingMap, parse_map};
+use crate::map::{Cell, Connectivity, Grid, MapLimits, RoutingMap, parse_map, to_movingai};
+use crate::store::MapRecord;
 
 /// One registered map.
 #[derive(Debug)]
@@ -38,6 +39,28 @@ impl MapEntry {
 
     pub fn revision(&self) -> u64 {
         self.eight.revision()
+    }
+
+    /// This revision as the store keeps it.
+    pub fn record(&self) -> MapRecord {
+        let (id, source, grid) = (self.id.clone(), self.source.to_string(), to_movingai(&self.grid));
+        MapRecord { id, revision: self.revision(), source, grid }
+    }
+
+    /// A revision the store kept, parsed again.
+    pub fn from_record(record: &MapRecord, limits: MapLimits) -> Result<Self, String> {
+        let file = Path::new(&record.id);
+        let grid =
+            parse_map(&record.grid, file, limits).map_err(|e| format!("stored map {}: {e}", record.id))?;
+        let source = if record.source == "bundled" { "bundled" } else { "uploaded" };
+        let entry = Self::new(record.id.clone(), source, grid);
+        if entry.revision() != record.revision {
+            return Err(format!(
+                "stored map {} revision {:016x} has other content",
+                record.id, record.revision
+            ));
+        }
+        Ok(entry)
     }
 
     pub fn info(&self) -> MapInfo {
@@ -104,7 +127,8 @@ impl MapRegistry {
         Ok(files.len())
     }
 
-    fn insert(&self, entry: MapEntry) -> Arc<MapEntry> {
+    /// Registers `entry` under its id, in place of the revision there was.
+    pub fn insert(&self, entry: MapEntry) -> Arc<MapEntry> {
         let entry = Arc::new(entry);
         self.maps.write().unwrap_or_else(|e| e.into_inner()).insert(entry.id.clone(), entry.clone());
         entry
@@ -181,6 +205,11 @@ impl MapRegistry {
 
     pub fn find(&self, id: &str) -> Result<Arc<MapEntry>, ServiceError> {
         self.get(id).ok_or_else(|| ServiceError::NotFound { what: "map", id: id.to_string() })
+    }
+
+    /// Every map's current revision.
+    pub fn entries(&self) -> Vec<Arc<MapEntry>> {
+        self.maps.read().unwrap_or_else(|e| e.into_inner()).values().cloned().collect()
     }
 
     pub fn list(&self) -> Vec<MapInfo> {

@@ -5,6 +5,7 @@
 //! semantics are the library's [`crate::fleet::Fleet`]; this module adds only serving.
 
 mod config;
+mod durable;
 mod error;
 mod exec;
 mod grpc;
@@ -17,7 +18,7 @@ use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use crate::fleet::{Assignment, Event};
-pub use config::{Limits, ServiceConfig};
+pub use config::{DEFAULT_STORE, Limits, ServiceConfig};
 pub use error::ServiceError;
 pub use exec::{Exec, Work};
 pub use maps::{MapEntry, MapInfo, MapRegistry};
@@ -28,6 +29,7 @@ use crate::map::{DistanceCache, MapLimits};
 use crate::policy::{Catalog, run_episode};
 use crate::problem::{Instance, InstanceSpec};
 use crate::sim::Schedule;
+use crate::store::{EventRecord, SessionRecord, Store, now_ms, redact};
 
 /// The bundled model the service decides with when a request names no policy.
 pub const DEFAULT_POLICY: &str = "e2an-basic";
@@ -49,7 +51,15 @@ pub struct App {
     pub catalog: Catalog,
     /// Admission, the request timeout and the blocking pool, for both transports.
     pub exec: Exec,
+    /// The sessions this process holds: all of them without a store; with one, a cache of
+    /// the stored sessions (a miss restores the session from its log).
     sessions: moka::sync::Cache<String, Arc<Mutex<Session>>>,
+    /// Where sessions and maps are kept (none: `--store memory`).
+    store: Option<Store>,
+    /// The runtime that store calls run on, from blocking jobs.
+    runtime: tokio::runtime::Handle,
+    /// Map changes one at a time, so the store's head follows the registry's.
+    map_writes: Mutex<()>,
     /// Whether the service is ready (a map is registered), for gRPC health to follow.
     ready: tokio::sync::watch::Sender<bool>,
 }
@@ -61,32 +71,54 @@ pub struct InstanceRequest {
     pub policy: Option<String>,
     pub seed: u64,
     pub instance: Instance,
+    /// The instance as asked for, which a store keeps.
+    pub spec: InstanceSpec,
 }
 
 impl App {
-    /// Registers the maps folder and opens the models folder.
-    pub fn new(config: ServiceConfig) -> Result<Arc<Self>, String> {
+    /// Registers the maps folder, opens the models folder and the store (bringing the schema
+    /// up to date and registering the maps kept there), and starts expiring idle sessions.
+    pub async fn open(config: ServiceConfig) -> Result<Arc<Self>, String> {
         let maps = MapRegistry::default();
         let n = maps.load_dir(&config.maps_dir, config.map_limits())?;
         tracing::info!(maps = n, dir = %config.maps_dir.display(), "maps registered");
+        let store = match config.store.as_str() {
+            "memory" => None,
+            url => Some(Store::open(url).await.map_err(|e| e.to_string())?),
+        };
         let catalog = Catalog::new(&config.models_dir, config.device, DEFAULT_POLICY);
         tracing::info!(
             default_policy = catalog.default_policy(),
             provider = catalog.provider(),
             "policies ready"
         );
-        let sessions = moka::sync::Cache::builder()
-            .time_to_idle(Duration::from_secs(config.session_ttl_s.max(1)))
-            .build();
-        Ok(Arc::new(Self {
+        let ttl = Duration::from_secs(config.session_ttl_s.max(1));
+        let sessions =
+            moka::sync::Cache::builder().time_to_idle(ttl).max_capacity(config.limits.sessions).build();
+        let mut app = Self {
             cache: DistanceCache::new(config.cache_mb << 20),
             maps,
             catalog,
             sessions,
             exec: Exec::new(&config.limits),
-            ready: tokio::sync::watch::Sender::new(n > 0),
+            store: None,
+            runtime: tokio::runtime::Handle::current(),
+            map_writes: Mutex::default(),
+            ready: tokio::sync::watch::Sender::new(false),
             config,
-        }))
+        };
+        if let Some(store) = store {
+            let uploaded = durable::sync_maps(&app, &store).await.map_err(|e| e.to_string())?;
+            let sessions = store.session_count().await.map_err(|e| e.to_string())?;
+            tracing::info!(store = %redact(&app.config.store), uploaded_maps = uploaded, sessions, "store open");
+            app.store = Some(store);
+        }
+        app.ready.send_replace(app.ready());
+        let app = Arc::new(app);
+        if app.store.is_some() {
+            tokio::spawn(expire_sessions(Arc::downgrade(&app), ttl));
+        }
+        Ok(app)
     }
 
     /// Ready to serve: at least one map is registered (`/readyz` 200, gRPC health SERVING).
@@ -101,9 +133,10 @@ impl App {
 
     /// Registers an uploaded map (see [`MapRegistry::upload`]); the service may become ready.
     pub fn upload_map(&self, id: Option<&str>, text: &str) -> Result<(Arc<MapEntry>, bool), ServiceError> {
-        let uploaded = self.maps.upload(id, text, self.config.map_limits())?;
+        let (entry, created) = self.maps.upload(id, text, self.config.map_limits())?;
+        self.store_upload(&entry)?;
         self.ready.send_replace(self.ready());
-        Ok(uploaded)
+        Ok((entry, created))
     }
 
     /// Checks `spec` against the map `map_id` and the limits.
@@ -114,7 +147,7 @@ impl App {
         seed: u64,
         spec: InstanceSpec,
     ) -> Result<InstanceRequest, ServiceError> {
-        let map = self.maps.find(map_id)?;
+        let map = self.map(map_id)?;
         let limits = &self.config.limits;
         for (what, n, limit) in
             [("robots", spec.robots.len(), limits.robots), ("tasks", spec.tasks.len(), limits.tasks)]
@@ -126,8 +159,8 @@ impl App {
             }
         }
         let routing = map.routing(spec.connectivity);
-        let instance = Instance::new(spec, routing, &self.cache)?;
-        Ok(InstanceRequest { map, policy, seed, instance })
+        let instance = Instance::new(spec.clone(), routing, &self.cache)?;
+        Ok(InstanceRequest { map, policy, seed, instance, spec })
     }
 
     /// Runs the simulator to the end (blocking: call it off the async executor).
@@ -157,40 +190,106 @@ impl App {
             policy,
             &self.config.limits,
         )?;
-        self.add_session(session)?;
+        let record = SessionRecord {
+            id: id.clone(),
+            map_id: req.map.id.clone(),
+            map_revision: req.map.revision(),
+            policy: name.clone(),
+            model_sha256: self.catalog.model_sha256(&name),
+            seed: req.seed,
+            spec: InstanceSpec { map: req.map.id.clone(), ..req.spec },
+            first: assignments.clone(),
+            created_ms: now_ms(),
+        };
+        self.add_session(session, record)?;
         tracing::info!(assignments = assignments.len(), "session created");
         Ok(SessionCreated { id, map_id: req.map.id.clone(), policy: name, assignments })
     }
 
     /// Applies `event` to session `id` (blocking). An event carrying an `event_id` the session
-    /// has seen gets the recorded reply and changes nothing, the shared map included.
+    /// has seen gets the recorded reply and changes nothing, the shared map included. With a
+    /// store the event is in the session's log before the reply goes out.
     pub fn event(
         &self,
         id: &str,
         event_id: Option<String>,
         event: Event,
     ) -> Result<Vec<Assignment>, ServiceError> {
+        // a copy that another replica (or a failed write) left behind is reloaded, then retried
+        for _ in 0..4 {
+            if let Some(reply) = self.try_event(id, event_id.clone(), event.clone())? {
+                return Ok(reply);
+            }
+        }
+        Err(ServiceError::Unavailable(format!("session {id} kept changing on other replicas")))
+    }
+
+    /// One try of [`App::event`]; `None` when this process's copy of the session was out of
+    /// date (it is dropped, and the next try loads the stored one).
+    fn try_event(
+        &self,
+        id: &str,
+        event_id: Option<String>,
+        event: Event,
+    ) -> Result<Option<Vec<Assignment>>, ServiceError> {
         let session = self.session(id)?;
         let mut s = self.lock(id, &session)?;
+        if !self.holds(id, &session) || !self.is_current(&s)? {
+            self.sessions.invalidate(id);
+            return Ok(None);
+        }
         let span = tracing::info_span!("event", session = %s.id, policy = %s.policy_name);
         let _enter = span.enter();
         if let Some(reply) = s.admit(event_id.as_deref(), &event)? {
             tracing::debug!("a retried event: the recorded reply");
-            return Ok(reply);
+            return Ok(Some(reply));
         }
-        let mut map = self.maps.find(&s.map.id)?;
+        let mut map = self.map(&s.map.id)?;
         if let Event::CellsChanged { blocked, freed, time } = &event {
             // every check before the shared map changes, so a refused event changes nothing
             s.check_cells(*time, blocked)?;
-            map = self.maps.update_cells(&map.id, blocked, freed)?;
+            map = self.change_cells(&map, blocked, freed)?;
         }
-        s.apply(event_id, event, map, &self.cache)
+        let logged = self.store.is_some().then(|| (event_id.clone(), event.clone()));
+        let map_revision = map.revision();
+        let reply = match s.apply(event_id, event, map, &self.cache) {
+            Ok(reply) => reply,
+            Err(e) => {
+                if self.store.is_some() && matches!(e, ServiceError::Internal(_)) {
+                    // a decision that failed half-way: the stored session is the one to serve
+                    self.sessions.invalidate(id);
+                }
+                return Err(e);
+            }
+        };
+        let Some((event_id, event)) = logged else { return Ok(Some(reply)) };
+        let record = EventRecord { seq: s.seq(), event_id, event, map_revision, reply };
+        match self.store_event(id, &record) {
+            Ok(true) => Ok(Some(record.reply)),
+            // another replica went first: this copy is stale
+            Ok(false) => {
+                self.sessions.invalidate(id);
+                Ok(None)
+            }
+            Err(e) => {
+                self.sessions.invalidate(id);
+                Err(e)
+            }
+        }
     }
 
-    /// Stores a new session, unless the sessions limit is reached.
-    pub fn add_session(&self, session: Session) -> Result<(), ServiceError> {
+    /// Whether `session` is still the copy this process serves (it is dropped, under its
+    /// lock, when it went stale).
+    fn holds(&self, id: &str, session: &Arc<Mutex<Session>>) -> bool {
+        self.sessions.get(id).is_some_and(|held| Arc::ptr_eq(&held, session))
+    }
+
+    /// Keeps a new session (in the store first, when there is one), unless the sessions
+    /// limit is reached.
+    pub fn add_session(&self, session: Session, record: SessionRecord) -> Result<(), ServiceError> {
+        self.store_session(&session, record)?;
         self.sessions.run_pending_tasks();
-        if self.sessions.entry_count() >= self.config.limits.sessions {
+        if self.store.is_none() && self.sessions.entry_count() >= self.config.limits.sessions {
             return Err(ServiceError::Exhausted {
                 message: format!(
                     "{} live sessions, the limit (limits.sessions)",
@@ -216,8 +315,15 @@ impl App {
 
     /// The state of session `id` (blocking: it waits for the session's lock).
     pub fn view(&self, id: &str) -> Result<SessionView, ServiceError> {
-        let session = self.session(id)?;
-        Ok(self.lock(id, &session)?.view())
+        for _ in 0..4 {
+            let session = self.session(id)?;
+            let s = self.lock(id, &session)?;
+            if self.holds(id, &session) && self.is_current(&s)? {
+                return Ok(s.view());
+            }
+            self.sessions.invalidate(id);
+        }
+        Err(ServiceError::Unavailable(format!("session {id} kept changing on other replicas")))
     }
 
     /// Session `id`'s lock. A decision that panicked (a bug) left its state half-changed: the
@@ -233,15 +339,27 @@ impl App {
         })
     }
 
+    /// Session `id`, restored from the store when this process does not hold it (once, however
+    /// many requests ask at the same moment).
     pub fn session(&self, id: &str) -> Result<Arc<Mutex<Session>>, ServiceError> {
-        self.sessions.get(id).ok_or_else(|| ServiceError::NotFound { what: "session", id: id.to_string() })
+        if let Some(held) = self.sessions.get(id) {
+            return Ok(held);
+        }
+        if self.store.is_none() {
+            return Err(ServiceError::NotFound { what: "session", id: id.to_string() });
+        }
+        let restore = || self.restore(id).map(|s| Arc::new(Mutex::new(s)));
+        self.sessions.try_get_with(id.to_string(), restore).map_err(ServiceError::shared)
     }
 
+    /// Forgets session `id`, in the store too (blocking).
     pub fn remove_session(&self, id: &str) -> Result<(), ServiceError> {
-        self.sessions
-            .remove(id)
-            .map(|_| ())
-            .ok_or_else(|| ServiceError::NotFound { what: "session", id: id.to_string() })
+        let held = self.sessions.remove(id).is_some();
+        if self.unstore_session(id)? || held {
+            Ok(())
+        } else {
+            Err(ServiceError::NotFound { what: "session", id: id.to_string() })
+        }
     }
 
     pub fn session_count(&self) -> u64 {
@@ -283,6 +401,32 @@ pub async fn serve(
     let (a, b) = tokio::join!(rest, grpc);
     a?;
     b.map_err(std::io::Error::other)
+}
+
+/// Forgets stored sessions idle for `ttl`, every `ttl / 4` (at most a minute), while the app
+/// lives.
+async fn expire_sessions(app: std::sync::Weak<App>, ttl: Duration) {
+    let mut tick =
+        tokio::time::interval((ttl / 4).clamp(Duration::from_millis(100), Duration::from_secs(60)));
+    loop {
+        tick.tick().await;
+        let Some(app) = app.upgrade() else { return };
+        let Some(store) = &app.store else { return };
+        let cutoff = now_ms() - ttl.as_millis() as i64;
+        let expired = match store.idle_since(cutoff).await {
+            Ok(ids) => ids,
+            Err(e) => {
+                tracing::warn!(error = %e, "expiring sessions");
+                continue;
+            }
+        };
+        for id in expired {
+            app.sessions.invalidate(&id);
+            if let Err(e) = store.delete_session(&id).await {
+                tracing::warn!(session = %id, error = %e, "expiring a session");
+            }
+        }
+    }
 }
 
 /// `v` in 26 characters of lowercase RFC 4648 base32 (5 bits each, the first holding 3).

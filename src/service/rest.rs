@@ -135,9 +135,16 @@ async fn upload_map(
     b: std::result::Result<Bytes, BytesRejection>,
 ) -> Result<Response> {
     let b = body(b)?;
-    let text = std::str::from_utf8(&b)
-        .map_err(|_| ServiceError::invalid("body", "MovingAI map text must be UTF-8"))?;
-    let (entry, created) = app.upload_map(q.id.as_deref(), text)?;
+    // parsing is CPU work, and the store keeps the map before it is acknowledged
+    let (entry, created) = app
+        .clone()
+        .exec
+        .blocking(Work::Bulk, move || {
+            let text = std::str::from_utf8(&b)
+                .map_err(|_| ServiceError::invalid("body", "MovingAI map text must be UTF-8"))?;
+            app.upload_map(q.id.as_deref(), text)
+        })
+        .await?;
     let status = if created { StatusCode::CREATED } else { StatusCode::OK };
     Ok((status, Json(entry.info())).into_response())
 }
@@ -147,7 +154,8 @@ async fn list_maps(State(app): State<Arc<App>>) -> Json<serde_json::Value> {
 }
 
 async fn get_map(State(app): State<Arc<App>>, Path(id): Path<String>) -> Result<Json<super::MapInfo>> {
-    Ok(Json(app.maps.find(&id)?.info()))
+    // a map another replica keeps is looked up in the store
+    Ok(Json(app.clone().exec.blocking(Work::Decision, move || app.map(&id)).await?.info()))
 }
 
 async fn list_policies(State(app): State<Arc<App>>) -> Json<serde_json::Value> {
@@ -175,7 +183,7 @@ fn instance_request(app: &App, body: &[u8]) -> Result<InstanceRequest> {
     if instance.contains_key("map") {
         return Err(ServiceError::invalid("map", "not used here: name the map by `map_id`"));
     }
-    app.maps.find(&map_id)?;
+    app.map(&map_id)?;
     instance.insert("map".into(), serde_json::Value::String(map_id.clone()));
     let spec: InstanceSpec =
         serde_path_to_error::deserialize(serde_json::Value::Object(instance)).map_err(path_error)?;
@@ -257,6 +265,6 @@ async fn get_session(
 }
 
 async fn delete_session(State(app): State<Arc<App>>, Path(id): Path<String>) -> Result<StatusCode> {
-    app.remove_session(&id)?;
+    app.clone().exec.blocking(Work::Decision, move || app.remove_session(&id)).await?;
     Ok(StatusCode::NO_CONTENT)
 }

@@ -13,6 +13,7 @@ use crate::map::{Cell, DistanceCache};
 use crate::policy::{Policy, PolicyError};
 use crate::problem::Instance;
 use crate::sim::{Schedule, SimState};
+use crate::store::EventRecord;
 
 /// The longest event id a client may give, in bytes.
 pub const MAX_EVENT_ID: usize = 200;
@@ -40,6 +41,8 @@ pub struct Session {
     /// from here and changes nothing. Kept for the session's life, at most limits.event_ids.
     replies: HashMap<String, (Event, Vec<Assignment>)>,
     max_event_ids: usize,
+    /// Accepted events so far: the next one is number `seq + 1` of the session's log.
+    seq: u64,
 }
 
 impl Session {
@@ -59,7 +62,28 @@ impl Session {
         let limits = FleetLimits { robots: limits.robots, tasks: limits.tasks };
         let (fleet, first) = Fleet::start(instance, routing, limits, &mut policy)?;
         let replies = HashMap::new();
-        Ok((Self { id, map, policy_name, fleet, policy, replies, max_event_ids }, first))
+        Ok((Self { id, map, policy_name, fleet, policy, replies, max_event_ids, seq: 0 }, first))
+    }
+
+    /// The session a log rebuilt ([`Fleet::restore`]), deciding with `policy` from now on; the
+    /// log's event ids answer retries as before.
+    pub fn restored(
+        (id, map, policy_name): (String, Arc<MapEntry>, String),
+        fleet: Fleet,
+        policy: Box<dyn Policy>,
+        log: &[EventRecord],
+        limits: &Limits,
+    ) -> Self {
+        let replies = (log.iter())
+            .filter_map(|e| Some((e.event_id.clone()?, (e.event.clone(), e.reply.clone()))))
+            .collect();
+        let (policy, max_event_ids, seq) = (Timed(policy), limits.event_ids, log.len() as u64);
+        Self { id, map, policy_name, fleet, policy, replies, max_event_ids, seq }
+    }
+
+    /// How many events the session accepted.
+    pub fn seq(&self) -> u64 {
+        self.seq
     }
 
     /// Checks an event's id before anything changes: the recorded reply when the id was seen
@@ -108,6 +132,7 @@ impl Session {
         self.map = map;
         let seen = event_id.map(|id| (id, event.clone()));
         let reply = self.fleet.apply(event, routing, cache, &mut self.policy)?;
+        self.seq += 1;
         if let Some((id, event)) = seen {
             self.replies.insert(id, (event, reply.clone()));
         }

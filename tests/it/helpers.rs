@@ -139,15 +139,16 @@ pub fn spawn(tweak: impl FnOnce(&mut ServiceConfig)) -> Server {
     let mut config = ServiceConfig {
         maps_dir: maps_dir(),
         models_dir: PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("models"),
+        store: "memory".into(),
         ..Default::default()
     };
     tweak(&mut config);
-    let app = App::new(config).expect("app starts");
     let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
     let (addr_tx, addr_rx) = std::sync::mpsc::channel();
     let thread = std::thread::spawn(move || {
         let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap();
         rt.block_on(async move {
+            let app = App::open(config).await.expect("app starts");
             let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
             let grpc = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
             addr_tx.send((listener.local_addr().unwrap(), grpc.local_addr().unwrap())).unwrap();

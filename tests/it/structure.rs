@@ -4,7 +4,7 @@
 use std::path::{Path, PathBuf};
 
 /// The library's data flow: a module may use those before it, never one after it.
-const FLOW: [&str; 8] = ["map", "problem", "sim", "graph", "policy", "fleet", "proto", "service"];
+const FLOW: [&str; 9] = ["map", "problem", "sim", "graph", "policy", "fleet", "store", "proto", "service"];
 
 fn src() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("src")

@@ -1,0 +1,224 @@
+//! The store behind the service ([`crate::store`]): what [`App`] writes before it answers, and
+//! how it rebuilds what it does not hold (a session, a map revision) from there. Without a
+//! store (`--store memory`) none of this runs and a session lives only in memory.
+
+use std::collections::HashMap;
+use std::sync::Arc;
+
+use super::{App, MapEntry, ServiceError, Session};
+use crate::fleet::{Fleet, FleetLimits, Logged};
+use crate::map::Cell;
+use crate::problem::Instance;
+use crate::store::{Backend, EventRecord, MapRecord, SessionRecord, Store, StoreError};
+
+impl App {
+    /// Runs a store call to its end. Only from a blocking job, never on the async executor.
+    pub(super) fn wait<T>(
+        &self,
+        call: impl std::future::Future<Output = Result<T, StoreError>>,
+    ) -> Result<T, ServiceError> {
+        Ok(self.runtime.block_on(call)?)
+    }
+
+    /// Map `id`: the registry's, or the store's head (kept by another replica, or before a
+    /// restart), registered on first use.
+    pub fn map(&self, id: &str) -> Result<Arc<MapEntry>, ServiceError> {
+        if let Some(map) = self.maps.get(id) {
+            return Ok(map);
+        }
+        let not_found = || ServiceError::NotFound { what: "map", id: id.to_string() };
+        let store = self.store.as_ref().ok_or_else(not_found)?;
+        let head = self.wait(store.map_head(id))?.ok_or_else(not_found)?;
+        self.install_map(store, id, head)
+    }
+
+    /// Registers revision `revision` of map `id` from the store as the map's head.
+    fn install_map(&self, store: &Store, id: &str, revision: u64) -> Result<Arc<MapEntry>, ServiceError> {
+        let entry = self.stored_map(store, id, revision)?;
+        Ok(self.maps.insert(entry))
+    }
+
+    fn stored_map(&self, store: &Store, id: &str, revision: u64) -> Result<MapEntry, ServiceError> {
+        let record = self.wait(store.map(id, revision))?.ok_or_else(|| {
+            ServiceError::Internal(format!("map {id} revision {revision:016x} is not in the store"))
+        })?;
+        MapEntry::from_record(&record, self.config.map_limits()).map_err(ServiceError::Internal)
+    }
+
+    /// Keeps an uploaded map: a map id another replica took for other content is refused.
+    pub(super) fn store_upload(&self, entry: &MapEntry) -> Result<(), ServiceError> {
+        let Some(store) = &self.store else { return Ok(()) };
+        self.wait(store.put_map(&entry.record()))?;
+        if !self.wait(store.move_head(&entry.id, None, entry.revision()))?
+            && self.wait(store.map_head(&entry.id))? != Some(entry.revision())
+        {
+            return Err(ServiceError::Duplicate { what: "map", id: entry.id.clone() });
+        }
+        Ok(())
+    }
+
+    /// Blocks and frees cells of `map` (the head the caller saw): the new revision is kept and
+    /// made the head before any session uses it.
+    pub(super) fn change_cells(
+        &self,
+        map: &MapEntry,
+        blocked: &[Cell],
+        freed: &[Cell],
+    ) -> Result<Arc<MapEntry>, ServiceError> {
+        let _one_at_a_time = self.map_writes.lock().unwrap_or_else(|e| e.into_inner());
+        let changed = self.maps.update_cells(&map.id, blocked, freed)?;
+        let Some(store) = &self.store else { return Ok(changed) };
+        if changed.revision() != map.revision() {
+            self.wait(store.put_map(&changed.record()))?;
+            if !self.wait(store.move_head(&map.id, Some(map.revision()), changed.revision()))? {
+                // another replica changed the map first: take its head, and let the client retry
+                if let Some(head) = self.wait(store.map_head(&map.id))? {
+                    self.install_map(store, &map.id, head)?;
+                }
+                return Err(ServiceError::Unavailable(format!("map {} changed meanwhile", map.id)));
+            }
+        }
+        Ok(changed)
+    }
+
+    /// Keeps a session's start before its id is given out.
+    pub(super) fn store_session(&self, session: &Session, record: SessionRecord) -> Result<(), ServiceError> {
+        let Some(store) = &self.store else { return Ok(()) };
+        let limit = self.config.limits.sessions;
+        if self.wait(store.session_count())? >= limit {
+            return Err(ServiceError::Exhausted {
+                message: format!("{limit} stored sessions, the limit (limits.sessions)"),
+                retry_after_s: 5,
+            });
+        }
+        debug_assert_eq!(record.id, session.id);
+        self.wait(store.create_session(&record))
+    }
+
+    /// Appends an accepted event to its session's log. `Ok(false)`: another replica appended
+    /// first, and the caller's copy of the session is out of date.
+    pub(super) fn store_event(&self, id: &str, record: &EventRecord) -> Result<bool, ServiceError> {
+        let Some(store) = &self.store else { return Ok(true) };
+        match self.wait(store.append(id, record))? {
+            crate::store::Appended::Done => Ok(true),
+            crate::store::Appended::Conflict => Ok(false),
+            crate::store::Appended::Gone => {
+                Err(ServiceError::NotFound { what: "session", id: id.to_string() })
+            }
+        }
+    }
+
+    /// Whether this copy of a session is the stored one, for replicas on PostgreSQL (a single
+    /// server on SQLite is the store's only writer, so its copy always is). A map head that
+    /// moved on another replica is registered here on the way.
+    pub(super) fn is_current(&self, session: &Session) -> Result<bool, ServiceError> {
+        let Some(store) = self.store.as_ref().filter(|s| s.backend() == Backend::Postgres) else {
+            return Ok(true);
+        };
+        let (seq, head) = self.wait(store.latest(&session.id, &session.map.id))?;
+        if let Some(head) = head
+            && self.maps.get(&session.map.id).is_none_or(|m| m.revision() != head)
+        {
+            self.install_map(store, &session.map.id, head)?;
+        }
+        Ok(seq == session.seq())
+    }
+
+    /// Session `id` rebuilt from the store: its recorded decisions replayed, then decided by a
+    /// fresh policy of the same name.
+    pub(super) fn restore(&self, id: &str) -> Result<Session, ServiceError> {
+        let not_found = || ServiceError::NotFound { what: "session", id: id.to_string() };
+        let store = self.store.as_ref().ok_or_else(not_found)?;
+        let (start, log) = self.wait(store.session(id))?.ok_or_else(not_found)?;
+        let started = std::time::Instant::now();
+        let mut revisions: HashMap<u64, Arc<MapEntry>> = HashMap::new();
+        for revision in std::iter::once(start.map_revision).chain(log.iter().map(|e| e.map_revision)) {
+            if revisions.contains_key(&revision) {
+                continue;
+            }
+            let entry = match self.maps.get(&start.map_id).filter(|m| m.revision() == revision) {
+                Some(head) => head,
+                None => Arc::new(self.stored_map(store, &start.map_id, revision)?),
+            };
+            revisions.insert(revision, entry);
+        }
+        let connectivity = start.spec.connectivity;
+        let routing_at = |revision| revisions.get(&revision).map(|m| m.routing(connectivity).clone());
+        let first_map = &revisions[&start.map_revision];
+        let instance = Instance::new(start.spec.clone(), first_map.routing(connectivity), &self.cache)?;
+        let logged: Vec<Logged> = (log.iter())
+            .map(|e| Logged { event: e.event.clone(), revision: e.map_revision, reply: e.reply.clone() })
+            .collect();
+        let limits = FleetLimits { robots: self.config.limits.robots, tasks: self.config.limits.tasks };
+        let fleet = Fleet::restore(
+            instance,
+            limits,
+            (start.map_revision, &start.first),
+            &logged,
+            &routing_at,
+            &self.cache,
+        )
+        .map_err(|e| ServiceError::Internal(format!("session {id}: its log does not replay: {e}")))?;
+        // a sampling policy goes on with a stream of its own, not the one before the restart
+        let seed = start.seed ^ (log.len() as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15);
+        let (name, policy) = self.catalog.build(Some(&start.policy), seed)?;
+        let now = self.catalog.model_sha256(&name);
+        if now != start.model_sha256 {
+            tracing::warn!(session = id, policy = %name, "the model file changed since the session started; past decisions are kept, new ones use the new file");
+        }
+        let last = log.last().map_or(start.map_revision, |e| e.map_revision);
+        let map = revisions[&last].clone();
+        tracing::info!(
+            session = id,
+            events = log.len(),
+            ms = started.elapsed().as_millis() as u64,
+            "session restored"
+        );
+        Ok(Session::restored((id.to_string(), map, name), fleet, policy, &log, &self.config.limits))
+    }
+
+    /// Forgets session `id` in the store; false when it was not there.
+    pub(super) fn unstore_session(&self, id: &str) -> Result<bool, ServiceError> {
+        let Some(store) = &self.store else { return Ok(false) };
+        self.wait(store.delete_session(id))
+    }
+}
+
+/// Brings the registry and the store in line at start: the maps folder's maps are kept; a map
+/// the API changed keeps its changes across restarts (unless its file has new content); maps
+/// uploaded before are registered again.
+pub(super) async fn sync_maps(app: &App, store: &Store) -> Result<usize, StoreError> {
+    for entry in app.maps.entries() {
+        let record = entry.record();
+        let seen = store.has_map(&entry.id, record.revision).await?;
+        store.put_map(&record).await?;
+        match store.map_head(&entry.id).await? {
+            None => {
+                store.move_head(&entry.id, None, record.revision).await?;
+            }
+            Some(head) if head == record.revision => {}
+            Some(head) if seen => {
+                if let Some(changed) = store.map(&entry.id, head).await? {
+                    register(app, &changed)?;
+                }
+            }
+            Some(head) => {
+                store.move_head(&entry.id, Some(head), record.revision).await?;
+            }
+        }
+    }
+    let mut uploaded = 0;
+    for record in store.map_heads().await? {
+        if app.maps.get(&record.id).is_none() {
+            register(app, &record)?;
+            uploaded += 1;
+        }
+    }
+    Ok(uploaded)
+}
+
+fn register(app: &App, record: &MapRecord) -> Result<(), StoreError> {
+    let entry = MapEntry::from_record(record, app.config.map_limits()).map_err(StoreError::Corrupt)?;
+    app.maps.insert(entry);
+    Ok(())
+}
