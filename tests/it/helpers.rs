@@ -288,3 +288,13 @@ impl Server {
         wait_until("a request is in flight", || self.metric("mrta_requests_in_flight") >= 1.0);
     }
 }
+
+/// A child process killed when the test lets go of it, passing or failing.
+pub struct KillOnDrop(pub std::process::Child);
+
+impl Drop for KillOnDrop {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}

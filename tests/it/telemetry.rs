@@ -3,9 +3,8 @@
 //! does not answer costs nothing but the failed exports.
 
 use std::net::TcpListener;
-use std::process::{Child, Command, Stdio};
 use std::sync::{Arc, Mutex};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use opentelemetry_proto::tonic::collector::trace::v1::trace_service_server::{
     TraceService, TraceServiceServer,
@@ -17,7 +16,7 @@ use opentelemetry_proto::tonic::common::v1::any_value::Value as Any;
 use serde_json::json;
 
 use crate::helpers::instance;
-use crate::helpers::maps_dir;
+use crate::process::Serve;
 
 /// A span as received.
 #[derive(Debug, Clone)]
@@ -77,80 +76,6 @@ impl TraceService for Collector {
     }
 }
 
-/// A running `mrta serve` and everything it has logged so far (read as it comes, so the
-/// server never blocks on a full pipe).
-struct Served {
-    child: Child,
-    log: Arc<Mutex<String>>,
-    reader: std::thread::JoinHandle<()>,
-}
-
-/// `mrta serve` on ports the OS picks, with `env` and no models (so it starts at once); the
-/// REST address is read from its "listening" log line, and it is returned once it answers.
-fn serve(env: &[(&str, String)]) -> (Served, String) {
-    let models = tempfile::tempdir().unwrap();
-    let mut cmd = Command::new(env!("CARGO_BIN_EXE_mrta"));
-    cmd.args(["serve", "--http", "127.0.0.1:0", "--grpc", "127.0.0.1:0"])
-        .arg("--maps-dir")
-        .arg(maps_dir())
-        .arg("--models-dir")
-        .arg(models.path())
-        .env_remove("OTEL_EXPORTER_OTLP_ENDPOINT")
-        .env("NO_COLOR", "1")
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped());
-    for (k, v) in env {
-        cmd.env(k, v);
-    }
-    let mut child = cmd.spawn().unwrap();
-    let stderr = child.stderr.take().unwrap();
-    let log = Arc::new(Mutex::new(String::new()));
-    let (addr_tx, addr_rx) = std::sync::mpsc::channel();
-    let reader = {
-        let log = log.clone();
-        std::thread::spawn(move || {
-            for line in std::io::BufRead::lines(std::io::BufReader::new(stderr)).map_while(Result::ok) {
-                if line.contains("listening")
-                    && let Some(addr) = line.split("http=").nth(1).and_then(|s| s.split_whitespace().next())
-                {
-                    let _ = addr_tx.send(addr.to_string());
-                }
-                log.lock().unwrap().push_str(&(line + "\n"));
-            }
-        })
-    };
-    let addr = addr_rx
-        .recv_timeout(Duration::from_secs(30))
-        .unwrap_or_else(|_| panic!("the server did not say where it listens: {}", log.lock().unwrap()));
-    let base = format!("http://{addr}");
-    let started = Instant::now();
-    while ureq::get(&format!("{base}/healthz")).call().is_err() {
-        assert!(started.elapsed() < Duration::from_secs(30), "the server did not come up");
-        std::thread::sleep(Duration::from_millis(50));
-    }
-    (Served { child, log, reader }, base)
-}
-
-/// SIGTERM, then the exit status and everything logged, within `limit`.
-fn stop(served: Served, limit: Duration) -> (bool, String) {
-    let Served { mut child, log, reader } = served;
-    let pid = child.id().to_string();
-    assert!(Command::new("kill").args(["-TERM", &pid]).status().unwrap().success());
-    let started = Instant::now();
-    loop {
-        if let Some(status) = child.try_wait().unwrap() {
-            reader.join().unwrap();
-            let log = log.lock().unwrap().clone();
-            return (status.success(), log);
-        }
-        if started.elapsed() > limit {
-            let _ = child.kill();
-            panic!("the server did not stop within {limit:?}");
-        }
-        std::thread::sleep(Duration::from_millis(50));
-    }
-}
-
 fn solve(base: &str) {
     let (body, _) = instance("maze-100-c10", 3, 12, 41);
     let mut body = body;
@@ -171,11 +96,11 @@ fn spans_reach_an_otlp_collector_when_an_endpoint_is_set() {
             .add_service(TraceServiceServer::new(collector))
             .serve_with_incoming(tokio_stream::wrappers::TcpListenerStream::new(listener)),
     );
-    let (child, base) =
-        serve(&[("OTEL_EXPORTER_OTLP_ENDPOINT", endpoint), ("OTEL_SERVICE_NAME", "mrta-test".into())]);
-    solve(&base);
+    let env = vec![("OTEL_EXPORTER_OTLP_ENDPOINT", endpoint), ("OTEL_SERVICE_NAME", "mrta-test".into())];
+    let served = Serve { env, ..Default::default() }.start();
+    solve(&served.base);
     // queued spans are flushed at shutdown
-    let (ok, err) = stop(child, Duration::from_secs(20));
+    let (ok, err) = served.stop(Duration::from_secs(20));
     assert!(ok, "exit status: {err}");
     let spans = spans.lock().unwrap();
     let find = |name: &str, key: &str, value: &str| {
@@ -192,11 +117,11 @@ fn spans_reach_an_otlp_collector_when_an_endpoint_is_set() {
 fn an_endpoint_that_does_not_answer_is_harmless() {
     // a port that was free a moment ago: nothing answers there
     let dead = format!("http://{}", TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap());
-    let (child, base) =
-        serve(&[("OTEL_EXPORTER_OTLP_ENDPOINT", dead), ("OTEL_EXPORTER_OTLP_TIMEOUT", "1000".into())]);
-    solve(&base);
-    solve(&base);
-    let (ok, err) = stop(child, Duration::from_secs(20));
+    let env = vec![("OTEL_EXPORTER_OTLP_ENDPOINT", dead), ("OTEL_EXPORTER_OTLP_TIMEOUT", "1000".into())];
+    let served = Serve { env, ..Default::default() }.start();
+    solve(&served.base);
+    solve(&served.base);
+    let (ok, err) = served.stop(Duration::from_secs(20));
     assert!(ok, "exit status: {err}");
     assert!(!err.contains("panicked"), "{err}");
 }
