@@ -160,7 +160,7 @@ pub fn spawn(tweak: impl FnOnce(&mut ServiceConfig)) -> Server {
         });
     });
     let (addr, grpc) = addr_rx.recv().unwrap();
-    let agent: ureq::Agent = ureq::Agent::config_builder().http_status_as_error(false).build().into();
+    let agent = agent();
     Server {
         base: format!("http://{addr}"),
         grpc: format!("http://{grpc}"),
@@ -297,4 +297,9 @@ impl Drop for KillOnDrop {
         let _ = self.0.kill();
         let _ = self.0.wait();
     }
+}
+
+/// An HTTP client that returns 4xx and 5xx answers instead of failing on them.
+pub fn agent() -> ureq::Agent {
+    ureq::Agent::config_builder().http_status_as_error(false).build().into()
 }

@@ -12,6 +12,7 @@ mod onnx;
 mod openapi;
 mod policies;
 mod process;
+mod replicas;
 mod retries;
 mod service;
 mod sim;

@@ -117,10 +117,6 @@ impl Served {
         }
         self.log.lock().unwrap().clone()
     }
-
-    pub fn log(&self) -> String {
-        self.log.lock().unwrap().clone()
-    }
 }
 
 impl Drop for Served {
