@@ -24,7 +24,11 @@ ENV ORT_DYLIB_PATH=/opt/onnxruntime/libonnxruntime.so.1.31.1 \
     MRTA_HTTP=0.0.0.0:8080 \
     MRTA_MAPS_DIR=/srv/mrta/maps \
     MRTA_MODELS_DIR=/srv/mrta/models \
-    MRTA_JSON_LOGS=true
+    MRTA_JSON_LOGS=true \
+    MRTA_STORE=sqlite:///var/lib/mrta/mrta.db
+# the embedded store's folder: mount a volume here, or set MRTA_STORE to a PostgreSQL URL
+RUN mkdir -p /var/lib/mrta && chown mrta /var/lib/mrta
+VOLUME /var/lib/mrta
 USER mrta
 EXPOSE 8080
 HEALTHCHECK --interval=10s --timeout=2s CMD ["/bin/sh", "-c", "exec 3<>/dev/tcp/127.0.0.1/8080"]

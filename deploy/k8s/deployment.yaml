@@ -1,4 +1,5 @@
-# The service: stateless apart from live sessions, which live in one replica's memory.
+# The service: every replica serves every session; sessions and maps live in PostgreSQL, whose
+# URL comes from the Secret mrta-store (store-secret.yaml).
 apiVersion: apps/v1
 kind: Deployment
 metadata:
@@ -26,6 +27,9 @@ spec:
             - {name: MRTA_MAX_SESSIONS, value: "1000"}
             - {name: MRTA_CONCURRENCY, value: "64"}
             - {name: MRTA_JSON_LOGS, value: "true"}
+            - name: MRTA_STORE
+              valueFrom:
+                secretKeyRef: {name: mrta-store, key: url}
             - {name: RUST_LOG, value: info}
           readinessProbe:
             httpGet: {path: /readyz, port: http}

@@ -11,7 +11,3 @@ spec:
       resource:
         name: cpu
         target: {type: Utilization, averageUtilization: 70}
-  behavior:
-    # scaling in drops the sessions of the removed replica: do it slowly
-    scaleDown:
-      stabilizationWindowSeconds: 600

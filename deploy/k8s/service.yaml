@@ -1,5 +1,4 @@
-# Sessions are pinned to a replica: a fleet controller talks to the service from one address,
-# so ClientIP affinity keeps all of its sessions on the replica that holds them.
+# Any replica serves any session (they share the store), so the Service spreads requests freely.
 apiVersion: v1
 kind: Service
 metadata:
@@ -9,6 +8,3 @@ spec:
   selector: {app: mrta}
   ports:
     - {name: http, port: 80, targetPort: http}
-  sessionAffinity: ClientIP
-  sessionAffinityConfig:
-    clientIP: {timeoutSeconds: 10800}

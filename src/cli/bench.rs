@@ -1,10 +1,11 @@
-//! `mrta bench decision`: per-decision latency of a policy over whole `basic` episodes.
+//! `mrta bench decision`: per-decision latency of a policy over whole `basic` episodes;
+//! `mrta bench recovery`: a restarted server's first answer for each of many stored sessions.
 
 use std::path::PathBuf;
 use std::sync::Arc;
 
 use clap::Subcommand;
-use mrta::bench::{bench_decisions, compare_with_torch};
+use mrta::bench::{bench_decisions, bench_recovery, compare_with_torch};
 use mrta::map::{Connectivity, DistanceCache, RoutingMap, read_map};
 use mrta::problem::{Instance, Preset, generate_instance};
 
@@ -33,10 +34,44 @@ pub enum BenchCommand {
         #[command(flatten)]
         model: ModelArgs,
     },
+    /// Restart time with many stored sessions: creates and drives --sessions sessions (7
+    /// robots, 100 tasks each) on --store, restarts, and times each session's first answer
+    /// (its restore from the event log).
+    Recovery {
+        /// Sessions to store.
+        #[arg(long, default_value_t = 1000)]
+        sessions: usize,
+        /// Idle events in each session's log.
+        #[arg(long, default_value_t = 20)]
+        events: usize,
+        /// A heuristic or a model of --models-dir.
+        #[arg(long, default_value = "edf")]
+        policy: String,
+        /// The store to fill (it should be empty) [default: SQLite in a fresh temporary folder].
+        #[arg(long)]
+        store: Option<String>,
+        /// Bundled map the sessions run on.
+        #[arg(long, default_value = "maze-100-c10")]
+        map: String,
+        #[arg(long, default_value = "maps")]
+        maps_dir: PathBuf,
+        #[arg(long, default_value = "models")]
+        models_dir: PathBuf,
+        /// Print one JSON object instead of text.
+        #[arg(long)]
+        json: bool,
+    },
 }
 
 pub fn run(command: BenchCommand) -> Result {
-    let BenchCommand::Decision { robots, tasks, map, policy, episodes, json, model } = command;
+    let (robots, tasks, map, policy, episodes, json, model) = match command {
+        BenchCommand::Decision { robots, tasks, map, policy, episodes, json, model } => {
+            (robots, tasks, map, policy, episodes, json, model)
+        }
+        BenchCommand::Recovery { sessions, events, policy, store, map, maps_dir, models_dir, json } => {
+            return recovery(sessions, events, &policy, store, &map, (maps_dir, models_dir), json);
+        }
+    };
     if robots == 0 || tasks == 0 || episodes == 0 {
         return Err(bad("--robots, --tasks and --episodes must be at least 1"));
     }
@@ -80,5 +115,44 @@ pub fn run(command: BenchCommand) -> Result {
         (_, _, Some(why)) => println!("  PyTorch comparison skipped: {why}"),
         _ => {}
     }
+    Ok(())
+}
+
+fn recovery(
+    sessions: usize,
+    events: usize,
+    policy: &str,
+    store: Option<String>,
+    map: &str,
+    (maps_dir, models_dir): (PathBuf, PathBuf),
+    json: bool,
+) -> Result {
+    if sessions == 0 {
+        return Err(bad("--sessions must be at least 1"));
+    }
+    let scratch = tempfile::tempdir().map_err(internal)?;
+    let store = store.unwrap_or_else(|| format!("sqlite://{}", scratch.path().join("mrta.db").display()));
+    let config = mrta::service::ServiceConfig { maps_dir, models_dir, store, ..Default::default() };
+    let bar = indicatif::ProgressBar::new(sessions as u64).with_message("sessions stored");
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} {msg} ({eta} left)")
+            .map_err(internal)?,
+    );
+    let b = bench_recovery(config, map, policy, sessions, events, &|n| bar.set_position(n as u64))
+        .map_err(bad)?;
+    bar.finish_and_clear();
+    if json {
+        return print_json(&b);
+    }
+    println!(
+        "{} sessions ({}, {} events each) on {}, stored in {:.1} s; after a restart:",
+        b.sessions, b.policy, b.events_per_session, b.store, b.fill_s
+    );
+    println!("  the store opened in {:.1} ms", b.open_ms);
+    println!(
+        "  first answer per session: p50 {:.2} ms   p99 {:.2} ms   max {:.2} ms",
+        b.first_answer_p50_ms, b.first_answer_p99_ms, b.first_answer_max_ms
+    );
+    println!("  every session answered {:.2} s after the restart (one after the other)", b.all_answered_s);
     Ok(())
 }

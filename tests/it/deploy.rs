@@ -32,7 +32,16 @@ fn kubernetes_manifests_parse_and_agree_with_the_service() {
     assert_eq!(c["ports"][0]["containerPort"].as_u64(), Some(u64::from(default_port)));
     let s = yaml("k8s/service.yaml");
     assert_eq!(s["spec"]["ports"][0]["targetPort"].as_str(), c["ports"][0]["name"].as_str());
-    assert_eq!(s["spec"]["sessionAffinity"].as_str(), Some("ClientIP"));
+    // any replica serves any session: no affinity, and the store's URL comes from a Secret
+    assert!(s["spec"]["sessionAffinity"].is_null(), "no session affinity");
+    let env = c["env"].as_sequence().unwrap();
+    let store = env.iter().find(|e| e["name"].as_str() == Some("MRTA_STORE")).expect("MRTA_STORE is set");
+    let secret = yaml("k8s/store-secret.yaml");
+    assert_eq!(secret["kind"].as_str(), Some("Secret"));
+    let key = &store["valueFrom"]["secretKeyRef"];
+    assert_eq!(key["name"], secret["metadata"]["name"]);
+    let url = secret["stringData"][key["key"].as_str().unwrap()].as_str().unwrap();
+    assert!(url.starts_with("postgres://"), "{url}");
     let hpa = yaml("k8s/hpa.yaml");
     assert_eq!(hpa["spec"]["scaleTargetRef"]["name"], d["metadata"]["name"]);
     let pvc = yaml("k8s/models-pvc.yaml");
@@ -52,6 +61,9 @@ fn compose_and_dockerfiles_are_complete() {
     let compose = yaml("docker-compose.yml");
     assert!(compose["services"]["mrta"]["build"]["dockerfile"].as_str().is_some());
     assert!(compose["services"]["otel-collector"]["image"].as_str().is_some());
+    let store = compose["services"]["mrta"]["environment"]["MRTA_STORE"].as_str().unwrap();
+    assert!(store.starts_with("postgres://") && store.contains("@postgres:"), "{store}");
+    assert!(compose["services"]["postgres"]["image"].as_str().unwrap().starts_with("postgres:"));
     let otel = yaml("otel-collector.yaml");
     assert!(otel["service"]["pipelines"]["traces"]["receivers"].as_sequence().is_some());
     for file in ["Dockerfile", "Dockerfile.cuda"] {
@@ -60,7 +72,7 @@ fn compose_and_dockerfiles_are_complete() {
             text.matches("\nFROM ").count() + usize::from(text.starts_with("FROM ")) >= 3,
             "{file}: multi-stage"
         );
-        for needle in ["onnxruntime", "ORT_DYLIB_PATH", "mrta serve", "COPY models"] {
+        for needle in ["onnxruntime", "ORT_DYLIB_PATH", "mrta serve", "COPY models", "MRTA_STORE=sqlite://"] {
             let found = text.contains(needle) || (needle == "mrta serve" && text.contains("\"serve\""));
             assert!(found, "{file} lacks {needle}");
         }

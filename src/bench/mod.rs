@@ -1,5 +1,10 @@
 //! `mrta bench decision`: per-decision latency of a policy over whole episodes, and the
-//! process's peak resident memory.
+//! process's peak resident memory; `mrta bench recovery` (recovery.rs): a restarted server's
+//! first answer for every stored session.
+
+mod recovery;
+
+pub use recovery::{RecoveryBench, bench_recovery};
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
