@@ -84,6 +84,7 @@ paths:
         "400": {$ref: "#/components/responses/Error"}
         "409": {$ref: "#/components/responses/Error"}
         "413": {$ref: "#/components/responses/Error"}
+        "503": {$ref: "#/components/responses/Error"}
   /v1/maps/{id}:
     get:
       summary: One map
@@ -96,6 +97,7 @@ paths:
             application/json:
               schema: {$ref: "#/components/schemas/Map"}
         "404": {$ref: "#/components/responses/Error"}
+        "503": {$ref: "#/components/responses/Error"}
   /v1/policies:
     get:
       summary: The policies on offer (heuristics and every model with a valid card)
@@ -160,6 +162,7 @@ paths:
             application/json:
               schema: {$ref: "#/components/schemas/Session"}
         "404": {$ref: "#/components/responses/Error"}
+        "503": {$ref: "#/components/responses/Error"}
     delete:
       summary: End the session
       parameters:
@@ -167,6 +170,7 @@ paths:
       responses:
         "204": {description: Deleted}
         "404": {$ref: "#/components/responses/Error"}
+        "503": {$ref: "#/components/responses/Error"}
   /v1/sessions/{id}/events:
     post:
       summary: Tell the session what happened; the answer holds the assignments it produced
@@ -205,6 +209,7 @@ paths:
         "409": {$ref: "#/components/responses/Error"}
         "413": {$ref: "#/components/responses/Error"}
         "422": {$ref: "#/components/responses/Error"}
+        "503": {$ref: "#/components/responses/Error"}
 components:
   responses:
     Error:
@@ -235,7 +240,7 @@ components:
           properties:
             code:
               type: string
-              enum: [invalid_argument, not_found, already_exists, failed_precondition, stale_event, idempotency_key_reused, too_large, resource_exhausted, deadline_exceeded, internal]
+              enum: [invalid_argument, not_found, already_exists, failed_precondition, stale_event, idempotency_key_reused, too_large, resource_exhausted, deadline_exceeded, unavailable, internal]
             message: {type: string}
             field: {type: string, description: "The offending field, e.g. tasks[3].deadline"}
             current:

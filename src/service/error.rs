@@ -102,6 +102,15 @@ impl ServiceError {
         }
     }
 
+    /// Seconds before a retry may succeed, for the errors that say so (Retry-After).
+    pub fn retry_after_s(&self) -> Option<u64> {
+        match self {
+            Self::Exhausted { retry_after_s, .. } => Some(*retry_after_s),
+            Self::Timeout { .. } | Self::Unavailable(_) => Some(1),
+            _ => None,
+        }
+    }
+
     /// The offending field, when there is one.
     pub fn field_name(&self) -> Option<&str> {
         match self {
@@ -145,12 +154,7 @@ impl IntoResponse for ServiceError {
         let detail = Detail { code, message: self.public_message(), field: self.field_name(), current };
         let body = Body { error: detail };
         let mut response = (status, Json(body)).into_response();
-        let retry_after = match self {
-            Self::Exhausted { retry_after_s, .. } => Some(retry_after_s),
-            Self::Timeout { .. } | Self::Unavailable(_) => Some(1),
-            _ => None,
-        };
-        if let Some(s) = retry_after {
+        if let Some(s) = self.retry_after_s() {
             response.headers_mut().insert(header::RETRY_AFTER, HeaderValue::from(s));
         }
         response

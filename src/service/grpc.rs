@@ -28,9 +28,9 @@ impl From<ServiceError> for Status {
             None => e.public_message(),
         };
         let mut status = Status::new(e.grpc_code(), message);
-        if let ServiceError::Exhausted { retry_after_s, .. } = e {
+        if let Some(seconds) = e.retry_after_s() {
             // as REST's Retry-After header: seconds before a retry may succeed
-            status.metadata_mut().insert("retry-after", retry_after_s.into());
+            status.metadata_mut().insert("retry-after", seconds.into());
         }
         status
     }
@@ -234,10 +234,7 @@ impl Allocator for Grpc {
                                 let (_, code) = err.status();
                                 let field = err.field_name().unwrap_or_default().to_string();
                                 let message = err.public_message();
-                                let retry_after_s = match &err {
-                                    ServiceError::Exhausted { retry_after_s, .. } => Some(*retry_after_s),
-                                    _ => None,
-                                };
+                                let retry_after_s = err.retry_after_s();
                                 let current = match err {
                                     ServiceError::Stale { current, .. } => Some(assignment(*current)),
                                     _ => None,

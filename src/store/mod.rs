@@ -58,14 +58,29 @@ impl Store {
     pub async fn open(url: &str) -> Result<Self, StoreError> {
         sqlx::any::install_default_drivers();
         let open_err = |message: String| StoreError::Open { url: redact(url), message };
+        let mut synchronous = "PRAGMA synchronous = FULL";
         let (backend, url, max) = if let Some(path) = url.strip_prefix("sqlite://") {
             let (file, query) = path.split_once('?').unwrap_or((path, ""));
             if let Some(dir) = std::path::Path::new(file).parent().filter(|d| !d.as_os_str().is_empty()) {
                 std::fs::create_dir_all(dir).map_err(|e| open_err(format!("{}: {e}", dir.display())))?;
             }
-            let query = if query.is_empty() { "mode=rwc" } else { query };
-            // one writer at a time in SQLite: more connections only wait for the lock
-            (Backend::Sqlite, format!("sqlite://{file}?{query}"), 2)
+            let mut params: Vec<&str> = query.split('&').filter(|p| !p.is_empty()).collect();
+            // ours, not sqlx's: how far a commit goes before the reply
+            if let Some(at) = params.iter().position(|p| p.starts_with("synchronous=")) {
+                synchronous = match params.remove(at) {
+                    "synchronous=full" => "PRAGMA synchronous = FULL",
+                    "synchronous=normal" => "PRAGMA synchronous = NORMAL",
+                    other => {
+                        return Err(open_err(format!("{other}: use synchronous=full or synchronous=normal")));
+                    }
+                };
+            }
+            if !params.iter().any(|p| p.starts_with("mode=")) {
+                params.push("mode=rwc");
+            }
+            // one writer at a time in SQLite: a second connection would only wait for the lock,
+            // in the busy handler's sleeps of a millisecond and more
+            (Backend::Sqlite, format!("sqlite://{file}?{}", params.join("&")), 1)
         } else if url.starts_with("postgres://") || url.starts_with("postgresql://") {
             (Backend::Postgres, url.to_string(), 16)
         } else {
@@ -76,9 +91,11 @@ impl Store {
             .after_connect(move |conn, _| {
                 Box::pin(async move {
                     if backend == Backend::Sqlite {
-                        // WAL: readers never wait for the writer; FULL: a commit is on disk
-                        // before the reply, so not even a power cut loses an acknowledged event
-                        for pragma in ["PRAGMA journal_mode = WAL", "PRAGMA synchronous = FULL"] {
+                        // WAL: readers never wait for the writer. FULL (the default): a commit
+                        // is on disk before the reply, so not even a power cut loses an
+                        // acknowledged event; NORMAL: a crash of the process (kill -9) loses
+                        // nothing, a power cut may lose the last commits
+                        for pragma in ["PRAGMA journal_mode = WAL", synchronous] {
                             sqlx::query(pragma).execute(&mut *conn).await?;
                         }
                     }

@@ -232,3 +232,52 @@ fn kill_9_under_load_loses_no_acknowledged_session_or_event() {
         );
     }
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_log_takes_each_sequence_number_and_event_id_once() {
+    use mrta::fleet::Event;
+    use mrta::store::{Appended, EventRecord, SessionRecord, Store};
+    let dir = tempfile::tempdir().unwrap();
+    let store = Store::open(&sqlite(dir.path())).await.unwrap();
+    let (body, _) = crate::helpers::instance("maze-100-c10", 2, 4, 1);
+    let mut spec = body.clone();
+    spec["map"] = spec.as_object_mut().unwrap().remove("map_id").unwrap();
+    let start = SessionRecord {
+        id: "s-1".into(),
+        map_id: "maze-100-c10".into(),
+        map_revision: 7,
+        policy: "edf".into(),
+        model_sha256: None,
+        seed: u64::MAX,
+        spec: serde_json::from_value(spec).unwrap(),
+        first: Vec::new(),
+        created_ms: 0,
+    };
+    store.create_session(&start).await.unwrap();
+    let event = |seq, id: Option<&str>| EventRecord {
+        seq,
+        event_id: id.map(str::to_string),
+        event: Event::idle("r0", seq as f64),
+        map_revision: u64::MAX,
+        reply: Vec::new(),
+    };
+    assert_eq!(store.append("s-1", &event(1, Some("a"))).await.unwrap(), Appended::Done);
+    assert_eq!(
+        store.append("s-1", &event(1, Some("b"))).await.unwrap(),
+        Appended::Conflict,
+        "seq 1 is taken"
+    );
+    assert_eq!(store.append("s-1", &event(2, Some("a"))).await.unwrap(), Appended::Conflict, "id a is taken");
+    assert_eq!(store.append("s-1", &event(2, None)).await.unwrap(), Appended::Done);
+    assert_eq!(
+        store.append("s-1", &event(3, None)).await.unwrap(),
+        Appended::Done,
+        "many events without an id"
+    );
+    let (kept, log) = store.session("s-1").await.unwrap().unwrap();
+    assert_eq!((kept.seed, kept.map_revision), (u64::MAX, 7), "every bit of a u64 survives");
+    assert_eq!(log, vec![event(1, Some("a")), event(2, None), event(3, None)]);
+    assert!(store.delete_session("s-1").await.unwrap());
+    assert_eq!(store.append("s-1", &event(4, None)).await.unwrap(), Appended::Gone);
+    assert!(store.session("s-1").await.unwrap().is_none());
+}
