@@ -281,3 +281,21 @@ async fn the_log_takes_each_sequence_number_and_event_id_once() {
     assert_eq!(store.append("s-1", &event(4, None)).await.unwrap(), Appended::Gone);
     assert!(store.session("s-1").await.unwrap().is_none());
 }
+
+#[test]
+fn an_idle_session_expires_from_the_store_too() {
+    let dir = tempfile::tempdir().unwrap();
+    let url = sqlite(dir.path());
+    let s = spawn(|c| {
+        c.store = url.clone();
+        c.session_ttl_s = 1;
+    });
+    let (body, _) = crate::helpers::instance("maze-100-c10", 2, 6, 3);
+    let created = s.post("/v1/sessions", &with(body, "policy", json!("edf")));
+    let path = format!("/v1/sessions/{}", created.body["id"].as_str().unwrap());
+    assert_eq!(s.get(&path).status, 200);
+    crate::helpers::wait_until("the session expires", || s.get(&path).status == 404);
+    s.shutdown();
+    let s = spawn(|c| c.store = url.clone());
+    assert_eq!(s.get(&path).status, 404, "expired means gone from the store, not only from memory");
+}
