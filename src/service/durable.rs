@@ -49,12 +49,18 @@ impl App {
     pub(super) fn store_upload(&self, entry: &MapEntry) -> Result<(), ServiceError> {
         let Some(store) = &self.store else { return Ok(()) };
         self.wait(store.put_map(&entry.record()))?;
-        if !self.wait(store.move_head(&entry.id, None, entry.revision()))?
-            && self.wait(store.map_head(&entry.id))? != Some(entry.revision())
-        {
-            return Err(ServiceError::Duplicate { what: "map", id: entry.id.clone() });
+        if self.wait(store.move_head(&entry.id, None, entry.revision()))? {
+            return Ok(());
         }
-        Ok(())
+        match self.wait(store.map_head(&entry.id))? {
+            Some(head) if head == entry.revision() => Ok(()),
+            Some(head) => {
+                // taken on another replica meanwhile: this one serves the stored map under it
+                self.install_map(store, &entry.id, head)?;
+                Err(ServiceError::Duplicate { what: "map", id: entry.id.clone() })
+            }
+            None => Err(ServiceError::Unavailable(format!("map {}: its head vanished", entry.id))),
+        }
     }
 
     /// Blocks and frees cells of `map` (the head the caller saw): the new revision is kept and

@@ -58,6 +58,12 @@ fn events_alternating_between_two_replicas_are_one_episode() {
     let text = std::fs::read_to_string(crate::helpers::maps_dir().join("rooms-100-r8.map")).unwrap();
     let uploaded = reply(agent().post(&format!("{a}/v1/maps?id=hall")).send(&text));
     assert_eq!(uploaded.status, 201, "{:?}", uploaded.body);
+    // the id is taken for the whole deployment: B refuses other content and serves A's map
+    let other = std::fs::read_to_string(crate::helpers::maps_dir().join("maze-100-c10.map")).unwrap();
+    let clash = reply(agent().post(&format!("{b}/v1/maps?id=hall")).send(&other));
+    assert_eq!((clash.status, error_of(&clash).0), (409, "already_exists"), "{:?}", clash.body);
+    let on_b = reply(agent().get(&format!("{b}/v1/maps/hall")).call());
+    assert_eq!(on_b.body["revision"], uploaded.body["revision"], "B serves A's map");
     let (body, local) = instance("rooms-100-r8", 4, 30, 81);
     for policy in ["edf", "e2an-basic"] {
         // created on A, on a map uploaded to A: B finds both in the store
