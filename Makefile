@@ -16,7 +16,7 @@ ORT_STAMP := $(ORT_VENV)/.installed
 ## run: build and start the service on 127.0.0.1:8080 with the bundled maps and models (Ctrl-C stops it)
 run: check-toolchain $(ORT_STAMP)
 	$(CARGO) build --release
-	@echo "serving on http://127.0.0.1:8080 -- try: curl -s localhost:8080/v1/maps (README: Service API)"
+	@echo "serving on http://127.0.0.1:8080, sessions kept in data/mrta.db -- try: curl -s localhost:8080/v1/maps (README: Service API)"
 	./target/release/mrta serve --http 127.0.0.1:8080 --maps-dir maps --models-dir models
 
 ## demo: generate 20 instances on a bundled maze and evaluate every policy offline
