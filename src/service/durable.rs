@@ -88,7 +88,7 @@ impl App {
     }
 
     /// Keeps a session's start before its id is given out.
-    pub(super) fn store_session(&self, session: &Session, record: SessionRecord) -> Result<(), ServiceError> {
+    pub(super) fn store_session(&self, record: &SessionRecord) -> Result<(), ServiceError> {
         let Some(store) = &self.store else { return Ok(()) };
         let limit = self.config.limits.sessions;
         if self.wait(store.session_count())? >= limit {
@@ -97,8 +97,7 @@ impl App {
                 retry_after_s: 5,
             });
         }
-        debug_assert_eq!(record.id, session.id);
-        self.wait(store.create_session(&record))
+        self.wait(store.create_session(record))
     }
 
     /// Appends an accepted event to its session's log. `Ok(false)`: another replica appended

@@ -287,7 +287,7 @@ impl App {
     /// Keeps a new session (in the store first, when there is one), unless the sessions
     /// limit is reached.
     pub fn add_session(&self, session: Session, record: SessionRecord) -> Result<(), ServiceError> {
-        self.store_session(&session, record)?;
+        self.store_session(&record)?;
         self.sessions.run_pending_tasks();
         if self.store.is_none() && self.sessions.entry_count() >= self.config.limits.sessions {
             return Err(ServiceError::Exhausted {
