@@ -17,7 +17,7 @@ impl App {
         &self,
         call: impl std::future::Future<Output = Result<T, StoreError>>,
     ) -> Result<T, ServiceError> {
-        Ok(self.runtime.block_on(call)?)
+        Ok(self.exec.off_core(|| self.runtime.block_on(call))?)
     }
 
     /// Map `id`: the registry's, or the store's head (kept by another replica, or before a

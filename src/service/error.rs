@@ -197,7 +197,7 @@ impl From<crate::store::StoreError> for ServiceError {
     fn from(e: crate::store::StoreError) -> Self {
         use crate::store::StoreError as S;
         match e {
-            S::Open { .. } | S::Db(_) => Self::Unavailable(e.to_string()),
+            S::Open { .. } | S::Db(_) | S::Closed | S::Unreachable(_) => Self::Unavailable(e.to_string()),
             S::Corrupt(_) => Self::Internal(e.to_string()),
         }
     }

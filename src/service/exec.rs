@@ -9,6 +9,28 @@ use tokio::sync::{OwnedSemaphorePermit, Semaphore};
 
 use super::{Limits, ServiceError, metrics};
 
+thread_local! {
+    /// The core permit of the blocking job running on this thread (see [`Exec::off_core`]).
+    static CORE: std::cell::RefCell<Option<OwnedSemaphorePermit>> = const { std::cell::RefCell::new(None) };
+}
+
+/// A job's core, kept where [`Exec::off_core`] finds it, and freed when the job ends (even
+/// by a panic: the pool's thread lives on).
+struct HoldCore;
+
+impl HoldCore {
+    fn new(core: OwnedSemaphorePermit) -> Self {
+        CORE.set(Some(core));
+        Self
+    }
+}
+
+impl Drop for HoldCore {
+    fn drop(&mut self) {
+        CORE.take();
+    }
+}
+
 /// How long a job may hold a core.
 #[derive(Clone, Copy, PartialEq, Eq)]
 pub enum Work {
@@ -86,11 +108,25 @@ impl Exec {
         // the work's spans stay children of the request's
         let span = tracing::Span::current();
         tokio::task::spawn_blocking(move || {
-            let _held = (core, bulk);
+            let _held = (bulk, HoldCore::new(core));
             span.in_scope(f)
         })
         .await
         .map_err(|e| ServiceError::Internal(format!("worker failed: {e}")))?
+    }
+
+    /// Runs `io` (a wait on the disk or the network, no CPU work) from inside a blocking job,
+    /// with the job's core given to the jobs waiting for one, so concurrent events reach the
+    /// store together and share its commit. The job takes a core back when one is free and
+    /// otherwise goes on without: what follows a store write is short, and a job back from the
+    /// disk must not queue behind a new session's distance fields.
+    pub fn off_core<T>(&self, io: impl FnOnce() -> T) -> T {
+        let lent = CORE.take().is_some();
+        let out = io();
+        if lent {
+            CORE.set(self.cpu.clone().try_acquire_owned().ok());
+        }
+        out
     }
 
     /// One whole unit of work: admitted, then run on the pool within the deadline.
@@ -152,5 +188,44 @@ mod tests {
         assert!(matches!(exec.call(Work::Decision, || Ok(())).await, Err(ServiceError::Exhausted { .. })));
         drop(slot);
         assert_eq!(exec.call(Work::Decision, || Ok(7)).await.unwrap(), 7);
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_job_waiting_on_io_lends_its_core_and_takes_one_back_only_when_free() {
+        let exec = Arc::new(exec(5000, 8));
+        let cores = exec.idle_cores();
+        let (inside, outside) = (exec.clone(), exec.clone());
+        let during = exec
+            .call(Work::Decision, move || {
+                let held = inside.idle_cores();
+                let lent = inside.off_core(|| inside.idle_cores());
+                Ok((held, lent, inside.idle_cores()))
+            })
+            .await
+            .unwrap();
+        assert_eq!(during, (cores - 1, cores, cores - 1), "held, lent during the wait, taken back");
+        assert_eq!(exec.idle_cores(), cores, "given back at the end");
+        // every core taken while the job waits: it goes on without one, and the count stays true
+        let taken: Vec<_> = (1..cores).map(|_| exec.cpu.clone().try_acquire_owned().ok()).collect();
+        let (tx, rx) = std::sync::mpsc::channel::<Vec<Option<OwnedSemaphorePermit>>>();
+        let inner = outside.clone();
+        let job = tokio::spawn(async move {
+            outside
+                .call(Work::Decision, move || {
+                    let after = inner.off_core(|| rx.recv().unwrap());
+                    Ok((after, inner.idle_cores()))
+                })
+                .await
+        });
+        tokio::time::sleep(Duration::from_millis(50)).await;
+        // the first `cores - 1` permits, then the one the waiting job lent
+        let mut taken = taken;
+        taken.push(exec.cpu.clone().try_acquire_owned().ok());
+        assert!(taken.iter().all(Option::is_some), "all {cores} cores were free to take");
+        tx.send(taken).unwrap();
+        let (taken, free_after) = job.await.unwrap().unwrap();
+        assert_eq!(free_after, 0, "no core was free, and none was made up");
+        drop(taken);
+        assert_eq!(exec.idle_cores(), cores, "the count is whole again");
     }
 }

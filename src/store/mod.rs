@@ -5,6 +5,7 @@
 //! rebuilt from its log with [`crate::fleet::Fleet::restore`].
 
 mod records;
+mod writer;
 
 use std::borrow::Cow;
 
@@ -28,6 +29,10 @@ pub enum StoreError {
     Db(#[from] sqlx::Error),
     #[error("the store holds a malformed record: {0}")]
     Corrupt(String),
+    #[error("the store is shut down")]
+    Closed,
+    #[error("the store: {0}")]
+    Unreachable(String),
 }
 
 /// What appending an event came to.
@@ -50,6 +55,7 @@ pub enum Backend {
 pub struct Store {
     pool: AnyPool,
     backend: Backend,
+    writer: writer::Writer,
 }
 
 impl Store {
@@ -78,11 +84,12 @@ impl Store {
             if !params.iter().any(|p| p.starts_with("mode=")) {
                 params.push("mode=rwc");
             }
-            // one writer at a time in SQLite: a second connection would only wait for the lock,
-            // in the busy handler's sleeps of a millisecond and more
-            (Backend::Sqlite, format!("sqlite://{file}?{}", params.join("&")), 1)
+            // one writer at a time in SQLite: the writer task's connection (sessions and
+            // events) and one for reads and the rare map writes; more would only wait for the
+            // lock, in the busy handler's sleeps of a millisecond and more
+            (Backend::Sqlite, format!("sqlite://{file}?{}", params.join("&")), 2)
         } else if url.starts_with("postgres://") || url.starts_with("postgresql://") {
-            (Backend::Postgres, url.to_string(), 16)
+            (Backend::Postgres, url.to_string(), 17)
         } else {
             return Err(open_err("use sqlite://PATH, postgres://USER@HOST/DB or memory".into()));
         };
@@ -115,7 +122,8 @@ impl Store {
             .run(&pool)
             .await
             .map_err(|e| open_err(format!("schema migration: {e}")))?;
-        Ok(Self { pool, backend })
+        let writer = writer::Writer::start(pool.clone());
+        Ok(Self { pool, backend, writer })
     }
 
     pub fn backend(&self) -> Backend {
@@ -207,22 +215,7 @@ impl Store {
 
     /// Keeps a new session.
     pub async fn create_session(&self, s: &SessionRecord) -> Result<(), StoreError> {
-        sqlx::query(
-            "INSERT INTO sessions (id, map_id, map_revision, policy, model_sha256, seed, instance, \
-             first_reply, created_ms) VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9)",
-        )
-        .bind(&s.id)
-        .bind(&s.map_id)
-        .bind(revision_text(s.map_revision))
-        .bind(&s.policy)
-        .bind(s.model_sha256.clone())
-        .bind(s.seed as i64)
-        .bind(json(&s.spec)?)
-        .bind(json(&s.first)?)
-        .bind(s.created_ms)
-        .execute(&self.pool)
-        .await?;
-        Ok(())
+        self.writer.create(s).await
     }
 
     /// Session `id`'s start and its whole log, in order.
@@ -274,36 +267,15 @@ impl Store {
         Ok(Some((start, log)))
     }
 
-    /// Appends `e` to session `id`'s log, if `e.seq` and its event id are still free.
+    /// Appends `e` to session `id`'s log, if `e.seq` and its event id are still free; on disk
+    /// when this returns. Concurrent writes share a commit ([`writer`]).
     pub async fn append(&self, id: &str, e: &EventRecord) -> Result<Appended, StoreError> {
-        let inserted = sqlx::query(
-            "INSERT INTO events (session_id, seq, event_id, event, map_revision, reply, at_ms) \
-             VALUES ($1, $2, $3, $4, $5, $6, $7)",
-        )
-        .bind(id)
-        .bind(e.seq as i64)
-        .bind(e.event_id.clone())
-        .bind(json(&e.event)?)
-        .bind(revision_text(e.map_revision))
-        .bind(json(&e.reply)?)
-        .bind(now_ms())
-        .execute(&self.pool)
-        .await;
-        match inserted {
-            Ok(_) => Ok(Appended::Done),
-            Err(sqlx::Error::Database(d)) if d.is_unique_violation() => Ok(Appended::Conflict),
-            Err(sqlx::Error::Database(d)) if d.is_foreign_key_violation() => Ok(Appended::Gone),
-            Err(e) => Err(e.into()),
-        }
+        self.writer.append(id, e).await
     }
 
     /// Forgets session `id` and its log; false when it was not stored.
     pub async fn delete_session(&self, id: &str) -> Result<bool, StoreError> {
-        let mut tx = self.pool.begin().await?;
-        sqlx::query("DELETE FROM events WHERE session_id = $1").bind(id).execute(&mut *tx).await?;
-        let gone = sqlx::query("DELETE FROM sessions WHERE id = $1").bind(id).execute(&mut *tx).await?;
-        tx.commit().await?;
-        Ok(gone.rows_affected() == 1)
+        self.writer.delete(id).await
     }
 
     /// The sessions whose last event (or creation) is older than `cutoff_ms`.

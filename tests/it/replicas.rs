@@ -173,6 +173,12 @@ async fn stream(url: &str) -> Stream {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn concurrent_writes_keep_their_own_outcomes_on_postgres() {
+    let Some(url) = tokio::task::spawn_blocking(database).await.unwrap() else { return };
+    crate::store::concurrent_writes_keep_their_own_outcomes(&url).await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_grpc_stream_goes_on_at_another_replica_after_kill_9() {
     let Some(store) = tokio::task::spawn_blocking(database).await.unwrap() else { return };
     let mut servers = tokio::task::spawn_blocking(move || replicas(&store, 2)).await.unwrap();

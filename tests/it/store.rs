@@ -233,17 +233,13 @@ fn kill_9_under_load_loses_no_acknowledged_session_or_event() {
     }
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn the_log_takes_each_sequence_number_and_event_id_once() {
-    use mrta::fleet::Event;
-    use mrta::store::{Appended, EventRecord, SessionRecord, Store};
-    let dir = tempfile::tempdir().unwrap();
-    let store = Store::open(&sqlite(dir.path())).await.unwrap();
+/// A session's start as the store keeps it, on maze-100-c10.
+fn start_record(id: &str) -> mrta::store::SessionRecord {
     let (body, _) = crate::helpers::instance("maze-100-c10", 2, 4, 1);
     let mut spec = body.clone();
     spec["map"] = spec.as_object_mut().unwrap().remove("map_id").unwrap();
-    let start = SessionRecord {
-        id: "s-1".into(),
+    mrta::store::SessionRecord {
+        id: id.into(),
         map_id: "maze-100-c10".into(),
         map_revision: 7,
         policy: "edf".into(),
@@ -252,15 +248,26 @@ async fn the_log_takes_each_sequence_number_and_event_id_once() {
         spec: serde_json::from_value(spec).unwrap(),
         first: Vec::new(),
         created_ms: 0,
-    };
-    store.create_session(&start).await.unwrap();
-    let event = |seq, id: Option<&str>| EventRecord {
+    }
+}
+
+fn event_record(seq: u64, id: Option<&str>) -> mrta::store::EventRecord {
+    mrta::store::EventRecord {
         seq,
         event_id: id.map(str::to_string),
-        event: Event::idle("r0", seq as f64),
+        event: mrta::fleet::Event::idle("r0", seq as f64),
         map_revision: u64::MAX,
         reply: Vec::new(),
-    };
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_log_takes_each_sequence_number_and_event_id_once() {
+    use mrta::store::{Appended, Store};
+    let dir = tempfile::tempdir().unwrap();
+    let store = Store::open(&sqlite(dir.path())).await.unwrap();
+    store.create_session(&start_record("s-1")).await.unwrap();
+    let event = event_record;
     assert_eq!(store.append("s-1", &event(1, Some("a"))).await.unwrap(), Appended::Done);
     assert_eq!(
         store.append("s-1", &event(1, Some("b"))).await.unwrap(),
@@ -280,6 +287,61 @@ async fn the_log_takes_each_sequence_number_and_event_id_once() {
     assert!(store.delete_session("s-1").await.unwrap());
     assert_eq!(store.append("s-1", &event(4, None)).await.unwrap(), Appended::Gone);
     assert!(store.session("s-1").await.unwrap().is_none());
+}
+
+/// Writes sent at one moment share commits (group commit), and each still gets its own
+/// outcome: of two appends with one sequence number exactly one is Done, an append to a
+/// session deleted in the same burst is Gone, and the logs hold exactly what was Done.
+pub async fn concurrent_writes_keep_their_own_outcomes(url: &str) {
+    use mrta::store::{Appended, Store};
+    let store = std::sync::Arc::new(Store::open(url).await.unwrap());
+    let ids: Vec<String> = (0..24).map(|i| format!("s-{i}")).collect();
+    let mut creations = tokio::task::JoinSet::new();
+    for id in &ids {
+        let (store, id) = (store.clone(), id.clone());
+        creations.spawn(async move { store.create_session(&start_record(&id)).await });
+    }
+    creations.join_all().await.into_iter().collect::<Result<Vec<()>, _>>().unwrap();
+    let mut burst = tokio::task::JoinSet::new();
+    for (i, id) in ids.iter().enumerate() {
+        for (who, event_id) in [("a", format!("{i}-a")), ("b", format!("{i}-b"))] {
+            let (store, id) = (store.clone(), id.clone());
+            burst.spawn(async move {
+                (id.clone(), who, store.append(&id, &event_record(1, Some(&event_id))).await.unwrap())
+            });
+        }
+    }
+    let (doomed, doomed_store) = (ids[0].clone(), store.clone());
+    let deletion = tokio::spawn(async move { doomed_store.delete_session(&doomed).await.unwrap() });
+    let outcomes = burst.join_all().await;
+    assert!(deletion.await.unwrap(), "the session was stored");
+    for id in &ids[1..] {
+        let done: Vec<&str> = outcomes
+            .iter()
+            .filter(|(s, _, o)| s == id && *o == Appended::Done)
+            .map(|(_, who, _)| *who)
+            .collect();
+        assert_eq!(done.len(), 1, "{id}: one of the two appends of seq 1 is done: {outcomes:?}");
+        assert!(
+            outcomes.iter().any(|(s, _, o)| s == id && *o == Appended::Conflict),
+            "{id}: the other conflicts: {outcomes:?}"
+        );
+        let (_, log) = store.session(id).await.unwrap().unwrap();
+        let kept = format!("{}-{}", id.trim_start_matches("s-"), done[0]);
+        assert_eq!(log, vec![event_record(1, Some(&kept))], "{id}: the log holds the append that was done");
+    }
+    assert!(store.session(&ids[0]).await.unwrap().is_none(), "deleted");
+    assert_eq!(
+        store.append(&ids[0], &event_record(2, None)).await.unwrap(),
+        Appended::Gone,
+        "an append after the deletion"
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn concurrent_writes_keep_their_own_outcomes_on_sqlite() {
+    let dir = tempfile::tempdir().unwrap();
+    concurrent_writes_keep_their_own_outcomes(&sqlite(dir.path())).await;
 }
 
 #[test]
