@@ -9,10 +9,20 @@ info:
     task. Other events keep the session in step with the fleet: tasks added or cancelled, robots
     joining or leaving, capacities changing, map cells blocked or freed. Errors are JSON `{"error": {"code", "message", "field"}}`; past the concurrency limit
     the server answers 503 with `Retry-After`.
+
+    Authentication: on a server with a keys file (`mrta serve --keys`), every `/v1` request
+    carries `Authorization: Bearer KEY` (`mrta keys new` makes keys); without one, or with an
+    unknown key, it gets 401 `unauthenticated` and a `WWW-Authenticate: Bearer` header. A key
+    acts for its tenant: a tenant's sessions are invisible to every other tenant (404, as for
+    an id that does not exist). A server without keys serves one anonymous tenant, on loopback
+    addresses only.
+security:
+  - bearer: []
 paths:
   /healthz:
     get:
       summary: Liveness
+      security: []
       responses:
         "200":
           description: The process is up
@@ -22,6 +32,7 @@ paths:
   /readyz:
     get:
       summary: Readiness (maps registered; whether the default model loaded)
+      security: []
       responses:
         "200":
           description: Ready
@@ -36,6 +47,8 @@ paths:
   /metrics:
     get:
       summary: Prometheus metrics (decision latency, requests, cache, sessions, inference provider)
+      description: Open to loopback clients by default (`metrics_access`); others need a key.
+      security: [{}, {bearer: []}]
       responses:
         "200":
           description: Prometheus text exposition format 0.0.4
@@ -46,6 +59,7 @@ paths:
     get:
       summary: Every registered map
       responses:
+        "401": {$ref: "#/components/responses/Unauthenticated"}
         "200":
           description: The maps
           content:
@@ -71,6 +85,7 @@ paths:
           text/plain:
             schema: {type: string, description: MovingAI .map text}
       responses:
+        "401": {$ref: "#/components/responses/Unauthenticated"}
         "201":
           description: Registered
           content:
@@ -91,6 +106,7 @@ paths:
       parameters:
         - {name: id, in: path, required: true, schema: {type: string}}
       responses:
+        "401": {$ref: "#/components/responses/Unauthenticated"}
         "200":
           description: The map
           content:
@@ -102,6 +118,7 @@ paths:
     get:
       summary: The policies on offer (heuristics and every model with a valid card)
       responses:
+        "401": {$ref: "#/components/responses/Unauthenticated"}
         "200":
           description: The policies
           content:
@@ -123,6 +140,7 @@ paths:
           application/json:
             schema: {$ref: "#/components/schemas/InstanceRequest"}
       responses:
+        "401": {$ref: "#/components/responses/Unauthenticated"}
         "200":
           description: The schedule
           content:
@@ -141,6 +159,7 @@ paths:
           application/json:
             schema: {$ref: "#/components/schemas/InstanceRequest"}
       responses:
+        "401": {$ref: "#/components/responses/Unauthenticated"}
         "201":
           description: Created
           content:
@@ -156,6 +175,7 @@ paths:
       parameters:
         - {name: id, in: path, required: true, schema: {type: string}}
       responses:
+        "401": {$ref: "#/components/responses/Unauthenticated"}
         "200":
           description: The session
           content:
@@ -168,6 +188,7 @@ paths:
       parameters:
         - {name: id, in: path, required: true, schema: {type: string}}
       responses:
+        "401": {$ref: "#/components/responses/Unauthenticated"}
         "204": {description: Deleted}
         "404": {$ref: "#/components/responses/Error"}
         "503": {$ref: "#/components/responses/Error"}
@@ -193,6 +214,7 @@ paths:
           application/json:
             schema: {$ref: "#/components/schemas/Event"}
       responses:
+        "401": {$ref: "#/components/responses/Unauthenticated"}
         "200":
           description: The assignments
           content:
@@ -211,9 +233,22 @@ paths:
         "422": {$ref: "#/components/responses/Error"}
         "503": {$ref: "#/components/responses/Error"}
 components:
+  securitySchemes:
+    bearer:
+      type: http
+      scheme: bearer
+      description: An API key from `mrta keys new`
   responses:
     Error:
       description: A refused request
+      content:
+        application/json:
+          schema: {$ref: "#/components/schemas/Error"}
+    Unauthenticated:
+      description: No API key, or one the server does not know (code `unauthenticated`)
+      headers:
+        WWW-Authenticate:
+          schema: {type: string, example: 'Bearer realm="mrta"'}
       content:
         application/json:
           schema: {$ref: "#/components/schemas/Error"}
@@ -240,7 +275,7 @@ components:
           properties:
             code:
               type: string
-              enum: [invalid_argument, not_found, already_exists, failed_precondition, stale_event, idempotency_key_reused, too_large, resource_exhausted, deadline_exceeded, unavailable, internal]
+              enum: [invalid_argument, not_found, already_exists, failed_precondition, stale_event, idempotency_key_reused, too_large, resource_exhausted, deadline_exceeded, unauthenticated, unavailable, internal]
             message: {type: string}
             field: {type: string, description: "The offending field, e.g. tasks[3].deadline"}
             current:

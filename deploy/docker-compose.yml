@@ -1,6 +1,8 @@
 # The service on PostgreSQL, with an OpenTelemetry collector beside it. From the repository
-# root:
+# root, make a key first (the server listens beyond loopback only with keys), then start:
+#   mrta keys new --tenant demo --file deploy/keys.toml     # prints the key once
 #   docker compose -f deploy/docker-compose.yml up --build
+#   curl -H "Authorization: Bearer $KEY" localhost:8080/v1/policies
 # More replicas on the same database (any of them serves any session; put a load balancer in
 # front instead of the fixed port):
 #   docker compose -f deploy/docker-compose.yml up --build --scale mrta=3
@@ -16,11 +18,14 @@ services:
       MRTA_MAX_SESSIONS: "1000"
       MRTA_CONCURRENCY: "64"
       MRTA_STORE: postgres://mrta:mrta@postgres:5432/mrta
+      # re-read when it changes: `mrta keys new` on the host reaches the running service
+      MRTA_KEYS_FILE: /etc/mrta/keys.toml
       RUST_LOG: info
       OTEL_EXPORTER_OTLP_ENDPOINT: http://otel-collector:4317
       OTEL_SERVICE_NAME: mrta
     volumes:
       - models:/srv/mrta/models:ro
+      - ./keys.toml:/etc/mrta/keys.toml:ro
     depends_on:
       postgres: {condition: service_healthy}
       otel-collector: {condition: service_started}

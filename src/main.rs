@@ -34,6 +34,11 @@ enum Command {
     },
     Solve(cli::solve::SolveArgs),
     Serve(cli::serve::ServeArgs),
+    /// Make and list the API keys `mrta serve --keys FILE` accepts.
+    Keys {
+        #[command(subcommand)]
+        command: cli::keys::KeysCommand,
+    },
     Loadtest(cli::loadtest::LoadtestArgs),
     /// Benchmarks.
     Bench {
@@ -56,6 +61,7 @@ fn main() -> ExitCode {
         Command::Scenario { command } => cli::scenario::run(command),
         Command::Solve(args) => cli::solve::run(&args),
         Command::Serve(args) => cli::serve::run(&args),
+        Command::Keys { command } => cli::keys::run(command),
         Command::Loadtest(args) => cli::loadtest::run(&args),
         Command::Bench { command } => cli::bench::run(command),
         Command::Eval(args) => cli::eval::eval(&args),

@@ -1,5 +1,7 @@
 # The service: every replica serves every session; sessions and maps live in PostgreSQL, whose
-# URL comes from the Secret mrta-store (store-secret.yaml).
+# URL comes from the Secret mrta-store (store-secret.yaml). Clients authenticate with API keys
+# from the Secret mrta-keys (keys-secret.yaml), mounted as a file the server re-reads when the
+# Secret changes.
 apiVersion: apps/v1
 kind: Deployment
 metadata:
@@ -30,6 +32,7 @@ spec:
             - name: MRTA_STORE
               valueFrom:
                 secretKeyRef: {name: mrta-store, key: url}
+            - {name: MRTA_KEYS_FILE, value: /etc/mrta/keys.toml}
             - {name: RUST_LOG, value: info}
           readinessProbe:
             httpGet: {path: /readyz, port: http}
@@ -43,6 +46,9 @@ spec:
             limits: {cpu: "2", memory: 2Gi}
           volumeMounts:
             - {name: models, mountPath: /srv/mrta/models, readOnly: true}
+            - {name: keys, mountPath: /etc/mrta, readOnly: true}
       volumes:
         - name: models
           persistentVolumeClaim: {claimName: mrta-models}
+        - name: keys
+          secret: {secretName: mrta-keys}

@@ -47,6 +47,7 @@ pub fn bench_recovery(
         .enable_all()
         .build()
         .map_err(|e| e.to_string())?;
+    let tenant = crate::service::Tenant::anonymous();
     let app = runtime.block_on(App::open(config.clone()))?;
     let grid = app.map(map_id).map_err(|e| e.to_string())?.grid.clone();
     let mut params = Preset::Basic.params();
@@ -58,10 +59,10 @@ pub fn bench_recovery(
             generate_instance(Preset::Basic, &params, &grid, map_id, seed).map_err(|e| e.to_string())?;
         let fail = |e: crate::service::ServiceError| format!("session {seed}: {e}");
         let created = app
-            .create_session(app.prepare(map_id, Some(policy.into()), seed, spec).map_err(fail)?)
+            .create_session(app.prepare(&tenant, map_id, Some(policy.into()), seed, spec).map_err(fail)?)
             .map_err(fail)?;
         let mut queue =
-            IdleReplay::new(app.view(&created.id).map_err(fail)?.robots.into_iter().map(|r| r.id));
+            IdleReplay::new(app.view(&tenant, &created.id).map_err(fail)?.robots.into_iter().map(|r| r.id));
         let told = |q: &mut IdleReplay, assignments: &[crate::fleet::Assignment]| {
             (assignments.iter().filter(|a| a.task.is_some())).for_each(|a| q.assigned(&a.robot, a.finish))
         };
@@ -69,7 +70,7 @@ pub fn bench_recovery(
         for _ in 0..events {
             let Some((robot, time)) = queue.next_idle() else { break };
             let id = Some(format!("{robot}@{time}"));
-            let reply = app.event(&created.id, id, Event::idle(robot, time)).map_err(fail)?;
+            let reply = app.event(&tenant, &created.id, id, Event::idle(robot, time)).map_err(fail)?;
             told(&mut queue, &reply);
         }
         ids.push(created.id);
@@ -83,7 +84,7 @@ pub fn bench_recovery(
     let mut hist = hdrhistogram::Histogram::<u64>::new(3).map_err(|e| e.to_string())?;
     for id in &ids {
         let asked = Instant::now();
-        app.view(id).map_err(|e| format!("session {id} after the restart: {e}"))?;
+        app.view(&tenant, id).map_err(|e| format!("session {id} after the restart: {e}"))?;
         hist.record(asked.elapsed().as_micros() as u64).map_err(|e| e.to_string())?;
     }
     let q = |p: f64| hist.value_at_quantile(p) as f64 / 1000.0;

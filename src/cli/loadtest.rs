@@ -46,6 +46,9 @@ pub struct LoadtestArgs {
     /// does, and the server records each reply).
     #[arg(long)]
     without_event_ids: bool,
+    /// The API key of a server with keys (`mrta keys new`), sent as a bearer token.
+    #[arg(long, env = "MRTA_API_KEY", hide_env_values = true)]
+    api_key: Option<String>,
     /// Print one JSON object instead of text.
     #[arg(long)]
     json: bool,
@@ -71,11 +74,14 @@ pub fn run(a: &LoadtestArgs) -> Result {
         seed: a.seed,
         warmup: Duration::from_secs_f64(a.warmup.clamp(0.0, a.duration)),
         event_ids: !a.without_event_ids,
+        api_key: a.api_key.clone(),
     };
     let instances = mrta::loadtest::instances(&spec, &grid, 4 * a.sessions).map_err(bad)?;
     let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build().map_err(internal)?;
     let report = runtime.block_on(async {
-        mrta::loadtest::upload_map(&spec.http, &map_id, &text).await.map_err(bad)?;
+        mrta::loadtest::upload_map(&spec.http, spec.api_key.as_deref(), (&map_id, &text))
+            .await
+            .map_err(bad)?;
         Ok::<_, Failure>(match &a.grpc {
             Some(url) => {
                 let requests =

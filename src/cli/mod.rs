@@ -3,6 +3,7 @@
 
 pub mod bench;
 pub mod eval;
+pub mod keys;
 pub mod loadtest;
 pub mod maps;
 pub mod scenario;

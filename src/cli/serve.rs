@@ -5,7 +5,7 @@
 use std::path::PathBuf;
 
 use clap::Args;
-use mrta::service::{App, ServiceConfig};
+use mrta::service::{App, MetricsAccess, ServiceConfig};
 
 use super::{DeviceArg, Result, bad, internal};
 
@@ -25,8 +25,8 @@ pub struct ServeArgs {
     #[arg(long, env = "MRTA_MODELS_DIR")]
     models_dir: Option<PathBuf>,
     /// TOML file with any of: http, grpc, maps_dir, models_dir, session_ttl_s, cache_mb,
-    /// json_logs, device, store, [limits] body_bytes, map_side, robots, tasks, sessions,
-    /// event_ids, concurrency, request_timeout_ms.
+    /// json_logs, device, store, keys_file, insecure_no_auth, metrics_access, [limits]
+    /// body_bytes, map_side, robots, tasks, sessions, event_ids, concurrency, request_timeout_ms.
     #[arg(long, env = "MRTA_CONFIG")]
     config: Option<PathBuf>,
     /// Seconds without events before a session expires [default: 3600].
@@ -46,6 +46,19 @@ pub struct ServeArgs {
     /// database), or memory (nothing survives the process) [default: sqlite://data/mrta.db].
     #[arg(long, env = "MRTA_STORE")]
     store: Option<String>,
+    /// API keys (TOML; `mrta keys new` adds one): each request's `Authorization: Bearer KEY`
+    /// names its tenant, and a tenant sees only its own sessions. Re-read when it changes and
+    /// on SIGHUP. Without it the server has one anonymous tenant and listens only on loopback.
+    #[arg(long = "keys", env = "MRTA_KEYS_FILE")]
+    keys_file: Option<PathBuf>,
+    /// Serve without API keys on a non-loopback address: whoever reaches the port can read,
+    /// change and delete every session.
+    #[arg(long, env = "MRTA_INSECURE_NO_AUTH")]
+    insecure_no_auth: bool,
+    /// Who may read /metrics on a server with keys: loopback clients without a key and others
+    /// with one, anyone, or only clients with a key [default: loopback].
+    #[arg(long, env = "MRTA_METRICS_ACCESS", value_enum)]
+    metrics_access: Option<MetricsAccess>,
     /// Log JSON lines instead of text.
     #[arg(long, env = "MRTA_JSON_LOGS")]
     json_logs: bool,
@@ -86,6 +99,13 @@ impl ServeArgs {
             c.cache_mb = v;
         }
         c.json_logs |= self.json_logs;
+        if let Some(v) = &self.keys_file {
+            c.keys_file = Some(v.clone());
+        }
+        c.insecure_no_auth |= self.insecure_no_auth;
+        if let Some(v) = self.metrics_access {
+            c.metrics_access = v;
+        }
         if let Some(d) = self.device {
             c.device = d.into();
         }

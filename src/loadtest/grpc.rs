@@ -10,13 +10,23 @@ use crate::proto as pb;
 use crate::proto::allocator_client::AllocatorClient;
 
 /// How a gRPC worker paces and labels its events.
-#[derive(Clone, Copy)]
+#[derive(Clone)]
 struct Pace {
     interval: Duration,
     deadline: Instant,
     /// Events before this instant are the warm-up: not recorded.
     record_after: Instant,
     event_ids: bool,
+    api_key: Option<String>,
+}
+
+/// `message` as a call with `key` as its bearer token (`authorization` metadata), if any.
+fn keyed<T>(message: T, key: Option<&str>) -> tonic::Request<T> {
+    let mut request = tonic::Request::new(message);
+    if let Some(value) = key.and_then(|k| format!("Bearer {k}").parse().ok()) {
+        request.metadata_mut().insert("authorization", value);
+    }
+    request
 }
 
 /// One gRPC worker: sessions created by `CreateSession`, each driven on its own `Stream`.
@@ -26,7 +36,8 @@ async fn grpc_worker(
     (first, step): (usize, usize),
     pace: Pace,
 ) -> Tally {
-    let Pace { interval, deadline, record_after, event_ids } = pace;
+    let Pace { interval, deadline, record_after, event_ids, ref api_key } = pace;
+    let signed = |message| keyed(message, api_key.as_deref());
     let mut t = Tally::default();
     let mut client = match AllocatorClient::connect(url.clone()).await {
         Ok(c) => c,
@@ -38,7 +49,7 @@ async fn grpc_worker(
     let mut k = first;
     while Instant::now() < deadline {
         let started = Instant::now();
-        let created = match client.create_session(requests[k % requests.len()].clone()).await {
+        let created = match client.create_session(signed(requests[k % requests.len()].clone())).await {
             Ok(r) => r.into_inner(),
             Err(e) => {
                 t.fail(format!("create: {e}"));
@@ -57,7 +68,10 @@ async fn grpc_worker(
             push(&mut queue, a);
         }
         let (tx, rx) = tokio::sync::mpsc::channel(4);
-        let mut replies = match client.stream(tokio_stream::wrappers::ReceiverStream::new(rx)).await {
+        let mut replies = match client
+            .stream(keyed(tokio_stream::wrappers::ReceiverStream::new(rx), api_key.as_deref()))
+            .await
+        {
             Ok(r) => r.into_inner(),
             Err(e) => {
                 t.fail(format!("stream: {e}"));
@@ -111,10 +125,16 @@ pub async fn run_grpc(spec: &LoadSpec, url: &str, requests: Arc<Vec<pb::SolveReq
     let start = Instant::now();
     let deadline = start + spec.duration;
     let n = spec.sessions;
-    let pace = Pace { interval, deadline, record_after: start + spec.warmup, event_ids: spec.event_ids };
+    let pace = Pace {
+        interval,
+        deadline,
+        record_after: start + spec.warmup,
+        event_ids: spec.event_ids,
+        api_key: spec.api_key.clone(),
+    };
     let handles: Vec<_> = (0..n)
         .map(|w| {
-            let (url, requests) = (url.to_string(), requests.clone());
+            let (url, requests, pace) = (url.to_string(), requests.clone(), pace.clone());
             tokio::spawn(async move {
                 tokio::time::sleep(interval.mul_f64(w as f64 / n as f64)).await;
                 grpc_worker(url, requests, (w, n), pace).await

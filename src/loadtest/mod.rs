@@ -44,6 +44,8 @@ pub struct LoadSpec {
     /// Give every event an id, as a client that retries safely does (the server records each
     /// reply).
     pub event_ids: bool,
+    /// The API key of a server with keys (`Authorization: Bearer KEY`).
+    pub api_key: Option<String>,
 }
 
 /// The id of `robot`'s idle report at `time`: unique in a session.
@@ -83,6 +85,7 @@ struct Worker {
     /// Events before this instant are the warm-up: not recorded.
     record_after: Instant,
     event_ids: bool,
+    api_key: Option<String>,
 }
 
 fn histogram() -> hdrhistogram::Histogram<u64> {
@@ -90,15 +93,21 @@ fn histogram() -> hdrhistogram::Histogram<u64> {
     hdrhistogram::Histogram::new_with_bounds(1, 60_000_000, 3).expect("valid histogram bounds")
 }
 
+/// A request with `key` as its bearer token, when there is one.
+fn builder(method: &str, url: &str, key: Option<&str>) -> hyper::http::request::Builder {
+    let b = hyper::Request::builder().method(method).uri(url);
+    match key {
+        Some(key) => b.header("authorization", format!("Bearer {key}")),
+        None => b,
+    }
+}
+
 async fn request(
     client: &HttpClient,
-    method: &str,
-    url: &str,
+    (method, url, key): (&str, &str, Option<&str>),
     body: Option<String>,
 ) -> Result<(u16, Value), String> {
-    let req = hyper::Request::builder()
-        .method(method)
-        .uri(url)
+    let req = builder(method, url, key)
         .header("content-type", "application/json")
         .body(Full::new(Bytes::from(body.unwrap_or_default())))
         .map_err(|e| e.to_string())?;
@@ -111,12 +120,19 @@ async fn request(
 }
 
 impl Worker {
+    fn key(&self) -> Option<&str> {
+        self.api_key.as_deref()
+    }
+
     /// One session from creation to its last event, or until `deadline`.
     async fn session(&mut self, body: &Value, interval: Duration, deadline: Instant) {
         let started = Instant::now();
-        let created =
-            request(&self.client, "POST", &format!("{}/v1/sessions", self.base), Some(body.to_string()))
-                .await;
+        let created = request(
+            &self.client,
+            ("POST", &format!("{}/v1/sessions", self.base), self.key()),
+            Some(body.to_string()),
+        )
+        .await;
         let created = match created {
             Ok((201, v)) => v,
             Ok((s, v)) => return self.tally.fail(format!("create: {s} {v}")),
@@ -151,7 +167,7 @@ impl Worker {
                 event["event_id"] = json!(event_id(&robot, time));
             }
             let t0 = Instant::now();
-            match request(&self.client, "POST", &url, Some(event.to_string())).await {
+            match request(&self.client, ("POST", &url, self.key()), Some(event.to_string())).await {
                 Ok((200, v)) => {
                     if t0 >= self.record_after {
                         let _ = self.tally.events.record(micros(t0));
@@ -165,7 +181,8 @@ impl Worker {
             }
         }
         if let Err(e) =
-            request(&self.client, "DELETE", &format!("{}/v1/sessions/{id}", self.base), None).await
+            request(&self.client, ("DELETE", &format!("{}/v1/sessions/{id}", self.base), self.key()), None)
+                .await
         {
             self.tally.fail(e);
         }
@@ -202,12 +219,10 @@ pub fn bodies(spec: &LoadSpec, instances: &[InstanceSpec]) -> Result<Vec<Value>,
 }
 
 /// Registers `map_text` on the server under `id` (the same content already there is fine).
-pub async fn upload_map(base: &str, id: &str, map_text: &str) -> Result<(), String> {
+pub async fn upload_map(base: &str, key: Option<&str>, (id, map_text): (&str, &str)) -> Result<(), String> {
     let client: HttpClient = Client::builder(TokioExecutor::new()).build_http();
     let url = format!("{}/v1/maps?id={id}", base.trim_end_matches('/'));
-    let req = hyper::Request::builder()
-        .method("POST")
-        .uri(&url)
+    let req = builder("POST", &url, key)
         .header("content-type", "text/plain")
         .body(Full::new(Bytes::from(map_text.to_string())))
         .map_err(|e| e.to_string())?;
@@ -236,6 +251,7 @@ pub async fn run_http(spec: &LoadSpec, bodies: Arc<Vec<Value>>) -> LoadReport {
             tally: Tally::default(),
             record_after: start + spec.warmup,
             event_ids: spec.event_ids,
+            api_key: spec.api_key.clone(),
         };
         let bodies = bodies.clone();
         let n = spec.sessions;

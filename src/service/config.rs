@@ -35,7 +35,27 @@ pub struct ServiceConfig {
     /// Where sessions and maps are kept: `sqlite://PATH` (one server), `postgres://...` (any
     /// number of replicas) or `memory` (nothing survives the process).
     pub store: String,
+    /// The API keys (TOML, `mrta keys new`); none: one anonymous tenant, loopback only.
+    pub keys_file: Option<PathBuf>,
+    /// Serve without keys on addresses other than loopback (anyone who reaches the port can
+    /// read and change every session).
+    pub insecure_no_auth: bool,
+    /// Who may read `/metrics` when there are keys.
+    pub metrics_access: MetricsAccess,
     pub limits: Limits,
+}
+
+/// Who may read `/metrics` on a server with keys (without keys it is as open as the rest).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum MetricsAccess {
+    /// Clients on a loopback address without a key, others with one.
+    #[default]
+    Loopback,
+    /// Anyone (a scraper on another host, say).
+    Open,
+    /// Only clients with a key.
+    Key,
 }
 
 /// Limits checked up front; past them a request is refused with a clear error.
@@ -70,6 +90,9 @@ impl Default for ServiceConfig {
             json_logs: false,
             device: Device::Cpu,
             store: DEFAULT_STORE.into(),
+            keys_file: None,
+            insecure_no_auth: false,
+            metrics_access: MetricsAccess::default(),
             limits: Limits::default(),
         }
     }
@@ -103,5 +126,25 @@ impl ServiceConfig {
         let text =
             std::fs::read_to_string(file).map_err(|e| format!("{}: cannot read: {e}", file.display()))?;
         toml::from_str(&text).map_err(|e| format!("{}: {e}", file.display()))
+    }
+}
+
+impl ServiceConfig {
+    /// Refuses to serve without keys where others can reach the server, unless told to.
+    pub fn check_exposure(&self) -> Result<(), String> {
+        if self.keys_file.is_some() || self.insecure_no_auth {
+            return Ok(());
+        }
+        let exposed = std::iter::once(("--http", self.http))
+            .chain(self.grpc.map(|g| ("--grpc", g)))
+            .find(|(_, addr)| !addr.ip().is_loopback());
+        match exposed {
+            Some((flag, addr)) => Err(format!(
+                "{flag} {addr}: without API keys the server listens only on loopback addresses; \
+                 give --keys FILE (`mrta keys new --tenant NAME --file FILE` makes one) or \
+                 --insecure-no-auth"
+            )),
+            None => Ok(()),
+        }
     }
 }

@@ -5,7 +5,7 @@
 use std::collections::HashMap;
 use std::sync::Arc;
 
-use super::{App, MapEntry, ServiceError, Session};
+use super::{App, MapEntry, ServiceError, Session, Tenant};
 use crate::fleet::{Fleet, FleetLimits, Logged};
 use crate::map::Cell;
 use crate::problem::Instance;
@@ -179,7 +179,8 @@ impl App {
             ms = started.elapsed().as_millis() as u64,
             "session restored"
         );
-        Ok(Session::restored((id.to_string(), map, name), fleet, policy, &log, &self.config.limits))
+        let tenant = Tenant::named(&start.tenant);
+        Ok(Session::restored((id.to_string(), tenant, map, name), fleet, policy, &log, &self.config.limits))
     }
 
     /// Forgets session `id` in the store; false when it was not there.

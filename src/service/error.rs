@@ -34,6 +34,9 @@ pub enum ServiceError {
     /// The request ran past limits.request_timeout_ms.
     #[error("{message}")]
     Timeout { message: String },
+    /// No API key, or one the keys file does not hold.
+    #[error("{message}")]
+    Unauthenticated { message: String },
     /// The store cannot be reached or refused to write: nothing was accepted, retry later.
     #[error("the session store is unavailable; nothing was changed, retry later")]
     Unavailable(String),
@@ -71,6 +74,7 @@ impl ServiceError {
             Self::IdempotencyKeyReused { .. } => (StatusCode::UNPROCESSABLE_ENTITY, "idempotency_key_reused"),
             Self::TooLarge { .. } => (StatusCode::PAYLOAD_TOO_LARGE, "too_large"),
             Self::Exhausted { .. } => (StatusCode::SERVICE_UNAVAILABLE, "resource_exhausted"),
+            Self::Unauthenticated { .. } => (StatusCode::UNAUTHORIZED, "unauthenticated"),
             Self::Timeout { .. } => (StatusCode::SERVICE_UNAVAILABLE, "deadline_exceeded"),
             Self::Unavailable(_) => (StatusCode::SERVICE_UNAVAILABLE, "unavailable"),
             Self::Internal(_) => (StatusCode::INTERNAL_SERVER_ERROR, "internal"),
@@ -97,6 +101,7 @@ impl ServiceError {
             Self::IdempotencyKeyReused { .. } => tonic::Code::InvalidArgument,
             Self::TooLarge { .. } | Self::Exhausted { .. } => tonic::Code::ResourceExhausted,
             Self::Timeout { .. } => tonic::Code::DeadlineExceeded,
+            Self::Unauthenticated { .. } => tonic::Code::Unauthenticated,
             Self::Unavailable(_) => tonic::Code::Unavailable,
             Self::Internal(_) => tonic::Code::Internal,
         }
@@ -122,6 +127,7 @@ impl ServiceError {
             | Self::TooLarge { .. }
             | Self::Exhausted { .. }
             | Self::Timeout { .. }
+            | Self::Unauthenticated { .. }
             | Self::Unavailable(_)
             | Self::Internal(_) => None,
         }
@@ -156,6 +162,11 @@ impl IntoResponse for ServiceError {
         let mut response = (status, Json(body)).into_response();
         if let Some(s) = self.retry_after_s() {
             response.headers_mut().insert(header::RETRY_AFTER, HeaderValue::from(s));
+        }
+        if matches!(self, Self::Unauthenticated { .. }) {
+            response
+                .headers_mut()
+                .insert(header::WWW_AUTHENTICATE, HeaderValue::from_static("Bearer realm=\"mrta\""));
         }
         response
     }

@@ -7,7 +7,7 @@ use std::sync::Arc;
 use tokio_stream::{Stream, StreamExt};
 use tonic::{Request, Response, Status, Streaming};
 
-use super::{App, ServiceError, Work, metrics};
+use super::{App, ServiceError, Tenant, Work, metrics};
 use crate::fleet::{Assignment, Event};
 use crate::map::{Cell, Connectivity};
 use crate::problem::{InstanceSpec, Robot, Task};
@@ -179,13 +179,19 @@ async fn guarded<T: Send + 'static>(
     counted(result)
 }
 
+/// The tenant the interceptor ([`routes`]) found for the call.
+fn tenant_of<T>(request: &Request<T>) -> Result<Tenant, Status> {
+    request.extensions().get::<Tenant>().cloned().ok_or_else(|| Status::unauthenticated("no tenant"))
+}
+
 type ReplyStream = Pin<Box<dyn Stream<Item = Result<pb::EventReply, Status>> + Send>>;
 
 #[tonic::async_trait]
 impl Allocator for Grpc {
     async fn solve(&self, request: Request<pb::SolveRequest>) -> Result<Response<pb::Schedule>, Status> {
+        let tenant = tenant_of(&request)?;
         let job = spec(request.into_inner()).map(|(map_id, policy, seed, spec)| {
-            move |app: &App| app.solve(app.prepare(&map_id, policy, seed, spec)?)
+            move |app: &App| app.solve(app.prepare(&tenant, &map_id, policy, seed, spec)?)
         });
         let s = guarded(&self.app, job, Work::Bulk).await?;
         Ok(Response::new(schedule(s)))
@@ -195,8 +201,9 @@ impl Allocator for Grpc {
         &self,
         request: Request<pb::SolveRequest>,
     ) -> Result<Response<pb::SessionCreated>, Status> {
+        let tenant = tenant_of(&request)?;
         let job = spec(request.into_inner()).map(|(map_id, policy, seed, spec)| {
-            move |app: &App| app.create_session(app.prepare(&map_id, policy, seed, spec)?)
+            move |app: &App| app.create_session(app.prepare(&tenant, &map_id, policy, seed, spec)?)
         });
         let c = guarded(&self.app, job, Work::Bulk).await?;
         Ok(Response::new(pb::SessionCreated {
@@ -214,6 +221,7 @@ impl Allocator for Grpc {
         request: Request<Streaming<pb::FleetEvent>>,
     ) -> Result<Response<Self::StreamStream>, Status> {
         let app = self.app.clone();
+        let tenant = tenant_of(&request)?;
         let mut inbound = request.into_inner();
         let (tx, rx) = tokio::sync::mpsc::channel(64);
         tokio::spawn(async move {
@@ -221,8 +229,9 @@ impl Allocator for Grpc {
                 let reply = match next {
                     Ok(e) => {
                         let id = e.session_id.clone();
-                        let job =
-                            event(e).map(|r| move |app: &App| app.event(&r.session_id, r.event_id, r.event));
+                        let tenant = tenant.clone();
+                        let job = event(e)
+                            .map(|r| move |app: &App| app.event(&tenant, &r.session_id, r.event_id, r.event));
                         let result = guarded(&app, job, Work::Decision).await;
                         Ok(match result {
                             Ok(a) => pb::EventReply {
@@ -285,6 +294,16 @@ pub async fn routes(
         tonic_reflection::server::Builder::configure().register_encoded_file_descriptor_set(pb::DESCRIPTOR)
     };
     let (v1, v1alpha) = (reflection().build_v1()?, reflection().build_v1alpha()?);
-    let routes = tonic::service::Routes::new(AllocatorServer::new(Grpc { app }));
+    // every Allocator call names its tenant by its key (`authorization: Bearer KEY`
+    // metadata); health and reflection stay open, as /healthz is
+    let keys = app.clone();
+    let authenticate = move |mut request: Request<()>| {
+        let value = request.metadata().get("authorization").and_then(|v| v.to_str().ok());
+        let tenant = counted(keys.auth.authenticate(value))?;
+        request.extensions_mut().insert(tenant);
+        Ok(request)
+    };
+    let allocator = AllocatorServer::with_interceptor(Grpc { app }, authenticate);
+    let routes = tonic::service::Routes::new(allocator);
     Ok(routes.add_service(health).add_service(v1).add_service(v1alpha))
 }

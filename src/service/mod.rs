@@ -4,6 +4,7 @@
 //! sessions, and [`Exec`] (admission, the request timeout and the blocking pool). A session's
 //! semantics are the library's [`crate::fleet::Fleet`]; this module adds only serving.
 
+pub mod auth;
 mod config;
 mod durable;
 mod error;
@@ -18,7 +19,8 @@ use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use crate::fleet::{Assignment, Event};
-pub use config::{DEFAULT_STORE, Limits, ServiceConfig};
+pub use auth::{Auth, KeyRing, Tenant};
+pub use config::{DEFAULT_STORE, Limits, MetricsAccess, ServiceConfig};
 pub use error::ServiceError;
 pub use exec::{Exec, Work};
 pub use maps::{MapEntry, MapInfo, MapRegistry};
@@ -51,6 +53,8 @@ pub struct App {
     pub catalog: Catalog,
     /// Admission, the request timeout and the blocking pool, for both transports.
     pub exec: Exec,
+    /// Who each request comes from.
+    pub auth: Auth,
     /// The sessions this process holds: all of them without a store; with one, a cache of
     /// the stored sessions (a miss restores the session from its log).
     sessions: moka::sync::Cache<String, Arc<Mutex<Session>>>,
@@ -67,6 +71,7 @@ pub struct App {
 /// A request for an instance: the instance JSON with `map_id` in place of `map`, an optional
 /// policy name and seed.
 pub struct InstanceRequest {
+    pub tenant: Tenant,
     pub map: Arc<MapEntry>,
     pub policy: Option<String>,
     pub seed: u64,
@@ -101,6 +106,7 @@ impl App {
             catalog,
             sessions,
             exec: Exec::new(&config.limits),
+            auth: Auth::from_config(&config)?,
             store: None,
             runtime: tokio::runtime::Handle::current(),
             map_writes: Mutex::default(),
@@ -117,6 +123,9 @@ impl App {
         let app = Arc::new(app);
         if app.store.is_some() {
             tokio::spawn(expire_sessions(Arc::downgrade(&app), ttl));
+        }
+        if !app.auth.is_open() {
+            KeyRing::watch(Arc::downgrade(&app));
         }
         Ok(app)
     }
@@ -142,6 +151,7 @@ impl App {
     /// Checks `spec` against the map `map_id` and the limits.
     pub fn prepare(
         &self,
+        tenant: &Tenant,
         map_id: &str,
         policy: Option<String>,
         seed: u64,
@@ -160,7 +170,7 @@ impl App {
         }
         let routing = map.routing(spec.connectivity);
         let instance = Instance::new(spec.clone(), routing, &self.cache)?;
-        Ok(InstanceRequest { map, policy, seed, instance, spec })
+        Ok(InstanceRequest { tenant: tenant.clone(), map, policy, seed, instance, spec })
     }
 
     /// Runs the simulator to the end (blocking: call it off the async executor).
@@ -179,11 +189,11 @@ impl App {
     /// Creates a session and hands out the first assignments (blocking).
     pub fn create_session(&self, req: InstanceRequest) -> Result<SessionCreated, ServiceError> {
         let (name, policy) = self.catalog.build(req.policy.as_deref(), req.seed)?;
-        let id = self.new_session_id()?;
+        let id = session::new_id()?;
         let span = tracing::info_span!("session", session = %id, policy = %name);
         let _enter = span.enter();
         let (session, assignments) = Session::start(
-            id.clone(),
+            (id.clone(), req.tenant.clone()),
             req.map.clone(),
             name.clone(),
             req.instance,
@@ -192,6 +202,7 @@ impl App {
         )?;
         let record = SessionRecord {
             id: id.clone(),
+            tenant: req.tenant.name().to_string(),
             map_id: req.map.id.clone(),
             map_revision: req.map.revision(),
             policy: name.clone(),
@@ -211,13 +222,14 @@ impl App {
     /// store the event is in the session's log before the reply goes out.
     pub fn event(
         &self,
+        tenant: &Tenant,
         id: &str,
         event_id: Option<String>,
         event: Event,
     ) -> Result<Vec<Assignment>, ServiceError> {
         // a copy that another replica (or a failed write) left behind is reloaded, then retried
         for _ in 0..4 {
-            if let Some(reply) = self.try_event(id, event_id.clone(), event.clone())? {
+            if let Some(reply) = self.try_event(tenant, id, event_id.clone(), event.clone())? {
                 return Ok(reply);
             }
         }
@@ -228,12 +240,14 @@ impl App {
     /// date (it is dropped, and the next try loads the stored one).
     fn try_event(
         &self,
+        tenant: &Tenant,
         id: &str,
         event_id: Option<String>,
         event: Event,
     ) -> Result<Option<Vec<Assignment>>, ServiceError> {
         let session = self.session(id)?;
         let mut s = self.lock(id, &session)?;
+        s.owned_by(tenant)?;
         if !self.holds(id, &session) || !self.is_current(&s)? {
             self.sessions.invalidate(id);
             return Ok(None);
@@ -302,22 +316,12 @@ impl App {
         Ok(())
     }
 
-    /// 128 bits from the operating system's generator, as `s-` and 26 base32 characters:
-    /// unique, and nothing about one id tells another.
-    pub fn new_session_id(&self) -> Result<String, ServiceError> {
-        use rand::TryRngCore;
-        let mut bytes = [0u8; 16];
-        rand::rngs::OsRng
-            .try_fill_bytes(&mut bytes)
-            .map_err(|e| ServiceError::Internal(format!("the operating system's random generator: {e}")))?;
-        Ok(format!("s-{}", base32(u128::from_be_bytes(bytes))))
-    }
-
     /// The state of session `id` (blocking: it waits for the session's lock).
-    pub fn view(&self, id: &str) -> Result<SessionView, ServiceError> {
+    pub fn view(&self, tenant: &Tenant, id: &str) -> Result<SessionView, ServiceError> {
         for _ in 0..4 {
             let session = self.session(id)?;
             let s = self.lock(id, &session)?;
+            s.owned_by(tenant)?;
             if self.holds(id, &session) && self.is_current(&s)? {
                 return Ok(s.view());
             }
@@ -353,7 +357,9 @@ impl App {
     }
 
     /// Forgets session `id`, in the store too (blocking).
-    pub fn remove_session(&self, id: &str) -> Result<(), ServiceError> {
+    pub fn remove_session(&self, tenant: &Tenant, id: &str) -> Result<(), ServiceError> {
+        let session = self.session(id)?;
+        self.lock(id, &session)?.owned_by(tenant)?;
         let held = self.sessions.remove(id).is_some();
         if self.unstore_session(id)? || held {
             Ok(())
@@ -390,7 +396,9 @@ pub async fn serve(
     let wait = |mut rx: tokio::sync::watch::Receiver<bool>| async move {
         let _ = rx.wait_for(|&s| s).await;
     };
-    let rest = axum::serve(http, router(app.clone())).with_graceful_shutdown(wait(stopped.clone()));
+    // the peer's address, for `/metrics` on loopback
+    let service = router(app.clone()).into_make_service_with_connect_info::<std::net::SocketAddr>();
+    let rest = axum::serve(http, service).with_graceful_shutdown(wait(stopped.clone()));
     let Some(grpc) = grpc else { return rest.await };
     let routes = grpc::routes(app).await.map_err(std::io::Error::other)?;
     let incoming = tokio_stream::wrappers::TcpListenerStream::new(grpc);
@@ -427,10 +435,4 @@ async fn expire_sessions(app: std::sync::Weak<App>, ttl: Duration) {
             }
         }
     }
-}
-
-/// `v` in 26 characters of lowercase RFC 4648 base32 (5 bits each, the first holding 3).
-fn base32(v: u128) -> String {
-    const ALPHABET: &[u8; 32] = b"abcdefghijklmnopqrstuvwxyz234567";
-    (0..26).rev().map(|i| ALPHABET[((v >> (5 * i)) & 31) as usize] as char).collect()
 }

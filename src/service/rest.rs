@@ -6,7 +6,7 @@ use std::sync::Arc;
 
 use axum::body::Bytes;
 use axum::extract::rejection::BytesRejection;
-use axum::extract::{Path, Query, Request, State};
+use axum::extract::{Extension, Path, Query, Request, State};
 use axum::http::{StatusCode, header};
 use axum::middleware::{self, Next};
 use axum::response::{IntoResponse, Response};
@@ -15,9 +15,10 @@ use axum::{Json, Router};
 use serde::Deserialize;
 use serde_json::json;
 
+use super::config::MetricsAccess;
 use super::error::{parse_json, path_error};
 use super::metrics::{self, Gauges};
-use super::{App, InstanceRequest, ServiceError, Work};
+use super::{App, InstanceRequest, ServiceError, Tenant, Work};
 use crate::fleet::Event;
 use crate::problem::InstanceSpec;
 
@@ -51,7 +52,8 @@ pub fn router(app: Arc<App>) -> Router {
         .route("/v1/sessions", post(create_session))
         .route("/v1/sessions/{id}", get(get_session).delete(delete_session))
         .route("/v1/sessions/{id}/events", post(post_event))
-        .layer(middleware::from_fn_with_state(app.clone(), admitted));
+        .layer(middleware::from_fn_with_state(app.clone(), admitted))
+        .layer(middleware::from_fn_with_state(app.clone(), authenticated));
     Router::new()
         .route("/healthz", get(healthz))
         .route("/readyz", get(readyz))
@@ -74,6 +76,19 @@ async fn count_requests(req: Request, next: Next) -> Response {
     let response = next.run(req).await;
     metrics::observe_request(response.status().as_u16());
     response
+}
+
+/// Every API request names its tenant by its key (`Authorization: Bearer KEY`), or is refused
+/// with 401 before it takes a slot.
+async fn authenticated(State(app): State<Arc<App>>, mut req: Request, next: Next) -> Response {
+    let authorization = req.headers().get(header::AUTHORIZATION).and_then(|v| v.to_str().ok());
+    match app.auth.authenticate(authorization) {
+        Ok(tenant) => {
+            req.extensions_mut().insert(tenant);
+            next.run(req).await
+        }
+        Err(e) => e.into_response(),
+    }
 }
 
 /// Every API request holds a slot of limits.concurrency (shared with gRPC) and answers within
@@ -112,7 +127,18 @@ async fn readyz(State(app): State<Arc<App>>) -> Response {
     (status, Json(body)).into_response()
 }
 
-async fn render_metrics(State(app): State<Arc<App>>) -> Response {
+/// The metrics, to whom `metrics_access` allows (on a server with keys).
+async fn render_metrics(State(app): State<Arc<App>>, req: Request) -> Result<Response> {
+    let from_loopback = (req.extensions().get::<axum::extract::ConnectInfo<std::net::SocketAddr>>())
+        .is_some_and(|c| c.0.ip().is_loopback());
+    let open = match app.config.metrics_access {
+        MetricsAccess::Open => true,
+        MetricsAccess::Loopback => from_loopback,
+        MetricsAccess::Key => false,
+    };
+    if !open {
+        app.auth.authenticate(req.headers().get(header::AUTHORIZATION).and_then(|v| v.to_str().ok()))?;
+    }
     let gauges = Gauges {
         sessions: app.session_count(),
         in_flight: app.exec.in_flight(),
@@ -121,7 +147,7 @@ async fn render_metrics(State(app): State<Arc<App>>) -> Response {
         provider: app.catalog.provider(),
         default_policy: app.catalog.default_policy().to_string(),
     };
-    ([(header::CONTENT_TYPE, "text/plain; version=0.0.4")], metrics::render(&gauges)).into_response()
+    Ok(([(header::CONTENT_TYPE, "text/plain; version=0.0.4")], metrics::render(&gauges)).into_response())
 }
 
 #[derive(Deserialize)]
@@ -176,7 +202,7 @@ struct InstanceBody {
 }
 
 /// Parses and checks an instance request body against its map and the limits.
-fn instance_request(app: &App, body: &[u8]) -> Result<InstanceRequest> {
+fn instance_request(app: &App, tenant: &Tenant, body: &[u8]) -> Result<InstanceRequest> {
     let InstanceBody { map_id, policy, seed, mut instance } = parse_json(body)?;
     let map_id =
         map_id.ok_or_else(|| ServiceError::invalid("map_id", "missing: the id of a registered map"))?;
@@ -187,28 +213,29 @@ fn instance_request(app: &App, body: &[u8]) -> Result<InstanceRequest> {
     instance.insert("map".into(), serde_json::Value::String(map_id.clone()));
     let spec: InstanceSpec =
         serde_path_to_error::deserialize(serde_json::Value::Object(instance)).map_err(path_error)?;
-    app.prepare(&map_id, policy, seed, spec)
+    app.prepare(tenant, &map_id, policy, seed, spec)
 }
 
 async fn solve(
     State(app): State<Arc<App>>,
+    Extension(tenant): Extension<Tenant>,
     b: std::result::Result<Bytes, BytesRejection>,
 ) -> Result<Response> {
     let b = body(b)?;
-    let schedule =
-        app.clone().exec.blocking(Work::Bulk, move || app.solve(instance_request(&app, &b)?)).await?;
+    let schedule = (app.clone().exec)
+        .blocking(Work::Bulk, move || app.solve(instance_request(&app, &tenant, &b)?))
+        .await?;
     Ok(Json(schedule).into_response())
 }
 
 async fn create_session(
     State(app): State<Arc<App>>,
+    Extension(tenant): Extension<Tenant>,
     b: std::result::Result<Bytes, BytesRejection>,
 ) -> Result<Response> {
     let b = body(b)?;
-    let created = app
-        .clone()
-        .exec
-        .blocking(Work::Bulk, move || app.create_session(instance_request(&app, &b)?))
+    let created = (app.clone().exec)
+        .blocking(Work::Bulk, move || app.create_session(instance_request(&app, &tenant, &b)?))
         .await?;
     Ok((StatusCode::CREATED, Json(created)).into_response())
 }
@@ -242,6 +269,7 @@ fn event_id(body: Option<String>, headers: &axum::http::HeaderMap) -> Result<Opt
 
 async fn post_event(
     State(app): State<Arc<App>>,
+    Extension(tenant): Extension<Tenant>,
     Path(id): Path<String>,
     headers: axum::http::HeaderMap,
     b: std::result::Result<Bytes, BytesRejection>,
@@ -252,19 +280,24 @@ async fn post_event(
     let event: Event =
         serde_path_to_error::deserialize(serde_json::Value::Object(event)).map_err(path_error)?;
     let assignments =
-        app.clone().exec.blocking(Work::Decision, move || app.event(&id, event_id, event)).await?;
+        app.clone().exec.blocking(Work::Decision, move || app.event(&tenant, &id, event_id, event)).await?;
     Ok(Json(json!({"assignments": assignments})))
 }
 
 async fn get_session(
     State(app): State<Arc<App>>,
+    Extension(tenant): Extension<Tenant>,
     Path(id): Path<String>,
 ) -> Result<Json<super::SessionView>> {
     // the session's lock is a blocking one: taken on the pool, never on the executor
-    Ok(Json(app.clone().exec.blocking(Work::Decision, move || app.view(&id)).await?))
+    Ok(Json(app.clone().exec.blocking(Work::Decision, move || app.view(&tenant, &id)).await?))
 }
 
-async fn delete_session(State(app): State<Arc<App>>, Path(id): Path<String>) -> Result<StatusCode> {
-    app.clone().exec.blocking(Work::Decision, move || app.remove_session(&id)).await?;
+async fn delete_session(
+    State(app): State<Arc<App>>,
+    Extension(tenant): Extension<Tenant>,
+    Path(id): Path<String>,
+) -> Result<StatusCode> {
+    app.clone().exec.blocking(Work::Decision, move || app.remove_session(&tenant, &id)).await?;
     Ok(StatusCode::NO_CONTENT)
 }

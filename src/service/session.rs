@@ -7,7 +7,7 @@ use std::sync::Arc;
 use serde::Serialize;
 
 use super::maps::MapEntry;
-use super::{Limits, ServiceError, metrics};
+use super::{Limits, ServiceError, Tenant, metrics};
 use crate::fleet::{Assignment, Event, Fleet, FleetLimits, RobotView};
 use crate::map::{Cell, DistanceCache};
 use crate::policy::{Policy, PolicyError};
@@ -33,6 +33,8 @@ pub struct SessionView {
 
 pub struct Session {
     pub id: String,
+    /// Whose session it is: to anyone else it does not exist.
+    pub tenant: Tenant,
     pub map: Arc<MapEntry>,
     pub policy_name: String,
     fleet: Fleet,
@@ -49,7 +51,7 @@ impl Session {
     /// A session on `instance`; every robot is idle at time 0 and gets its first task (or is
     /// told there is none).
     pub fn start(
-        id: String,
+        (id, tenant): (String, Tenant),
         map: Arc<MapEntry>,
         policy_name: String,
         instance: Instance,
@@ -62,13 +64,13 @@ impl Session {
         let limits = FleetLimits { robots: limits.robots, tasks: limits.tasks };
         let (fleet, first) = Fleet::start(instance, routing, limits, &mut policy)?;
         let replies = HashMap::new();
-        Ok((Self { id, map, policy_name, fleet, policy, replies, max_event_ids, seq: 0 }, first))
+        Ok((Self { id, tenant, map, policy_name, fleet, policy, replies, max_event_ids, seq: 0 }, first))
     }
 
     /// The session a log rebuilt ([`Fleet::restore`]), deciding with `policy` from now on; the
     /// log's event ids answer retries as before.
     pub fn restored(
-        (id, map, policy_name): (String, Arc<MapEntry>, String),
+        (id, tenant, map, policy_name): (String, Tenant, Arc<MapEntry>, String),
         fleet: Fleet,
         policy: Box<dyn Policy>,
         log: &[EventRecord],
@@ -78,7 +80,16 @@ impl Session {
             .filter_map(|e| Some((e.event_id.clone()?, (e.event.clone(), e.reply.clone()))))
             .collect();
         let (policy, max_event_ids, seq) = (Timed(policy), limits.event_ids, log.len() as u64);
-        Self { id, map, policy_name, fleet, policy, replies, max_event_ids, seq }
+        Self { id, tenant, map, policy_name, fleet, policy, replies, max_event_ids, seq }
+    }
+
+    /// The session, to its tenant; to any other, not found (as if it did not exist).
+    pub fn owned_by(&self, tenant: &Tenant) -> Result<(), ServiceError> {
+        if self.tenant == *tenant {
+            Ok(())
+        } else {
+            Err(ServiceError::NotFound { what: "session", id: self.id.clone() })
+        }
     }
 
     /// How many events the session accepted.
@@ -172,4 +183,17 @@ impl Policy for Timed {
         metrics::observe_decision(started.elapsed());
         choice
     }
+}
+
+/// A new session id: 128 bits from the operating system's generator, as `s-` and 26 base32
+/// characters: unique, and nothing about one id tells another.
+pub fn new_id() -> Result<String, ServiceError> {
+    let bytes = super::auth::random_bytes::<16>().map_err(ServiceError::Internal)?;
+    Ok(format!("s-{}", base32(u128::from_be_bytes(bytes))))
+}
+
+/// `v` in 26 characters of lowercase RFC 4648 base32 (5 bits each, the first holding 3).
+fn base32(v: u128) -> String {
+    const ALPHABET: &[u8; 32] = b"abcdefghijklmnopqrstuvwxyz234567";
+    (0..26).rev().map(|i| ALPHABET[((v >> (5 * i)) & 31) as usize] as char).collect()
 }

@@ -17,8 +17,10 @@ use sqlx::{AnyPool, SqlSafeStr};
 pub use records::{EventRecord, MapRecord, SessionRecord, now_ms, parse_revision, revision_text};
 
 /// The schema's versions, oldest first, built into the binary.
-const MIGRATIONS: [(i64, &str, &str); 1] =
-    [(1, "sessions", include_str!("../../migrations/0001_sessions.sql"))];
+const MIGRATIONS: [(i64, &str, &str); 2] = [
+    (1, "sessions", include_str!("../../migrations/0001_sessions.sql")),
+    (2, "tenants", include_str!("../../migrations/0002_tenants.sql")),
+];
 
 /// Why the store failed.
 #[derive(Debug, thiserror::Error)]
@@ -222,7 +224,7 @@ impl Store {
     pub async fn session(&self, id: &str) -> Result<Option<(SessionRecord, Vec<EventRecord>)>, StoreError> {
         let Some(row) = sqlx::query(
             "SELECT id, map_id, map_revision, policy, model_sha256, seed, instance, first_reply, \
-             created_ms FROM sessions WHERE id = $1",
+             created_ms, tenant FROM sessions WHERE id = $1",
         )
         .bind(id)
         .fetch_optional(&self.pool)
@@ -240,6 +242,7 @@ impl Store {
             spec: parse(&row.try_get::<String, _>(6)?, "instance")?,
             first: parse(&row.try_get::<String, _>(7)?, "first_reply")?,
             created_ms: row.try_get(8)?,
+            tenant: row.try_get(9)?,
         };
         let rows = sqlx::query(
             "SELECT seq, event_id, event, map_revision, reply FROM events WHERE session_id = $1 ORDER BY seq",

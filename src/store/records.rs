@@ -18,6 +18,8 @@ pub struct MapRecord {
 #[derive(Debug, Clone)]
 pub struct SessionRecord {
     pub id: String,
+    /// Whose session it is.
+    pub tenant: String,
     pub map_id: String,
     /// The map revision the session started on.
     pub map_revision: u64,

@@ -23,6 +23,7 @@ enum Write {
 
 struct SessionRow {
     id: String,
+    tenant: String,
     map_id: String,
     map_revision: String,
     policy: String,
@@ -100,6 +101,7 @@ impl Writer {
     pub(super) async fn create(&self, s: &SessionRecord) -> Result<(), StoreError> {
         let row = SessionRow {
             id: s.id.clone(),
+            tenant: s.tenant.clone(),
             map_id: s.map_id.clone(),
             map_revision: revision_text(s.map_revision),
             policy: s.policy.clone(),
@@ -206,7 +208,8 @@ async fn apply(conn: &mut AnyConnection, write: &Write) -> Result<Written, sqlx:
         Write::Create(s) => {
             sqlx::query(
                 "INSERT INTO sessions (id, map_id, map_revision, policy, model_sha256, seed, \
-                 instance, first_reply, created_ms) VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9)",
+                 instance, first_reply, created_ms, tenant) \
+                 VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9, $10)",
             )
             .bind(&s.id)
             .bind(&s.map_id)
@@ -217,6 +220,7 @@ async fn apply(conn: &mut AnyConnection, write: &Write) -> Result<Written, sqlx:
             .bind(&s.instance)
             .bind(&s.first_reply)
             .bind(s.created_ms)
+            .bind(&s.tenant)
             .execute(&mut *conn)
             .await?;
             Ok(Written::Created)

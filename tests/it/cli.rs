@@ -70,7 +70,10 @@ fn help_explains_every_command() {
         .filter_map(|l| l.trim().split_once(' ').map(|(name, help)| (name, help.trim())))
         .collect();
     let names: Vec<&str> = commands.iter().map(|c| c.0).collect();
-    assert_eq!(names, ["maps", "scenario", "solve", "serve", "loadtest", "bench", "eval", "replay", "help"]);
+    assert_eq!(
+        names,
+        ["maps", "scenario", "solve", "serve", "keys", "loadtest", "bench", "eval", "replay", "help"]
+    );
     assert!(commands.iter().all(|(_, help)| !help.is_empty()), "{commands:?}");
     let o = mrta(&["scenario", "gen", "--help"]);
     assert!(String::from_utf8_lossy(&o.stdout).contains("--with-distances"));

@@ -42,6 +42,17 @@ fn kubernetes_manifests_parse_and_agree_with_the_service() {
     assert_eq!(key["name"], secret["metadata"]["name"]);
     let url = secret["stringData"][key["key"].as_str().unwrap()].as_str().unwrap();
     assert!(url.starts_with("postgres://"), "{url}");
+    // the keys file is the mounted Secret's, and what it ships parses
+    let keys_file = env.iter().find(|e| e["name"].as_str() == Some("MRTA_KEYS_FILE")).expect("keys are on");
+    let keys_file = std::path::Path::new(keys_file["value"].as_str().unwrap());
+    let keys = yaml("k8s/keys-secret.yaml");
+    let volumes = d["spec"]["template"]["spec"]["volumes"].as_sequence().unwrap();
+    let volume = volumes.iter().find(|v| v["secret"]["secretName"] == keys["metadata"]["name"]).unwrap();
+    let mount =
+        c["volumeMounts"].as_sequence().unwrap().iter().find(|m| m["name"] == volume["name"]).unwrap();
+    assert_eq!(keys_file.parent().unwrap().to_str(), mount["mountPath"].as_str());
+    let file_name = keys_file.file_name().unwrap().to_str().unwrap();
+    mrta::service::auth::Keys::parse(keys["stringData"][file_name].as_str().unwrap()).unwrap();
     let hpa = yaml("k8s/hpa.yaml");
     assert_eq!(hpa["spec"]["scaleTargetRef"]["name"], d["metadata"]["name"]);
     let pvc = yaml("k8s/models-pvc.yaml");
@@ -62,6 +73,9 @@ fn compose_and_dockerfiles_are_complete() {
     assert!(compose["services"]["mrta"]["build"]["dockerfile"].as_str().is_some());
     assert!(compose["services"]["otel-collector"]["image"].as_str().is_some());
     let store = compose["services"]["mrta"]["environment"]["MRTA_STORE"].as_str().unwrap();
+    let keys = compose["services"]["mrta"]["environment"]["MRTA_KEYS_FILE"].as_str().expect("keys are on");
+    let mounted = compose["services"]["mrta"]["volumes"].as_sequence().unwrap();
+    assert!(mounted.iter().any(|v| v.as_str().unwrap().contains(&format!(":{keys}"))), "{keys} is mounted");
     assert!(store.starts_with("postgres://") && store.contains("@postgres:"), "{store}");
     assert!(compose["services"]["postgres"]["image"].as_str().unwrap().starts_with("postgres:"));
     let otel = yaml("otel-collector.yaml");

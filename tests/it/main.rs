@@ -1,5 +1,6 @@
 //! Integration tests, one binary: `cargo test --test it`.
 
+mod auth;
 mod cli;
 mod deploy;
 mod distance;

@@ -185,3 +185,29 @@ fn every_response_has_the_documented_shape() {
     assert!(check(&spec, &map, &with(good.clone(), "colour", json!(1)), "$").is_err());
     assert!(check(&spec, &map, &with(good, "width", json!("wide")), "$").is_err());
 }
+
+#[test]
+fn with_keys_every_api_route_needs_one_as_documented() {
+    let spec = spec();
+    let dir = tempfile::tempdir().unwrap();
+    let keys = dir.path().join("keys.toml");
+    std::fs::write(&keys, "").unwrap();
+    let s = spawn(|c| c.keys_file = Some(keys.clone()));
+    for (method, path) in ROUTES {
+        let url = format!("{}{}", s.base, path.replace("{id}", "x"));
+        let r =
+            s.agent.run(ureq::http::Request::builder().method(method).uri(&url).body(()).unwrap()).unwrap();
+        let status = r.status().as_u16();
+        // `security: []` (no key at all) or a list with `{}` (a key is optional)
+        let security = &spec["paths"][path][method.to_lowercase()]["security"];
+        let open = security.as_array().is_some_and(|s| s.is_empty() || s.iter().any(|r| r == &json!({})));
+        if path.starts_with("/v1") {
+            assert_eq!(status, 401, "{method} {path} without a key");
+            assert!(r.headers().contains_key("www-authenticate"), "{method} {path}");
+            documented_response(&spec, method, path, 401);
+        } else {
+            assert!(open, "{method} {path} is documented as open");
+            assert_ne!(status, 401, "{method} {path} needs no key");
+        }
+    }
+}

@@ -147,7 +147,7 @@ fn one_idle_event_at_two_replicas_at_once_gives_one_assignment() {
 }
 
 /// The REST instance body as a gRPC request.
-fn grpc_request(body: &Value, policy: &str) -> pb::SolveRequest {
+pub fn grpc_request(body: &Value, policy: &str) -> pb::SolveRequest {
     let mut spec = body.clone();
     spec["map"] = spec.as_object_mut().unwrap().remove("map_id").unwrap();
     pb::solve_request(&serde_json::from_value(spec).unwrap(), Some(policy))

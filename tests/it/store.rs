@@ -240,6 +240,7 @@ fn start_record(id: &str) -> mrta::store::SessionRecord {
     spec["map"] = spec.as_object_mut().unwrap().remove("map_id").unwrap();
     mrta::store::SessionRecord {
         id: id.into(),
+        tenant: "acme".into(),
         map_id: "maze-100-c10".into(),
         map_revision: 7,
         policy: "edf".into(),
@@ -283,6 +284,7 @@ async fn the_log_takes_each_sequence_number_and_event_id_once() {
     );
     let (kept, log) = store.session("s-1").await.unwrap().unwrap();
     assert_eq!((kept.seed, kept.map_revision), (u64::MAX, 7), "every bit of a u64 survives");
+    assert_eq!(kept.tenant, "acme", "the owner is kept");
     assert_eq!(log, vec![event(1, Some("a")), event(2, None), event(3, None)]);
     assert!(store.delete_session("s-1").await.unwrap());
     assert_eq!(store.append("s-1", &event(4, None)).await.unwrap(), Appended::Gone);
