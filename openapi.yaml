@@ -14,8 +14,10 @@ info:
     carries `Authorization: Bearer KEY` (`mrta keys new` makes keys); without one, or with an
     unknown key, it gets 401 `unauthenticated` and a `WWW-Authenticate: Bearer` header. A key
     acts for its tenant: a tenant's sessions are invisible to every other tenant (404, as for
-    an id that does not exist). A server without keys serves one anonymous tenant, on loopback
-    addresses only.
+    an id that does not exist), and so are its uploaded maps (two tenants may upload different
+    maps under one id). Bundled maps are shared and read-only: `cells_changed` on one makes a
+    copy that only the changing tenant's sessions use. A server without keys serves one
+    anonymous tenant, on loopback addresses only.
 security:
   - bearer: []
 paths:

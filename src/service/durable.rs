@@ -5,6 +5,7 @@
 use std::collections::HashMap;
 use std::sync::Arc;
 
+use super::maps::{public_id, tenant_key};
 use super::{App, MapEntry, ServiceError, Session, Tenant};
 use crate::fleet::{Fleet, FleetLimits, Logged};
 use crate::map::Cell;
@@ -20,22 +21,60 @@ impl App {
         Ok(self.exec.off_core(|| self.runtime.block_on(call))?)
     }
 
-    /// Map `id`: the registry's, or the store's head (kept by another replica, or before a
-    /// restart), registered on first use.
-    pub fn map(&self, id: &str) -> Result<Arc<MapEntry>, ServiceError> {
-        if let Some(map) = self.maps.get(id) {
+    /// Map `id` as `tenant` sees it: its own (an upload, or its changed copy of a bundled
+    /// map), else the bundled one; another tenant's maps do not exist for it.
+    pub fn map(&self, tenant: &Tenant, id: &str) -> Result<Arc<MapEntry>, ServiceError> {
+        let not_found = || ServiceError::NotFound { what: "map", id: id.to_string() };
+        if id.contains('/') {
+            return Err(not_found());
+        }
+        let own = tenant_key(tenant, id);
+        if let Some(map) = self.maps.get(&own).or_else(|| self.maps.get(id).filter(|m| m.visible_to(tenant)))
+        {
             return Ok(map);
         }
-        let not_found = || ServiceError::NotFound { what: "map", id: id.to_string() };
-        let store = self.store.as_ref().ok_or_else(not_found)?;
-        let head = self.wait(store.map_head(id))?.ok_or_else(not_found)?;
-        self.install_map(store, id, head)
+        for key in [own.as_str(), id] {
+            if let Some(map) = self.stored_head(key)?.filter(|m| m.visible_to(tenant)) {
+                return Ok(map);
+            }
+        }
+        Err(not_found())
+    }
+
+    /// The store's head of map `key` (kept by another replica, or before a restart),
+    /// registered here.
+    fn stored_head(&self, key: &str) -> Result<Option<Arc<MapEntry>>, ServiceError> {
+        let Some(store) = &self.store else { return Ok(None) };
+        match self.wait(store.map_head(key))? {
+            Some(head) => Ok(Some(self.install_map(store, key, head)?)),
+            None => Ok(None),
+        }
     }
 
     /// Registers revision `revision` of map `id` from the store as the map's head.
     fn install_map(&self, store: &Store, id: &str, revision: u64) -> Result<Arc<MapEntry>, ServiceError> {
         let entry = self.stored_map(store, id, revision)?;
         Ok(self.maps.insert(entry))
+    }
+
+    /// Revision `revision` of the first of `keys` that has it: the registry's head, or the
+    /// store's.
+    fn revision_of(
+        &self,
+        store: &Store,
+        keys: &[String],
+        revision: u64,
+    ) -> Result<Arc<MapEntry>, ServiceError> {
+        for key in keys {
+            if let Some(head) = self.maps.get(key).filter(|m| m.revision() == revision) {
+                return Ok(head);
+            }
+            if let Some(record) = self.wait(store.map(key, revision))? {
+                let entry = MapEntry::from_record(&record, self.config.map_limits());
+                return entry.map(Arc::new).map_err(ServiceError::Internal);
+            }
+        }
+        Err(ServiceError::Internal(format!("map {} revision {revision:016x} is not in the store", keys[0])))
     }
 
     fn stored_map(&self, store: &Store, id: &str, revision: u64) -> Result<MapEntry, ServiceError> {
@@ -63,25 +102,29 @@ impl App {
         }
     }
 
-    /// Blocks and frees cells of `map` (the head the caller saw): the new revision is kept and
-    /// made the head before any session uses it.
+    /// Blocks and frees cells of `map` (the head `tenant` saw) for `tenant`: in place when the
+    /// map is its own, else (a bundled map) in a copy of its own that only its sessions see.
+    /// The new revision is kept and made the head before any session uses it.
     pub(super) fn change_cells(
         &self,
+        tenant: &Tenant,
         map: &MapEntry,
         blocked: &[Cell],
         freed: &[Cell],
     ) -> Result<Arc<MapEntry>, ServiceError> {
         let _one_at_a_time = self.map_writes.lock().unwrap_or_else(|e| e.into_inner());
-        let changed = self.maps.update_cells(&map.id, blocked, freed)?;
+        let into = if map.owned_by(tenant) { map.id.clone() } else { tenant_key(tenant, map.public_id()) };
+        let changed = self.maps.update_cells((&map.id, &into), blocked, freed)?;
         let Some(store) = &self.store else { return Ok(changed) };
-        if changed.revision() != map.revision() {
+        if changed.revision() != map.revision() || into != map.id {
             self.wait(store.put_map(&changed.record()))?;
-            if !self.wait(store.move_head(&map.id, Some(map.revision()), changed.revision()))? {
+            let from = (into == map.id).then(|| map.revision());
+            if !self.wait(store.move_head(&into, from, changed.revision()))? {
                 // another replica changed the map first: take its head, and let the client retry
-                if let Some(head) = self.wait(store.map_head(&map.id))? {
-                    self.install_map(store, &map.id, head)?;
+                if let Some(head) = self.wait(store.map_head(&into))? {
+                    self.install_map(store, &into, head)?;
                 }
-                return Err(ServiceError::Unavailable(format!("map {} changed meanwhile", map.id)));
+                return Err(ServiceError::Unavailable(format!("map {} changed meanwhile", map.public_id())));
             }
         }
         Ok(changed)
@@ -120,11 +163,17 @@ impl App {
         let Some(store) = self.store.as_ref().filter(|s| s.backend() == Backend::Postgres) else {
             return Ok(true);
         };
-        let (seq, head) = self.wait(store.latest(&session.id, &session.map.id))?;
+        // the tenant's own map: its upload, or the copy of a bundled map it changed (perhaps
+        // on another replica)
+        let key = match session.map.is_shared() {
+            true => tenant_key(&session.tenant, session.map.public_id()),
+            false => session.map.id.clone(),
+        };
+        let (seq, head) = self.wait(store.latest(&session.id, &key))?;
         if let Some(head) = head
-            && self.maps.get(&session.map.id).is_none_or(|m| m.revision() != head)
+            && self.maps.get(&key).is_none_or(|m| m.revision() != head)
         {
-            self.install_map(store, &session.map.id, head)?;
+            self.install_map(store, &key, head)?;
         }
         Ok(seq == session.seq())
     }
@@ -136,16 +185,14 @@ impl App {
         let store = self.store.as_ref().ok_or_else(not_found)?;
         let (start, log) = self.wait(store.session(id))?.ok_or_else(not_found)?;
         let started = std::time::Instant::now();
+        let tenant = Tenant::named(&start.tenant);
+        // the map it started on, and the tenant's copy once it changed a bundled map
+        let keys = [start.map_id.clone(), tenant_key(&tenant, public_id(&start.map_id))];
         let mut revisions: HashMap<u64, Arc<MapEntry>> = HashMap::new();
         for revision in std::iter::once(start.map_revision).chain(log.iter().map(|e| e.map_revision)) {
-            if revisions.contains_key(&revision) {
-                continue;
+            if !revisions.contains_key(&revision) {
+                revisions.insert(revision, self.revision_of(store, &keys, revision)?);
             }
-            let entry = match self.maps.get(&start.map_id).filter(|m| m.revision() == revision) {
-                Some(head) => head,
-                None => Arc::new(self.stored_map(store, &start.map_id, revision)?),
-            };
-            revisions.insert(revision, entry);
         }
         let connectivity = start.spec.connectivity;
         let routing_at = |revision| revisions.get(&revision).map(|m| m.routing(connectivity).clone());
@@ -179,7 +226,6 @@ impl App {
             ms = started.elapsed().as_millis() as u64,
             "session restored"
         );
-        let tenant = Tenant::named(&start.tenant);
         Ok(Session::restored((id.to_string(), tenant, map, name), fleet, policy, &log, &self.config.limits))
     }
 

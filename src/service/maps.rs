@@ -1,6 +1,11 @@
-//! The map registry: maps by id, each with its revision (the grid's content fingerprint) and a
-//! routing view per connectivity. Distance fields live in the shared `DistanceCache`, keyed by
-//! id and revision, so every session and protocol reuses them.
+//! The map registry: maps by key, each with its revision (the grid's content fingerprint) and
+//! a routing view per connectivity. Distance fields live in the shared `DistanceCache`, keyed by
+//! key and revision, so every session and protocol reuses them.
+//!
+//! Keys: a bundled map (the maps folder) is its file stem, read-only and seen by every tenant.
+//! A tenant's map (an upload, or its changed copy of a bundled map) is `TENANT/ID`, seen only
+//! by that tenant, under `ID`; map ids have no `/`, so keys never clash. Maps uploaded before
+//! tenants existed keep their bare ids and belong to the anonymous tenant.
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -8,13 +13,24 @@ use std::sync::{Arc, RwLock};
 
 use serde::Serialize;
 
-use super::ServiceError;
+use super::{ServiceError, Tenant};
 use crate::map::{Cell, Connectivity, Grid, MapLimits, RoutingMap, parse_map, to_movingai};
 use crate::store::MapRecord;
+
+/// The id a tenant knows map `key` by: the key without the tenant.
+pub fn public_id(key: &str) -> &str {
+    key.split_once('/').map_or(key, |(_, id)| id)
+}
+
+/// The key of tenant `tenant`'s map `id`.
+pub fn tenant_key(tenant: &Tenant, id: &str) -> String {
+    format!("{tenant}/{id}")
+}
 
 /// One registered map.
 #[derive(Debug)]
 pub struct MapEntry {
+    /// The registry's (and the store's) key: see the module's comment.
     pub id: String,
     pub source: &'static str,
     pub grid: Arc<Grid>,
@@ -41,6 +57,28 @@ impl MapEntry {
         self.eight.revision()
     }
 
+    /// The id its tenant knows it by: the key without the tenant.
+    pub fn public_id(&self) -> &str {
+        public_id(&self.id)
+    }
+
+    /// A bundled map every tenant shares (read-only).
+    pub fn is_shared(&self) -> bool {
+        self.source == "bundled" && !self.id.contains('/')
+    }
+
+    /// Whether `tenant` may change this map in place: its own upload or copy.
+    pub fn owned_by(&self, tenant: &Tenant) -> bool {
+        match self.id.split_once('/') {
+            Some((owner, _)) => owner == tenant.name(),
+            None => !self.is_shared() && tenant.name() == Tenant::ANONYMOUS,
+        }
+    }
+
+    pub fn visible_to(&self, tenant: &Tenant) -> bool {
+        self.is_shared() || self.owned_by(tenant)
+    }
+
     /// This revision as the store keeps it.
     pub fn record(&self) -> MapRecord {
         let (id, source, grid) = (self.id.clone(), self.source.to_string(), to_movingai(&self.grid));
@@ -65,7 +103,7 @@ impl MapEntry {
 
     pub fn info(&self) -> MapInfo {
         MapInfo {
-            id: self.id.clone(),
+            id: self.public_id().to_string(),
             revision: format!("{:016x}", self.revision()),
             width: self.grid.width(),
             height: self.grid.height(),
@@ -83,7 +121,8 @@ pub struct MapInfo {
     pub width: u32,
     pub height: u32,
     pub free_cells: usize,
-    /// "bundled" (from the maps folder at start) or "uploaded".
+    /// "bundled" (from the maps folder at start, or a tenant's changed copy of one) or
+    /// "uploaded".
     pub source: &'static str,
 }
 
@@ -134,10 +173,12 @@ impl MapRegistry {
         entry
     }
 
-    /// Registers MovingAI `text` under `id` (default: from its content). Uploading the same
-    /// content again is not an error; other content under a taken id is.
+    /// Registers MovingAI `text` as `tenant`'s map `id` (default: from its content).
+    /// Uploading the same content again is not an error; other content under a taken id (or a
+    /// bundled map's) is.
     pub fn upload(
         &self,
+        tenant: &Tenant,
         id: Option<&str>,
         text: &str,
         limits: MapLimits,
@@ -151,26 +192,31 @@ impl MapRegistry {
             }
             None => format!("map-{:016x}", grid.fingerprint()),
         };
-        if let Some(old) = self.get(&id) {
+        let key = tenant_key(tenant, &id);
+        // a bundled map's id is taken for every tenant (its content again is fine)
+        let taken = self.get(&id).filter(|m| m.is_shared()).or_else(|| self.get(&key));
+        if let Some(old) = taken {
             if old.grid.as_ref() == &grid {
                 return Ok((old, false));
             }
             return Err(ServiceError::Duplicate { what: "map", id });
         }
-        Ok((self.insert(MapEntry::new(id, "uploaded", grid)), true))
+        Ok((self.insert(MapEntry::new(key, "uploaded", grid)), true))
     }
 
-    /// Blocks and frees cells of map `id`: a new revision under the same id, whose distance
-    /// fields are computed afresh on demand (the cache keys fields by revision). Sessions on the
-    /// map move to the new revision at their next event. Nothing changes when a cell is refused.
+    /// Blocks and frees cells of map `from` as `into` (the same key, or a tenant's copy of a
+    /// bundled map): a new revision, whose distance fields are computed afresh on demand (the
+    /// cache keys fields by revision). Sessions on the map move to the new revision at their
+    /// next event. Nothing changes when a cell is refused.
     pub fn update_cells(
         &self,
-        id: &str,
+        (from, into): (&str, &str),
         blocked: &[Cell],
         freed: &[Cell],
     ) -> Result<Arc<MapEntry>, ServiceError> {
         let mut maps = self.maps.write().unwrap_or_else(|e| e.into_inner());
-        let old = maps.get(id).ok_or_else(|| ServiceError::NotFound { what: "map", id: id.to_string() })?;
+        let old =
+            maps.get(from).ok_or_else(|| ServiceError::NotFound { what: "map", id: from.to_string() })?;
         let mut grid = old.grid.as_ref().clone();
         for (list, cells) in [("blocked", blocked), ("freed", freed)] {
             for (i, &c) in cells.iter().enumerate() {
@@ -190,12 +236,12 @@ impl MapRegistry {
         }
         blocked.iter().for_each(|&c| grid.set(c, false));
         freed.iter().for_each(|&c| grid.set(c, true));
-        if grid == *old.grid {
+        if grid == *old.grid && from == into {
             return Ok(old.clone());
         }
-        let entry = Arc::new(MapEntry::new(id.to_string(), old.source, grid));
-        maps.insert(id.to_string(), entry.clone());
-        tracing::info!(map = id, revision = %format!("{:016x}", entry.revision()), "map cells changed");
+        let entry = Arc::new(MapEntry::new(into.to_string(), old.source, grid));
+        maps.insert(into.to_string(), entry.clone());
+        tracing::info!(map = into, revision = %format!("{:016x}", entry.revision()), "map cells changed");
         Ok(entry)
     }
 
@@ -203,17 +249,23 @@ impl MapRegistry {
         self.maps.read().unwrap_or_else(|e| e.into_inner()).get(id).cloned()
     }
 
-    pub fn find(&self, id: &str) -> Result<Arc<MapEntry>, ServiceError> {
-        self.get(id).ok_or_else(|| ServiceError::NotFound { what: "map", id: id.to_string() })
-    }
-
     /// Every map's current revision.
     pub fn entries(&self) -> Vec<Arc<MapEntry>> {
         self.maps.read().unwrap_or_else(|e| e.into_inner()).values().cloned().collect()
     }
 
-    pub fn list(&self) -> Vec<MapInfo> {
-        self.maps.read().unwrap_or_else(|e| e.into_inner()).values().map(|m| m.info()).collect()
+    /// The maps `tenant` sees: the bundled ones (its copy in place of one it changed) and its
+    /// own, by public id.
+    pub fn list(&self, tenant: &Tenant) -> Vec<MapInfo> {
+        let maps = self.maps.read().unwrap_or_else(|e| e.into_inner());
+        let mut seen = BTreeMap::new();
+        for m in maps.values().filter(|m| m.visible_to(tenant)) {
+            // a tenant's own map (its copy) wins over the bundled one of the same id
+            if m.owned_by(tenant) || !seen.contains_key(m.public_id()) {
+                seen.insert(m.public_id().to_string(), m.info());
+            }
+        }
+        seen.into_values().collect()
     }
 
     pub fn len(&self) -> usize {

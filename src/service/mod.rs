@@ -141,8 +141,13 @@ impl App {
     }
 
     /// Registers an uploaded map (see [`MapRegistry::upload`]); the service may become ready.
-    pub fn upload_map(&self, id: Option<&str>, text: &str) -> Result<(Arc<MapEntry>, bool), ServiceError> {
-        let (entry, created) = self.maps.upload(id, text, self.config.map_limits())?;
+    pub fn upload_map(
+        &self,
+        tenant: &Tenant,
+        id: Option<&str>,
+        text: &str,
+    ) -> Result<(Arc<MapEntry>, bool), ServiceError> {
+        let (entry, created) = self.maps.upload(tenant, id, text, self.config.map_limits())?;
         self.store_upload(&entry)?;
         self.ready.send_replace(self.ready());
         Ok((entry, created))
@@ -157,7 +162,7 @@ impl App {
         seed: u64,
         spec: InstanceSpec,
     ) -> Result<InstanceRequest, ServiceError> {
-        let map = self.map(map_id)?;
+        let map = self.map(tenant, map_id)?;
         let limits = &self.config.limits;
         for (what, n, limit) in
             [("robots", spec.robots.len(), limits.robots), ("tasks", spec.tasks.len(), limits.tasks)]
@@ -214,7 +219,8 @@ impl App {
         };
         self.add_session(session, record)?;
         tracing::info!(assignments = assignments.len(), "session created");
-        Ok(SessionCreated { id, map_id: req.map.id.clone(), policy: name, assignments })
+        let map_id = req.map.public_id().to_string();
+        Ok(SessionCreated { id, map_id, policy: name, assignments })
     }
 
     /// Applies `event` to session `id` (blocking). An event carrying an `event_id` the session
@@ -258,11 +264,11 @@ impl App {
             tracing::debug!("a retried event: the recorded reply");
             return Ok(Some(reply));
         }
-        let mut map = self.map(&s.map.id)?;
+        let mut map = self.map(&s.tenant, s.map.public_id())?;
         if let Event::CellsChanged { blocked, freed, time } = &event {
             // every check before the shared map changes, so a refused event changes nothing
             s.check_cells(*time, blocked)?;
-            map = self.change_cells(&map, blocked, freed)?;
+            map = self.change_cells(&s.tenant, &map, blocked, freed)?;
         }
         let logged = self.store.is_some().then(|| (event_id.clone(), event.clone()));
         let map_revision = map.revision();

@@ -157,6 +157,7 @@ struct UploadQuery {
 
 async fn upload_map(
     State(app): State<Arc<App>>,
+    Extension(tenant): Extension<Tenant>,
     Query(q): Query<UploadQuery>,
     b: std::result::Result<Bytes, BytesRejection>,
 ) -> Result<Response> {
@@ -168,20 +169,27 @@ async fn upload_map(
         .blocking(Work::Bulk, move || {
             let text = std::str::from_utf8(&b)
                 .map_err(|_| ServiceError::invalid("body", "MovingAI map text must be UTF-8"))?;
-            app.upload_map(q.id.as_deref(), text)
+            app.upload_map(&tenant, q.id.as_deref(), text)
         })
         .await?;
     let status = if created { StatusCode::CREATED } else { StatusCode::OK };
     Ok((status, Json(entry.info())).into_response())
 }
 
-async fn list_maps(State(app): State<Arc<App>>) -> Json<serde_json::Value> {
-    Json(json!({"maps": app.maps.list()}))
+async fn list_maps(
+    State(app): State<Arc<App>>,
+    Extension(tenant): Extension<Tenant>,
+) -> Json<serde_json::Value> {
+    Json(json!({"maps": app.maps.list(&tenant)}))
 }
 
-async fn get_map(State(app): State<Arc<App>>, Path(id): Path<String>) -> Result<Json<super::MapInfo>> {
+async fn get_map(
+    State(app): State<Arc<App>>,
+    Extension(tenant): Extension<Tenant>,
+    Path(id): Path<String>,
+) -> Result<Json<super::MapInfo>> {
     // a map another replica keeps is looked up in the store
-    Ok(Json(app.clone().exec.blocking(Work::Decision, move || app.map(&id)).await?.info()))
+    Ok(Json(app.clone().exec.blocking(Work::Decision, move || app.map(&tenant, &id)).await?.info()))
 }
 
 async fn list_policies(State(app): State<Arc<App>>) -> Json<serde_json::Value> {
@@ -209,7 +217,7 @@ fn instance_request(app: &App, tenant: &Tenant, body: &[u8]) -> Result<InstanceR
     if instance.contains_key("map") {
         return Err(ServiceError::invalid("map", "not used here: name the map by `map_id`"));
     }
-    app.map(&map_id)?;
+    app.map(tenant, &map_id)?;
     instance.insert("map".into(), serde_json::Value::String(map_id.clone()));
     let spec: InstanceSpec =
         serde_path_to_error::deserialize(serde_json::Value::Object(instance)).map_err(path_error)?;

@@ -159,7 +159,7 @@ impl Session {
     pub fn view(&self) -> SessionView {
         SessionView {
             id: self.id.clone(),
-            map_id: self.map.id.clone(),
+            map_id: self.map.public_id().to_string(),
             map_revision: format!("{:016x}", self.fleet.revision()),
             policy: self.policy_name.clone(),
             pending_tasks: self.fleet.pending_count(),

@@ -221,3 +221,101 @@ fn a_bad_keys_file_is_refused_at_start_naming_the_entry() {
     assert_eq!(out.status.code(), Some(2));
     assert!(stderr(&out).contains("--tenant"), "{}", stderr(&out));
 }
+
+/// A map of `width` x `height` open cells, as MovingAI text.
+fn open_map(width: usize, height: usize) -> String {
+    let row = ".".repeat(width);
+    format!("type octile\nheight {height}\nwidth {width}\nmap\n{}\n", vec![row; height].join("\n"))
+}
+
+fn upload(s: &Served, key: &str, id: &str, text: &str) -> Reply {
+    let url = format!("{}/v1/maps?id={id}", s.base);
+    reply(
+        agent()
+            .post(&url)
+            .header("authorization", &format!("Bearer {key}"))
+            .content_type("text/plain")
+            .send(text),
+    )
+}
+
+fn map_ids(s: &Served, key: &str) -> Vec<String> {
+    let maps = call(s, "GET", "/v1/maps", Some(key), None).body["maps"].clone();
+    maps.as_array().unwrap().iter().map(|m| m["id"].as_str().unwrap().to_string()).collect()
+}
+
+#[test]
+fn a_tenants_maps_and_map_changes_are_its_own() {
+    let dir = tempfile::tempdir().unwrap();
+    let keys = dir.path().join("keys.toml");
+    let (acme, globex) = (new_key(&keys, "acme"), new_key(&keys, "globex"));
+    let store = format!("sqlite://{}/mrta.db", dir.path().display());
+    let serve =
+        Serve { store, env: vec![("MRTA_KEYS_FILE", keys.display().to_string())], ..Default::default() };
+    let s = serve.start();
+
+    // uploads: one id, two tenants, two maps; invisible across; a bundled id stays taken
+    assert_eq!(upload(&s, &acme, "yard", &open_map(20, 10)).status, 201);
+    assert_eq!(call(&s, "GET", "/v1/maps/yard", Some(&globex), None).status, 404);
+    assert!(!map_ids(&s, &globex).contains(&"yard".to_string()));
+    assert_eq!(upload(&s, &globex, "yard", &open_map(30, 30)).status, 201, "globex's own yard");
+    assert_eq!(call(&s, "GET", "/v1/maps/yard", Some(&acme), None).body["width"], 20);
+    assert_eq!(call(&s, "GET", "/v1/maps/yard", Some(&globex), None).body["width"], 30);
+    let bundled = std::fs::read_to_string(crate::helpers::maps_dir().join("maze-100-c10.map")).unwrap();
+    assert_eq!(upload(&s, &acme, "maze-100-c10", &bundled).status, 200, "the bundled content again");
+    assert_eq!(upload(&s, &acme, "maze-100-c10", &open_map(5, 5)).status, 409, "a bundled id is taken");
+    let mine = map_ids(&s, &acme);
+    assert!(mine.contains(&"yard".to_string()) && mine.contains(&"maze-100-c10".to_string()), "{mine:?}");
+
+    // cells_changed on a bundled map: acme's copy; globex's sessions and solves never see it
+    let map = "maze-100-c10";
+    let (body, local) = instance(map, 2, 6, 9);
+    let rev0 = call(&s, "GET", &format!("/v1/maps/{map}"), Some(&globex), None).body["revision"].clone();
+    let create = |key: &str| {
+        let r =
+            call(&s, "POST", "/v1/sessions", Some(key), Some(&with(body.clone(), "policy", json!("edf"))));
+        assert_eq!(r.status, 201, "{:?}", r.body);
+        r.body["id"].as_str().unwrap().to_string()
+    };
+    let (a1, g1) = (create(&acme), create(&globex));
+    // every free cell but those of robots and tasks
+    let grid = crate::helpers::shipped(&format!("{map}.map"));
+    let keep: Vec<_> =
+        local.robots.iter().map(|r| r.cell).chain(local.tasks.iter().map(|t| t.cell)).collect();
+    let robots = call(&s, "GET", &format!("/v1/sessions/{a1}"), Some(&acme), None).body["robots"].clone();
+    let heading: Vec<Value> = robots.as_array().unwrap().iter().map(|r| r["cell"].clone()).collect();
+    let blocked: Vec<Value> = (0..grid.height())
+        .flat_map(|y| (0..grid.width()).map(move |x| mrta::map::Cell::new(x, y)))
+        .filter(|&c| grid.is_free(c) && !keep.contains(&c))
+        .map(|c| json!([c.x, c.y]))
+        .filter(|c| !heading.contains(c))
+        .take(300)
+        .collect();
+    let changed = json!({"type": "cells_changed", "time": 0.5, "blocked": blocked});
+    let r = call(&s, "POST", &format!("/v1/sessions/{a1}/events"), Some(&acme), Some(&changed));
+    assert_eq!(r.status, 200, "{:?}", r.body);
+    let acme_rev = call(&s, "GET", &format!("/v1/maps/{map}"), Some(&acme), None).body["revision"].clone();
+    assert_ne!(acme_rev, rev0, "acme sees its changed copy");
+    let check_globex = |s: &Served| {
+        assert_eq!(call(s, "GET", &format!("/v1/maps/{map}"), Some(&globex), None).body["revision"], rev0);
+        let v = call(s, "GET", &format!("/v1/sessions/{g1}"), Some(&globex), None);
+        assert_eq!((v.body["map_id"].as_str(), &v.body["map_revision"]), (Some(map), &rev0), "{:?}", v.body);
+        let solved =
+            call(s, "POST", "/v1/solve", Some(&globex), Some(&with(body.clone(), "policy", json!("edf"))));
+        assert_eq!(solved.status, 200, "{:?}", solved.body);
+    };
+    check_globex(&s);
+    // acme's next session on the map starts on its copy
+    let a2 = create(&acme);
+    let v = call(&s, "GET", &format!("/v1/sessions/{a2}"), Some(&acme), None);
+    assert_eq!((v.body["map_id"].as_str(), &v.body["map_revision"]), (Some(map), &acme_rev));
+
+    // and all of it after a restart
+    s.stop(Duration::from_secs(30));
+    let s = serve.start();
+    check_globex(&s);
+    let v = call(&s, "GET", &format!("/v1/sessions/{a1}"), Some(&acme), None);
+    assert_eq!(v.body["map_revision"], acme_rev, "acme's session is restored on its copy: {:?}", v.body);
+    assert_eq!(call(&s, "GET", "/v1/maps/yard", Some(&globex), None).body["width"], 30);
+    s.stop(Duration::from_secs(30));
+}
