@@ -190,8 +190,8 @@ impl App {
         let keys = [start.map_id.clone(), tenant_key(&tenant, public_id(&start.map_id))];
         let mut revisions: HashMap<u64, Arc<MapEntry>> = HashMap::new();
         for revision in std::iter::once(start.map_revision).chain(log.iter().map(|e| e.map_revision)) {
-            if !revisions.contains_key(&revision) {
-                revisions.insert(revision, self.revision_of(store, &keys, revision)?);
+            if let std::collections::hash_map::Entry::Vacant(slot) = revisions.entry(revision) {
+                slot.insert(self.revision_of(store, &keys, revision)?);
             }
         }
         let connectivity = start.spec.connectivity;
