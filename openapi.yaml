@@ -277,7 +277,7 @@ components:
           properties:
             code:
               type: string
-              enum: [invalid_argument, not_found, already_exists, failed_precondition, stale_event, idempotency_key_reused, too_large, resource_exhausted, deadline_exceeded, unauthenticated, unavailable, internal]
+              enum: [invalid_argument, not_found, already_exists, failed_precondition, stale_event, idempotency_key_reused, too_large, resource_exhausted, deadline_exceeded, request_timeout, unauthenticated, unavailable, internal]
             message: {type: string}
             field: {type: string, description: "The offending field, e.g. tasks[3].deadline"}
             current:

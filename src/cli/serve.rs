@@ -25,8 +25,9 @@ pub struct ServeArgs {
     #[arg(long, env = "MRTA_MODELS_DIR")]
     models_dir: Option<PathBuf>,
     /// TOML file with any of: http, grpc, maps_dir, models_dir, session_ttl_s, cache_mb,
-    /// json_logs, device, store, keys_file, insecure_no_auth, metrics_access, [limits]
-    /// body_bytes, map_side, robots, tasks, sessions, event_ids, concurrency, request_timeout_ms.
+    /// json_logs, shutdown_grace_s, device, store, keys_file, insecure_no_auth, metrics_access,
+    /// [limits] body_bytes, map_side, robots, tasks, sessions, event_ids, concurrency,
+    /// request_timeout_ms.
     #[arg(long, env = "MRTA_CONFIG")]
     config: Option<PathBuf>,
     /// Seconds without events before a session expires [default: 3600].
@@ -59,6 +60,10 @@ pub struct ServeArgs {
     /// with one, anyone, or only clients with a key [default: loopback].
     #[arg(long, env = "MRTA_METRICS_ACCESS", value_enum)]
     metrics_access: Option<MetricsAccess>,
+    /// Seconds a shutdown (SIGTERM, Ctrl-C) waits for requests in flight; open gRPC streams end
+    /// with UNAVAILABLE at once (after the event in hand) [default: 30].
+    #[arg(long, env = "MRTA_SHUTDOWN_GRACE_S")]
+    shutdown_grace_s: Option<u64>,
     /// Log JSON lines instead of text.
     #[arg(long, env = "MRTA_JSON_LOGS")]
     json_logs: bool,
@@ -99,6 +104,9 @@ impl ServeArgs {
             c.cache_mb = v;
         }
         c.json_logs |= self.json_logs;
+        if let Some(v) = self.shutdown_grace_s {
+            c.shutdown_grace_s = v;
+        }
         if let Some(v) = &self.keys_file {
             c.keys_file = Some(v.clone());
         }

@@ -30,6 +30,8 @@ pub struct ServiceConfig {
     pub cache_mb: u64,
     /// Log as JSON lines instead of text.
     pub json_logs: bool,
+    /// Seconds a shutdown (SIGTERM) waits for requests and streams in flight before exiting.
+    pub shutdown_grace_s: u64,
     /// Where models run inference: "cpu" or "cuda" (falls back to the CPU with a warning).
     pub device: Device,
     /// Where sessions and maps are kept: `sqlite://PATH` (one server), `postgres://...` (any
@@ -76,6 +78,9 @@ pub struct Limits {
     pub concurrency: usize,
     /// Longest a request may take, in milliseconds.
     pub request_timeout_ms: u64,
+    /// Longest a request's body may take to arrive, in milliseconds (read before the request
+    /// counts against `concurrency`).
+    pub body_timeout_ms: u64,
 }
 
 impl Default for ServiceConfig {
@@ -88,6 +93,7 @@ impl Default for ServiceConfig {
             session_ttl_s: 3600,
             cache_mb: 256,
             json_logs: false,
+            shutdown_grace_s: 30,
             device: Device::Cpu,
             store: DEFAULT_STORE.into(),
             keys_file: None,
@@ -109,6 +115,7 @@ impl Default for Limits {
             event_ids: 100_000,
             concurrency: 64,
             request_timeout_ms: 30_000,
+            body_timeout_ms: 10_000,
         }
     }
 }
@@ -116,6 +123,10 @@ impl Default for Limits {
 impl Limits {
     pub fn request_timeout(&self) -> Duration {
         Duration::from_millis(self.request_timeout_ms)
+    }
+
+    pub fn body_timeout(&self) -> Duration {
+        Duration::from_millis(self.body_timeout_ms)
     }
 }
 

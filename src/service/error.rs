@@ -34,6 +34,9 @@ pub enum ServiceError {
     /// The request ran past limits.request_timeout_ms.
     #[error("{message}")]
     Timeout { message: String },
+    /// The request's body did not arrive within limits.body_timeout_ms.
+    #[error("{message}")]
+    SlowBody { message: String },
     /// No API key, or one the keys file does not hold.
     #[error("{message}")]
     Unauthenticated { message: String },
@@ -76,6 +79,7 @@ impl ServiceError {
             Self::Exhausted { .. } => (StatusCode::SERVICE_UNAVAILABLE, "resource_exhausted"),
             Self::Unauthenticated { .. } => (StatusCode::UNAUTHORIZED, "unauthenticated"),
             Self::Timeout { .. } => (StatusCode::SERVICE_UNAVAILABLE, "deadline_exceeded"),
+            Self::SlowBody { .. } => (StatusCode::REQUEST_TIMEOUT, "request_timeout"),
             Self::Unavailable(_) => (StatusCode::SERVICE_UNAVAILABLE, "unavailable"),
             Self::Internal(_) => (StatusCode::INTERNAL_SERVER_ERROR, "internal"),
         }
@@ -100,7 +104,7 @@ impl ServiceError {
             Self::Conflict { .. } | Self::Stale { .. } => tonic::Code::FailedPrecondition,
             Self::IdempotencyKeyReused { .. } => tonic::Code::InvalidArgument,
             Self::TooLarge { .. } | Self::Exhausted { .. } => tonic::Code::ResourceExhausted,
-            Self::Timeout { .. } => tonic::Code::DeadlineExceeded,
+            Self::Timeout { .. } | Self::SlowBody { .. } => tonic::Code::DeadlineExceeded,
             Self::Unauthenticated { .. } => tonic::Code::Unauthenticated,
             Self::Unavailable(_) => tonic::Code::Unavailable,
             Self::Internal(_) => tonic::Code::Internal,
@@ -127,6 +131,7 @@ impl ServiceError {
             | Self::TooLarge { .. }
             | Self::Exhausted { .. }
             | Self::Timeout { .. }
+            | Self::SlowBody { .. }
             | Self::Unauthenticated { .. }
             | Self::Unavailable(_)
             | Self::Internal(_) => None,

@@ -19,6 +19,8 @@ use pb::allocator_server::{Allocator, AllocatorServer};
 /// The Allocator service over `app`.
 pub struct Grpc {
     app: Arc<App>,
+    /// True once the server is shutting down: open streams end then.
+    stopping: tokio::sync::watch::Receiver<bool>,
 }
 
 impl From<ServiceError> for Status {
@@ -224,8 +226,20 @@ impl Allocator for Grpc {
         let tenant = tenant_of(&request)?;
         let mut inbound = request.into_inner();
         let (tx, rx) = tokio::sync::mpsc::channel(64);
+        let mut stopping = self.stopping.clone();
         tokio::spawn(async move {
-            while let Some(next) = inbound.next().await {
+            loop {
+                // on shutdown the stream ends after the event in hand is answered, so a client
+                // knows to re-send the rest (with their ids) to another replica
+                let next = tokio::select! {
+                    next = inbound.next() => Some(next),
+                    _ = stopping.wait_for(|&s| s) => None,
+                };
+                let Some(next) = next else {
+                    let _ = tx.send(Err(Status::unavailable("shutting down"))).await;
+                    break;
+                };
+                let Some(next) = next else { break };
                 let reply = match next {
                     Ok(e) => {
                         let id = e.session_id.clone();
@@ -271,6 +285,7 @@ impl Allocator for Grpc {
 /// exactly when `/readyz` says 200, and follows it.
 pub async fn routes(
     app: Arc<App>,
+    stopping: tokio::sync::watch::Receiver<bool>,
 ) -> Result<tonic::service::Routes, Box<dyn std::error::Error + Send + Sync>> {
     let (reporter, health) = tonic_health::server::health_reporter();
     let mut ready = app.watch_ready();
@@ -303,7 +318,7 @@ pub async fn routes(
         request.extensions_mut().insert(tenant);
         Ok(request)
     };
-    let allocator = AllocatorServer::with_interceptor(Grpc { app }, authenticate);
+    let allocator = AllocatorServer::with_interceptor(Grpc { app, stopping }, authenticate);
     let routes = tonic::service::Routes::new(allocator);
     Ok(routes.add_service(health).add_service(v1).add_service(v1alpha))
 }

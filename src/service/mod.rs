@@ -13,6 +13,7 @@ mod grpc;
 mod maps;
 pub mod metrics;
 mod rest;
+mod server;
 mod session;
 
 use std::sync::{Arc, Mutex};
@@ -25,6 +26,7 @@ pub use error::ServiceError;
 pub use exec::{Exec, Work};
 pub use maps::{MapEntry, MapInfo, MapRegistry};
 pub use rest::{ROUTES, router};
+pub use server::serve;
 pub use session::{Session, SessionView};
 
 use crate::map::{DistanceCache, MapLimits};
@@ -384,37 +386,6 @@ impl ServiceConfig {
     pub fn map_limits(&self) -> MapLimits {
         MapLimits { max_width: self.limits.map_side, max_height: self.limits.map_side }
     }
-}
-
-/// Serves `app` over REST on `http` and, when given, over gRPC on `grpc`, until `shutdown`
-/// resolves; then both stop accepting and drain what is in flight.
-pub async fn serve(
-    http: tokio::net::TcpListener,
-    grpc: Option<tokio::net::TcpListener>,
-    app: Arc<App>,
-    shutdown: impl std::future::Future<Output = ()> + Send + 'static,
-) -> std::io::Result<()> {
-    let (stop, stopped) = tokio::sync::watch::channel(false);
-    tokio::spawn(async move {
-        shutdown.await;
-        let _ = stop.send(true);
-    });
-    let wait = |mut rx: tokio::sync::watch::Receiver<bool>| async move {
-        let _ = rx.wait_for(|&s| s).await;
-    };
-    // the peer's address, for `/metrics` on loopback
-    let service = router(app.clone()).into_make_service_with_connect_info::<std::net::SocketAddr>();
-    let rest = axum::serve(http, service).with_graceful_shutdown(wait(stopped.clone()));
-    let Some(grpc) = grpc else { return rest.await };
-    let routes = grpc::routes(app).await.map_err(std::io::Error::other)?;
-    let incoming = tokio_stream::wrappers::TcpListenerStream::new(grpc);
-    let grpc = tonic::transport::Server::builder()
-        .layer(tower_http::trace::TraceLayer::new_for_grpc().make_span_with(rest::request_span()))
-        .add_routes(routes)
-        .serve_with_incoming_shutdown(incoming, wait(stopped));
-    let (a, b) = tokio::join!(rest, grpc);
-    a?;
-    b.map_err(std::io::Error::other)
 }
 
 /// Forgets stored sessions idle for `ttl`, every `ttl / 4` (at most a minute), while the app

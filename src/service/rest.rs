@@ -53,6 +53,7 @@ pub fn router(app: Arc<App>) -> Router {
         .route("/v1/sessions/{id}", get(get_session).delete(delete_session))
         .route("/v1/sessions/{id}/events", post(post_event))
         .layer(middleware::from_fn_with_state(app.clone(), admitted))
+        .layer(middleware::from_fn_with_state(app.clone(), buffered))
         .layer(middleware::from_fn_with_state(app.clone(), authenticated));
     Router::new()
         .route("/healthz", get(healthz))
@@ -89,6 +90,37 @@ async fn authenticated(State(app): State<Arc<App>>, mut req: Request, next: Next
         }
         Err(e) => e.into_response(),
     }
+}
+
+/// The body, read whole within limits.body_timeout_ms and limits.body_bytes before the
+/// request takes a slot: a slow or stalled sender holds its own connection, never one of the
+/// slots every client shares.
+async fn buffered(State(app): State<Arc<App>>, req: Request, next: Next) -> Response {
+    let limits = &app.config.limits;
+    let (parts, body) = req.into_parts();
+    let read = tokio::time::timeout(limits.body_timeout(), axum::body::to_bytes(body, limits.body_bytes));
+    let bytes = match read.await {
+        Ok(Ok(bytes)) => bytes,
+        Ok(Err(e)) => {
+            let too_large =
+                std::error::Error::source(&e).is_some_and(|s| s.is::<http_body_util::LengthLimitError>());
+            let e = match too_large {
+                true => {
+                    ServiceError::TooLarge { message: "request body too large (limits.body_bytes)".into() }
+                }
+                false => ServiceError::Invalid { field: None, message: format!("cannot read the body: {e}") },
+            };
+            return e.into_response();
+        }
+        Err(_) => {
+            let message = format!(
+                "the body did not arrive within {} ms (limits.body_timeout_ms)",
+                limits.body_timeout_ms
+            );
+            return ServiceError::SlowBody { message }.into_response();
+        }
+    };
+    next.run(Request::from_parts(parts, axum::body::Body::from(bytes))).await
 }
 
 /// Every API request holds a slot of limits.concurrency (shared with gRPC) and answers within

@@ -289,3 +289,45 @@ async fn past_the_concurrency_limit_grpc_sheds_calls_and_stream_events() {
     // events, and the REST solve and the metrics reads in between
     assert!(s.metric("mrta_requests_total") - before.1 >= 3.0);
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn sigterm_ends_open_streams_and_the_process_exits_within_the_grace_period() {
+    use std::time::{Duration, Instant};
+    let serve =
+        crate::process::Serve { env: vec![("MRTA_SHUTDOWN_GRACE_S", "20".into())], ..Default::default() };
+    let s = tokio::task::spawn_blocking(move || serve.start()).await.unwrap();
+    let mut client = pb::allocator_client::AllocatorClient::connect(s.grpc.clone()).await.unwrap();
+    let (body, _) = crate::helpers::instance("maze-100-c10", 2, 6, 11);
+    let created =
+        client.create_session(crate::replicas::grpc_request(&body, "edf")).await.unwrap().into_inner();
+    // a stream the client keeps open: one event answered, then silence
+    let (tx, rx) = tokio::sync::mpsc::channel(4);
+    let idle = pb::FleetEvent {
+        session_id: created.id.clone(),
+        event_id: Some("e1".into()),
+        event: Some(pb::fleet_event::Event::Idle(pb::Idle {
+            robot: created.assignments[0].robot.clone(),
+            time: 1.0e6,
+            ..Default::default()
+        })),
+    };
+    tx.send(idle).await.unwrap();
+    let mut replies =
+        client.stream(tokio_stream::wrappers::ReceiverStream::new(rx)).await.unwrap().into_inner();
+    assert!(replies.message().await.unwrap().unwrap().error.is_none());
+    let stopping = Instant::now();
+    let stopped = tokio::task::spawn_blocking(move || s.stop(Duration::from_secs(15)));
+    let end =
+        tokio::time::timeout(Duration::from_secs(10), replies.message()).await.expect("the stream ends");
+    let status = end.expect_err("the stream ends with a status");
+    assert_eq!(status.code(), tonic::Code::Unavailable, "{status}");
+    assert!(status.message().contains("shutting down"), "{status}");
+    let (clean, log) = stopped.await.unwrap();
+    assert!(clean, "a clean exit: {log}");
+    assert!(
+        stopping.elapsed() < Duration::from_secs(10),
+        "well within the grace period: {:?}",
+        stopping.elapsed()
+    );
+    drop(tx);
+}

@@ -316,3 +316,35 @@ fn a_model_published_while_running_is_offered_and_sessions_keep_theirs() {
         (Some("e2an-basic"), Some(0))
     );
 }
+
+#[test]
+fn slow_bodies_hold_no_slot_and_time_out() {
+    use std::io::{Read, Write};
+    let s = spawn(|c| {
+        c.limits.concurrency = 8;
+        c.limits.body_timeout_ms = 3000;
+    });
+    let addr = s.base.trim_start_matches("http://").to_string();
+    // 100 clients that send headers and a part of the body, then stall
+    let stalled: Vec<std::net::TcpStream> = (0..100)
+        .map(|_| {
+            let mut c = std::net::TcpStream::connect(&addr).unwrap();
+            let head = "POST /v1/solve HTTP/1.1\r\nhost: x\r\ncontent-type: application/json\r\ncontent-length: 1000\r\n\r\n{\"map_id\":";
+            c.write_all(head.as_bytes()).unwrap();
+            c
+        })
+        .collect();
+    std::thread::sleep(std::time::Duration::from_millis(300));
+    // everyone else is served: a body route and a read
+    let (body, _) = instance("maze-100-c10", 2, 6, 4);
+    assert_eq!(s.post("/v1/solve", &with(body, "policy", json!("edf"))).status, 200, "a solve beside them");
+    assert_eq!(s.get("/v1/policies").status, 200);
+    // and a stalled one gets 408 once its body is late
+    let mut first = stalled.into_iter().next().unwrap();
+    first.set_read_timeout(Some(std::time::Duration::from_secs(20))).unwrap();
+    let mut answer = vec![0; 512];
+    let n = first.read(&mut answer).unwrap();
+    let answer = String::from_utf8_lossy(&answer[..n]);
+    assert!(answer.starts_with("HTTP/1.1 408"), "{answer}");
+    assert!(answer.contains("limits.body_timeout_ms"), "{answer}");
+}

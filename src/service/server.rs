@@ -1,0 +1,56 @@
+//! The listening side: REST and gRPC on their sockets until shutdown, then a bounded drain.
+
+use std::sync::Arc;
+use std::time::Duration;
+
+use super::{App, grpc, rest};
+
+/// Serves `app` over REST on `http` and, when given, over gRPC on `grpc`, until `shutdown`
+/// resolves; then both stop accepting, open gRPC streams end with UNAVAILABLE once the event in
+/// hand is answered, and what is in flight drains, for at most `shutdown_grace_s`: past it the
+/// server returns with whatever connections are still open.
+pub async fn serve(
+    http: tokio::net::TcpListener,
+    grpc: Option<tokio::net::TcpListener>,
+    app: Arc<App>,
+    shutdown: impl std::future::Future<Output = ()> + Send + 'static,
+) -> std::io::Result<()> {
+    let (stop, stopped) = tokio::sync::watch::channel(false);
+    tokio::spawn(async move {
+        shutdown.await;
+        let _ = stop.send(true);
+    });
+    let wait = |mut rx: tokio::sync::watch::Receiver<bool>| async move {
+        let _ = rx.wait_for(|&s| s).await;
+    };
+    let grace = Duration::from_secs(app.config.shutdown_grace_s);
+    let deadline = {
+        let stopped = stopped.clone();
+        async move {
+            wait(stopped).await;
+            tokio::time::sleep(grace).await;
+        }
+    };
+    // the peer's address, for `/metrics` on loopback
+    let service = rest::router(app.clone()).into_make_service_with_connect_info::<std::net::SocketAddr>();
+    let rest = axum::serve(http, service).with_graceful_shutdown(wait(stopped.clone()));
+    let servers = async move {
+        let Some(grpc) = grpc else { return rest.await };
+        let routes = grpc::routes(app, stopped.clone()).await.map_err(std::io::Error::other)?;
+        let incoming = tokio_stream::wrappers::TcpListenerStream::new(grpc);
+        let grpc = tonic::transport::Server::builder()
+            .layer(tower_http::trace::TraceLayer::new_for_grpc().make_span_with(rest::request_span()))
+            .add_routes(routes)
+            .serve_with_incoming_shutdown(incoming, wait(stopped));
+        let (a, b) = tokio::join!(rest, grpc);
+        a?;
+        b.map_err(std::io::Error::other)
+    };
+    tokio::select! {
+        done = servers => done,
+        () = deadline => {
+            tracing::warn!(grace_s = grace.as_secs(), "the grace period is over with connections still open; exiting");
+            Ok(())
+        }
+    }
+}
