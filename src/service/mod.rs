@@ -368,8 +368,10 @@ impl App {
     pub fn remove_session(&self, tenant: &Tenant, id: &str) -> Result<(), ServiceError> {
         let session = self.session(id)?;
         self.lock(id, &session)?.owned_by(tenant)?;
-        let held = self.sessions.remove(id).is_some();
-        if self.unstore_session(id)? || held {
+        // the store first: a request meanwhile finds the held copy, and once that is gone,
+        // nothing to restore it from
+        let stored = self.unstore_session(id)?;
+        if self.sessions.remove(id).is_some() || stored {
             Ok(())
         } else {
             Err(ServiceError::NotFound { what: "session", id: id.to_string() })
@@ -406,9 +408,11 @@ async fn expire_sessions(app: std::sync::Weak<App>, ttl: Duration) {
             }
         };
         for id in expired {
-            app.sessions.invalidate(&id);
-            if let Err(e) = store.delete_session(&id).await {
-                tracing::warn!(session = %id, error = %e, "expiring a session");
+            // the store first, as in `remove_session`: a request in between must not restore
+            // the session just before its rows go
+            match store.delete_session(&id).await {
+                Ok(_) => app.sessions.invalidate(&id),
+                Err(e) => tracing::warn!(session = %id, error = %e, "expiring a session"),
             }
         }
     }

@@ -78,16 +78,6 @@ impl Writer {
     /// Starts the writer task on the current tokio runtime.
     pub(super) fn start(pool: AnyPool) -> Self {
         let (queue, waiting) = mpsc::unbounded_channel();
-        let p2 = pool.clone();
-        tokio::spawn(async move {
-            let mut tick = tokio::time::interval(std::time::Duration::from_millis(500));
-            loop {
-                tick.tick().await;
-                let t0 = std::time::Instant::now();
-                let _ = sqlx::query("PRAGMA wal_checkpoint(PASSIVE)").execute(&p2).await;
-                eprintln!("CKPT {:.2}", t0.elapsed().as_secs_f64() * 1e3);
-            }
-        });
         tokio::spawn(run(pool, waiting));
         Self { queue }
     }
@@ -147,12 +137,7 @@ async fn run(pool: AnyPool, mut waiting: mpsc::UnboundedReceiver<Pending>) {
         let conn = match held.take() {
             Some(conn) => conn,
             None => match pool.acquire().await {
-                Ok(mut conn) => {
-                    if conn.backend_name() == "SQLite" {
-                        let _ = sqlx::query("PRAGMA wal_autocheckpoint = 0").execute(&mut *conn).await;
-                    }
-                    conn
-                }
+                Ok(conn) => conn,
                 Err(e) => {
                     for p in batch.drain(..) {
                         let _ = p.done.send(Err(StoreError::Unreachable(e.to_string())));
