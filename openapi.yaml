@@ -18,6 +18,11 @@ info:
     maps under one id). Bundled maps are shared and read-only: `cells_changed` on one makes a
     copy that only the changing tenant's sessions use. A server without keys serves one
     anonymous tenant, on loopback addresses only.
+
+    JSON bodies are strict: one JSON value and nothing after it, no key twice in an object
+    (400 naming the field otherwise). JSON routes take `Content-Type: application/json` (or a
+    `+json` type); another type is 415, and a body without a Content-Type is read as JSON. A
+    method a path does not take is 405, with the JSON error body and an `Allow` header.
 security:
   - bearer: []
 paths:
@@ -149,6 +154,8 @@ paths:
             application/json:
               schema: {$ref: "#/components/schemas/Schedule"}
         "400": {$ref: "#/components/responses/Error"}
+        "415": {$ref: "#/components/responses/Error"}
+        "422": {$ref: "#/components/responses/Error"}
         "404": {$ref: "#/components/responses/Error"}
         "413": {$ref: "#/components/responses/Error"}
         "503": {$ref: "#/components/responses/Error"}
@@ -168,6 +175,8 @@ paths:
             application/json:
               schema: {$ref: "#/components/schemas/SessionCreated"}
         "400": {$ref: "#/components/responses/Error"}
+        "415": {$ref: "#/components/responses/Error"}
+        "422": {$ref: "#/components/responses/Error"}
         "404": {$ref: "#/components/responses/Error"}
         "413": {$ref: "#/components/responses/Error"}
         "503": {$ref: "#/components/responses/Error"}
@@ -229,6 +238,7 @@ paths:
                     type: array
                     items: {$ref: "#/components/schemas/Assignment"}
         "400": {$ref: "#/components/responses/Error"}
+        "415": {$ref: "#/components/responses/Error"}
         "404": {$ref: "#/components/responses/Error"}
         "409": {$ref: "#/components/responses/Error"}
         "413": {$ref: "#/components/responses/Error"}
@@ -277,7 +287,7 @@ components:
           properties:
             code:
               type: string
-              enum: [invalid_argument, not_found, already_exists, failed_precondition, stale_event, idempotency_key_reused, too_large, resource_exhausted, deadline_exceeded, request_timeout, unauthenticated, unavailable, internal]
+              enum: [invalid_argument, not_found, already_exists, failed_precondition, stale_event, idempotency_key_reused, too_large, resource_exhausted, deadline_exceeded, request_timeout, unauthenticated, unsupported_media_type, method_not_allowed, policy_mismatch, unavailable, internal]
             message: {type: string}
             field: {type: string, description: "The offending field, e.g. tasks[3].deadline"}
             current:
@@ -311,16 +321,16 @@ components:
       properties:
         id: {type: string}
         cell: {$ref: "#/components/schemas/Cell"}
-        capacity: {type: array, items: {type: number}, description: Work per time unit per payload type (0 = not equipped)}
+        capacity: {type: array, items: {type: number, minimum: 0, maximum: 1.0e9}, description: "Work per time unit per payload type: 0 (not equipped) or in [1e-3, 1e9]"}
     Task:
       type: object
       required: [id, cell, workload, payload, deadline]
       properties:
         id: {type: string}
         cell: {$ref: "#/components/schemas/Cell"}
-        workload: {type: number}
+        workload: {type: number, minimum: 1.0e-6, maximum: 1.0e9}
         payload: {type: integer}
-        deadline: {type: number}
+        deadline: {type: number, minimum: 1.0e-6, maximum: 1.0e12}
     InstanceRequest:
       type: object
       required: [map_id, speed, payload_types, robots, tasks]
@@ -329,7 +339,7 @@ components:
         policy: {type: string, description: "A name from /v1/policies (default: the bundled model, else edf)"}
         seed: {type: integer, description: For policies that sample}
         connectivity: {type: integer, enum: [4, 8]}
-        speed: {type: number}
+        speed: {type: number, minimum: 1.0e-3, maximum: 1.0e6, description: Cells per time unit}
         payload_types: {type: integer}
         robots: {type: array, items: {$ref: "#/components/schemas/Robot"}}
         tasks: {type: array, items: {$ref: "#/components/schemas/Task"}}
@@ -430,7 +440,7 @@ components:
         type: {type: string, enum: [idle]}
         event_id: {$ref: "#/components/schemas/EventId"}
         robot: {type: string}
-        time: {type: number, description: "When the robot became idle: later than it was given its current task, or the report is stale (409 stale_event)"}
+        time: {type: number, minimum: 0, maximum: 1.0e12, description: "When the robot became idle: later than it was given its current task, or the report is stale (409 stale_event)"}
         cell: {$ref: "#/components/schemas/Cell"}
         finished: {type: string, description: "The task the robot finished; another than its current task makes the report stale (409 stale_event)"}
     TaskAddedEvent:
@@ -440,7 +450,7 @@ components:
       properties:
         type: {type: string, enum: [task_added]}
         event_id: {$ref: "#/components/schemas/EventId"}
-        time: {type: number}
+        time: {type: number, minimum: 0, maximum: 1.0e12}
         task: {$ref: "#/components/schemas/Task"}
     TaskCancelledEvent:
       type: object
@@ -449,7 +459,7 @@ components:
       properties:
         type: {type: string, enum: [task_cancelled]}
         event_id: {$ref: "#/components/schemas/EventId"}
-        time: {type: number}
+        time: {type: number, minimum: 0, maximum: 1.0e12}
         task: {type: string, description: The task id}
     RobotJoinedEvent:
       type: object
@@ -458,7 +468,7 @@ components:
       properties:
         type: {type: string, enum: [robot_joined]}
         event_id: {$ref: "#/components/schemas/EventId"}
-        time: {type: number}
+        time: {type: number, minimum: 0, maximum: 1.0e12}
         robot: {$ref: "#/components/schemas/Robot"}
     RobotLeftEvent:
       type: object
@@ -467,7 +477,7 @@ components:
       properties:
         type: {type: string, enum: [robot_left]}
         event_id: {$ref: "#/components/schemas/EventId"}
-        time: {type: number}
+        time: {type: number, minimum: 0, maximum: 1.0e12}
         robot: {type: string}
     CapacityChangedEvent:
       type: object
@@ -476,9 +486,9 @@ components:
       properties:
         type: {type: string, enum: [capacity_changed]}
         event_id: {$ref: "#/components/schemas/EventId"}
-        time: {type: number}
+        time: {type: number, minimum: 0, maximum: 1.0e12}
         robot: {type: string}
-        capacity: {type: array, items: {type: number}}
+        capacity: {type: array, items: {type: number, minimum: 0, maximum: 1.0e9}}
     CellsChangedEvent:
       type: object
       description: |
@@ -490,6 +500,6 @@ components:
       properties:
         type: {type: string, enum: [cells_changed]}
         event_id: {$ref: "#/components/schemas/EventId"}
-        time: {type: number}
+        time: {type: number, minimum: 0, maximum: 1.0e12}
         blocked: {type: array, items: {$ref: "#/components/schemas/Cell"}}
         freed: {type: array, items: {$ref: "#/components/schemas/Cell"}}

@@ -373,10 +373,11 @@ impl Fleet {
 }
 
 fn check_time(time: f64) -> Result<()> {
-    if time.is_finite() && time >= 0.0 {
+    let (lo, hi) = crate::problem::bounds::TIME;
+    if (lo..=hi).contains(&time) {
         Ok(())
     } else {
-        Err(FleetError::invalid("time", format!("must be a finite time >= 0, got {time}")))
+        Err(FleetError::invalid("time", format!("must be a time in [{lo}, {hi:e}], got {time}")))
     }
 }
 

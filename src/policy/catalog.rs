@@ -54,7 +54,12 @@ pub enum CatalogError {
     Unknown { name: String, dir: PathBuf },
     #[error("model {name}: {source}")]
     Model { name: String, source: ModelError },
+    #[error("policy {name} was trained for {trained} payload type(s); the instance has {instance}")]
+    Mismatch { name: String, trained: usize, instance: usize },
 }
+
+/// The bundled model for instances with several payload types, the default for them.
+pub const PAYLOAD_MODEL: &str = "e2an-payload";
 
 fn heuristics() -> String {
     Heuristic::ALL.map(Heuristic::as_str).join(", ")
@@ -146,6 +151,30 @@ impl Catalog {
         }
         let model = self.load(&name)?;
         Ok((name, Box::new(OnnxPolicy::new(model))))
+    }
+
+    /// The policy for an instance with `payload_types` types: `name` when it can serve them
+    /// (a heuristic always can; a model when it was trained for that many), refused when it
+    /// cannot; without a name, the default model when it fits, else [`PAYLOAD_MODEL`] when it
+    /// fits, else edf.
+    pub fn choose(&self, name: Option<&str>, payload_types: usize) -> Result<String, CatalogError> {
+        let trained = |name: &str| -> Result<Option<usize>, CatalogError> {
+            Ok(self.load(name)?.card().payload_types.filter(|&t| t != payload_types))
+        };
+        if let Some(name) = name {
+            if Heuristic::named(name).is_none()
+                && let Some(trained) = trained(name)?
+            {
+                return Err(CatalogError::Mismatch { name: name.into(), trained, instance: payload_types });
+            }
+            return Ok(name.to_string());
+        }
+        for candidate in [self.default.as_str(), PAYLOAD_MODEL] {
+            if Heuristic::named(candidate).is_some() || matches!(trained(candidate), Ok(None)) {
+                return Ok(candidate.to_string());
+            }
+        }
+        Ok(Heuristic::Edf.as_str().to_string())
     }
 
     /// Every policy on offer now.

@@ -153,9 +153,23 @@ impl Instance {
     }
 }
 
+/// The ranges numbers must be in, so that every time the simulator computes stays finite (a
+/// service time is at most workload / capacity = 1e12, a travel time at most a path of every
+/// cell of the largest map over the slowest speed) and exact enough to compare.
+pub mod bounds {
+    /// Cells per time unit.
+    pub const SPEED: (f64, f64) = (1e-3, 1e6);
+    /// Work units per time unit, for an equipped robot (0 = not equipped).
+    pub const CAPACITY: (f64, f64) = (1e-3, 1e9);
+    pub const WORKLOAD: (f64, f64) = (1e-6, 1e9);
+    pub const DEADLINE: (f64, f64) = (1e-6, 1e12);
+    /// Event times of a live fleet.
+    pub const TIME: (f64, f64) = (0.0, 1e12);
+}
+
 /// Field-by-field checks of a spec against its grid.
 pub fn validate(spec: &InstanceSpec, grid: &Grid) -> Result<(), InstanceError> {
-    positive("speed", spec.speed)?;
+    within("speed", spec.speed, bounds::SPEED)?;
     if spec.payload_types == 0 {
         return Err(invalid("payload_types", "must be at least 1"));
     }
@@ -198,7 +212,13 @@ pub fn check_capacity(field: &str, capacity: &[f64], payload_types: usize) -> Re
         ));
     }
     for (k, &c) in capacity.iter().enumerate() {
-        non_negative(format!("{field}[{k}]"), c)?;
+        if c != 0.0 {
+            let (lo, hi) = bounds::CAPACITY;
+            if !(lo..=hi).contains(&c) {
+                let message = format!("must be 0 (not equipped) or in [{lo:e}, {hi:e}], got {c}");
+                return Err(invalid(format!("{field}[{k}]"), message));
+            }
+        }
     }
     Ok(())
 }
@@ -210,8 +230,8 @@ pub fn check_task(field: &str, t: &Task, grid: &Grid, payload_types: usize) -> R
     }
     free_cell(format!("{field}.cell"), t.cell, grid)?;
     // a task always takes time: an idle report at the moment a task was given is a repeat
-    positive(&format!("{field}.workload"), t.workload)?;
-    positive(&format!("{field}.deadline"), t.deadline)?;
+    within(&format!("{field}.workload"), t.workload, bounds::WORKLOAD)?;
+    within(&format!("{field}.deadline"), t.deadline, bounds::DEADLINE)?;
     if t.payload >= payload_types {
         return Err(invalid(
             format!("{field}.payload"),
@@ -221,19 +241,12 @@ pub fn check_task(field: &str, t: &Task, grid: &Grid, payload_types: usize) -> R
     Ok(())
 }
 
-fn positive(field: &str, v: f64) -> Result<(), InstanceError> {
-    if v.is_finite() && v > 0.0 {
+/// `v` within `[lo, hi]` (NaN never is).
+pub fn within(field: &str, v: f64, (lo, hi): (f64, f64)) -> Result<(), InstanceError> {
+    if (lo..=hi).contains(&v) {
         Ok(())
     } else {
-        Err(invalid(field, format!("must be a positive finite number, got {v}")))
-    }
-}
-
-fn non_negative(field: String, v: f64) -> Result<(), InstanceError> {
-    if v.is_finite() && v >= 0.0 {
-        Ok(())
-    } else {
-        Err(invalid(field, format!("must be a finite number >= 0, got {v}")))
+        Err(invalid(field, format!("must be in [{lo:e}, {hi:e}], got {v}")))
     }
 }
 

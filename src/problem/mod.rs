@@ -4,8 +4,8 @@ mod instance;
 mod scenario;
 
 pub use instance::{
-    Instance, InstanceError, InstanceSpec, Robot, Task, Warning, check_capacity, check_robot, check_task,
-    load_instance, map_path, read_spec, validate,
+    Instance, InstanceError, InstanceSpec, Robot, Task, Warning, bounds, check_capacity, check_robot,
+    check_task, load_instance, map_path, read_spec, validate,
 };
 pub use scenario::{
     BASIC_TYPES, Params, Preset, SPECIFIC_TYPES, ScenarioError, generate_instance, instance_seed,

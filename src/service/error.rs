@@ -37,6 +37,15 @@ pub enum ServiceError {
     /// The request's body did not arrive within limits.body_timeout_ms.
     #[error("{message}")]
     SlowBody { message: String },
+    /// The policy asked for cannot serve the instance (its payload types).
+    #[error("{message}")]
+    PolicyMismatch { message: String },
+    /// A JSON route got a body of another media type.
+    #[error("Content-Type {content_type:?}: this route takes application/json")]
+    UnsupportedMediaType { content_type: String },
+    /// A path served with other methods only; `allow` lists them.
+    #[error("this path takes {allow}")]
+    MethodNotAllowed { allow: String },
     /// No API key, or one the keys file does not hold.
     #[error("{message}")]
     Unauthenticated { message: String },
@@ -78,6 +87,11 @@ impl ServiceError {
             Self::TooLarge { .. } => (StatusCode::PAYLOAD_TOO_LARGE, "too_large"),
             Self::Exhausted { .. } => (StatusCode::SERVICE_UNAVAILABLE, "resource_exhausted"),
             Self::Unauthenticated { .. } => (StatusCode::UNAUTHORIZED, "unauthenticated"),
+            Self::UnsupportedMediaType { .. } => {
+                (StatusCode::UNSUPPORTED_MEDIA_TYPE, "unsupported_media_type")
+            }
+            Self::PolicyMismatch { .. } => (StatusCode::UNPROCESSABLE_ENTITY, "policy_mismatch"),
+            Self::MethodNotAllowed { .. } => (StatusCode::METHOD_NOT_ALLOWED, "method_not_allowed"),
             Self::Timeout { .. } => (StatusCode::SERVICE_UNAVAILABLE, "deadline_exceeded"),
             Self::SlowBody { .. } => (StatusCode::REQUEST_TIMEOUT, "request_timeout"),
             Self::Unavailable(_) => (StatusCode::SERVICE_UNAVAILABLE, "unavailable"),
@@ -102,7 +116,11 @@ impl ServiceError {
             Self::NotFound { .. } => tonic::Code::NotFound,
             Self::Duplicate { .. } => tonic::Code::AlreadyExists,
             Self::Conflict { .. } | Self::Stale { .. } => tonic::Code::FailedPrecondition,
-            Self::IdempotencyKeyReused { .. } => tonic::Code::InvalidArgument,
+            Self::IdempotencyKeyReused { .. } | Self::UnsupportedMediaType { .. } => {
+                tonic::Code::InvalidArgument
+            }
+            Self::PolicyMismatch { .. } => tonic::Code::FailedPrecondition,
+            Self::MethodNotAllowed { .. } => tonic::Code::Unimplemented,
             Self::TooLarge { .. } | Self::Exhausted { .. } => tonic::Code::ResourceExhausted,
             Self::Timeout { .. } | Self::SlowBody { .. } => tonic::Code::DeadlineExceeded,
             Self::Unauthenticated { .. } => tonic::Code::Unauthenticated,
@@ -125,6 +143,7 @@ impl ServiceError {
         match self {
             Self::Invalid { field, .. } | Self::Conflict { field, .. } => field.as_deref(),
             Self::IdempotencyKeyReused { .. } => Some("event_id"),
+            Self::PolicyMismatch { .. } => Some("policy"),
             Self::Stale { .. }
             | Self::NotFound { .. }
             | Self::Duplicate { .. }
@@ -132,6 +151,8 @@ impl ServiceError {
             | Self::Exhausted { .. }
             | Self::Timeout { .. }
             | Self::SlowBody { .. }
+            | Self::UnsupportedMediaType { .. }
+            | Self::MethodNotAllowed { .. }
             | Self::Unauthenticated { .. }
             | Self::Unavailable(_)
             | Self::Internal(_) => None,
@@ -168,6 +189,11 @@ impl IntoResponse for ServiceError {
         if let Some(s) = self.retry_after_s() {
             response.headers_mut().insert(header::RETRY_AFTER, HeaderValue::from(s));
         }
+        if let Self::MethodNotAllowed { allow } = &self
+            && let Ok(v) = HeaderValue::from_str(allow)
+        {
+            response.headers_mut().insert(header::ALLOW, v);
+        }
         if matches!(self, Self::Unauthenticated { .. }) {
             response
                 .headers_mut()
@@ -182,6 +208,7 @@ impl From<crate::policy::CatalogError> for ServiceError {
         use crate::policy::{CatalogError, ModelError as M};
         match e {
             CatalogError::Unknown { name, .. } => Self::NotFound { what: "policy", id: name },
+            CatalogError::Mismatch { .. } => Self::PolicyMismatch { message: e.to_string() },
             CatalogError::Model { name, source } => match source {
                 M::Runtime(_) | M::CudaUnavailable(_) => Self::Internal(format!("model {name}: {source}")),
                 M::Card { .. } | M::SpecVersion { .. } | M::Load { .. } => {
@@ -229,12 +256,6 @@ impl From<crate::problem::InstanceError> for ServiceError {
             other => Self::Internal(other.to_string()),
         }
     }
-}
-
-/// Parses a JSON body, naming the path of the offending field (`tasks[3].deadline`).
-pub fn parse_json<T: serde::de::DeserializeOwned>(body: &[u8]) -> Result<T, ServiceError> {
-    let de = &mut serde_json::Deserializer::from_slice(body);
-    serde_path_to_error::deserialize(de).map_err(path_error)
 }
 
 /// A deserialisation error as the field it happened at (none at the top level).

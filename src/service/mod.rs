@@ -10,6 +10,7 @@ mod durable;
 mod error;
 mod exec;
 mod grpc;
+mod json;
 mod maps;
 pub mod metrics;
 mod rest;
@@ -75,7 +76,8 @@ pub struct App {
 pub struct InstanceRequest {
     pub tenant: Tenant,
     pub map: Arc<MapEntry>,
-    pub policy: Option<String>,
+    /// The policy that runs: the one asked for, or the default for the instance.
+    pub policy: String,
     pub seed: u64,
     pub instance: Instance,
     /// The instance as asked for, which a store keeps.
@@ -175,6 +177,8 @@ impl App {
                 });
             }
         }
+        // before the distances: a policy that cannot serve the instance is refused at once
+        let policy = self.catalog.choose(policy.as_deref(), spec.payload_types)?;
         let routing = map.routing(spec.connectivity);
         let instance = Instance::new(spec.clone(), routing, &self.cache)?;
         Ok(InstanceRequest { tenant: tenant.clone(), map, policy, seed, instance, spec })
@@ -182,7 +186,7 @@ impl App {
 
     /// Runs the simulator to the end (blocking: call it off the async executor).
     pub fn solve(&self, req: InstanceRequest) -> Result<Schedule, ServiceError> {
-        let (name, mut policy) = self.catalog.build(req.policy.as_deref(), req.seed)?;
+        let (name, mut policy) = self.catalog.build(Some(&req.policy), req.seed)?;
         let span = tracing::info_span!("solve", map = %req.map.id, policy = %name);
         let _enter = span.enter();
         let schedule = run_episode(&req.instance, policy.as_mut())
@@ -195,7 +199,7 @@ impl App {
 
     /// Creates a session and hands out the first assignments (blocking).
     pub fn create_session(&self, req: InstanceRequest) -> Result<SessionCreated, ServiceError> {
-        let (name, policy) = self.catalog.build(req.policy.as_deref(), req.seed)?;
+        let (name, policy) = self.catalog.build(Some(&req.policy), req.seed)?;
         let id = session::new_id()?;
         let span = tracing::info_span!("session", session = %id, policy = %name);
         let _enter = span.enter();

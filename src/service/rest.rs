@@ -16,7 +16,8 @@ use serde::Deserialize;
 use serde_json::json;
 
 use super::config::MetricsAccess;
-use super::error::{parse_json, path_error};
+use super::error::path_error;
+use super::json::{is_json, parse_json};
 use super::metrics::{self, Gauges};
 use super::{App, InstanceRequest, ServiceError, Tenant, Work};
 use crate::fleet::Event;
@@ -62,6 +63,7 @@ pub fn router(app: Arc<App>) -> Router {
         .merge(api)
         .fallback(not_found)
         .layer(axum::extract::DefaultBodyLimit::max(limits.body_bytes))
+        .layer(middleware::from_fn(method_not_allowed))
         .layer(middleware::from_fn(count_requests))
         .layer(tower_http::trace::TraceLayer::new_for_http().make_span_with(request_span()))
         .with_state(app)
@@ -77,6 +79,22 @@ async fn count_requests(req: Request, next: Next) -> Response {
     let response = next.run(req).await;
     metrics::observe_request(response.status().as_u16());
     response
+}
+
+/// A 405 says which methods the path takes, as the other errors do: in the JSON error body and
+/// in the `Allow` header (axum's own 405 has an empty body).
+async fn method_not_allowed(req: Request, next: Next) -> Response {
+    let path = req.uri().path().to_string();
+    let response = next.run(req).await;
+    if response.status() != StatusCode::METHOD_NOT_ALLOWED {
+        return response;
+    }
+    let matches = |template: &str| {
+        let (t, p) = (template.split('/'), path.split('/'));
+        t.clone().count() == p.clone().count() && t.zip(p).all(|(t, p)| t == p || t.starts_with('{'))
+    };
+    let allow: Vec<&str> = ROUTES.iter().filter(|(_, t)| matches(t)).map(|(m, _)| *m).collect();
+    ServiceError::MethodNotAllowed { allow: allow.join(", ") }.into_response()
 }
 
 /// Every API request names its tenant by its key (`Authorization: Bearer KEY`), or is refused
@@ -135,6 +153,18 @@ async fn admitted(State(app): State<Arc<App>>, req: Request, next: Next) -> Resp
 
 async fn not_found() -> ServiceError {
     ServiceError::NotFound { what: "route", id: "this path and method".into() }
+}
+
+/// A JSON route's body: JSON by its Content-Type (or none), else 415.
+fn json_body(
+    headers: &axum::http::HeaderMap,
+    b: std::result::Result<Bytes, BytesRejection>,
+) -> Result<Bytes> {
+    let content_type = headers.get(header::CONTENT_TYPE).map(|v| v.to_str().unwrap_or("?"));
+    if !is_json(content_type) {
+        return Err(ServiceError::UnsupportedMediaType { content_type: content_type.unwrap_or("").into() });
+    }
+    body(b)
 }
 
 /// The body, or why it could not be read (too large, cut off).
@@ -259,9 +289,10 @@ fn instance_request(app: &App, tenant: &Tenant, body: &[u8]) -> Result<InstanceR
 async fn solve(
     State(app): State<Arc<App>>,
     Extension(tenant): Extension<Tenant>,
+    headers: axum::http::HeaderMap,
     b: std::result::Result<Bytes, BytesRejection>,
 ) -> Result<Response> {
-    let b = body(b)?;
+    let b = json_body(&headers, b)?;
     let schedule = (app.clone().exec)
         .blocking(Work::Bulk, move || app.solve(instance_request(&app, &tenant, &b)?))
         .await?;
@@ -271,9 +302,10 @@ async fn solve(
 async fn create_session(
     State(app): State<Arc<App>>,
     Extension(tenant): Extension<Tenant>,
+    headers: axum::http::HeaderMap,
     b: std::result::Result<Bytes, BytesRejection>,
 ) -> Result<Response> {
-    let b = body(b)?;
+    let b = json_body(&headers, b)?;
     let created = (app.clone().exec)
         .blocking(Work::Bulk, move || app.create_session(instance_request(&app, &tenant, &b)?))
         .await?;
@@ -314,7 +346,7 @@ async fn post_event(
     headers: axum::http::HeaderMap,
     b: std::result::Result<Bytes, BytesRejection>,
 ) -> Result<Json<serde_json::Value>> {
-    let b = body(b)?;
+    let b = json_body(&headers, b)?;
     let EventBody { event_id: in_body, event } = parse_json(&b)?;
     let event_id = event_id(in_body, &headers)?;
     let event: Event =

@@ -49,20 +49,20 @@ fn validation_names_the_field() {
         ),
         (
             Box::new(|v| v["tasks"][0]["workload"] = json!(-1.0)),
-            "tasks[0].workload: must be a positive finite number, got -1",
+            "tasks[0].workload: must be in [1e-6, 1e9], got -1",
         ),
         (
             // a task always takes time (an idle report at the moment it was given is a repeat)
             Box::new(|v| v["tasks"][0]["workload"] = json!(0.0)),
-            "tasks[0].workload: must be a positive finite number, got 0",
+            "tasks[0].workload: must be in [1e-6, 1e9], got 0",
         ),
         (
             Box::new(|v| v["tasks"][1]["deadline"] = json!(0.0)),
-            "tasks[1].deadline: must be a positive finite number, got 0",
+            "tasks[1].deadline: must be in [1e-6, 1e12], got 0",
         ),
         (
             Box::new(|v| v["robots"][0]["capacity"][1] = json!(-0.5)),
-            "robots[0].capacity[1]: must be a finite number >= 0, got -0.5",
+            "robots[0].capacity[1]: must be 0 (not equipped) or in [1e-3, 1e9], got -0.5",
         ),
         (
             Box::new(|v| v["robots"][0]["capacity"] = json!([1.0])),
@@ -72,7 +72,7 @@ fn validation_names_the_field() {
             Box::new(|v| v["tasks"][1]["payload"] = json!(2)),
             "tasks[1].payload: 2 is out of range: payload_types = 2",
         ),
-        (Box::new(|v| v["speed"] = json!(0.0)), "speed: must be a positive finite number, got 0"),
+        (Box::new(|v| v["speed"] = json!(0.0)), "speed: must be in [1e-3, 1e6], got 0"),
         (Box::new(|v| v["robots"] = json!([])), "robots: needs at least one robot"),
         (Box::new(|v| v["tasks"][0]["id"] = json!("")), "tasks[0].id: must not be empty"),
         (

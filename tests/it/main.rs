@@ -1,6 +1,7 @@
 //! Integration tests, one binary: `cargo test --test it`.
 
 mod auth;
+mod bad_input;
 mod cli;
 mod deploy;
 mod distance;

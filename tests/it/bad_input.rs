@@ -1,0 +1,153 @@
+//! Bad input is a 4xx that says what is wrong (issue 16, part 5): strict JSON, media types,
+//! methods.
+
+use serde_json::json;
+
+use crate::helpers::{error_of, instance, reply, spawn, with};
+
+#[test]
+fn json_bodies_are_one_value_with_unique_keys_and_say_so() {
+    let s = spawn(|_| {});
+    let (body, _) = instance("maze-100-c10", 2, 6, 1);
+    let body = with(body, "policy", json!("edf"));
+    let url = format!("{}/v1/solve", s.base);
+    let post = |text: String, content_type: Option<&str>| {
+        let r = s.agent.post(&url);
+        let r = match content_type {
+            Some(t) => r.content_type(t),
+            None => r,
+        };
+        reply(r.send(text))
+    };
+    assert_eq!(post(body.to_string(), Some("application/json")).status, 200);
+    assert_eq!(post(body.to_string(), None).status, 200, "no Content-Type: read as JSON");
+    let trailing = post(format!("{body} {{}}"), Some("application/json"));
+    assert_eq!((trailing.status, error_of(&trailing).0), (400, "invalid_argument"), "{:?}", trailing.body);
+    // the same key twice: serde would silently keep the last one
+    let text = body.to_string().replacen("\"policy\":\"edf\"", "\"policy\":\"edf\",\"speed\":0.5", 1);
+    assert!(text.contains("0.5"), "the duplicate is in the body");
+    let twice = post(text, Some("application/json"));
+    assert_eq!(twice.status, 400, "{:?}", twice.body);
+    assert!(
+        twice.body["error"]["message"].as_str().unwrap().contains("\"speed\" appears twice"),
+        "{:?}",
+        twice.body
+    );
+    let form = post(body.to_string(), Some("application/x-www-form-urlencoded"));
+    assert_eq!((form.status, error_of(&form).0), (415, "unsupported_media_type"), "{:?}", form.body);
+}
+
+#[test]
+fn a_method_a_path_does_not_take_is_405_with_a_body_and_allow() {
+    let s = spawn(|_| {});
+    let r = s
+        .agent
+        .run(
+            ureq::http::Request::builder()
+                .method("PUT")
+                .uri(format!("{}/v1/sessions/x", s.base))
+                .body(())
+                .unwrap(),
+        )
+        .unwrap();
+    assert_eq!(r.status().as_u16(), 405);
+    let allow = r.headers().get("allow").map(|v| v.to_str().unwrap().to_string()).unwrap_or_default();
+    assert!(allow.contains("GET") && allow.contains("DELETE"), "Allow: {allow:?}");
+    let body: serde_json::Value = serde_json::from_reader(r.into_body().into_reader()).unwrap();
+    assert_eq!(body["error"]["code"], "method_not_allowed", "{body}");
+    assert!(body["error"]["message"].as_str().unwrap().contains("GET"), "{body}");
+}
+
+#[test]
+fn extreme_numbers_are_refused_naming_the_field() {
+    let s = spawn(|_| {});
+    let (body, _) = instance("maze-100-c10", 2, 6, 2);
+    let body = with(body, "policy", json!("edf"));
+    let cases = [
+        ("speed", json!(5e-324), "speed"),
+        ("speed", json!(1e300), "speed"),
+        ("capacity", json!([1e-310]), "robots[0].capacity[0]"),
+        ("workload", json!(1e308), "tasks[0].workload"),
+        ("deadline", json!(1e300), "tasks[0].deadline"),
+    ];
+    for (what, value, field) in cases {
+        let mut b = body.clone();
+        match what {
+            "speed" => b["speed"] = value.clone(),
+            "capacity" => b["robots"][0]["capacity"] = value.clone(),
+            "workload" => b["tasks"][0]["workload"] = value.clone(),
+            _ => b["tasks"][0]["deadline"] = value.clone(),
+        }
+        for path in ["/v1/solve", "/v1/sessions"] {
+            let r = s.post(path, &b);
+            assert_eq!(
+                (r.status, error_of(&r)),
+                (400, ("invalid_argument", Some(field))),
+                "{path} {what} {value}: {:?}",
+                r.body
+            );
+        }
+    }
+    // and an event's time
+    let created = s.post("/v1/sessions", &body);
+    let id = created.body["id"].as_str().unwrap();
+    let robot = created.body["assignments"][0]["robot"].clone();
+    let r =
+        s.post(&format!("/v1/sessions/{id}/events"), &json!({"type": "idle", "robot": robot, "time": 1e300}));
+    assert_eq!((r.status, error_of(&r)), (400, ("invalid_argument", Some("time"))), "{:?}", r.body);
+}
+
+/// A payload-preset instance (6 types) on a bundled map, as the API takes it.
+fn payload_instance(seed: u64) -> serde_json::Value {
+    use mrta::problem::{Preset, generate_instance};
+    let map = "maze-100-c10";
+    let grid = crate::helpers::shipped(&format!("{map}.map"));
+    let mut p = Preset::Payload.params();
+    (p.robots, p.tasks) = (4, 12);
+    let spec = generate_instance(Preset::Payload, &p, &grid, map, seed).unwrap();
+    let mut body = serde_json::to_value(&spec).unwrap();
+    body.as_object_mut().unwrap().remove("map");
+    with(body, "map_id", json!(map))
+}
+
+#[test]
+fn a_policy_that_cannot_serve_the_payload_types_is_422_and_the_default_fits() {
+    let s = spawn(|_| {});
+    let payload = payload_instance(3);
+    let types = payload["payload_types"].as_u64().unwrap();
+    assert!(types > 1, "a payload instance has several types");
+    // no policy: the bundled payload model runs, and the reply says so
+    let solved = s.post("/v1/solve", &payload);
+    assert_eq!(
+        (solved.status, solved.body["policy"].as_str()),
+        (200, Some("e2an-payload")),
+        "{:?}",
+        solved.body
+    );
+    let created = s.post("/v1/sessions", &payload);
+    assert_eq!(
+        (created.status, created.body["policy"].as_str()),
+        (201, Some("e2an-payload")),
+        "{:?}",
+        created.body
+    );
+    // a one-type model on it, and the payload model on a one-type instance: 422 naming both
+    for (body, policy) in [
+        (with(payload.clone(), "policy", json!("e2an-basic")), "e2an-basic"),
+        (with(instance("maze-100-c10", 2, 6, 5).0, "policy", json!("e2an-payload")), "e2an-payload"),
+    ] {
+        for path in ["/v1/solve", "/v1/sessions"] {
+            let r = s.post(path, &body);
+            assert_eq!(
+                (r.status, error_of(&r)),
+                (422, ("policy_mismatch", Some("policy"))),
+                "{path} {policy}: {:?}",
+                r.body
+            );
+            let message = r.body["error"]["message"].as_str().unwrap();
+            assert!(message.contains(policy) && message.contains("payload type"), "{message}");
+        }
+    }
+    // a heuristic serves any instance
+    assert_eq!(s.post("/v1/solve", &with(payload, "policy", json!("edf"))).status, 200);
+}
