@@ -8,6 +8,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let out = std::path::PathBuf::from(std::env::var("OUT_DIR")?);
     tonic_prost_build::configure()
         .file_descriptor_set_path(out.join("mrta_descriptor.bin"))
+        // undecodable messages are INVALID_ARGUMENT, not INTERNAL (src/proto/codec.rs)
+        .codec_path("crate::proto::codec::StrictCodec")
         .compile_protos(&["proto/mrta/v1/mrta.proto"], &["proto"])?;
     println!("cargo:rerun-if-changed=proto");
     Ok(())

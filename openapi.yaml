@@ -107,6 +107,7 @@ paths:
         "409": {$ref: "#/components/responses/Error"}
         "413": {$ref: "#/components/responses/Error"}
         "503": {$ref: "#/components/responses/Error"}
+        "429": {$ref: "#/components/responses/Quota"}
   /v1/maps/{id}:
     get:
       summary: One map
@@ -180,6 +181,7 @@ paths:
         "404": {$ref: "#/components/responses/Error"}
         "413": {$ref: "#/components/responses/Error"}
         "503": {$ref: "#/components/responses/Error"}
+        "429": {$ref: "#/components/responses/Quota"}
   /v1/sessions/{id}:
     get:
       summary: The session's state and its schedule so far
@@ -244,6 +246,7 @@ paths:
         "413": {$ref: "#/components/responses/Error"}
         "422": {$ref: "#/components/responses/Error"}
         "503": {$ref: "#/components/responses/Error"}
+        "429": {$ref: "#/components/responses/Quota"}
 components:
   securitySchemes:
     bearer:
@@ -253,6 +256,14 @@ components:
   responses:
     Error:
       description: A refused request
+      content:
+        application/json:
+          schema: {$ref: "#/components/schemas/Error"}
+    Quota:
+      description: A quota of the tenant's is used up (code `quota_exceeded`; the message names it)
+      headers:
+        Retry-After:
+          schema: {type: integer, description: Seconds before a retry may succeed}
       content:
         application/json:
           schema: {$ref: "#/components/schemas/Error"}
@@ -287,7 +298,7 @@ components:
           properties:
             code:
               type: string
-              enum: [invalid_argument, not_found, already_exists, failed_precondition, stale_event, idempotency_key_reused, too_large, resource_exhausted, deadline_exceeded, request_timeout, unauthenticated, unsupported_media_type, method_not_allowed, policy_mismatch, unavailable, internal]
+              enum: [invalid_argument, not_found, already_exists, failed_precondition, stale_event, idempotency_key_reused, too_large, resource_exhausted, quota_exceeded, deadline_exceeded, request_timeout, unauthenticated, unsupported_media_type, method_not_allowed, policy_mismatch, unavailable, internal]
             message: {type: string}
             field: {type: string, description: "The offending field, e.g. tasks[3].deadline"}
             current:

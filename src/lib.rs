@@ -4,10 +4,12 @@
 //! distances) -> [`problem`] (validated instances) -> [`sim`] (the asynchronous allocation MDP)
 //! -> [`graph`] (the model's features) -> [`policy`] (who does what next) -> [`fleet`] (a live
 //! fleet driven by events) -> [`proto`] (the gRPC contract) -> [`service`] (REST and gRPC).
-//! [`eval`], [`bench`], [`loadtest`] and [`telemetry`] use them; the `mrta` binary is a thin CLI
+//! [`eval`], [`bench`], [`loadtest`] and [`telemetry`] use them, and [`cancel`] lets any of
+//! them stop work nobody waits for; the `mrta` binary is a thin CLI
 //! over the same functions.
 
 pub mod bench;
+pub mod cancel;
 pub mod eval;
 pub mod fleet;
 pub mod graph;

@@ -2,6 +2,8 @@
 //! and the client-side request builders. The server (`service::grpc`), `mrta loadtest` and the
 //! tests all use this one module.
 
+pub mod codec;
+
 tonic::include_proto!("mrta.v1");
 
 /// The encoded file descriptor set, for server reflection.

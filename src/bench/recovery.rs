@@ -59,7 +59,11 @@ pub fn bench_recovery(
             generate_instance(Preset::Basic, &params, &grid, map_id, seed).map_err(|e| e.to_string())?;
         let fail = |e: crate::service::ServiceError| format!("session {seed}: {e}");
         let created = app
-            .create_session(app.prepare(&tenant, map_id, Some(policy.into()), seed, spec).map_err(fail)?)
+            .create_session(
+                app.weigh(&tenant, map_id, Some(policy.into()), seed, spec)
+                    .and_then(|w| app.prepare(w))
+                    .map_err(fail)?,
+            )
             .map_err(fail)?;
         let mut queue =
             IdleReplay::new(app.view(&tenant, &created.id).map_err(fail)?.robots.into_iter().map(|r| r.id));

@@ -158,9 +158,10 @@ impl From<InstanceError> for FleetError {
                 Self::Invalid { field: field.clone(), message }
             }
             // reading files and maps is not what the checks of an event do
-            InstanceError::Io { .. } | InstanceError::Json { .. } | InstanceError::Map(_) => {
-                Self::Invalid { field: "event".into(), message: e.to_string() }
-            }
+            InstanceError::Io { .. }
+            | InstanceError::Json { .. }
+            | InstanceError::Map(_)
+            | InstanceError::Cancelled => Self::Invalid { field: "event".into(), message: e.to_string() },
         }
     }
 }

@@ -109,12 +109,32 @@ impl DistanceCache {
     /// assert_eq!(m.task_task.get(0, 1), Some(3.0));
     /// ```
     pub fn matrices(&self, map: &RoutingMap, robots: &[Cell], tasks: &[Cell]) -> DistanceMatrices {
-        let fields: Vec<Option<Arc<DistanceField>>> = tasks.iter().map(|&t| self.field(map, t)).collect();
-        let at = |f: &Option<Arc<DistanceField>>, c: Cell| f.as_ref().and_then(|f| f.get(c));
-        DistanceMatrices {
-            robot_task: Matrix::from_fn(robots.len(), tasks.len(), |r, t| at(&fields[t], robots[r])),
-            task_task: Matrix::from_fn(tasks.len(), tasks.len(), |i, j| at(&fields[i], tasks[j])),
+        self.matrices_until(map, robots, tasks, || false).expect("never stopped")
+    }
+
+    /// [`DistanceCache::matrices`], one task's field at a time (a field is dropped once its row
+    /// is filled, unless the cache keeps it), checking `stop` before each; `None` when it said
+    /// to stop.
+    pub fn matrices_until(
+        &self,
+        map: &RoutingMap,
+        robots: &[Cell],
+        tasks: &[Cell],
+        stop: impl Fn() -> bool,
+    ) -> Option<DistanceMatrices> {
+        let mut robot_task = Matrix::from_fn(robots.len(), tasks.len(), |_, _| None);
+        let mut task_task = Matrix::from_fn(tasks.len(), tasks.len(), |_, _| None);
+        for (t, &cell) in tasks.iter().enumerate() {
+            if stop() {
+                return None;
+            }
+            let Some(field) = self.field(map, cell) else { continue };
+            task_task.set_row(t, |j| field.get(tasks[j]));
+            for (r, &from) in robots.iter().enumerate() {
+                robot_task.set(r, t, field.get(from));
+            }
         }
+        Some(DistanceMatrices { robot_task, task_task })
     }
 
     /// Bytes held now (moka's count may lag behind the latest inserts).

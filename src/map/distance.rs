@@ -262,6 +262,11 @@ impl Matrix {
         d.is_finite().then_some(d)
     }
 
+    /// Sets the distance from `i` to `j` (`None`: unreachable).
+    pub fn set(&mut self, i: usize, j: usize, d: Option<f64>) {
+        self.data[i * self.cols + j] = d.unwrap_or(f64::INFINITY);
+    }
+
     /// Replaces row `i` (a robot that moved, say) with `f(j)` for every column.
     pub fn set_row(&mut self, i: usize, mut f: impl FnMut(usize) -> Option<f64>) {
         for j in 0..self.cols {

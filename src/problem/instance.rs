@@ -72,6 +72,9 @@ pub enum InstanceError {
     Map(#[from] MapError),
     #[error("{field}: {message}")]
     Invalid { field: String, message: String },
+    /// Stopped half-way: nobody waited for it any more (see [`crate::cancel`]).
+    #[error("cancelled before the distances were complete")]
+    Cancelled,
 }
 
 fn invalid(field: impl Into<String>, message: impl Into<String>) -> InstanceError {
@@ -104,7 +107,8 @@ impl Instance {
             None => {
                 let robots: Vec<Cell> = spec.robots.iter().map(|r| r.cell).collect();
                 let tasks: Vec<Cell> = spec.tasks.iter().map(|t| t.cell).collect();
-                cache.matrices(map, &robots, &tasks)
+                (cache.matrices_until(map, &robots, &tasks, crate::cancel::requested))
+                    .ok_or(InstanceError::Cancelled)?
             }
         };
         let map_size = (map.grid().width(), map.grid().height());

@@ -7,6 +7,8 @@ use std::time::Duration;
 
 use serde::Deserialize;
 
+use super::budget::{MemoryBytes, MemoryConfig, footprint, machine_bytes};
+use super::quota::QuotaConfig;
 use crate::policy::Device;
 
 /// The store `mrta serve` keeps its sessions in unless told otherwise.
@@ -45,6 +47,10 @@ pub struct ServiceConfig {
     /// Who may read `/metrics` when there are keys.
     pub metrics_access: MetricsAccess,
     pub limits: Limits,
+    /// What the server's data may take (`[memory]`).
+    pub memory: MemoryConfig,
+    /// What each tenant may have and send (`[quotas]`, `[quotas.tenant.NAME]`).
+    pub quotas: QuotaConfig,
 }
 
 /// Who may read `/metrics` on a server with keys (without keys it is as open as the rest).
@@ -100,6 +106,8 @@ impl Default for ServiceConfig {
             insecure_no_auth: false,
             metrics_access: MetricsAccess::default(),
             limits: Limits::default(),
+            memory: MemoryConfig::default(),
+            quotas: QuotaConfig::default(),
         }
     }
 }
@@ -157,5 +165,59 @@ impl ServiceConfig {
             )),
             None => Ok(()),
         }
+    }
+}
+
+impl ServiceConfig {
+    /// The memory budget, refused when its parts cannot fit the machine, or when a session
+    /// the limits allow cannot fit what sessions may keep. Requests larger than one may take
+    /// are refused one by one (413); the log says from what size.
+    pub fn check_fit(&self) -> Result<MemoryBytes, String> {
+        let m = self.memory.bytes();
+        let mib = |b: u64| b >> 20;
+        if m.request > m.in_flight {
+            return Err(format!(
+                "memory.request_mb {} is more than memory.in_flight_mb {}: one request could never run",
+                mib(m.request),
+                mib(m.in_flight)
+            ));
+        }
+        let total = (self.cache_mb << 20) + m.in_flight + m.sessions;
+        let machine = machine_bytes();
+        if total > machine {
+            return Err(format!(
+                "cache_mb {} + memory.in_flight_mb {} + memory.sessions_mb {} = {} MiB, more than this machine's {} MiB",
+                self.cache_mb,
+                mib(m.in_flight),
+                mib(m.sessions),
+                mib(total),
+                mib(machine)
+            ));
+        }
+        let (robots, tasks, side) = (self.limits.robots, self.limits.tasks, self.limits.map_side as usize);
+        let largest = footprint(robots, tasks, side * side, true);
+        if largest.resident > m.sessions {
+            return Err(format!(
+                "a session of limits.robots {robots} and limits.tasks {tasks} keeps about {} MiB, \
+                 more than memory.sessions_mb {}: lower the limits or raise the budget",
+                mib(largest.resident),
+                mib(m.sessions)
+            ));
+        }
+        if largest.build > m.request {
+            tracing::warn!(
+                request_mb = mib(m.request),
+                largest_mb = mib(largest.build),
+                "the largest instance the limits allow needs more than memory.request_mb: such requests get 413"
+            );
+        }
+        tracing::info!(
+            request_mb = mib(m.request),
+            in_flight_mb = mib(m.in_flight),
+            sessions_mb = mib(m.sessions),
+            largest_sessions = m.sessions / largest.resident.max(1),
+            "memory budget"
+        );
+        Ok(m)
     }
 }

@@ -4,13 +4,14 @@
 
 use std::collections::HashMap;
 use std::sync::Arc;
+use std::time::Duration;
 
 use super::maps::{public_id, tenant_key};
 use super::{App, MapEntry, ServiceError, Session, Tenant};
 use crate::fleet::{Fleet, FleetLimits, Logged};
 use crate::map::Cell;
 use crate::problem::Instance;
-use crate::store::{Backend, EventRecord, MapRecord, SessionRecord, Store, StoreError};
+use crate::store::{Backend, EventRecord, MapRecord, SessionRecord, Store, StoreError, now_ms};
 
 impl App {
     /// Runs a store call to its end. Only from a blocking job, never on the async executor.
@@ -114,6 +115,9 @@ impl App {
     ) -> Result<Arc<MapEntry>, ServiceError> {
         let _one_at_a_time = self.map_writes.lock().unwrap_or_else(|e| e.into_inner());
         let into = if map.owned_by(tenant) { map.id.clone() } else { tenant_key(tenant, map.public_id()) };
+        if self.maps.get(&into).is_none() {
+            self.admit_map(tenant, &map.grid)?;
+        }
         let changed = self.maps.update_cells((&map.id, &into), blocked, freed)?;
         let Some(store) = &self.store else { return Ok(changed) };
         if changed.revision() != map.revision() || into != map.id {
@@ -134,7 +138,7 @@ impl App {
     pub(super) fn store_session(&self, record: &SessionRecord) -> Result<(), ServiceError> {
         let Some(store) = &self.store else { return Ok(()) };
         let limit = self.config.limits.sessions;
-        if self.wait(store.session_count())? >= limit {
+        if self.wait(store.session_count(None))? >= limit {
             return Err(ServiceError::Exhausted {
                 message: format!("{limit} stored sessions, the limit (limits.sessions)"),
                 retry_after_s: 5,
@@ -180,7 +184,8 @@ impl App {
 
     /// Session `id` rebuilt from the store: its recorded decisions replayed, then decided by a
     /// fresh policy of the same name.
-    pub(super) fn restore(&self, id: &str) -> Result<Session, ServiceError> {
+    /// Answers the session and what it keeps, in bytes.
+    pub(super) fn restore(&self, id: &str) -> Result<(Session, u64), ServiceError> {
         let not_found = || ServiceError::NotFound { what: "session", id: id.to_string() };
         let store = self.store.as_ref().ok_or_else(not_found)?;
         let (start, log) = self.wait(store.session(id))?.ok_or_else(not_found)?;
@@ -197,6 +202,7 @@ impl App {
         let connectivity = start.spec.connectivity;
         let routing_at = |revision| revisions.get(&revision).map(|m| m.routing(connectivity).clone());
         let first_map = &revisions[&start.map_revision];
+        let (footprint, _memory) = self.reserve(&start.spec, first_map, &start.policy)?;
         let instance = Instance::new(start.spec.clone(), first_map.routing(connectivity), &self.cache)?;
         let logged: Vec<Logged> = (log.iter())
             .map(|e| Logged { event: e.event.clone(), revision: e.map_revision, reply: e.reply.clone() })
@@ -226,7 +232,9 @@ impl App {
             ms = started.elapsed().as_millis() as u64,
             "session restored"
         );
-        Ok(Session::restored((id.to_string(), tenant, map, name), fleet, policy, &log, &self.config.limits))
+        let session =
+            Session::restored((id.to_string(), tenant, map, name), fleet, policy, &log, &self.config.limits);
+        Ok((session, footprint.resident))
     }
 
     /// Forgets session `id` in the store; false when it was not there.
@@ -273,4 +281,32 @@ fn register(app: &App, record: &MapRecord) -> Result<(), StoreError> {
     let entry = MapEntry::from_record(record, app.config.map_limits()).map_err(StoreError::Corrupt)?;
     app.maps.insert(entry);
     Ok(())
+}
+
+/// Forgets stored sessions idle for `ttl`, every `ttl / 4` (at most a minute), while the app
+/// lives.
+pub(super) async fn expire_sessions(app: std::sync::Weak<App>, ttl: Duration) {
+    let mut tick =
+        tokio::time::interval((ttl / 4).clamp(Duration::from_millis(100), Duration::from_secs(60)));
+    loop {
+        tick.tick().await;
+        let Some(app) = app.upgrade() else { return };
+        let Some(store) = &app.store else { return };
+        let cutoff = now_ms() - ttl.as_millis() as i64;
+        let expired = match store.idle_since(cutoff).await {
+            Ok(ids) => ids,
+            Err(e) => {
+                tracing::warn!(error = %e, "expiring sessions");
+                continue;
+            }
+        };
+        for id in expired {
+            // the store first, as in `remove_session`: a request in between must not restore
+            // the session just before its rows go
+            match store.delete_session(&id).await {
+                Ok(_) => app.sessions.invalidate(&id),
+                Err(e) => tracing::warn!(session = %id, error = %e, "expiring a session"),
+            }
+        }
+    }
 }

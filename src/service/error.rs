@@ -31,6 +31,9 @@ pub enum ServiceError {
     /// A bound is reached (sessions, concurrency, time); retrying later may succeed.
     #[error("{message}")]
     Exhausted { message: String, retry_after_s: u64 },
+    /// A tenant's quota is used up (sessions, maps, map bytes, events per second).
+    #[error("{message}")]
+    Quota { message: String, retry_after_s: u64 },
     /// The request ran past limits.request_timeout_ms.
     #[error("{message}")]
     Timeout { message: String },
@@ -86,6 +89,7 @@ impl ServiceError {
             Self::IdempotencyKeyReused { .. } => (StatusCode::UNPROCESSABLE_ENTITY, "idempotency_key_reused"),
             Self::TooLarge { .. } => (StatusCode::PAYLOAD_TOO_LARGE, "too_large"),
             Self::Exhausted { .. } => (StatusCode::SERVICE_UNAVAILABLE, "resource_exhausted"),
+            Self::Quota { .. } => (StatusCode::TOO_MANY_REQUESTS, "quota_exceeded"),
             Self::Unauthenticated { .. } => (StatusCode::UNAUTHORIZED, "unauthenticated"),
             Self::UnsupportedMediaType { .. } => {
                 (StatusCode::UNSUPPORTED_MEDIA_TYPE, "unsupported_media_type")
@@ -121,7 +125,9 @@ impl ServiceError {
             }
             Self::PolicyMismatch { .. } => tonic::Code::FailedPrecondition,
             Self::MethodNotAllowed { .. } => tonic::Code::Unimplemented,
-            Self::TooLarge { .. } | Self::Exhausted { .. } => tonic::Code::ResourceExhausted,
+            Self::TooLarge { .. } | Self::Exhausted { .. } | Self::Quota { .. } => {
+                tonic::Code::ResourceExhausted
+            }
             Self::Timeout { .. } | Self::SlowBody { .. } => tonic::Code::DeadlineExceeded,
             Self::Unauthenticated { .. } => tonic::Code::Unauthenticated,
             Self::Unavailable(_) => tonic::Code::Unavailable,
@@ -132,7 +138,7 @@ impl ServiceError {
     /// Seconds before a retry may succeed, for the errors that say so (Retry-After).
     pub fn retry_after_s(&self) -> Option<u64> {
         match self {
-            Self::Exhausted { retry_after_s, .. } => Some(*retry_after_s),
+            Self::Exhausted { retry_after_s, .. } | Self::Quota { retry_after_s, .. } => Some(*retry_after_s),
             Self::Timeout { .. } | Self::Unavailable(_) => Some(1),
             _ => None,
         }
@@ -149,6 +155,7 @@ impl ServiceError {
             | Self::Duplicate { .. }
             | Self::TooLarge { .. }
             | Self::Exhausted { .. }
+            | Self::Quota { .. }
             | Self::Timeout { .. }
             | Self::SlowBody { .. }
             | Self::UnsupportedMediaType { .. }
@@ -252,6 +259,10 @@ impl From<crate::problem::InstanceError> for ServiceError {
             crate::problem::InstanceError::Invalid { field, message } => {
                 let text = format!("{field}: {message}");
                 Self::Invalid { field: Some(field), message: text }
+            }
+            // its requester is gone; whoever waits still gets what a timeout gets
+            crate::problem::InstanceError::Cancelled => {
+                Self::Timeout { message: "the request took too long (limits.request_timeout_ms)".into() }
             }
             other => Self::Internal(other.to_string()),
         }

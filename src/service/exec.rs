@@ -3,11 +3,13 @@
 //! bulk work on at most half of them).
 
 use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
 use std::time::Duration;
 
 use tokio::sync::{OwnedSemaphorePermit, Semaphore};
 
 use super::{Limits, ServiceError, metrics};
+use crate::cancel;
 
 thread_local! {
     /// The core permit of the blocking job running on this thread (see [`Exec::off_core`]).
@@ -78,7 +80,8 @@ impl Exec {
     }
 
     /// `request` within limits.request_timeout_ms, `Timeout` past it (the future is dropped;
-    /// blocking work it started finishes on its worker, holding its core until then).
+    /// blocking work it started is cancelled: it stops at its next check, holding its core
+    /// until then).
     pub async fn deadline<T>(
         &self,
         request: impl Future<Output = Result<T, ServiceError>>,
@@ -107,12 +110,16 @@ impl Exec {
         let core = self.cpu.clone().acquire_owned().await.map_err(closed)?;
         // the work's spans stay children of the request's
         let span = tracing::Span::current();
-        tokio::task::spawn_blocking(move || {
+        let flag = Arc::new(AtomicBool::new(false));
+        // dropped with this future (a timeout): the job stops at its next check
+        let armed = cancel::Armed::new(flag.clone());
+        let done = tokio::task::spawn_blocking(move || {
             let _held = (bulk, HoldCore::new(core));
-            span.in_scope(f)
+            cancel::scope(flag, || span.in_scope(f))
         })
-        .await
-        .map_err(|e| ServiceError::Internal(format!("worker failed: {e}")))?
+        .await;
+        armed.disarm();
+        done.map_err(|e| ServiceError::Internal(format!("worker failed: {e}")))?
     }
 
     /// Runs `io` (a wait on the disk or the network, no CPU work) from inside a blocking job,

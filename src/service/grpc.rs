@@ -192,10 +192,11 @@ type ReplyStream = Pin<Box<dyn Stream<Item = Result<pb::EventReply, Status>> + S
 impl Allocator for Grpc {
     async fn solve(&self, request: Request<pb::SolveRequest>) -> Result<Response<pb::Schedule>, Status> {
         let tenant = tenant_of(&request)?;
-        let job = spec(request.into_inner()).map(|(map_id, policy, seed, spec)| {
-            move |app: &App| app.solve(app.prepare(&tenant, &map_id, policy, seed, spec)?)
+        let weigh = spec(request.into_inner()).map(|(map_id, policy, seed, spec)| {
+            move |app: &App| app.weigh(&tenant, &map_id, policy, seed, spec)
         });
-        let s = guarded(&self.app, job, Work::Bulk).await?;
+        let w = guarded(&self.app, weigh, Work::Decision).await?;
+        let s = guarded(&self.app, Ok(move |app: &App| app.solve(app.prepare(w)?)), Work::Bulk).await?;
         Ok(Response::new(schedule(s)))
     }
 
@@ -204,10 +205,15 @@ impl Allocator for Grpc {
         request: Request<pb::SolveRequest>,
     ) -> Result<Response<pb::SessionCreated>, Status> {
         let tenant = tenant_of(&request)?;
-        let job = spec(request.into_inner()).map(|(map_id, policy, seed, spec)| {
-            move |app: &App| app.create_session(app.prepare(&tenant, &map_id, policy, seed, spec)?)
+        let weigh = spec(request.into_inner()).map(|(map_id, policy, seed, spec)| {
+            move |app: &App| {
+                app.admit_session(&tenant)?;
+                app.weigh(&tenant, &map_id, policy, seed, spec)
+            }
         });
-        let c = guarded(&self.app, job, Work::Bulk).await?;
+        let w = guarded(&self.app, weigh, Work::Decision).await?;
+        let c =
+            guarded(&self.app, Ok(move |app: &App| app.create_session(app.prepare(w)?)), Work::Bulk).await?;
         Ok(Response::new(pb::SessionCreated {
             id: c.id,
             map_id: c.map_id,

@@ -182,6 +182,7 @@ impl MapRegistry {
         id: Option<&str>,
         text: &str,
         limits: MapLimits,
+        admit: impl FnOnce(&Grid) -> Result<(), ServiceError>,
     ) -> Result<(Arc<MapEntry>, bool), ServiceError> {
         let grid = parse_map(text, Path::new("body"), limits)
             .map_err(|e| ServiceError::Invalid { field: Some("body".into()), message: e.to_string() })?;
@@ -201,6 +202,7 @@ impl MapRegistry {
             }
             return Err(ServiceError::Duplicate { what: "map", id });
         }
+        admit(&grid)?;
         Ok((self.insert(MapEntry::new(key, "uploaded", grid)), true))
     }
 
@@ -266,6 +268,13 @@ impl MapRegistry {
             }
         }
         seen.into_values().collect()
+    }
+
+    /// How many maps `tenant` owns (uploads and copies of bundled maps), and their cells.
+    pub fn usage(&self, tenant: &Tenant) -> (u64, u64) {
+        let maps = self.maps.read().unwrap_or_else(|e| e.into_inner());
+        let owned = maps.values().filter(|m| m.owned_by(tenant));
+        owned.fold((0, 0), |(n, cells), m| (n + 1, cells + m.grid.width() as u64 * m.grid.height() as u64))
     }
 
     pub fn len(&self) -> usize {

@@ -57,6 +57,9 @@ pub struct Gauges {
     /// Requests admitted and not yet answered, both protocols.
     pub in_flight: usize,
     pub maps: usize,
+    /// Bytes reserved by work in flight, and kept by the sessions held in memory.
+    pub memory_in_flight: u64,
+    pub memory_sessions: u64,
     pub cache: crate::map::CacheStats,
     pub provider: &'static str,
     pub default_policy: String,
@@ -93,6 +96,16 @@ pub fn render(g: &Gauges) -> String {
         ("mrta_sessions", "Live sessions.", g.sessions as f64),
         ("mrta_requests_in_flight", "Requests (and streamed events) being answered.", g.in_flight as f64),
         ("mrta_maps", "Registered maps.", g.maps as f64),
+        (
+            "mrta_memory_in_flight_bytes",
+            "Memory reserved by work in flight (memory.in_flight_mb).",
+            g.memory_in_flight as f64,
+        ),
+        (
+            "mrta_memory_sessions_bytes",
+            "Memory the sessions held keep (memory.sessions_mb).",
+            g.memory_sessions as f64,
+        ),
         ("mrta_distance_cache_entries", "Distance fields cached.", g.cache.entries as f64),
         ("mrta_distance_cache_bytes", "Bytes of distance fields cached.", g.cache.bytes as f64),
     ];

@@ -4,15 +4,19 @@
 //! sessions, and [`Exec`] (admission, the request timeout and the blocking pool). A session's
 //! semantics are the library's [`crate::fleet::Fleet`]; this module adds only serving.
 
+mod admission;
 pub mod auth;
+mod budget;
 mod config;
 mod durable;
 mod error;
 mod exec;
 mod grpc;
+mod held;
 mod json;
 mod maps;
 pub mod metrics;
+mod quota;
 mod rest;
 mod server;
 mod session;
@@ -22,10 +26,12 @@ use std::time::Duration;
 
 use crate::fleet::{Assignment, Event};
 pub use auth::{Auth, KeyRing, Tenant};
+pub use budget::{MemoryBudget, MemoryBytes, MemoryConfig, footprint};
 pub use config::{DEFAULT_STORE, Limits, MetricsAccess, ServiceConfig};
 pub use error::ServiceError;
 pub use exec::{Exec, Work};
 pub use maps::{MapEntry, MapInfo, MapRegistry};
+pub use quota::{QuotaConfig, Quotas, TenantQuota};
 pub use rest::{ROUTES, router};
 pub use server::serve;
 pub use session::{Session, SessionView};
@@ -35,6 +41,7 @@ use crate::policy::{Catalog, run_episode};
 use crate::problem::{Instance, InstanceSpec};
 use crate::sim::Schedule;
 use crate::store::{EventRecord, SessionRecord, Store, now_ms, redact};
+use held::{Held, HeldSessions};
 
 /// The bundled model the service decides with when a request names no policy.
 pub const DEFAULT_POLICY: &str = "e2an-basic";
@@ -60,7 +67,10 @@ pub struct App {
     pub auth: Auth,
     /// The sessions this process holds: all of them without a store; with one, a cache of
     /// the stored sessions (a miss restores the session from its log).
-    sessions: moka::sync::Cache<String, Arc<Mutex<Session>>>,
+    sessions: HeldSessions,
+    /// What work in flight may take (memory.in_flight_mb, memory.request_mb).
+    pub budget: MemoryBudget,
+    pub quotas: Quotas,
     /// Where sessions and maps are kept (none: `--store memory`).
     store: Option<Store>,
     /// The runtime that store calls run on, from blocking jobs.
@@ -71,17 +81,25 @@ pub struct App {
     ready: tokio::sync::watch::Sender<bool>,
 }
 
-/// A request for an instance: the instance JSON with `map_id` in place of `map`, an optional
-/// policy name and seed.
-pub struct InstanceRequest {
+/// A request for an instance, checked and weighed (its memory reserved) but not yet built:
+/// the instance JSON with `map_id` in place of `map`, an optional policy name and seed.
+pub struct Weighed {
     pub tenant: Tenant,
     pub map: Arc<MapEntry>,
     /// The policy that runs: the one asked for, or the default for the instance.
     pub policy: String,
     pub seed: u64,
-    pub instance: Instance,
     /// The instance as asked for, which a store keeps.
     pub spec: InstanceSpec,
+    /// What it takes, reserved from the budget until the request ends.
+    pub footprint: budget::Footprint,
+    pub memory: budget::Hold,
+}
+
+/// A weighed request with its instance built (its distances computed).
+pub struct InstanceRequest {
+    pub weighed: Weighed,
+    pub instance: Instance,
 }
 
 impl App {
@@ -102,13 +120,15 @@ impl App {
             "policies ready"
         );
         let ttl = Duration::from_secs(config.session_ttl_s.max(1));
-        let sessions =
-            moka::sync::Cache::builder().time_to_idle(ttl).max_capacity(config.limits.sessions).build();
+        let memory = config.check_fit()?;
+        config.quotas.check()?;
         let mut app = Self {
+            sessions: HeldSessions::new(ttl, memory.sessions),
+            budget: MemoryBudget::new(memory),
+            quotas: Quotas::new(config.quotas.clone()),
             cache: DistanceCache::new(config.cache_mb << 20),
             maps,
             catalog,
-            sessions,
             exec: Exec::new(&config.limits),
             auth: Auth::from_config(&config)?,
             store: None,
@@ -119,14 +139,14 @@ impl App {
         };
         if let Some(store) = store {
             let uploaded = durable::sync_maps(&app, &store).await.map_err(|e| e.to_string())?;
-            let sessions = store.session_count().await.map_err(|e| e.to_string())?;
+            let sessions = store.session_count(None).await.map_err(|e| e.to_string())?;
             tracing::info!(store = %redact(&app.config.store), uploaded_maps = uploaded, sessions, "store open");
             app.store = Some(store);
         }
         app.ready.send_replace(app.ready());
         let app = Arc::new(app);
         if app.store.is_some() {
-            tokio::spawn(expire_sessions(Arc::downgrade(&app), ttl));
+            tokio::spawn(durable::expire_sessions(Arc::downgrade(&app), ttl));
         }
         if !app.auth.is_open() {
             KeyRing::watch(Arc::downgrade(&app));
@@ -151,21 +171,23 @@ impl App {
         id: Option<&str>,
         text: &str,
     ) -> Result<(Arc<MapEntry>, bool), ServiceError> {
-        let (entry, created) = self.maps.upload(tenant, id, text, self.config.map_limits())?;
+        let admit = |grid: &crate::map::Grid| self.admit_map(tenant, grid);
+        let (entry, created) = self.maps.upload(tenant, id, text, self.config.map_limits(), admit)?;
         self.store_upload(&entry)?;
         self.ready.send_replace(self.ready());
         Ok((entry, created))
     }
 
-    /// Checks `spec` against the map `map_id` and the limits.
-    pub fn prepare(
+    /// Checks `spec` against the map `map_id` and the limits, and reserves its memory: cheap,
+    /// so a request the budget cannot take is refused before it waits for a core.
+    pub fn weigh(
         &self,
         tenant: &Tenant,
         map_id: &str,
         policy: Option<String>,
         seed: u64,
         spec: InstanceSpec,
-    ) -> Result<InstanceRequest, ServiceError> {
+    ) -> Result<Weighed, ServiceError> {
         let map = self.map(tenant, map_id)?;
         let limits = &self.config.limits;
         for (what, n, limit) in
@@ -177,17 +199,25 @@ impl App {
                 });
             }
         }
-        // before the distances: a policy that cannot serve the instance is refused at once
+        // a policy that cannot serve the instance is refused at once, and so is an instance
+        // that needs more memory than it may take
         let policy = self.catalog.choose(policy.as_deref(), spec.payload_types)?;
-        let routing = map.routing(spec.connectivity);
-        let instance = Instance::new(spec.clone(), routing, &self.cache)?;
-        Ok(InstanceRequest { tenant: tenant.clone(), map, policy, seed, instance, spec })
+        let (footprint, memory) = self.reserve(&spec, &map, &policy)?;
+        Ok(Weighed { tenant: tenant.clone(), map, policy, seed, spec, footprint, memory })
+    }
+
+    /// Builds a weighed request's instance: its distances (blocking, the bulk of the work).
+    pub fn prepare(&self, weighed: Weighed) -> Result<InstanceRequest, ServiceError> {
+        let routing = weighed.map.routing(weighed.spec.connectivity);
+        let instance = Instance::new(weighed.spec.clone(), routing, &self.cache)?;
+        Ok(InstanceRequest { weighed, instance })
     }
 
     /// Runs the simulator to the end (blocking: call it off the async executor).
     pub fn solve(&self, req: InstanceRequest) -> Result<Schedule, ServiceError> {
-        let (name, mut policy) = self.catalog.build(Some(&req.policy), req.seed)?;
-        let span = tracing::info_span!("solve", map = %req.map.id, policy = %name);
+        let w = &req.weighed;
+        let (name, mut policy) = self.catalog.build(Some(&w.policy), w.seed)?;
+        let span = tracing::info_span!("solve", map = %w.map.id, policy = %name);
         let _enter = span.enter();
         let schedule = run_episode(&req.instance, policy.as_mut())
             .map_err(|e| ServiceError::Internal(format!("episode failed: {e}")))?;
@@ -199,33 +229,34 @@ impl App {
 
     /// Creates a session and hands out the first assignments (blocking).
     pub fn create_session(&self, req: InstanceRequest) -> Result<SessionCreated, ServiceError> {
-        let (name, policy) = self.catalog.build(Some(&req.policy), req.seed)?;
+        let InstanceRequest { weighed: w, instance } = req;
+        let (name, policy) = self.catalog.build(Some(&w.policy), w.seed)?;
         let id = session::new_id()?;
         let span = tracing::info_span!("session", session = %id, policy = %name);
         let _enter = span.enter();
         let (session, assignments) = Session::start(
-            (id.clone(), req.tenant.clone()),
-            req.map.clone(),
+            (id.clone(), w.tenant.clone()),
+            w.map.clone(),
             name.clone(),
-            req.instance,
+            instance,
             policy,
             &self.config.limits,
         )?;
         let record = SessionRecord {
             id: id.clone(),
-            tenant: req.tenant.name().to_string(),
-            map_id: req.map.id.clone(),
-            map_revision: req.map.revision(),
+            tenant: w.tenant.name().to_string(),
+            map_id: w.map.id.clone(),
+            map_revision: w.map.revision(),
             policy: name.clone(),
             model_sha256: self.catalog.model_sha256(&name),
-            seed: req.seed,
-            spec: InstanceSpec { map: req.map.id.clone(), ..req.spec },
+            seed: w.seed,
+            spec: InstanceSpec { map: w.map.id.clone(), ..w.spec },
             first: assignments.clone(),
             created_ms: now_ms(),
         };
-        self.add_session(session, record)?;
+        self.add_session(session, record, w.footprint.resident)?;
         tracing::info!(assignments = assignments.len(), "session created");
-        let map_id = req.map.public_id().to_string();
+        let map_id = w.map.public_id().to_string();
         Ok(SessionCreated { id, map_id, policy: name, assignments })
     }
 
@@ -239,6 +270,7 @@ impl App {
         event_id: Option<String>,
         event: Event,
     ) -> Result<Vec<Assignment>, ServiceError> {
+        self.quotas.admit_event(tenant)?;
         // a copy that another replica (or a failed write) left behind is reloaded, then retried
         for _ in 0..4 {
             if let Some(reply) = self.try_event(tenant, id, event_id.clone(), event.clone())? {
@@ -258,7 +290,7 @@ impl App {
         event: Event,
     ) -> Result<Option<Vec<Assignment>>, ServiceError> {
         let session = self.session(id)?;
-        let mut s = self.lock(id, &session)?;
+        let mut s = self.lock(id, &session.session)?;
         s.owned_by(tenant)?;
         if !self.holds(id, &session) || !self.is_current(&s)? {
             self.sessions.invalidate(id);
@@ -306,25 +338,37 @@ impl App {
 
     /// Whether `session` is still the copy this process serves (it is dropped, under its
     /// lock, when it went stale).
-    fn holds(&self, id: &str, session: &Arc<Mutex<Session>>) -> bool {
+    fn holds(&self, id: &str, session: &Arc<Held>) -> bool {
         self.sessions.get(id).is_some_and(|held| Arc::ptr_eq(&held, session))
     }
 
-    /// Keeps a new session (in the store first, when there is one), unless the sessions
-    /// limit is reached.
-    pub fn add_session(&self, session: Session, record: SessionRecord) -> Result<(), ServiceError> {
+    /// Keeps a new session that keeps `bytes` (in the store first, when there is one),
+    /// unless the sessions limit is reached, or, without a store, the memory for sessions.
+    pub fn add_session(
+        &self,
+        session: Session,
+        record: SessionRecord,
+        bytes: u64,
+    ) -> Result<(), ServiceError> {
         self.store_session(&record)?;
-        self.sessions.run_pending_tasks();
-        if self.store.is_none() && self.sessions.entry_count() >= self.config.limits.sessions {
-            return Err(ServiceError::Exhausted {
-                message: format!(
-                    "{} live sessions, the limit (limits.sessions)",
-                    self.config.limits.sessions
-                ),
-                retry_after_s: 5,
-            });
+        if self.store.is_none() {
+            let limit = self.config.limits.sessions;
+            let message = if self.sessions.count() >= limit {
+                format!("{limit} live sessions, the limit (limits.sessions)")
+            } else if !self.sessions.fits(bytes) {
+                let held = self.sessions.bytes() >> 20;
+                let budget = self.budget.limits().sessions >> 20;
+                format!(
+                    "sessions keep {held} of {budget} MiB (memory.sessions_mb); this one needs {} more",
+                    bytes.div_ceil(1 << 20)
+                )
+            } else {
+                self.sessions.insert(session.id.clone(), Held::new(session, bytes));
+                return Ok(());
+            };
+            return Err(ServiceError::Exhausted { message, retry_after_s: 5 });
         }
-        self.sessions.insert(session.id.clone(), Arc::new(Mutex::new(session)));
+        self.sessions.insert(session.id.clone(), Held::new(session, bytes));
         Ok(())
     }
 
@@ -332,7 +376,7 @@ impl App {
     pub fn view(&self, tenant: &Tenant, id: &str) -> Result<SessionView, ServiceError> {
         for _ in 0..4 {
             let session = self.session(id)?;
-            let s = self.lock(id, &session)?;
+            let s = self.lock(id, &session.session)?;
             s.owned_by(tenant)?;
             if self.holds(id, &session) && self.is_current(&s)? {
                 return Ok(s.view());
@@ -357,25 +401,25 @@ impl App {
 
     /// Session `id`, restored from the store when this process does not hold it (once, however
     /// many requests ask at the same moment).
-    pub fn session(&self, id: &str) -> Result<Arc<Mutex<Session>>, ServiceError> {
+    pub fn session(&self, id: &str) -> Result<Arc<Held>, ServiceError> {
         if let Some(held) = self.sessions.get(id) {
             return Ok(held);
         }
         if self.store.is_none() {
             return Err(ServiceError::NotFound { what: "session", id: id.to_string() });
         }
-        let restore = || self.restore(id).map(|s| Arc::new(Mutex::new(s)));
-        self.sessions.try_get_with(id.to_string(), restore).map_err(ServiceError::shared)
+        let restore = || self.restore(id).map(|(s, bytes)| Held::new(s, bytes));
+        self.sessions.get_or_load(id, restore).map_err(ServiceError::shared)
     }
 
     /// Forgets session `id`, in the store too (blocking).
     pub fn remove_session(&self, tenant: &Tenant, id: &str) -> Result<(), ServiceError> {
         let session = self.session(id)?;
-        self.lock(id, &session)?.owned_by(tenant)?;
+        self.lock(id, &session.session)?.owned_by(tenant)?;
         // the store first: a request meanwhile finds the held copy, and once that is gone,
         // nothing to restore it from
         let stored = self.unstore_session(id)?;
-        if self.sessions.remove(id).is_some() || stored {
+        if self.sessions.remove(id) || stored {
             Ok(())
         } else {
             Err(ServiceError::NotFound { what: "session", id: id.to_string() })
@@ -383,41 +427,17 @@ impl App {
     }
 
     pub fn session_count(&self) -> u64 {
-        self.sessions.run_pending_tasks();
-        self.sessions.entry_count()
+        self.sessions.count()
+    }
+
+    /// Bytes the sessions held in memory keep.
+    pub fn session_bytes(&self) -> u64 {
+        self.sessions.bytes()
     }
 }
 
 impl ServiceConfig {
     pub fn map_limits(&self) -> MapLimits {
         MapLimits { max_width: self.limits.map_side, max_height: self.limits.map_side }
-    }
-}
-
-/// Forgets stored sessions idle for `ttl`, every `ttl / 4` (at most a minute), while the app
-/// lives.
-async fn expire_sessions(app: std::sync::Weak<App>, ttl: Duration) {
-    let mut tick =
-        tokio::time::interval((ttl / 4).clamp(Duration::from_millis(100), Duration::from_secs(60)));
-    loop {
-        tick.tick().await;
-        let Some(app) = app.upgrade() else { return };
-        let Some(store) = &app.store else { return };
-        let cutoff = now_ms() - ttl.as_millis() as i64;
-        let expired = match store.idle_since(cutoff).await {
-            Ok(ids) => ids,
-            Err(e) => {
-                tracing::warn!(error = %e, "expiring sessions");
-                continue;
-            }
-        };
-        for id in expired {
-            // the store first, as in `remove_session`: a request in between must not restore
-            // the session just before its rows go
-            match store.delete_session(&id).await {
-                Ok(_) => app.sessions.invalidate(&id),
-                Err(e) => tracing::warn!(session = %id, error = %e, "expiring a session"),
-            }
-        }
     }
 }

@@ -19,7 +19,7 @@ use super::config::MetricsAccess;
 use super::error::path_error;
 use super::json::{is_json, parse_json};
 use super::metrics::{self, Gauges};
-use super::{App, InstanceRequest, ServiceError, Tenant, Work};
+use super::{App, ServiceError, Tenant, Weighed, Work};
 use crate::fleet::Event;
 use crate::problem::InstanceSpec;
 
@@ -205,6 +205,8 @@ async fn render_metrics(State(app): State<Arc<App>>, req: Request) -> Result<Res
         sessions: app.session_count(),
         in_flight: app.exec.in_flight(),
         maps: app.maps.len(),
+        memory_in_flight: app.budget.taken(),
+        memory_sessions: app.session_bytes(),
         cache: app.cache.stats(),
         provider: app.catalog.provider(),
         default_policy: app.catalog.default_policy().to_string(),
@@ -271,8 +273,22 @@ struct InstanceBody {
     instance: serde_json::Map<String, serde_json::Value>,
 }
 
-/// Parses and checks an instance request body against its map and the limits.
-fn instance_request(app: &App, tenant: &Tenant, body: &[u8]) -> Result<InstanceRequest> {
+/// Parses an instance request body and weighs it against its map, the limits, the memory
+/// budget and (for a new session) the tenant's sessions quota, on a decision core (cheap),
+/// before it queues for a bulk one.
+async fn weighed(app: &Arc<App>, tenant: Tenant, body: Bytes, session: bool) -> Result<Weighed> {
+    let app = app.clone();
+    (app.clone().exec)
+        .blocking(Work::Decision, move || {
+            if session {
+                app.admit_session(&tenant)?;
+            }
+            instance_request(&app, &tenant, &body)
+        })
+        .await
+}
+
+fn instance_request(app: &App, tenant: &Tenant, body: &[u8]) -> Result<Weighed> {
     let InstanceBody { map_id, policy, seed, mut instance } = parse_json(body)?;
     let map_id =
         map_id.ok_or_else(|| ServiceError::invalid("map_id", "missing: the id of a registered map"))?;
@@ -283,7 +299,7 @@ fn instance_request(app: &App, tenant: &Tenant, body: &[u8]) -> Result<InstanceR
     instance.insert("map".into(), serde_json::Value::String(map_id.clone()));
     let spec: InstanceSpec =
         serde_path_to_error::deserialize(serde_json::Value::Object(instance)).map_err(path_error)?;
-    app.prepare(tenant, &map_id, policy, seed, spec)
+    app.weigh(tenant, &map_id, policy, seed, spec)
 }
 
 async fn solve(
@@ -293,9 +309,8 @@ async fn solve(
     b: std::result::Result<Bytes, BytesRejection>,
 ) -> Result<Response> {
     let b = json_body(&headers, b)?;
-    let schedule = (app.clone().exec)
-        .blocking(Work::Bulk, move || app.solve(instance_request(&app, &tenant, &b)?))
-        .await?;
+    let w = weighed(&app, tenant, b, false).await?;
+    let schedule = (app.clone().exec).blocking(Work::Bulk, move || app.solve(app.prepare(w)?)).await?;
     Ok(Json(schedule).into_response())
 }
 
@@ -306,9 +321,9 @@ async fn create_session(
     b: std::result::Result<Bytes, BytesRejection>,
 ) -> Result<Response> {
     let b = json_body(&headers, b)?;
-    let created = (app.clone().exec)
-        .blocking(Work::Bulk, move || app.create_session(instance_request(&app, &tenant, &b)?))
-        .await?;
+    let w = weighed(&app, tenant, b, true).await?;
+    let created =
+        (app.clone().exec).blocking(Work::Bulk, move || app.create_session(app.prepare(w)?)).await?;
     Ok((StatusCode::CREATED, Json(created)).into_response())
 }
 

@@ -308,9 +308,15 @@ impl Store {
         Ok((seq, head.map(|h| parse_revision(&h)).transpose().map_err(StoreError::Corrupt)?))
     }
 
-    /// How many sessions are stored.
-    pub async fn session_count(&self) -> Result<u64, StoreError> {
-        let row = sqlx::query("SELECT COUNT(*) FROM sessions").fetch_one(&self.pool).await?;
+    /// Stored sessions: all of them, or one tenant's.
+    pub async fn session_count(&self, tenant: Option<&str>) -> Result<u64, StoreError> {
+        let row = match tenant {
+            None => sqlx::query("SELECT COUNT(*) FROM sessions").fetch_one(&self.pool).await?,
+            Some(t) => {
+                let q = sqlx::query("SELECT COUNT(*) FROM sessions WHERE tenant = $1").bind(t);
+                q.fetch_one(&self.pool).await?
+            }
+        };
         Ok(row.try_get::<i64, _>(0)? as u64)
     }
 }

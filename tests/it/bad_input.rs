@@ -151,3 +151,80 @@ fn a_policy_that_cannot_serve_the_payload_types_is_422_and_the_default_fits() {
     // a heuristic serves any instance
     assert_eq!(s.post("/v1/solve", &with(payload, "policy", json!("edf"))).status, 200);
 }
+
+/// Raw bytes on the wire: what a broken or hostile gRPC client sends.
+#[derive(Clone, Copy, Default)]
+struct Raw;
+
+impl tonic::codec::Codec for Raw {
+    type Encode = Vec<u8>;
+    type Decode = Vec<u8>;
+    type Encoder = Raw;
+    type Decoder = Raw;
+    fn encoder(&mut self) -> Raw {
+        Raw
+    }
+    fn decoder(&mut self) -> Raw {
+        Raw
+    }
+}
+
+impl tonic::codec::Encoder for Raw {
+    type Item = Vec<u8>;
+    type Error = tonic::Status;
+    fn encode(&mut self, item: Vec<u8>, buf: &mut tonic::codec::EncodeBuf<'_>) -> Result<(), tonic::Status> {
+        prost::bytes::BufMut::put_slice(buf, &item);
+        Ok(())
+    }
+}
+
+impl tonic::codec::Decoder for Raw {
+    type Item = Vec<u8>;
+    type Error = tonic::Status;
+    fn decode(&mut self, buf: &mut tonic::codec::DecodeBuf<'_>) -> Result<Option<Vec<u8>>, tonic::Status> {
+        let n = prost::bytes::Buf::remaining(buf);
+        Ok(Some(prost::bytes::Buf::copy_to_bytes(buf, n).to_vec()))
+    }
+}
+
+/// Sends `bytes` as the request of `method` (`/mrta.v1.Allocator/Solve`, say).
+pub async fn raw_unary(grpc: &str, method: &'static str, bytes: Vec<u8>) -> Result<Vec<u8>, tonic::Status> {
+    let channel = tonic::transport::Endpoint::from_shared(grpc.to_string()).unwrap().connect().await.unwrap();
+    let mut client = tonic::client::Grpc::new(channel);
+    client.ready().await.unwrap();
+    let path = tonic::codegen::http::uri::PathAndQuery::from_static(method);
+    client.unary(tonic::Request::new(bytes), path, Raw).await.map(|r| r.into_inner())
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn undecodable_protobuf_is_invalid_argument_in_calls_and_streams() {
+    let s = spawn(|_| {});
+    // a truncated length-delimited field, an unterminated varint, a reserved wire type
+    for bytes in [vec![0x0a, 0x10, b'm'], vec![0x08, 0xff, 0xff], vec![0x0f, 0x01]] {
+        for method in ["/mrta.v1.Allocator/Solve", "/mrta.v1.Allocator/CreateSession"] {
+            let e = raw_unary(&s.grpc, method, bytes.clone()).await.unwrap_err();
+            assert_eq!(e.code(), tonic::Code::InvalidArgument, "{method} {bytes:?}: {}", e.message());
+            assert!(e.message().contains("undecodable"), "{}", e.message());
+        }
+    }
+    // inside a stream: the stream ends with INVALID_ARGUMENT
+    let channel = tonic::transport::Endpoint::from_shared(s.grpc.clone()).unwrap().connect().await.unwrap();
+    let mut client = tonic::client::Grpc::new(channel);
+    client.ready().await.unwrap();
+    let path = tonic::codegen::http::uri::PathAndQuery::from_static("/mrta.v1.Allocator/Stream");
+    let frames = tokio_stream::iter(vec![vec![0x0a, 0x10, b's']]);
+    let outcome = match client.streaming(tonic::Request::new(frames), path, Raw).await {
+        Err(e) => e,
+        Ok(replies) => {
+            let mut replies = replies.into_inner();
+            loop {
+                match replies.message().await {
+                    Err(e) => break e,
+                    Ok(Some(_)) => continue,
+                    Ok(None) => panic!("the stream ended without an error"),
+                }
+            }
+        }
+    };
+    assert_eq!(outcome.code(), tonic::Code::InvalidArgument, "{}", outcome.message());
+}

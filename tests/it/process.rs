@@ -87,6 +87,10 @@ impl Serve<'_> {
 }
 
 impl Served {
+    pub fn pid(&self) -> u32 {
+        self.child.id()
+    }
+
     /// SIGTERM, then the exit status and everything logged, within `limit`.
     pub fn stop(mut self, limit: Duration) -> (bool, String) {
         let pid = self.child.id().to_string();

@@ -1,0 +1,67 @@
+//! Stopping work nobody waits for any more: a blocking job runs under a flag that its
+//! requester raises when it gives up (a timeout), and long loops (distance fields, one per
+//! task) check it between steps, so the job's CPU and memory are freed at once.
+
+use std::cell::RefCell;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+thread_local! {
+    static FLAG: RefCell<Option<Arc<AtomicBool>>> = const { RefCell::new(None) };
+}
+
+/// Runs `f` on this thread under `flag` (the previous flag is back afterwards).
+pub fn scope<T>(flag: Arc<AtomicBool>, f: impl FnOnce() -> T) -> T {
+    struct Restore(Option<Arc<AtomicBool>>);
+    impl Drop for Restore {
+        fn drop(&mut self) {
+            FLAG.set(self.0.take());
+        }
+    }
+    let _restore = Restore(FLAG.replace(Some(flag)));
+    f()
+}
+
+/// Whether the work running on this thread should stop (false outside any [`scope`]).
+pub fn requested() -> bool {
+    FLAG.with_borrow(|f| f.as_ref().is_some_and(|f| f.load(Ordering::Relaxed)))
+}
+
+/// Raises a flag when dropped before [`Armed::disarm`]: a future that owns one cancels its
+/// job when the future itself is dropped (a request past its deadline).
+pub struct Armed(Option<Arc<AtomicBool>>);
+
+impl Armed {
+    pub fn new(flag: Arc<AtomicBool>) -> Self {
+        Self(Some(flag))
+    }
+
+    /// The job finished: nothing to cancel.
+    pub fn disarm(mut self) {
+        self.0 = None;
+    }
+}
+
+impl Drop for Armed {
+    fn drop(&mut self) {
+        if let Some(flag) = self.0.take() {
+            flag.store(true, Ordering::Relaxed);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_dropped_armed_guard_cancels_the_scope_and_a_disarmed_one_does_not() {
+        assert!(!requested());
+        let flag = Arc::new(AtomicBool::new(false));
+        Armed::new(flag.clone()).disarm();
+        assert!(!scope(flag.clone(), requested));
+        drop(Armed::new(flag.clone()));
+        assert!(scope(flag, requested));
+        assert!(!requested(), "the flag is the scope's only");
+    }
+}

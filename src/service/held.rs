@@ -1,0 +1,90 @@
+//! The sessions this process holds in memory, weighed by what each keeps (its footprint,
+//! `budget.rs`) against memory.sessions_mb. With a store they are a cache of the stored
+//! sessions: past the budget the least used leave memory and are restored from their log when
+//! next used. Without one they are all there is, and a new session past the budget is refused.
+
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use super::Session;
+
+/// One held session, with its owner and weight outside its lock (counting and weighing never
+/// wait for a decision).
+pub struct Held {
+    pub tenant: String,
+    kib: u32,
+    pub session: Mutex<Session>,
+}
+
+impl Held {
+    pub fn new(session: Session, bytes: u64) -> Arc<Self> {
+        let kib = u32::try_from(bytes.div_ceil(1024)).unwrap_or(u32::MAX).max(1);
+        Arc::new(Self { tenant: session.tenant.name().to_string(), kib, session: Mutex::new(session) })
+    }
+}
+
+pub struct HeldSessions {
+    cache: moka::sync::Cache<String, Arc<Held>>,
+    capacity_kib: u64,
+}
+
+impl HeldSessions {
+    /// Sessions idle for `ttl` leave; at most `bytes` are held.
+    pub fn new(ttl: Duration, bytes: u64) -> Self {
+        let capacity_kib = bytes / 1024;
+        let cache = moka::sync::Cache::builder()
+            .time_to_idle(ttl)
+            .max_capacity(capacity_kib)
+            .weigher(|_: &String, held: &Arc<Held>| held.kib)
+            .build();
+        Self { cache, capacity_kib }
+    }
+
+    pub fn get(&self, id: &str) -> Option<Arc<Held>> {
+        self.cache.get(id)
+    }
+
+    pub fn insert(&self, id: String, held: Arc<Held>) {
+        self.cache.insert(id, held);
+    }
+
+    /// The held session `id`, else the one `load` makes (once, however many ask at once).
+    pub fn get_or_load<E: Send + Sync + 'static>(
+        &self,
+        id: &str,
+        load: impl FnOnce() -> Result<Arc<Held>, E>,
+    ) -> Result<Arc<Held>, Arc<E>> {
+        self.cache.try_get_with(id.to_string(), load)
+    }
+
+    pub fn invalidate(&self, id: &str) {
+        self.cache.invalidate(id);
+    }
+
+    /// Whether `id` was held.
+    pub fn remove(&self, id: &str) -> bool {
+        self.cache.remove(id).is_some()
+    }
+
+    pub fn count(&self) -> u64 {
+        self.cache.run_pending_tasks();
+        self.cache.entry_count()
+    }
+
+    /// Sessions of `tenant` held now.
+    pub fn count_of(&self, tenant: &str) -> u64 {
+        self.cache.iter().filter(|(_, held)| held.tenant == tenant).count() as u64
+    }
+
+    /// Whether `bytes` more fit beside those held.
+    pub fn fits(&self, bytes: u64) -> bool {
+        self.cache.run_pending_tasks();
+        self.cache.weighted_size() + bytes.div_ceil(1024) <= self.capacity_kib
+    }
+
+    /// Bytes the held sessions keep.
+    pub fn bytes(&self) -> u64 {
+        self.cache.run_pending_tasks();
+        self.cache.weighted_size() * 1024
+    }
+}
