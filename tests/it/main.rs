@@ -7,6 +7,7 @@ mod cli;
 mod deploy;
 mod distance;
 mod fleet;
+mod fuzz;
 mod grpc;
 mod helpers;
 mod instance;
