@@ -162,6 +162,7 @@ paths:
         "503": {$ref: "#/components/responses/Error"}
   /v1/sessions:
     post:
+      operationId: createSession
       summary: Create a live session; every robot is idle at time 0 and gets its first task
       requestBody:
         required: true
@@ -175,6 +176,18 @@ paths:
           content:
             application/json:
               schema: {$ref: "#/components/schemas/SessionCreated"}
+          links:
+            GetSession:
+              operationId: getSession
+              parameters: {id: "$response.body#/id"}
+              description: The session just created
+            DeleteSession:
+              operationId: deleteSession
+              parameters: {id: "$response.body#/id"}
+            PostEvent:
+              operationId: postEvent
+              parameters: {id: "$response.body#/id"}
+              description: Events for the session just created
         "400": {$ref: "#/components/responses/Error"}
         "415": {$ref: "#/components/responses/Error"}
         "422": {$ref: "#/components/responses/Error"}
@@ -184,6 +197,7 @@ paths:
         "429": {$ref: "#/components/responses/Quota"}
   /v1/sessions/{id}:
     get:
+      operationId: getSession
       summary: The session's state and its schedule so far
       parameters:
         - {name: id, in: path, required: true, schema: {type: string}}
@@ -197,6 +211,7 @@ paths:
         "404": {$ref: "#/components/responses/Error"}
         "503": {$ref: "#/components/responses/Error"}
     delete:
+      operationId: deleteSession
       summary: End the session
       parameters:
         - {name: id, in: path, required: true, schema: {type: string}}
@@ -207,6 +222,7 @@ paths:
         "503": {$ref: "#/components/responses/Error"}
   /v1/sessions/{id}/events:
     post:
+      operationId: postEvent
       summary: Tell the session what happened; the answer holds the assignments it produced
       description: |
         Safe to retry with an event id (`event_id` in the body, or the `Idempotency-Key`

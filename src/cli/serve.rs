@@ -26,8 +26,10 @@ pub struct ServeArgs {
     models_dir: Option<PathBuf>,
     /// TOML file with any of: http, grpc, maps_dir, models_dir, session_ttl_s, cache_mb,
     /// json_logs, shutdown_grace_s, device, store, keys_file, insecure_no_auth, metrics_access,
-    /// [limits] body_bytes, map_side, robots, tasks, sessions, event_ids, concurrency,
-    /// request_timeout_ms.
+    /// tls_cert, tls_key, [limits] body_bytes, map_side, robots, tasks, sessions, event_ids,
+    /// concurrency, request_timeout_ms, body_timeout_ms, header_timeout_ms, connections,
+    /// [memory] request_mb, in_flight_mb, sessions_mb, [quotas] sessions, maps, map_mb,
+    /// events_per_s, events_burst, [quotas.tenant.NAME] (the same keys, for one tenant).
     #[arg(long, env = "MRTA_CONFIG")]
     config: Option<PathBuf>,
     /// Seconds without events before a session expires [default: 3600].
@@ -60,6 +62,12 @@ pub struct ServeArgs {
     /// with one, anyone, or only clients with a key [default: loopback].
     #[arg(long, env = "MRTA_METRICS_ACCESS", value_enum)]
     metrics_access: Option<MetricsAccess>,
+    /// TLS for REST and gRPC: a PEM certificate chain (leaf first); needs --tls-key.
+    #[arg(long, env = "MRTA_TLS_CERT")]
+    tls_cert: Option<PathBuf>,
+    /// The PEM private key of --tls-cert.
+    #[arg(long, env = "MRTA_TLS_KEY")]
+    tls_key: Option<PathBuf>,
     /// Seconds a shutdown (SIGTERM, Ctrl-C) waits for requests in flight; open gRPC streams end
     /// with UNAVAILABLE at once (after the event in hand) [default: 30].
     #[arg(long, env = "MRTA_SHUTDOWN_GRACE_S")]
@@ -113,6 +121,12 @@ impl ServeArgs {
         c.insecure_no_auth |= self.insecure_no_auth;
         if let Some(v) = self.metrics_access {
             c.metrics_access = v;
+        }
+        if let Some(v) = &self.tls_cert {
+            c.tls_cert = Some(v.clone());
+        }
+        if let Some(v) = &self.tls_key {
+            c.tls_key = Some(v.clone());
         }
         if let Some(d) = self.device {
             c.device = d.into();

@@ -46,6 +46,9 @@ pub struct ServiceConfig {
     pub insecure_no_auth: bool,
     /// Who may read `/metrics` when there are keys.
     pub metrics_access: MetricsAccess,
+    /// TLS for both transports: a PEM certificate chain and its PEM private key (both or none).
+    pub tls_cert: Option<PathBuf>,
+    pub tls_key: Option<PathBuf>,
     pub limits: Limits,
     /// What the server's data may take (`[memory]`).
     pub memory: MemoryConfig,
@@ -87,6 +90,10 @@ pub struct Limits {
     /// Longest a request's body may take to arrive, in milliseconds (read before the request
     /// counts against `concurrency`).
     pub body_timeout_ms: u64,
+    /// Longest an HTTP/1 request's headers may take to arrive, in milliseconds.
+    pub header_timeout_ms: u64,
+    /// Connections open at once, per transport; past it, new ones wait to be accepted.
+    pub connections: usize,
 }
 
 impl Default for ServiceConfig {
@@ -105,6 +112,8 @@ impl Default for ServiceConfig {
             keys_file: None,
             insecure_no_auth: false,
             metrics_access: MetricsAccess::default(),
+            tls_cert: None,
+            tls_key: None,
             limits: Limits::default(),
             memory: MemoryConfig::default(),
             quotas: QuotaConfig::default(),
@@ -124,6 +133,8 @@ impl Default for Limits {
             concurrency: 64,
             request_timeout_ms: 30_000,
             body_timeout_ms: 10_000,
+            header_timeout_ms: 10_000,
+            connections: 1024,
         }
     }
 }
@@ -135,6 +146,10 @@ impl Limits {
 
     pub fn body_timeout(&self) -> Duration {
         Duration::from_millis(self.body_timeout_ms)
+    }
+
+    pub fn header_timeout(&self) -> Duration {
+        Duration::from_millis(self.header_timeout_ms.max(1))
     }
 }
 
@@ -149,6 +164,16 @@ impl ServiceConfig {
 }
 
 impl ServiceConfig {
+    /// The TLS certificate and key, when both are given; one without the other is refused.
+    pub fn tls(&self) -> Result<Option<super::tls::Tls>, String> {
+        match (&self.tls_cert, &self.tls_key) {
+            (None, None) => Ok(None),
+            (Some(cert), Some(key)) => super::tls::Tls::load(cert, key).map(Some),
+            (Some(_), None) => Err("--tls-cert needs --tls-key".into()),
+            (None, Some(_)) => Err("--tls-key needs --tls-cert".into()),
+        }
+    }
+
     /// Refuses to serve without keys where others can reach the server, unless told to.
     pub fn check_exposure(&self) -> Result<(), String> {
         if self.keys_file.is_some() || self.insecure_no_auth {

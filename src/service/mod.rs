@@ -14,12 +14,14 @@ mod exec;
 mod grpc;
 mod held;
 mod json;
+mod listen;
 mod maps;
 pub mod metrics;
 mod quota;
 mod rest;
 mod server;
 mod session;
+mod tls;
 
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
@@ -65,6 +67,8 @@ pub struct App {
     pub exec: Exec,
     /// Who each request comes from.
     pub auth: Auth,
+    /// The certificate both transports serve, when TLS is on.
+    pub tls: Option<tls::Tls>,
     /// The sessions this process holds: all of them without a store; with one, a cache of
     /// the stored sessions (a miss restores the session from its log).
     sessions: HeldSessions,
@@ -131,6 +135,7 @@ impl App {
             catalog,
             exec: Exec::new(&config.limits),
             auth: Auth::from_config(&config)?,
+            tls: config.tls()?,
             store: None,
             runtime: tokio::runtime::Handle::current(),
             map_writes: Mutex::default(),

@@ -3,7 +3,7 @@
 use std::sync::Arc;
 use std::time::Duration;
 
-use super::{App, grpc, rest};
+use super::{App, grpc, listen, rest};
 
 /// Serves `app` over REST on `http` and, when given, over gRPC on `grpc`, until `shutdown`
 /// resolves; then both stop accepting, open gRPC streams end with UNAVAILABLE once the event in
@@ -31,14 +31,26 @@ pub async fn serve(
             tokio::time::sleep(grace).await;
         }
     };
-    // the peer's address, for `/metrics` on loopback
-    let service = rest::router(app.clone()).into_make_service_with_connect_info::<std::net::SocketAddr>();
-    let rest = axum::serve(http, service).with_graceful_shutdown(wait(stopped.clone()));
+    let (connections, header_timeout) =
+        (app.config.limits.connections.max(1), app.config.limits.header_timeout());
+    let cap = move || Arc::new(tokio::sync::Semaphore::new(connections));
+    let rest_tls = app.tls.as_ref().map(|t| t.acceptor.clone());
+    let rest = listen::serve_http(
+        http,
+        rest::router(app.clone()),
+        (cap(), header_timeout),
+        rest_tls,
+        stopped.clone(),
+    );
     let servers = async move {
         let Some(grpc) = grpc else { return rest.await };
-        let routes = grpc::routes(app, stopped.clone()).await.map_err(std::io::Error::other)?;
-        let incoming = tokio_stream::wrappers::TcpListenerStream::new(grpc);
-        let grpc = tonic::transport::Server::builder()
+        let incoming = listen::incoming(grpc, cap());
+        let routes = grpc::routes(app.clone(), stopped.clone()).await.map_err(std::io::Error::other)?;
+        let mut builder = tonic::transport::Server::builder();
+        if let Some(tls) = &app.tls {
+            builder = builder.tls_config(tls.grpc.clone()).map_err(std::io::Error::other)?;
+        }
+        let grpc = builder
             .layer(tower_http::trace::TraceLayer::new_for_grpc().make_span_with(rest::request_span()))
             .add_routes(routes)
             .serve_with_incoming_shutdown(incoming, wait(stopped));

@@ -23,3 +23,4 @@ mod sim;
 mod store;
 mod structure;
 mod telemetry;
+mod tls;

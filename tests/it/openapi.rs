@@ -211,3 +211,42 @@ fn with_keys_every_api_route_needs_one_as_documented() {
         }
     }
 }
+
+#[test]
+fn the_links_from_session_creation_reach_its_get_delete_and_events() {
+    let spec = spec();
+    let s = spawn(|_| {});
+    let (body, _) = instance("maze-100-c10", 2, 6, 8);
+    let created = s.post("/v1/sessions", &body);
+    assert_eq!(created.status, 201);
+    let links = spec["paths"]["/v1/sessions"]["post"]["responses"]["201"]["links"].as_object().unwrap();
+    let mut followed = Vec::new();
+    // the delete last: it ends the session the others need
+    let mut links: Vec<_> = links.iter().collect();
+    links.sort_by_key(|(_, l)| l["operationId"] == "deleteSession");
+    for (name, link) in links {
+        let op_id = link["operationId"].as_str().unwrap();
+        let (path, method) = (spec["paths"].as_object().unwrap().iter())
+            .find_map(|(path, ops)| {
+                let ops = ops.as_object()?;
+                ops.iter().find(|(_, op)| op["operationId"] == op_id).map(|(m, _)| (path.clone(), m.clone()))
+            })
+            .unwrap_or_else(|| panic!("link {name}: no operation {op_id}"));
+        let expr = link["parameters"]["id"].as_str().unwrap();
+        let pointer = expr.strip_prefix("$response.body#").unwrap();
+        let id = created.body.pointer(pointer).and_then(Value::as_str).unwrap();
+        let real = path.replace("{id}", id);
+        let r = match method.as_str() {
+            "get" => s.get(&real),
+            "delete" => s.delete(&real),
+            _ => s.post(
+                &real,
+                &json!({"type": "idle", "robot": created.body["assignments"][0]["robot"], "time": 1.0e6}),
+            ),
+        };
+        assert!(r.status < 300, "link {name}: {method} {real}: {} {:?}", r.status, r.body);
+        followed.push(op_id.to_string());
+    }
+    followed.sort();
+    assert_eq!(followed, ["deleteSession", "getSession", "postEvent"]);
+}

@@ -348,3 +348,44 @@ fn slow_bodies_hold_no_slot_and_time_out() {
     assert!(answer.starts_with("HTTP/1.1 408"), "{answer}");
     assert!(answer.contains("limits.body_timeout_ms"), "{answer}");
 }
+
+#[test]
+fn headers_that_never_finish_are_cut_off_and_open_connections_are_capped() {
+    use std::io::{Read, Write};
+    use std::time::{Duration, Instant};
+    let s = spawn(|c| {
+        c.limits.header_timeout_ms = 500;
+        c.limits.connections = 3;
+    });
+    let addr = s.base.trim_start_matches("http://").to_string();
+    // headers begun and never ended: the server closes the connection after the timeout
+    let mut half = std::net::TcpStream::connect(&addr).unwrap();
+    half.write_all(b"GET /v1/policies HTTP/1.1\r\nhost: x\r\n").unwrap();
+    half.set_read_timeout(Some(Duration::from_secs(10))).unwrap();
+    let started = Instant::now();
+    let mut buf = [0u8; 256];
+    let n = half.read(&mut buf).unwrap_or(0);
+    let answer = String::from_utf8_lossy(&buf[..n]);
+    assert!(n == 0 || answer.starts_with("HTTP/1.1 408"), "{answer}");
+    assert!(started.elapsed() < Duration::from_secs(5), "closed after {:?}", started.elapsed());
+    drop(half);
+    std::thread::sleep(Duration::from_millis(100));
+
+    // three connections that say nothing take every slot; a fourth client waits
+    let idle: Vec<_> = (0..3).map(|_| std::net::TcpStream::connect(&addr).unwrap()).collect();
+    std::thread::sleep(Duration::from_millis(100));
+    let quick = ureq::Agent::config_builder()
+        .http_status_as_error(false)
+        .timeout_global(Some(Duration::from_millis(300)))
+        .build();
+    let quick: ureq::Agent = quick.into();
+    assert!(quick.get(&format!("{}/v1/policies", s.base)).call().is_err(), "served past the connection cap");
+    // once they are cut off (or leave), it is served
+    drop(idle);
+    crate::helpers::wait_until("a slot is free", || {
+        crate::helpers::agent()
+            .get(&format!("{}/v1/policies", s.base))
+            .call()
+            .is_ok_and(|r| r.status() == 200)
+    });
+}
