@@ -90,7 +90,7 @@ paths:
         required: true
         content:
           text/plain:
-            schema: {type: string, description: MovingAI .map text}
+            schema: {type: string, minLength: 1, description: MovingAI .map text}
       responses:
         "401": {$ref: "#/components/responses/Unauthenticated"}
         "201":
@@ -323,7 +323,9 @@ components:
     Cell:
       type: array
       description: "[x, y]: column, row, origin top-left"
-      items: {type: integer}
+      items: {type: integer, minimum: 0}
+      minItems: 2
+      maxItems: 2
     Map:
       type: object
       required: [id, revision, width, height, free_cells, source]
@@ -346,17 +348,17 @@ components:
       type: object
       required: [id, cell, capacity]
       properties:
-        id: {type: string}
+        id: {type: string, minLength: 1}
         cell: {$ref: "#/components/schemas/Cell"}
         capacity: {type: array, items: {type: number, minimum: 0, maximum: 1.0e9}, description: "Work per time unit per payload type: 0 (not equipped) or in [1e-3, 1e9]"}
     Task:
       type: object
       required: [id, cell, workload, payload, deadline]
       properties:
-        id: {type: string}
+        id: {type: string, minLength: 1}
         cell: {$ref: "#/components/schemas/Cell"}
         workload: {type: number, minimum: 1.0e-6, maximum: 1.0e9}
-        payload: {type: integer}
+        payload: {type: integer, minimum: 0}
         deadline: {type: number, minimum: 1.0e-6, maximum: 1.0e12}
     InstanceRequest:
       type: object
@@ -368,8 +370,8 @@ components:
         connectivity: {type: integer, enum: [4, 8]}
         speed: {type: number, minimum: 1.0e-3, maximum: 1.0e6, description: Cells per time unit}
         payload_types: {type: integer}
-        robots: {type: array, items: {$ref: "#/components/schemas/Robot"}}
-        tasks: {type: array, items: {$ref: "#/components/schemas/Task"}}
+        robots: {type: array, minItems: 1, items: {$ref: "#/components/schemas/Robot"}}
+        tasks: {type: array, minItems: 1, items: {$ref: "#/components/schemas/Task"}}
     Visit:
       type: object
       required: [task, arrive, start, finish, on_time]

@@ -116,6 +116,34 @@ impl Fleet {
         self.renew();
     }
 
+    /// Robots on their way to a task the current map makes unreachable (its cell blocked, or
+    /// walled off from where the robot set out): the task is pending again and the robot
+    /// waits at `time` where it set out from (the service knows cells, not positions between
+    /// them), told that it has nothing, until the wake that follows gives it work it can reach.
+    pub(super) fn release_stranded(&mut self, time: f64) -> Vec<usize> {
+        let mut released = Vec::new();
+        for r in 0..self.instance.robots.len() {
+            let Some(t) = self.progress.heading_to(r, time) else { continue };
+            if self.members[r].status == RobotStatus::Left {
+                continue;
+            }
+            let d = &self.instance.distances;
+            let reachable = match self.progress.origin(r) {
+                Location::Start => d.robot_task.get(r, t),
+                Location::Task(p) => d.task_task.get(p, t),
+            };
+            if reachable.is_some() {
+                continue;
+            }
+            let robot = &self.instance.robots[r].id;
+            tracing::info!(robot = %robot, task = %self.instance.tasks[t].id, "its task is unreachable on the new map: re-planned");
+            self.progress.release(r, time, true);
+            self.members[r] = Member::new(Assignment::nothing(robot, time));
+            released.push(r);
+        }
+        released
+    }
+
     /// A new episode id for the same progress: the instance changed under it.
     pub(super) fn renew(&mut self) {
         self.progress = std::mem::take(&mut self.progress).renewed();

@@ -153,9 +153,17 @@ impl Fleet {
             // the map itself was changed by its owner (`check_cells` first) and rebased above
             Event::CellsChanged { time, .. } => self.wake(time, policy),
         }?;
-        if self.rewake && !wakes {
-            // someone else changed the map: robots with nothing to do may reach a task now
+        // the map changed: robots heading where they cannot go now are re-planned at once
+        let stranded = if self.rewake { self.release_stranded(time) } else { Vec::new() };
+        if self.rewake && (!wakes || !stranded.is_empty()) {
+            // robots with nothing to do may reach a task now
             out.extend(self.wake(time, policy)?);
+        }
+        for r in stranded {
+            // no task within reach: it is told so
+            if !out.iter().any(|a| a.robot == self.instance.robots[r].id) {
+                out.push(self.members[r].told.clone());
+            }
         }
         self.rewake = false;
         Ok(out)

@@ -346,3 +346,37 @@ fn a_refused_event_on_a_new_map_revision_leaves_the_wake_to_the_next_accepted_on
     assert_eq!(a.len(), 1, "{a:?}");
     assert_eq!((a[0].robot.as_str(), a[0].task.as_deref(), a[0].time), ("r0", Some("far"), 2.0));
 }
+
+#[test]
+fn a_robot_whose_task_is_walled_off_by_a_map_change_is_re_planned_at_once() {
+    let cache = DistanceCache::default();
+    let walled = |wall: bool| {
+        let grid = Grid::from_fn(20, 20, move |c| !(wall && c.x == 10));
+        Arc::new(RoutingMap::new("walled", Arc::new(grid), Connectivity::Eight))
+    };
+    let (open, closed) = (walled(false), walled(true));
+    let spec: InstanceSpec = serde_json::from_value(json!({
+        "map": "walled", "speed": 1.0, "payload_types": 2,
+        "robots": [{"id": "r0", "cell": [0, 0], "capacity": [1.0, 0.0]}, {"id": "r1", "cell": [19, 19], "capacity": [0.0, 1.0]}],
+        "tasks": [
+            {"id": "far", "cell": [18, 0], "workload": 1.0, "payload": 0, "deadline": 30.0},
+            {"id": "near", "cell": [3, 3], "workload": 1.0, "payload": 0, "deadline": 90.0},
+            {"id": "its", "cell": [19, 15], "workload": 1.0, "payload": 1, "deadline": 95.0},
+            {"id": "spare", "cell": [19, 18], "workload": 1.0, "payload": 1, "deadline": 99.0}
+        ]
+    }))
+    .unwrap();
+    let instance = Instance::new(spec, &open, &cache).unwrap();
+    let (mut fleet, first) = Fleet::start(instance, open, LIMITS, &mut Edf).unwrap();
+    assert_eq!(task_of(&first, "r0").as_deref(), Some("far"), "{first:?}");
+    // another session walls the map at x = 10 while r0 is on its way (it arrives at 18)
+    let a = fleet.apply(Event::TaskCancelled { time: 2.0, task: "spare".into() }, closed, &cache, &mut Edf);
+    let a = a.unwrap();
+    let r0: Vec<_> = a.iter().filter(|a| a.robot == "r0").collect();
+    assert_eq!(r0.len(), 1, "r0 is re-planned in this very reply: {a:?}");
+    assert_eq!((r0[0].task.as_deref(), r0[0].time), (Some("near"), 2.0), "{a:?}");
+    let far = fleet.instance().tasks.iter().position(|t| t.id == "far").unwrap();
+    assert!(fleet.state().is_pending(far), "the walled-off task is pending again");
+    // a robot on its side of the wall keeps its task
+    assert!(a.iter().all(|a| a.robot != "r1"), "{a:?}");
+}

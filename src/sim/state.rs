@@ -113,6 +113,22 @@ impl Progress {
     /// Robot `r` stops at `time` for good (until reported idle again). A task it would finish
     /// after `time` is not done: it goes back to pending and is returned.
     pub fn retire(&mut self, r: usize, time: f64) -> Option<usize> {
+        self.release(r, time, false)
+    }
+
+    /// The task robot `r` is on its way to at `time` (given to it, not yet reached).
+    pub fn heading_to(&self, r: usize, time: f64) -> Option<usize> {
+        self.visits[r].last().filter(|v| v.arrive > time).map(|v| v.task)
+    }
+
+    /// Where robot `r` set out from for its last task (its start when it has done none before).
+    pub fn origin(&self, r: usize) -> Location {
+        let done = self.visits[r].len().saturating_sub(1);
+        self.visits[r][..done].last().map_or(Location::Start, |v| Location::Task(v.task))
+    }
+
+    /// [`Progress::retire`], except that the robot stays `active`: it may take work again.
+    pub fn release(&mut self, r: usize, time: f64, active: bool) -> Option<usize> {
         let unfinished = self.visits[r].last().filter(|v| v.finish > time).map(|v| v.task);
         if let Some(t) = unfinished {
             self.visits[r].pop();
@@ -120,7 +136,7 @@ impl Progress {
             self.n_pending += 1;
         }
         let at = self.visits[r].last().map_or(Location::Start, |v| Location::Task(v.task));
-        self.robots[r] = RobotState { time, at, active: false };
+        self.robots[r] = RobotState { time, at, active };
         unfinished
     }
 }

@@ -389,3 +389,37 @@ fn headers_that_never_finish_are_cut_off_and_open_connections_are_capped() {
             .is_ok_and(|r| r.status() == 200)
     });
 }
+
+#[test]
+fn a_robot_walled_off_by_another_sessions_map_change_is_re_planned_in_the_next_reply() {
+    let s = spawn(|_| {});
+    let map =
+        format!("type octile\nheight 20\nwidth 20\nmap\n{}", format!("{}\n", ".".repeat(20)).repeat(20));
+    assert_eq!(s.post_text("/v1/maps?id=yard", &map).status, 201);
+    let robot = |id: &str, x: u32, y: u32| json!({"id": id, "cell": [x, y], "capacity": [1.0]});
+    let task = |id: &str, x: u32, y: u32, deadline: f64| json!({"id": id, "cell": [x, y], "workload": 1.0, "payload": 0, "deadline": deadline});
+    let session = |robots: Value, tasks: Value| {
+        let body = json!({"map_id": "yard", "connectivity": 8, "speed": 1.0, "payload_types": 1,
+            "policy": "edf", "robots": robots, "tasks": tasks});
+        let r = s.post("/v1/sessions", &body);
+        assert_eq!(r.status, 201, "{:?}", r.body);
+        r.body
+    };
+    let b = session(json!([robot("r0", 0, 0)]), json!([task("far", 18, 0, 30.0), task("near", 3, 3, 90.0)]));
+    assert_eq!(b["assignments"][0]["task"], "far");
+    let a = session(json!([robot("a0", 2, 19)]), json!([task("a-task", 4, 19, 90.0)]));
+    // the other session walls the yard at x = 10 while r0 is on its way
+    let wall: Vec<Value> = (0..20).map(|y| json!([10, y])).collect();
+    let changed = json!({"type": "cells_changed", "time": 2.0, "blocked": wall});
+    let r = s.post(&format!("/v1/sessions/{}/events", a["id"].as_str().unwrap()), &changed);
+    assert_eq!(r.status, 200, "{:?}", r.body);
+    // the next reply r0's session gets re-plans it: `near`, reachable on its side
+    let added = json!({"type": "task_added", "time": 3.0, "task": task("late", 1, 1, 200.0)});
+    let r = s.post(&format!("/v1/sessions/{}/events", b["id"].as_str().unwrap()), &added);
+    assert_eq!(r.status, 200, "{:?}", r.body);
+    let r0: Vec<&Value> =
+        r.body["assignments"].as_array().unwrap().iter().filter(|x| x["robot"] == "r0").collect();
+    assert_eq!(r0.len(), 1, "{:?}", r.body);
+    assert_ne!(r0[0]["task"], "far", "{:?}", r.body);
+    assert!(r0[0]["task"].is_string(), "r0 has reachable work: {:?}", r.body);
+}
