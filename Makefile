@@ -6,7 +6,7 @@ export MRTA_BENCH_MAPS
 PY := training/.venv/bin/python
 VENV_STAMP := training/.venv/.installed
 
-.PHONY: run demo loadtest test test-rust test-python bench maps eval eval-quick data train-cpu train-payload train-ablations train-baselines train-pure export check-toolchain
+.PHONY: run demo loadtest test test-rust test-python test-contract bench maps eval eval-quick data train-cpu train-payload train-ablations train-baselines train-pure export check-toolchain
 
 # ONNX Runtime for the e2an policy when the sidecar's environment is absent: just the
 # onnxruntime wheel from PyPI, for its shared library (ort loads it at run time).
@@ -33,8 +33,8 @@ loadtest: check-toolchain $(ORT_STAMP)
 	./target/release/mrta loadtest --http http://127.0.0.1:18080 --sessions 50 --rate 500 --duration 30; \
 	kill $$pid
 
-## test: formatting, lints and the whole test suite, Rust and the Python sidecar (what CI runs)
-test: test-rust test-python
+## test: formatting, lints and the whole test suite, Rust, the Python sidecar and the API contract (what CI runs)
+test: test-rust test-python test-contract
 
 test-rust: check-toolchain $(VENV_STAMP)
 	$(CARGO) fmt --check
@@ -53,6 +53,11 @@ test-python: $(VENV_STAMP)
 	MRTA_BIN=target/debug/mrta $(PY) -m pytest -q training/tests
 	rm -rf target/eval-ci
 	MRTA_BIN=target/debug/mrta $(PY) -m mrta_train.suite --quick --jobs 2 --out target/eval-ci
+
+## test-contract: Schemathesis runs openapi.yaml against a live server with an API key (seeded, bounded)
+test-contract:
+	$(CARGO) build
+	tests/contract/run.sh target/debug/mrta
 
 $(ORT_STAMP):
 	@test -f $(VENV_STAMP) || { python3 -m venv $(ORT_VENV) && $(ORT_VENV)/bin/pip install -q onnxruntime==1.31.1; }

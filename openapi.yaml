@@ -147,6 +147,11 @@ paths:
         content:
           application/json:
             schema: {$ref: "#/components/schemas/InstanceRequest"}
+            example: {map_id: maze-100-c10, policy: edf, connectivity: 8, speed: 4.0, payload_types: 1,
+              robots: [{id: r0, cell: [73, 47], capacity: [1.97]}, {id: r1, cell: [65, 87], capacity: [1.37]}],
+              tasks: [{id: t0, cell: [64, 45], workload: 12.3, payload: 0, deadline: 319.7},
+                      {id: t1, cell: [62, 68], workload: 11.9, payload: 0, deadline: 144.8},
+                      {id: t2, cell: [85, 69], workload: 10.7, payload: 0, deadline: 139.1}]}
       responses:
         "401": {$ref: "#/components/responses/Unauthenticated"}
         "200":
@@ -169,6 +174,11 @@ paths:
         content:
           application/json:
             schema: {$ref: "#/components/schemas/InstanceRequest"}
+            example: {map_id: maze-100-c10, policy: edf, connectivity: 8, speed: 4.0, payload_types: 1,
+              robots: [{id: r0, cell: [73, 47], capacity: [1.97]}, {id: r1, cell: [65, 87], capacity: [1.37]}],
+              tasks: [{id: t0, cell: [64, 45], workload: 12.3, payload: 0, deadline: 319.7},
+                      {id: t1, cell: [62, 68], workload: 11.9, payload: 0, deadline: 144.8},
+                      {id: t2, cell: [85, 69], workload: 10.7, payload: 0, deadline: 139.1}]}
       responses:
         "401": {$ref: "#/components/responses/Unauthenticated"}
         "201":
@@ -365,11 +375,11 @@ components:
       required: [map_id, speed, payload_types, robots, tasks]
       properties:
         map_id: {type: string}
-        policy: {type: string, description: "A name from /v1/policies (default: the bundled model, else edf)"}
-        seed: {type: integer, description: For policies that sample}
+        policy: {type: string, minLength: 1, nullable: true, description: "A name from /v1/policies (absent or null: the bundled model that fits the payload types, else edf)"}
+        seed: {type: integer, minimum: 0, description: For policies that sample (default 0)}
         connectivity: {type: integer, enum: [4, 8]}
         speed: {type: number, minimum: 1.0e-3, maximum: 1.0e6, description: Cells per time unit}
-        payload_types: {type: integer}
+        payload_types: {type: integer, minimum: 1, description: "Robots' capacity lists have one entry per payload type, and tasks' payloads are below it"}
         robots: {type: array, minItems: 1, items: {$ref: "#/components/schemas/Robot"}}
         tasks: {type: array, minItems: 1, items: {$ref: "#/components/schemas/Task"}}
     Visit:
