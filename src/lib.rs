@@ -1,12 +1,11 @@
 //! mrta: multi-robot task allocation with spatiotemporal constraints on grid maps.
 //!
-//! Data flows one way, and no module imports from a later one: [`map`] (grids and exact
-//! distances) -> [`problem`] (validated instances) -> [`sim`] (the asynchronous allocation MDP)
+//! Data flows one way, and no module imports from a later one: [`cancel`] (stopping work
+//! nobody waits for) -> [`map`] (grids and exact distances) -> [`problem`] (validated instances) -> [`sim`] (the asynchronous allocation MDP)
 //! -> [`graph`] (the model's features) -> [`policy`] (who does what next) -> [`fleet`] (a live
 //! fleet driven by events) -> [`proto`] (the gRPC contract) -> [`service`] (REST and gRPC).
-//! [`eval`], [`bench`], [`loadtest`] and [`telemetry`] use them, and [`cancel`] lets any of
-//! them stop work nobody waits for; the `mrta` binary is a thin CLI
-//! over the same functions.
+//! [`eval`], [`bench`], [`loadtest`] and [`telemetry`] use them; the `mrta` binary is a thin
+//! CLI over the same functions.
 
 pub mod bench;
 pub mod cancel;

@@ -4,7 +4,8 @@
 use std::path::{Path, PathBuf};
 
 /// The library's data flow: a module may use those before it, never one after it.
-const FLOW: [&str; 9] = ["map", "problem", "sim", "graph", "policy", "fleet", "store", "proto", "service"];
+const FLOW: [&str; 10] =
+    ["cancel", "map", "problem", "sim", "graph", "policy", "fleet", "store", "proto", "service"];
 
 fn src() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("src")
@@ -45,12 +46,15 @@ fn crate_paths(file: &Path) -> Vec<String> {
 fn no_module_imports_from_a_later_one() {
     let mut broken = Vec::new();
     for (rank, module) in FLOW.iter().enumerate() {
+        // a module is `NAME.rs`, its folder `NAME/`, or both
         let mut files = Vec::new();
         let dir = src().join(module);
         if dir.is_dir() {
             rust_files(&dir, &mut files);
-        } else {
-            files.push(src().join(format!("{module}.rs")));
+        }
+        let file = src().join(format!("{module}.rs"));
+        if file.is_file() {
+            files.push(file);
         }
         for file in files {
             for used in crate_paths(&file) {
