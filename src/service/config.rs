@@ -246,3 +246,23 @@ impl ServiceConfig {
         Ok(m)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_config_whose_memory_cannot_fit_is_refused_saying_why() {
+        let with = |memory: MemoryConfig| ServiceConfig { memory, ..ServiceConfig::default() };
+        assert!(with(MemoryConfig::default()).check_fit().is_ok(), "the defaults fit this machine");
+        // a session the limits allow (200 robots, 2,000 tasks) keeps about 170 MiB
+        let small = with(MemoryConfig { sessions_mb: Some(64), ..MemoryConfig::default() });
+        let e = small.check_fit().unwrap_err();
+        assert!(e.contains("memory.sessions_mb 64") && e.contains("limits.tasks 2000"), "{e}");
+        let huge = with(MemoryConfig { in_flight_mb: Some(u64::MAX >> 21), ..MemoryConfig::default() });
+        assert!(huge.check_fit().unwrap_err().contains("more than this machine's"));
+        let odd =
+            with(MemoryConfig { request_mb: Some(512), in_flight_mb: Some(256), ..MemoryConfig::default() });
+        assert!(odd.check_fit().unwrap_err().contains("memory.request_mb 512"));
+    }
+}
