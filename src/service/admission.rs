@@ -18,9 +18,8 @@ impl App {
         policy: &str,
     ) -> Result<(Footprint, Hold), ServiceError> {
         let grid = map.routing(spec.connectivity).grid();
-        let cells = grid.width() as usize * grid.height() as usize;
         let model = self.catalog.model_sha256(policy).is_some();
-        let f = footprint(spec.robots.len(), spec.tasks.len(), cells, model);
+        let f = footprint(spec.robots.len(), spec.tasks.len(), grid.len(), model);
         let what = format!(
             "{} robots and {} tasks on a {}x{} map with {policy}",
             spec.robots.len(),
@@ -45,6 +44,6 @@ impl App {
     pub(super) fn admit_map(&self, tenant: &Tenant, grid: &Grid) -> Result<(), ServiceError> {
         let (maps, bytes) = self.maps.usage(tenant);
         self.quotas.admit_count(tenant, "maps", maps)?;
-        self.quotas.admit_map_bytes(tenant, bytes, grid.width() as u64 * grid.height() as u64)
+        self.quotas.admit_map_bytes(tenant, bytes, grid.len() as u64)
     }
 }

@@ -35,8 +35,8 @@ pub struct MemoryBytes {
 }
 
 impl MemoryConfig {
-    pub fn bytes(&self) -> MemoryBytes {
-        let machine = machine_bytes();
+    /// The budget on a machine of `machine` bytes ([`machine_bytes`]).
+    pub fn bytes(&self, machine: u64) -> MemoryBytes {
         let or_share = |mb: Option<u64>, percent: u64| mb.map_or(machine / 100 * percent, |mb| mb * MIB);
         MemoryBytes {
             request: or_share(self.request_mb, 10),
@@ -93,6 +93,12 @@ pub struct MemoryBudget {
     free: Arc<Semaphore>,
 }
 
+/// `bytes` in whole KiB (at least one), the unit of the budget's permits and of the held
+/// sessions' weights.
+pub fn kib(bytes: u64) -> u32 {
+    u32::try_from(bytes.div_ceil(1024).max(1)).unwrap_or(u32::MAX)
+}
+
 /// Memory taken from the budget, given back when dropped.
 pub struct Hold(#[allow(dead_code)] OwnedSemaphorePermit);
 
@@ -119,8 +125,7 @@ impl MemoryBudget {
                 ),
             });
         }
-        let kib = u32::try_from(bytes.div_ceil(1024).max(1)).unwrap_or(u32::MAX);
-        self.free.clone().try_acquire_many_owned(kib).map(Hold).map_err(|_| ServiceError::Exhausted {
+        self.free.clone().try_acquire_many_owned(kib(bytes)).map(Hold).map_err(|_| ServiceError::Exhausted {
             message: format!(
                 "{what} needs about {} MiB; work in flight holds {} of {} MiB (memory.in_flight_mb)",
                 mib(bytes),

@@ -198,7 +198,8 @@ impl ServiceConfig {
     /// the limits allow cannot fit what sessions may keep. Requests larger than one may take
     /// are refused one by one (413); the log says from what size.
     pub fn check_fit(&self) -> Result<MemoryBytes, String> {
-        let m = self.memory.bytes();
+        let machine = machine_bytes();
+        let m = self.memory.bytes(machine);
         let mib = |b: u64| b >> 20;
         if m.request > m.in_flight {
             return Err(format!(
@@ -208,7 +209,6 @@ impl ServiceConfig {
             ));
         }
         let total = (self.cache_mb << 20) + m.in_flight + m.sessions;
-        let machine = machine_bytes();
         if total > machine {
             return Err(format!(
                 "cache_mb {} + memory.in_flight_mb {} + memory.sessions_mb {} = {} MiB, more than this machine's {} MiB",

@@ -68,6 +68,11 @@ impl ServiceError {
         Self::Conflict { field: Some(field.into()), message: message.into() }
     }
 
+    /// A request past limits.request_timeout_ms.
+    pub fn request_timeout() -> Self {
+        Self::Timeout { message: "the request took too long (limits.request_timeout_ms)".into() }
+    }
+
     /// An error several waiting requests share (one restore answered them all): the one
     /// itself when no other holds it, else the same status and message.
     pub fn shared(e: std::sync::Arc<Self>) -> Self {
@@ -261,9 +266,7 @@ impl From<crate::problem::InstanceError> for ServiceError {
                 Self::Invalid { field: Some(field), message: text }
             }
             // its requester is gone; whoever waits still gets what a timeout gets
-            crate::problem::InstanceError::Cancelled => {
-                Self::Timeout { message: "the request took too long (limits.request_timeout_ms)".into() }
-            }
+            crate::problem::InstanceError::Cancelled => Self::request_timeout(),
             other => Self::Internal(other.to_string()),
         }
     }

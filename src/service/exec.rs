@@ -86,9 +86,7 @@ impl Exec {
         &self,
         request: impl Future<Output = Result<T, ServiceError>>,
     ) -> Result<T, ServiceError> {
-        tokio::time::timeout(self.timeout, request).await.map_err(|_| ServiceError::Timeout {
-            message: "the request took too long (limits.request_timeout_ms)".into(),
-        })?
+        tokio::time::timeout(self.timeout, request).await.map_err(|_| ServiceError::request_timeout())?
     }
 
     /// Runs CPU work off the async executor, at most one job per core at a time; the rest wait

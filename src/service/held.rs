@@ -7,6 +7,7 @@ use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use super::Session;
+use super::budget::kib;
 
 /// One held session, with its owner and weight outside its lock (counting and weighing never
 /// wait for a decision).
@@ -18,8 +19,8 @@ pub struct Held {
 
 impl Held {
     pub fn new(session: Session, bytes: u64) -> Arc<Self> {
-        let kib = u32::try_from(bytes.div_ceil(1024)).unwrap_or(u32::MAX).max(1);
-        Arc::new(Self { tenant: session.tenant.name().to_string(), kib, session: Mutex::new(session) })
+        let tenant = session.tenant.name().to_string();
+        Arc::new(Self { tenant, kib: kib(bytes), session: Mutex::new(session) })
     }
 }
 

@@ -274,7 +274,7 @@ impl MapRegistry {
     pub fn usage(&self, tenant: &Tenant) -> (u64, u64) {
         let maps = self.maps.read().unwrap_or_else(|e| e.into_inner());
         let owned = maps.values().filter(|m| m.owned_by(tenant));
-        owned.fold((0, 0), |(n, cells), m| (n + 1, cells + m.grid.width() as u64 * m.grid.height() as u64))
+        owned.fold((0, 0), |(n, cells), m| (n + 1, cells + m.grid.len() as u64))
     }
 
     pub fn len(&self) -> usize {

@@ -356,22 +356,23 @@ impl App {
         bytes: u64,
     ) -> Result<(), ServiceError> {
         self.store_session(&record)?;
+        // with a store the held sessions are a cache: one past its budget just leaves memory
         if self.store.is_none() {
             let limit = self.config.limits.sessions;
-            let message = if self.sessions.count() >= limit {
-                format!("{limit} live sessions, the limit (limits.sessions)")
+            let full = if self.sessions.count() >= limit {
+                Some(format!("{limit} live sessions, the limit (limits.sessions)"))
             } else if !self.sessions.fits(bytes) {
-                let held = self.sessions.bytes() >> 20;
-                let budget = self.budget.limits().sessions >> 20;
-                format!(
-                    "sessions keep {held} of {budget} MiB (memory.sessions_mb); this one needs {} more",
-                    bytes.div_ceil(1 << 20)
-                )
+                let (held, budget) = (self.sessions.bytes() >> 20, self.budget.limits().sessions >> 20);
+                let needs = bytes.div_ceil(1 << 20);
+                Some(format!(
+                    "sessions keep {held} of {budget} MiB (memory.sessions_mb); this one needs {needs} more"
+                ))
             } else {
-                self.sessions.insert(session.id.clone(), Held::new(session, bytes));
-                return Ok(());
+                None
             };
-            return Err(ServiceError::Exhausted { message, retry_after_s: 5 });
+            if let Some(message) = full {
+                return Err(ServiceError::Exhausted { message, retry_after_s: 5 });
+            }
         }
         self.sessions.insert(session.id.clone(), Held::new(session, bytes));
         Ok(())

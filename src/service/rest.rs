@@ -277,13 +277,13 @@ struct InstanceBody {
 /// budget and (for a new session) the tenant's sessions quota, on a decision core (cheap),
 /// before it queues for a bulk one.
 async fn weighed(app: &Arc<App>, tenant: Tenant, body: Bytes, session: bool) -> Result<Weighed> {
-    let app = app.clone();
-    (app.clone().exec)
+    let worker = app.clone();
+    (app.exec)
         .blocking(Work::Decision, move || {
             if session {
-                app.admit_session(&tenant)?;
+                worker.admit_session(&tenant)?;
             }
-            instance_request(&app, &tenant, &body)
+            instance_request(&worker, &tenant, &body)
         })
         .await
 }
