@@ -4,9 +4,12 @@
 use std::sync::Arc;
 
 use super::budget::{Footprint, Hold, footprint};
-use super::{App, MapEntry, ServiceError, Tenant};
+use super::held::Held;
+use super::maps::map_bytes;
+use super::{App, MapEntry, ServiceError, Session, Tenant};
 use crate::map::Grid;
 use crate::problem::InstanceSpec;
+use crate::store::SessionRecord;
 
 impl App {
     /// The footprint of `spec` on `map` decided by `policy`, its build part reserved from the
@@ -40,10 +43,43 @@ impl App {
     }
 
     /// Refuses a new map of `tenant`'s (an upload, or its copy of a bundled map) past its quota
-    /// of maps or of map bytes.
+    /// of maps or of map bytes, or past the memory budget of every map.
     pub(super) fn admit_map(&self, tenant: &Tenant, grid: &Grid) -> Result<(), ServiceError> {
         let (maps, bytes) = self.maps.usage(tenant);
+        let adding = map_bytes(grid.len());
         self.quotas.admit_count(tenant, "maps", maps)?;
-        self.quotas.admit_map_bytes(tenant, bytes, grid.len() as u64)
+        self.quotas.admit_map_bytes(tenant, bytes, adding)?;
+        self.budget.admit_map(self.maps.bytes(), adding)
+    }
+
+    /// Keeps a new session that keeps `bytes` (in the store first, when there is one),
+    /// unless the sessions limit is reached, or, without a store, the memory for sessions.
+    pub fn add_session(
+        &self,
+        session: Session,
+        record: SessionRecord,
+        bytes: u64,
+    ) -> Result<(), ServiceError> {
+        self.store_session(&record)?;
+        // with a store the held sessions are a cache: one past its budget just leaves memory
+        if self.store.is_none() {
+            let limit = self.config.limits.sessions;
+            let full = if self.sessions.count() >= limit {
+                Some(format!("{limit} live sessions, the limit (limits.sessions)"))
+            } else if !self.sessions.fits(bytes) {
+                let (held, budget) = (self.sessions.bytes() >> 20, self.budget.limits().sessions >> 20);
+                let needs = bytes.div_ceil(1 << 20);
+                Some(format!(
+                    "sessions keep {held} of {budget} MiB (memory.sessions_mb); this one needs {needs} more"
+                ))
+            } else {
+                None
+            };
+            if let Some(message) = full {
+                return Err(ServiceError::Exhausted { message, retry_after_s: 5 });
+            }
+        }
+        self.sessions.insert(session.id.clone(), Held::new(session, bytes));
+        Ok(())
     }
 }

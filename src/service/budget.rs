@@ -24,6 +24,9 @@ pub struct MemoryConfig {
     /// it are dropped from memory and restored from the store when next used; without one, a
     /// new session past it is refused with 503.
     pub sessions_mb: Option<u64>,
+    /// What the maps held in memory may keep, bundled and uploaded (default: 10%). A new map
+    /// past it is refused with 503.
+    pub maps_mb: Option<u64>,
 }
 
 /// [`MemoryConfig`] resolved, in bytes.
@@ -32,6 +35,7 @@ pub struct MemoryBytes {
     pub request: u64,
     pub in_flight: u64,
     pub sessions: u64,
+    pub maps: u64,
 }
 
 impl MemoryConfig {
@@ -42,6 +46,7 @@ impl MemoryConfig {
             request: or_share(self.request_mb, 10),
             in_flight: or_share(self.in_flight_mb, 50),
             sessions: or_share(self.sessions_mb, 25),
+            maps: or_share(self.maps_mb, 10),
         }
     }
 }
@@ -136,6 +141,24 @@ impl MemoryBudget {
         })
     }
 
+    /// Refuses a map of `adding` bytes when the maps in memory, `held` bytes now, would pass
+    /// memory.maps_mb.
+    pub fn admit_map(&self, held: u64, adding: u64) -> Result<(), ServiceError> {
+        if held + adding <= self.limits.maps {
+            return Ok(());
+        }
+        let mib = |b: u64| b.div_ceil(MIB);
+        Err(ServiceError::Exhausted {
+            message: format!(
+                "a map of {} MiB: the maps in memory take {} of {} MiB (memory.maps_mb)",
+                mib(adding),
+                mib(held),
+                mib(self.limits.maps)
+            ),
+            retry_after_s: 60,
+        })
+    }
+
     /// Bytes held by work in flight now.
     pub fn taken(&self) -> u64 {
         (self.limits.in_flight / 1024).saturating_sub(self.free.available_permits() as u64) * 1024
@@ -148,7 +171,12 @@ mod tests {
 
     #[test]
     fn a_request_past_its_budget_is_too_large_and_past_the_shared_one_waits() {
-        let budget = MemoryBudget::new(MemoryBytes { request: 10 * MIB, in_flight: 16 * MIB, sessions: MIB });
+        let budget = MemoryBudget::new(MemoryBytes {
+            request: 10 * MIB,
+            in_flight: 16 * MIB,
+            sessions: MIB,
+            maps: MIB,
+        });
         let e = budget.reserve("an instance", 11 * MIB).err().unwrap();
         assert!(
             matches!(&e, ServiceError::TooLarge { message } if message.contains("11 MiB") && message.contains("10 MiB")),
@@ -161,6 +189,12 @@ mod tests {
         drop(held);
         assert_eq!(budget.taken(), 0);
         assert!(budget.reserve("another", 8 * MIB).is_ok());
+        assert!(budget.admit_map(0, MIB).is_ok());
+        let e = budget.admit_map(MIB / 2, MIB).unwrap_err();
+        assert!(
+            matches!(&e, ServiceError::Exhausted { message, .. } if message.contains("memory.maps_mb")),
+            "{e}"
+        );
     }
 
     #[test]

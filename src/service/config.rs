@@ -8,6 +8,7 @@ use std::time::Duration;
 use serde::Deserialize;
 
 use super::budget::{MemoryBytes, MemoryConfig, footprint, machine_bytes};
+use super::maps::map_bytes;
 use super::quota::QuotaConfig;
 use crate::policy::Device;
 
@@ -208,15 +209,26 @@ impl ServiceConfig {
                 mib(m.in_flight)
             ));
         }
-        let total = (self.cache_mb << 20) + m.in_flight + m.sessions;
+        let total = (self.cache_mb << 20) + m.in_flight + m.sessions + m.maps;
         if total > machine {
             return Err(format!(
-                "cache_mb {} + memory.in_flight_mb {} + memory.sessions_mb {} = {} MiB, more than this machine's {} MiB",
+                "cache_mb {} + memory.in_flight_mb {} + memory.sessions_mb {} + memory.maps_mb {} = {} MiB, \
+                 more than this machine's {} MiB",
                 self.cache_mb,
                 mib(m.in_flight),
                 mib(m.sessions),
+                mib(m.maps),
                 mib(total),
                 mib(machine)
+            ));
+        }
+        let side = self.limits.map_side as usize;
+        let largest_map = map_bytes(side * side);
+        if largest_map > m.maps {
+            return Err(format!(
+                "a map of limits.map_side {side} keeps {} MiB, more than memory.maps_mb {}",
+                largest_map.div_ceil(1 << 20),
+                mib(m.maps)
             ));
         }
         let (robots, tasks, side) = (self.limits.robots, self.limits.tasks, self.limits.map_side as usize);
@@ -240,6 +252,7 @@ impl ServiceConfig {
             request_mb = mib(m.request),
             in_flight_mb = mib(m.in_flight),
             sessions_mb = mib(m.sessions),
+            maps_mb = mib(m.maps),
             largest_sessions = m.sessions / largest.resident.max(1),
             "memory budget"
         );
@@ -264,5 +277,9 @@ mod tests {
         let odd =
             with(MemoryConfig { request_mb: Some(512), in_flight_mb: Some(256), ..MemoryConfig::default() });
         assert!(odd.check_fit().unwrap_err().contains("memory.request_mb 512"));
+        // a 1024 x 1024 map (limits.map_side) keeps 3 MiB
+        let no_maps = with(MemoryConfig { maps_mb: Some(2), ..MemoryConfig::default() });
+        let e = no_maps.check_fit().unwrap_err();
+        assert!(e.contains("limits.map_side 1024") && e.contains("memory.maps_mb 2"), "{e}");
     }
 }

@@ -17,6 +17,14 @@ use super::{ServiceError, Tenant};
 use crate::map::{Cell, Connectivity, Grid, MapLimits, RoutingMap, parse_map, to_movingai};
 use crate::store::MapRecord;
 
+/// What a map keeps in memory per cell: its free flag and a move mask per connectivity.
+const BYTES_PER_CELL: u64 = 3;
+
+/// The memory a map of `cells` keeps, as quotas and the maps' budget count it.
+pub fn map_bytes(cells: usize) -> u64 {
+    cells as u64 * BYTES_PER_CELL
+}
+
 /// The id a tenant knows map `key` by: the key without the tenant.
 pub fn public_id(key: &str) -> &str {
     key.split_once('/').map_or(key, |(_, id)| id)
@@ -274,7 +282,12 @@ impl MapRegistry {
     pub fn usage(&self, tenant: &Tenant) -> (u64, u64) {
         let maps = self.maps.read().unwrap_or_else(|e| e.into_inner());
         let owned = maps.values().filter(|m| m.owned_by(tenant));
-        owned.fold((0, 0), |(n, cells), m| (n + 1, cells + m.grid.len() as u64))
+        owned.fold((0, 0), |(n, bytes), m| (n + 1, bytes + map_bytes(m.grid.len())))
+    }
+
+    /// The memory every map held keeps, bundled and uploaded.
+    pub fn bytes(&self) -> u64 {
+        self.maps.read().unwrap_or_else(|e| e.into_inner()).values().map(|m| map_bytes(m.grid.len())).sum()
     }
 
     pub fn len(&self) -> usize {

@@ -57,9 +57,10 @@ pub struct Gauges {
     /// Requests admitted and not yet answered, both protocols.
     pub in_flight: usize,
     pub maps: usize,
-    /// Bytes reserved by work in flight, and kept by the sessions held in memory.
+    /// Bytes reserved by work in flight, and kept by the sessions and the maps held in memory.
     pub memory_in_flight: u64,
     pub memory_sessions: u64,
+    pub memory_maps: u64,
     pub cache: crate::map::CacheStats,
     pub provider: &'static str,
     pub default_policy: String,
@@ -105,6 +106,11 @@ pub fn render(g: &Gauges) -> String {
             "mrta_memory_sessions_bytes",
             "Memory the sessions held keep (memory.sessions_mb).",
             g.memory_sessions as f64,
+        ),
+        (
+            "mrta_memory_maps_bytes",
+            "Memory the maps held keep, bundled and uploaded (memory.maps_mb).",
+            g.memory_maps as f64,
         ),
         ("mrta_distance_cache_entries", "Distance fields cached.", g.cache.entries as f64),
         ("mrta_distance_cache_bytes", "Bytes of distance fields cached.", g.cache.bytes as f64),

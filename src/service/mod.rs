@@ -125,6 +125,14 @@ impl App {
         );
         let ttl = Duration::from_secs(config.session_ttl_s.max(1));
         let memory = config.check_fit()?;
+        if maps.bytes() > memory.maps {
+            let (dir, mib) = (config.maps_dir.display(), |b: u64| b.div_ceil(1 << 20));
+            return Err(format!(
+                "the maps of {dir} keep {} MiB, more than memory.maps_mb {}",
+                mib(maps.bytes()),
+                mib(memory.maps)
+            ));
+        }
         config.quotas.check()?;
         let mut app = Self {
             sessions: HeldSessions::new(ttl, memory.sessions),
@@ -345,37 +353,6 @@ impl App {
     /// lock, when it went stale).
     fn holds(&self, id: &str, session: &Arc<Held>) -> bool {
         self.sessions.get(id).is_some_and(|held| Arc::ptr_eq(&held, session))
-    }
-
-    /// Keeps a new session that keeps `bytes` (in the store first, when there is one),
-    /// unless the sessions limit is reached, or, without a store, the memory for sessions.
-    pub fn add_session(
-        &self,
-        session: Session,
-        record: SessionRecord,
-        bytes: u64,
-    ) -> Result<(), ServiceError> {
-        self.store_session(&record)?;
-        // with a store the held sessions are a cache: one past its budget just leaves memory
-        if self.store.is_none() {
-            let limit = self.config.limits.sessions;
-            let full = if self.sessions.count() >= limit {
-                Some(format!("{limit} live sessions, the limit (limits.sessions)"))
-            } else if !self.sessions.fits(bytes) {
-                let (held, budget) = (self.sessions.bytes() >> 20, self.budget.limits().sessions >> 20);
-                let needs = bytes.div_ceil(1 << 20);
-                Some(format!(
-                    "sessions keep {held} of {budget} MiB (memory.sessions_mb); this one needs {needs} more"
-                ))
-            } else {
-                None
-            };
-            if let Some(message) = full {
-                return Err(ServiceError::Exhausted { message, retry_after_s: 5 });
-            }
-        }
-        self.sessions.insert(session.id.clone(), Held::new(session, bytes));
-        Ok(())
     }
 
     /// The state of session `id` (blocking: it waits for the session's lock).

@@ -17,7 +17,7 @@ pub struct QuotaConfig {
     pub sessions: u64,
     /// Uploaded maps, tenant copies of bundled maps included.
     pub maps: u64,
-    /// Bytes of all those maps together, in MiB (a cell is a byte).
+    /// The memory of all those maps together, in MiB (three bytes a cell).
     pub map_mb: u64,
     /// Events per second, sustained.
     pub events_per_s: f64,

@@ -207,6 +207,7 @@ async fn render_metrics(State(app): State<Arc<App>>, req: Request) -> Result<Res
         maps: app.maps.len(),
         memory_in_flight: app.budget.taken(),
         memory_sessions: app.session_bytes(),
+        memory_maps: app.maps.bytes(),
         cache: app.cache.stats(),
         provider: app.catalog.provider(),
         default_policy: app.catalog.default_policy().to_string(),

@@ -210,3 +210,34 @@ async fn past_a_quota_is_429_with_retry_after_naming_it_on_both_transports() {
     assert!(r.body["error"]["message"].as_str().unwrap().contains("quotas.events_per_s"), "{:?}", r.body);
     assert!(r.retry_after.is_some());
 }
+
+#[test]
+fn maps_past_the_maps_memory_budget_are_503_and_a_maps_folder_past_it_is_refused() {
+    // a 1024 x 1024 map keeps 3 MiB; the bundled ones about 150 KiB together
+    let s = spawn(|c| c.memory.maps_mb = Some(4));
+    let held = s.metric("mrta_memory_maps_bytes");
+    assert!(held > 0.0 && held < f64::from(1 << 20), "the bundled maps: {held} bytes");
+    assert_eq!(s.post_text("/v1/maps?id=big", &open_map(1024)).status, 201);
+    assert_eq!(s.metric("mrta_memory_maps_bytes"), held + f64::from(3 << 20));
+    let r = s.post_text("/v1/maps?id=bigger", &open_map(1024));
+    assert_eq!(r.status, 503, "{:?}", r.body);
+    assert!(r.retry_after.is_some());
+    let message = r.body["error"]["message"].as_str().unwrap();
+    assert!(message.contains("memory.maps_mb") && message.contains("of 4 MiB"), "{message}");
+    // a small map still fits
+    assert_eq!(s.post_text("/v1/maps?id=small", &open_map(64)).status, 201);
+
+    let dir = tempfile::tempdir().unwrap();
+    for name in ["a", "b"] {
+        std::fs::write(dir.path().join(format!("{name}.map")), open_map(1024)).unwrap();
+    }
+    let config = mrta::service::ServiceConfig {
+        maps_dir: dir.path().to_path_buf(),
+        store: "memory".into(),
+        memory: mrta::service::MemoryConfig { maps_mb: Some(5), ..Default::default() },
+        ..Default::default()
+    };
+    let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();
+    let e = rt.block_on(mrta::service::App::open(config)).err().expect("refused");
+    assert!(e.contains("6 MiB, more than memory.maps_mb 5"), "{e}");
+}
