@@ -5,9 +5,9 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use clap::Args;
-use mrta::loadtest::LoadSpec;
+use mrta::loadtest::{LoadReport, LoadSpec, Probe, Search, Workload};
 
-use super::{Failure, Result, bad, internal, print_json};
+use super::{Result, bad, internal, print_json};
 
 /// Drive live sessions against a running server and report the decision latency.
 #[derive(Args)]
@@ -21,12 +21,12 @@ pub struct LoadtestArgs {
     /// Concurrent live sessions.
     #[arg(long, default_value_t = 50)]
     sessions: usize,
-    /// Idle events per second, all sessions together.
+    /// Idle events per second, all sessions together (with --find-max: the first probe's).
     #[arg(long, default_value_t = 500.0)]
     rate: f64,
-    /// Seconds to run.
-    #[arg(long, default_value_t = 30.0)]
-    duration: f64,
+    /// Seconds to run [default: 30; with --find-max, 10 per probe].
+    #[arg(long)]
+    duration: Option<f64>,
     /// Seconds at the start whose events are not recorded (every session is created then).
     #[arg(long, default_value_t = 3.0)]
     warmup: f64,
@@ -49,14 +49,42 @@ pub struct LoadtestArgs {
     /// The API key of a server with keys (`mrta keys new`), sent as a bearer token.
     #[arg(long, env = "MRTA_API_KEY", hide_env_values = true)]
     api_key: Option<String>,
+    /// Session creations per second beside the events, over REST (each session is created,
+    /// timed, and deleted at once).
+    #[arg(long, default_value_t = 0.0)]
+    create_rate: f64,
+    /// Find the highest event rate whose p99 stays within --slo-p99-ms with no errors: probes
+    /// of --duration each, doubling the rate from --rate until one fails, then bisecting.
+    #[arg(long)]
+    find_max: bool,
+    /// The p99 latency a probe of --find-max must stay within, in ms.
+    #[arg(long, default_value_t = 25.0, requires = "find_max")]
+    slo_p99_ms: f64,
+    /// The most probes --find-max runs.
+    #[arg(long, default_value_t = 12, requires = "find_max")]
+    max_probes: usize,
+    /// Seconds --find-max may take in all: no probe starts that would end past it.
+    #[arg(long, default_value_t = 300.0, requires = "find_max")]
+    search_s: f64,
     /// Print one JSON object instead of text.
     #[arg(long)]
     json: bool,
 }
 
 pub fn run(a: &LoadtestArgs) -> Result {
-    if a.sessions == 0 || a.rate <= 0.0 || a.duration <= 0.0 || a.robots == 0 || a.tasks == 0 {
+    let duration = a.duration.unwrap_or(if a.find_max { 10.0 } else { 30.0 });
+    let positive = |x: f64| x > 0.0 && x.is_finite();
+    if a.sessions == 0 || !positive(a.rate) || !positive(duration) || a.robots == 0 || a.tasks == 0 {
         return Err(bad("--sessions, --rate, --duration, --robots and --tasks must be positive"));
+    }
+    if !(a.create_rate >= 0.0 && a.create_rate.is_finite()) {
+        return Err(bad(format!(
+            "--create-rate {}: must be a number of creations per second, 0 or more",
+            a.create_rate
+        )));
+    }
+    if a.find_max && !(positive(a.slo_p99_ms) && positive(a.search_s) && a.max_probes > 0) {
+        return Err(bad("--slo-p99-ms, --search-s and --max-probes must be positive"));
     }
     let text =
         std::fs::read_to_string(&a.map).map_err(|e| bad(format!("{}: cannot read: {e}", a.map.display())))?;
@@ -66,37 +94,41 @@ pub fn run(a: &LoadtestArgs) -> Result {
         http: a.http.clone(),
         sessions: a.sessions,
         rate: a.rate,
-        duration: Duration::from_secs_f64(a.duration),
+        duration: Duration::from_secs_f64(duration),
         policy: a.policy.clone(),
         map_id: map_id.clone(),
         robots: a.robots,
         tasks: a.tasks,
         seed: a.seed,
-        warmup: Duration::from_secs_f64(a.warmup.clamp(0.0, a.duration)),
+        warmup: Duration::from_secs_f64(a.warmup.clamp(0.0, duration)),
         event_ids: !a.without_event_ids,
         api_key: a.api_key.clone(),
+        create_rate: a.create_rate,
     };
     let instances = mrta::loadtest::instances(&spec, &grid, 4 * a.sessions).map_err(bad)?;
+    let load = Workload {
+        bodies: Arc::new(mrta::loadtest::bodies(&spec, &instances).map_err(bad)?),
+        grpc: a.grpc.as_ref().map(|url| {
+            let requests = instances.iter().map(|i| mrta::proto::solve_request(i, a.policy.as_deref()));
+            (url.clone(), Arc::new(requests.collect()))
+        }),
+    };
     let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build().map_err(internal)?;
-    let report = runtime.block_on(async {
-        mrta::loadtest::upload_map(&spec.http, spec.api_key.as_deref(), (&map_id, &text))
-            .await
-            .map_err(bad)?;
-        Ok::<_, Failure>(match &a.grpc {
-            Some(url) => {
-                let requests =
-                    instances.iter().map(|i| mrta::proto::solve_request(i, a.policy.as_deref())).collect();
-                mrta::loadtest::run_grpc(&spec, url, Arc::new(requests)).await
-            }
-            None => {
-                let bodies = mrta::loadtest::bodies(&spec, &instances).map_err(bad)?;
-                mrta::loadtest::run_http(&spec, Arc::new(bodies)).await
-            }
-        })
-    })?;
+    runtime
+        .block_on(mrta::loadtest::upload_map(&spec.http, spec.api_key.as_deref(), (&map_id, &text)))
+        .map_err(bad)?;
+    if a.find_max {
+        return find_max(a, &runtime, &spec, &load);
+    }
+    let report = runtime.block_on(mrta::loadtest::run(&spec, &load));
     if a.json {
         return print_json(&report);
     }
+    print_report(&report);
+    Ok(())
+}
+
+fn print_report(report: &LoadReport) {
     println!(
         "{} sessions over {} ({}), {:.1} s ({:.0} s warm-up): {} idle events ({:.0}/s), {} sessions started, {} errors",
         report.sessions,
@@ -119,6 +151,57 @@ pub fn run(a: &LoadtestArgs) -> Result {
     );
     for e in &report.error_samples {
         println!("  error: {e}");
+    }
+}
+
+/// `--find-max`: the search, a line on stderr per probe, and the capacity found.
+fn find_max(a: &LoadtestArgs, runtime: &tokio::runtime::Runtime, spec: &LoadSpec, load: &Workload) -> Result {
+    let search = Search {
+        slo_p99_ms: a.slo_p99_ms,
+        start_rate: a.rate,
+        max_probes: a.max_probes,
+        budget: Duration::from_secs_f64(a.search_s),
+        probe: spec.duration,
+    };
+    let probe = |rate: f64| {
+        let spec = LoadSpec { rate, ..spec.clone() };
+        async move { mrta::loadtest::run(&spec, load).await }
+    };
+    let seen = |p: &Probe| {
+        let r = &p.report;
+        eprintln!(
+            "probe at {:.0}/s: answered {:.0}/s, p50 {:.2} ms, p99 {:.2} ms, {} errors: {}",
+            p.rate,
+            r.throughput_per_s,
+            r.p50_ms,
+            r.p99_ms,
+            r.errors,
+            p.why.as_deref().unwrap_or("pass")
+        );
+    };
+    let c = runtime.block_on(mrta::loadtest::find_max(search, probe, seen));
+    if a.json {
+        return print_json(&c);
+    }
+    let failed = match (c.failed_at, c.probes.iter().find(|p| Some(p.rate) == c.failed_at)) {
+        (Some(rate), Some(p)) => format!("; {rate:.0}/s failed: {}", p.why.as_deref().unwrap_or("?")),
+        _ => String::new(),
+    };
+    if c.max_rate > 0.0 {
+        println!(
+            "max_rate {:.0} events/s within p99 {} ms: p50 {:.2} ms, p99 {:.2} ms at it ({} probes{failed})",
+            c.max_rate,
+            c.slo_p99_ms,
+            c.p50_ms,
+            c.p99_ms,
+            c.probes.len()
+        );
+    } else {
+        println!(
+            "max_rate 0: no probe met p99 {} ms with no errors ({} probes{failed})",
+            c.slo_p99_ms,
+            c.probes.len()
+        );
     }
     Ok(())
 }

@@ -4,7 +4,7 @@
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use super::{LoadReport, LoadSpec, Tally, event_id, micros, report};
+use super::{LoadSpec, Pacer, Tally, event_id, joined, micros};
 use crate::fleet::IdleReplay;
 use crate::proto as pb;
 use crate::proto::allocator_client::AllocatorClient;
@@ -12,7 +12,6 @@ use crate::proto::allocator_client::AllocatorClient;
 /// How a gRPC worker paces and labels its events.
 #[derive(Clone)]
 struct Pace {
-    interval: Duration,
     deadline: Instant,
     /// Events before this instant are the warm-up: not recorded.
     record_after: Instant,
@@ -34,9 +33,10 @@ async fn grpc_worker(
     url: String,
     requests: Arc<Vec<pb::SolveRequest>>,
     (first, step): (usize, usize),
+    mut pacer: Pacer,
     pace: Pace,
 ) -> Tally {
-    let Pace { interval, deadline, record_after, event_ids, ref api_key } = pace;
+    let Pace { deadline, record_after, event_ids, ref api_key } = pace;
     let signed = |message| keyed(message, api_key.as_deref());
     let mut t = Tally::default();
     let mut client = match AllocatorClient::connect(url.clone()).await {
@@ -59,7 +59,9 @@ async fn grpc_worker(
         };
         k += step;
         t.created += 1;
-        let _ = t.creates.record(micros(started));
+        if started >= record_after {
+            let _ = t.creates.record(micros(started));
+        }
         t.policy = created.policy.clone();
         let mut queue = IdleReplay::default();
         let push =
@@ -78,13 +80,11 @@ async fn grpc_worker(
                 continue;
             }
         };
-        let mut next = Instant::now();
         while let Some((robot, time)) = queue.next_idle() {
             if Instant::now() >= deadline {
                 break;
             }
-            tokio::time::sleep_until(next.into()).await;
-            next += interval;
+            pacer.tick().await;
             let event = pb::FleetEvent {
                 event_id: event_ids.then(|| event_id(&robot, time)),
                 ..pb::idle_event(&created.id, &robot, time)
@@ -118,15 +118,18 @@ async fn grpc_worker(
     t
 }
 
-/// Runs the load test over gRPC (`url` like http://127.0.0.1:50051); the map must be
+/// The event workers over gRPC (`url` like http://127.0.0.1:50051); the map must be
 /// registered on the server already.
-pub async fn run_grpc(spec: &LoadSpec, url: &str, requests: Arc<Vec<pb::SolveRequest>>) -> LoadReport {
+pub(super) async fn run_grpc(
+    spec: &LoadSpec,
+    url: &str,
+    requests: Arc<Vec<pb::SolveRequest>>,
+    start: Instant,
+) -> Vec<Result<Tally, String>> {
     let interval = Duration::from_secs_f64(spec.sessions as f64 / spec.rate.max(1e-3));
-    let start = Instant::now();
     let deadline = start + spec.duration;
     let n = spec.sessions;
     let pace = Pace {
-        interval,
         deadline,
         record_after: start + spec.warmup,
         event_ids: spec.event_ids,
@@ -135,15 +138,9 @@ pub async fn run_grpc(spec: &LoadSpec, url: &str, requests: Arc<Vec<pb::SolveReq
     let handles: Vec<_> = (0..n)
         .map(|w| {
             let (url, requests, pace) = (url.to_string(), requests.clone(), pace.clone());
-            tokio::spawn(async move {
-                tokio::time::sleep(interval.mul_f64(w as f64 / n as f64)).await;
-                grpc_worker(url, requests, (w, n), pace).await
-            })
+            let pacer = Pacer::new(start, interval, (w, n));
+            tokio::spawn(grpc_worker(url, requests, (w, n), pacer, pace))
         })
         .collect();
-    let mut done = Vec::new();
-    for h in handles {
-        done.push(h.await.map_err(|e| format!("worker failed: {e}")));
-    }
-    report("grpc", spec, start, done)
+    joined(handles).await
 }

@@ -4,26 +4,25 @@
 //! then reports robots idle in the order their tasks end (the simulated clock, not the wall
 //! clock), one request at a time, and starts a new session when one ends. Workers pace their
 //! events so that all together send about `rate` per second. Every event's round trip goes
-//! into a histogram.
+//! into a histogram. Beside them, session creations may run at a rate of their own (the mix a
+//! warehouse system that opens a session per wave adds), and `search` finds the highest event
+//! rate within a latency SLO.
 
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use http_body_util::{BodyExt, Full};
-use hyper::body::Bytes;
-use hyper_util::client::legacy::Client;
-use hyper_util::client::legacy::connect::HttpConnector;
-use hyper_util::rt::TokioExecutor;
 use serde::Serialize;
 use serde_json::{Value, json};
 
-use crate::fleet::IdleReplay;
 use crate::map::Grid;
 use crate::problem::{InstanceSpec, Preset, generate_instance, instance_seed};
 
 mod grpc;
+mod http;
+mod search;
 
-pub use grpc::run_grpc;
+pub use http::upload_map;
+pub use search::{Capacity, Probe, Search, find_max};
 
 /// What to run.
 #[derive(Debug, Clone)]
@@ -46,6 +45,16 @@ pub struct LoadSpec {
     pub event_ids: bool,
     /// The API key of a server with keys (`Authorization: Bearer KEY`).
     pub api_key: Option<String>,
+    /// Session creations per second beside the events (0: none), over REST: each session is
+    /// created and deleted at once.
+    pub create_rate: f64,
+}
+
+/// The requests a load test sends: REST instance bodies (see [`bodies`]), and for events over
+/// gRPC, its URL and the same instances as gRPC requests.
+pub struct Workload {
+    pub bodies: Arc<Vec<Value>>,
+    pub grpc: Option<(String, Arc<Vec<crate::proto::SolveRequest>>)>,
 }
 
 /// The id of `robot`'s idle report at `time`: unique in a session.
@@ -76,117 +85,31 @@ pub struct LoadReport {
     pub error_samples: Vec<String>,
 }
 
-type HttpClient = Client<HttpConnector, Full<Bytes>>;
+/// Sends `interval` apart, on one schedule for all of a worker's sessions. A worker that fell
+/// behind (a session being created, a slow reply) sends at once until it is back on
+/// schedule, so the rate offered is the rate asked for and a shortfall is the server's.
+struct Pacer {
+    next: Instant,
+    interval: Duration,
+}
 
-struct Worker {
-    client: HttpClient,
-    base: String,
-    tally: Tally,
-    /// Events before this instant are the warm-up: not recorded.
-    record_after: Instant,
-    event_ids: bool,
-    api_key: Option<String>,
+impl Pacer {
+    /// Worker `w` of `n` sending every `interval`: the workers' first sends spread over one
+    /// interval from `start`.
+    fn new(start: Instant, interval: Duration, (w, n): (usize, usize)) -> Self {
+        Self { next: start + interval.mul_f64(w as f64 / n.max(1) as f64), interval }
+    }
+
+    /// Waits for the next send's moment.
+    async fn tick(&mut self) {
+        tokio::time::sleep_until(self.next.into()).await;
+        self.next += self.interval;
+    }
 }
 
 fn histogram() -> hdrhistogram::Histogram<u64> {
     // microseconds, 1 us to 60 s, 3 significant digits: constant, valid bounds
     hdrhistogram::Histogram::new_with_bounds(1, 60_000_000, 3).expect("valid histogram bounds")
-}
-
-/// A request with `key` as its bearer token, when there is one.
-fn builder(method: &str, url: &str, key: Option<&str>) -> hyper::http::request::Builder {
-    let b = hyper::Request::builder().method(method).uri(url);
-    match key {
-        Some(key) => b.header("authorization", format!("Bearer {key}")),
-        None => b,
-    }
-}
-
-async fn request(
-    client: &HttpClient,
-    (method, url, key): (&str, &str, Option<&str>),
-    body: Option<String>,
-) -> Result<(u16, Value), String> {
-    let req = builder(method, url, key)
-        .header("content-type", "application/json")
-        .body(Full::new(Bytes::from(body.unwrap_or_default())))
-        .map_err(|e| e.to_string())?;
-    let resp = client.request(req).await.map_err(|e| format!("{method} {url}: {e}"))?;
-    let status = resp.status().as_u16();
-    let bytes = resp.into_body().collect().await.map_err(|e| e.to_string())?.to_bytes();
-    let v =
-        if bytes.is_empty() { Value::Null } else { serde_json::from_slice(&bytes).unwrap_or(Value::Null) };
-    Ok((status, v))
-}
-
-impl Worker {
-    fn key(&self) -> Option<&str> {
-        self.api_key.as_deref()
-    }
-
-    /// One session from creation to its last event, or until `deadline`.
-    async fn session(&mut self, body: &Value, interval: Duration, deadline: Instant) {
-        let started = Instant::now();
-        let created = request(
-            &self.client,
-            ("POST", &format!("{}/v1/sessions", self.base), self.key()),
-            Some(body.to_string()),
-        )
-        .await;
-        let created = match created {
-            Ok((201, v)) => v,
-            Ok((s, v)) => return self.tally.fail(format!("create: {s} {v}")),
-            Err(e) => return self.tally.fail(e),
-        };
-        self.tally.created += 1;
-        let _ = self.tally.creates.record(micros(started));
-        self.tally.policy = created["policy"].as_str().unwrap_or("?").to_string();
-        let Some(id) = created["id"].as_str().map(str::to_string) else {
-            return self.tally.fail(format!("create: no id in {created}"));
-        };
-        // robots by the simulated time their task ends
-        let mut queue = IdleReplay::default();
-        let push = |q: &mut IdleReplay, a: &Value| {
-            if let (Some(_), Some(r)) = (a["task"].as_str(), a["robot"].as_str()) {
-                q.assigned(r, a["finish"].as_f64());
-            }
-        };
-        for a in created["assignments"].as_array().into_iter().flatten() {
-            push(&mut queue, a);
-        }
-        let url = format!("{}/v1/sessions/{id}/events", self.base);
-        let mut next = Instant::now();
-        while let Some((robot, time)) = queue.next_idle() {
-            if Instant::now() >= deadline {
-                break;
-            }
-            tokio::time::sleep_until(next.into()).await;
-            next += interval;
-            let mut event = json!({"type": "idle", "robot": robot, "time": time});
-            if self.event_ids {
-                event["event_id"] = json!(event_id(&robot, time));
-            }
-            let t0 = Instant::now();
-            match request(&self.client, ("POST", &url, self.key()), Some(event.to_string())).await {
-                Ok((200, v)) => {
-                    if t0 >= self.record_after {
-                        let _ = self.tally.events.record(micros(t0));
-                    }
-                    for a in v["assignments"].as_array().into_iter().flatten() {
-                        push(&mut queue, a);
-                    }
-                }
-                Ok((s, v)) => self.tally.fail(format!("event: {s} {v}")),
-                Err(e) => self.tally.fail(e),
-            }
-        }
-        if let Err(e) =
-            request(&self.client, ("DELETE", &format!("{}/v1/sessions/{id}", self.base), self.key()), None)
-                .await
-        {
-            self.tally.fail(e);
-        }
-    }
 }
 
 /// The instances the workers cycle through (one per session they start); `map` is the map id.
@@ -218,59 +141,37 @@ pub fn bodies(spec: &LoadSpec, instances: &[InstanceSpec]) -> Result<Vec<Value>,
         .collect()
 }
 
-/// Registers `map_text` on the server under `id` (the same content already there is fine).
-pub async fn upload_map(base: &str, key: Option<&str>, (id, map_text): (&str, &str)) -> Result<(), String> {
-    let client: HttpClient = Client::builder(TokioExecutor::new()).build_http();
-    let url = format!("{}/v1/maps?id={id}", base.trim_end_matches('/'));
-    let req = builder("POST", &url, key)
-        .header("content-type", "text/plain")
-        .body(Full::new(Bytes::from(map_text.to_string())))
-        .map_err(|e| e.to_string())?;
-    let resp =
-        client.request(req).await.map_err(|e| format!("{url}: {e} (is `mrta serve` running there?)"))?;
-    let status = resp.status().as_u16();
-    let body = resp.into_body().collect().await.map_err(|e| e.to_string())?.to_bytes();
-    match status {
-        200 | 201 => Ok(()),
-        _ => Err(format!("registering the map as {id:?}: {status} {}", String::from_utf8_lossy(&body))),
+/// Runs the load test: events over REST, or over gRPC when `load` says so, and the session
+/// creations of `spec.create_rate` over REST beside them.
+pub async fn run(spec: &LoadSpec, load: &Workload) -> LoadReport {
+    let start = Instant::now();
+    let client = http::client(spec.sessions + 1);
+    let worker = |start: Instant| http::Worker::new(&client, spec, start);
+    let creator = (spec.create_rate > 0.0).then(|| {
+        let (mut creator, bodies, rate) = (worker(start), load.bodies.clone(), spec.create_rate);
+        let deadline = start + spec.duration;
+        tokio::spawn(async move {
+            creator.creations(&bodies, rate, deadline).await;
+            creator.tally
+        })
+    });
+    let (transport, mut done) = match &load.grpc {
+        Some((url, requests)) => ("grpc", grpc::run_grpc(spec, url, requests.clone(), start).await),
+        None => ("http", http::run_http(spec, &load.bodies, start, worker).await),
+    };
+    if let Some(creator) = creator {
+        done.push(creator.await.map_err(|e| format!("session creator failed: {e}")));
     }
+    report(transport, spec, start, done)
 }
 
-/// Runs the load test over REST; `bodies` are instance requests (see [`bodies`]).
-pub async fn run_http(spec: &LoadSpec, bodies: Arc<Vec<Value>>) -> LoadReport {
-    let client: HttpClient =
-        Client::builder(TokioExecutor::new()).pool_max_idle_per_host(spec.sessions).build_http();
-    let interval = Duration::from_secs_f64(spec.sessions as f64 / spec.rate.max(1e-3));
-    let start = Instant::now();
-    let deadline = start + spec.duration;
-    let mut handles = Vec::new();
-    for w in 0..spec.sessions {
-        let mut worker = Worker {
-            client: client.clone(),
-            base: spec.http.trim_end_matches('/').to_string(),
-            tally: Tally::default(),
-            record_after: start + spec.warmup,
-            event_ids: spec.event_ids,
-            api_key: spec.api_key.clone(),
-        };
-        let bodies = bodies.clone();
-        let n = spec.sessions;
-        handles.push(tokio::spawn(async move {
-            // spread the workers' first events over one interval
-            tokio::time::sleep(interval.mul_f64(w as f64 / n as f64)).await;
-            let mut k = w;
-            while Instant::now() < deadline {
-                worker.session(&bodies[k % bodies.len()], interval, deadline).await;
-                k += n;
-            }
-            worker.tally
-        }));
-    }
+/// What the workers handed back.
+async fn joined(handles: Vec<tokio::task::JoinHandle<Tally>>) -> Vec<Result<Tally, String>> {
     let mut done = Vec::new();
     for h in handles {
         done.push(h.await.map_err(|e| format!("worker failed: {e}")));
     }
-    report("http", spec, start, done)
+    done
 }
 
 /// What a worker hands back: its histograms, errors, sessions started, the policy it got.
@@ -349,7 +250,8 @@ fn report(
         events: events.len(),
         sessions_created: created,
         errors,
-        throughput_per_s: events.len() as f64 / (secs - spec.warmup.as_secs_f64()).max(1e-9),
+        // events are sent (and recorded) from the warm-up's end to the deadline
+        throughput_per_s: events.len() as f64 / (spec.duration - spec.warmup).as_secs_f64().max(1e-9),
         p50_ms: ms(&events, 0.5),
         p95_ms: ms(&events, 0.95),
         p99_ms: ms(&events, 0.99),

@@ -11,6 +11,7 @@ mod fuzz;
 mod grpc;
 mod helpers;
 mod instance;
+mod loadtest;
 mod maps;
 mod onnx;
 mod openapi;

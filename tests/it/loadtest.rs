@@ -1,0 +1,59 @@
+//! `mrta loadtest` against a real server: the capacity search and the session-creation mix.
+
+use serde_json::Value;
+
+use crate::helpers::{maps_dir, mrta, spawn};
+
+/// `mrta loadtest --find-max` against `base` with short probes; its JSON.
+fn find_max(base: &str, extra: &[&str]) -> Value {
+    let map = maps_dir().join("maze-100-c10.map");
+    let mut args = vec!["loadtest", "--http", base, "--map", map.to_str().unwrap(), "--policy", "edf"];
+    args.extend(["--sessions", "4", "--rate", "20", "--duration", "1.2", "--warmup", "0.2", "--json"]);
+    args.extend(["--find-max", "--search-s", "20"]);
+    args.extend(extra);
+    let o = mrta(&args);
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{stderr}");
+    // one progress line per probe
+    let c: Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(
+        stderr.lines().filter(|l| l.starts_with("probe at ")).count(),
+        c["probes"].as_array().unwrap().len()
+    );
+    c
+}
+
+#[test]
+fn find_max_ramps_within_its_probes_and_counts_the_creation_mix() {
+    let s = spawn(|_| {});
+    let c = find_max(&s.base, &["--slo-p99-ms", "500", "--max-probes", "3", "--create-rate", "4"]);
+    let probes = c["probes"].as_array().unwrap();
+    let rates: Vec<f64> = probes.iter().map(|p| p["rate"].as_f64().unwrap()).collect();
+    assert_eq!(rates, [20.0, 40.0, 80.0], "{c}");
+    assert!(probes.iter().all(|p| p["pass"] == true), "{c}");
+    assert_eq!(c["max_rate"], 80.0);
+    assert!(c["p99_ms"].as_f64().unwrap() > 0.0 && c["p99_ms"].as_f64().unwrap() <= 500.0, "{c}");
+    for p in probes {
+        // four workers' sessions and about four creations a second beside them, timed
+        let r = &p["report"];
+        assert!(r["sessions_created"].as_u64().unwrap() >= 6, "{r}");
+        assert!(r["create_p50_ms"].as_f64().unwrap() > 0.0, "{r}");
+    }
+}
+
+#[test]
+fn find_max_stops_below_the_rate_a_quota_refuses() {
+    // the tenant may send 30 events a second: past it, 429s fail the probe (at 40/s a probe
+    // of 1.2 s sends 48 events, 7 more than the bucket's 36 + 5)
+    let s = spawn(|c| {
+        c.quotas.events_per_s = 30.0;
+        c.quotas.events_burst = 5.0;
+    });
+    let c = find_max(&s.base, &["--slo-p99-ms", "500", "--max-probes", "5"]);
+    let max = c["max_rate"].as_f64().unwrap();
+    assert!((20.0..40.0).contains(&max), "{c}");
+    let failed = c["failed_at"].as_f64().unwrap();
+    assert!(failed > max, "{c}");
+    let refused = c["probes"].as_array().unwrap().iter().find(|p| p["rate"] == failed).unwrap();
+    assert!(refused["why"].as_str().unwrap().contains("quota_exceeded"), "{refused}");
+}
