@@ -87,21 +87,27 @@ pub struct LoadReport {
 
 /// Sends `interval` apart, on one schedule for all of a worker's sessions. A worker that fell
 /// behind (a session being created, a slow reply) sends at once until it is back on
-/// schedule, so the rate offered is the rate asked for and a shortfall is the server's.
+/// schedule, so the rate offered is the rate asked for and a shortfall is the server's. The
+/// schedule starts at the first send: the first session's creation owes no events.
 struct Pacer {
     next: Instant,
     interval: Duration,
+    started: bool,
 }
 
 impl Pacer {
     /// Worker `w` of `n` sending every `interval`: the workers' first sends spread over one
     /// interval from `start`.
     fn new(start: Instant, interval: Duration, (w, n): (usize, usize)) -> Self {
-        Self { next: start + interval.mul_f64(w as f64 / n.max(1) as f64), interval }
+        Self { next: start + interval.mul_f64(w as f64 / n.max(1) as f64), interval, started: false }
     }
 
     /// Waits for the next send's moment.
     async fn tick(&mut self) {
+        if !self.started {
+            self.started = true;
+            self.next = self.next.max(Instant::now());
+        }
         tokio::time::sleep_until(self.next.into()).await;
         self.next += self.interval;
     }
