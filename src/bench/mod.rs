@@ -1,9 +1,12 @@
 //! `mrta bench decision`: per-decision latency of a policy over whole episodes, and the
 //! process's peak resident memory; `mrta bench recovery` (recovery.rs): a restarted server's
-//! first answer for every stored session.
+//! first answer for every stored session; `mrta bench distances` (distances.rs): one
+//! instance's distance matrices, cold and warm.
 
+mod distances;
 mod recovery;
 
+pub use distances::{DistanceBench, bench_distances};
 pub use recovery::{RecoveryBench, bench_recovery};
 
 use std::path::{Path, PathBuf};

@@ -1,12 +1,13 @@
 //! `mrta bench decision`: per-decision latency of a policy over whole `basic` episodes;
-//! `mrta bench recovery`: a restarted server's first answer for each of many stored sessions.
+//! `mrta bench recovery`: a restarted server's first answer for each of many stored sessions;
+//! `mrta bench distances`: one instance's distance matrices, cold and warm.
 
 use std::path::PathBuf;
 use std::sync::Arc;
 
 use clap::Subcommand;
-use mrta::bench::{bench_decisions, bench_recovery, compare_with_torch};
-use mrta::map::{Connectivity, DistanceCache, RoutingMap, read_map};
+use mrta::bench::{bench_decisions, bench_distances, bench_recovery, compare_with_torch};
+use mrta::map::{Connectivity, DistanceCache, RoutingMap, parse_size, read_map};
 use mrta::problem::{Instance, Preset, generate_instance};
 
 use super::{ModelArgs, POLICY_HELP, Result, bad, internal, print_json};
@@ -61,6 +62,32 @@ pub enum BenchCommand {
         #[arg(long)]
         json: bool,
     },
+    /// The distance matrices of one fresh `basic` instance (robot-to-task and task-to-task,
+    /// built one task's field at a time as the server does), from a cold cache and again from
+    /// the warm one, and the process's peak memory.
+    Distances {
+        /// Map to place robots and tasks on.
+        #[arg(long, default_value = "maps/maze-100-c10.map")]
+        map: PathBuf,
+        /// Resample the map to WIDTHxHEIGHT first (nearest neighbour).
+        #[arg(long, value_parser = parse_size)]
+        fit: Option<(u32, u32)>,
+        #[arg(long, default_value_t = 7)]
+        robots: usize,
+        #[arg(long, default_value_t = 100)]
+        tasks: usize,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// 4- or 8-connected moves.
+        #[arg(long, default_value_t = 8)]
+        connectivity: u8,
+        /// The field cache's budget, in MiB (the server's `cache_mb`).
+        #[arg(long, default_value_t = 256)]
+        cache_mb: u64,
+        /// Print one JSON object instead of text.
+        #[arg(long)]
+        json: bool,
+    },
 }
 
 pub fn run(command: BenchCommand) -> Result {
@@ -70,6 +97,9 @@ pub fn run(command: BenchCommand) -> Result {
         }
         BenchCommand::Recovery { sessions, events, policy, store, map, maps_dir, models_dir, json } => {
             return recovery(sessions, events, &policy, store, &map, (maps_dir, models_dir), json);
+        }
+        BenchCommand::Distances { map, fit, robots, tasks, seed, connectivity, cache_mb, json } => {
+            return distances(&map, fit, (robots, tasks, seed), (connectivity, cache_mb), json);
         }
     };
     if robots == 0 || tasks == 0 || episodes == 0 {
@@ -154,5 +184,45 @@ fn recovery(
         b.first_answer_p50_ms, b.first_answer_p99_ms, b.first_answer_max_ms
     );
     println!("  every session answered {:.2} s after the restart (one after the other)", b.all_answered_s);
+    Ok(())
+}
+
+fn distances(
+    map: &std::path::Path,
+    fit: Option<(u32, u32)>,
+    size: (usize, usize, u64),
+    (connectivity, cache_mb): (u8, u64),
+    json: bool,
+) -> Result {
+    if size.0 == 0 || size.1 == 0 {
+        return Err(bad("--robots and --tasks must be at least 1"));
+    }
+    let connectivity = match connectivity {
+        4 => Connectivity::Four,
+        8 => Connectivity::Eight,
+        other => return Err(bad(format!("--connectivity {other}: must be 4 or 8"))),
+    };
+    let grid = read_map(map).map_err(bad)?;
+    let grid = match fit {
+        Some((w, h)) => grid.fit(w, h),
+        None => grid,
+    };
+    let name = map.to_string_lossy();
+    let routing = RoutingMap::new(name.as_ref(), Arc::new(grid), connectivity);
+    let b = bench_distances((&name, &routing), size, cache_mb << 20).map_err(bad)?;
+    if json {
+        return print_json(&b);
+    }
+    println!(
+        "{} ({}x{}, {} free cells), {} robots / {} tasks:",
+        b.map, b.width, b.height, b.free_cells, b.robots, b.tasks
+    );
+    println!(
+        "  cold_ms {:.1}   warm_ms {:.1}   ({} fields computed, {:.0} MiB kept in the cache)",
+        b.cold_ms, b.warm_ms, b.fields_computed, b.cache_mb
+    );
+    if let Some(rss) = b.peak_rss_mb {
+        println!("  peak_rss_mb {rss:.0}");
+    }
     Ok(())
 }

@@ -245,6 +245,29 @@ fn bench_decision_reports_latency_percentiles_and_memory() {
 }
 
 #[test]
+fn bench_distances_times_cold_and_warm_matrices_on_a_fitted_map() {
+    let map = maps_dir().join("maze-100-c10.map");
+    let args = ["bench", "distances", "--map", map.to_str().unwrap(), "--fit", "200x150", "--robots", "3"];
+    let o = mrta(&[&args[..], &["--tasks", "40", "--json"]].concat());
+    assert!(o.status.success(), "{}", stderr(&o));
+    let b: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(
+        (b["width"].as_u64(), b["height"].as_u64(), b["tasks"].as_u64()),
+        (Some(200), Some(150), Some(40))
+    );
+    // one field per task, every one kept by the default cache: the warm run only reads them
+    assert_eq!(b["fields_computed"], 40, "{b}");
+    let (cold, warm) = (b["cold_ms"].as_f64().unwrap(), b["warm_ms"].as_f64().unwrap());
+    assert!(cold > 0.0 && warm > 0.0 && warm < cold, "{b}");
+    assert!(b["peak_rss_mb"].as_f64().unwrap() > 1.0, "{b}");
+    let text = mrta(&args);
+    assert!(String::from_utf8_lossy(&text.stdout).contains("cold_ms"), "{}", stderr(&text));
+    assert_bad_input(&mrta(&["bench", "distances", "--connectivity", "6"]), "--connectivity 6");
+    let o = mrta(&["bench", "distances", "--fit", "0x5"]);
+    assert!(o.status.code() == Some(2) && stderr(&o).contains("'--fit <FIT>': size 0x5"), "{}", stderr(&o));
+}
+
+#[test]
 fn every_policy_the_service_offers_is_a_cli_policy() {
     let dir = tempfile::tempdir().unwrap();
     let map = maps_dir().join("rooms-100-r8.map");
