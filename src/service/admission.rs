@@ -39,16 +39,14 @@ impl App {
             Some(store) => self.wait(store.session_count(Some(tenant.name())))?,
             None => self.sessions.count_of(tenant.name()),
         };
-        self.quotas.admit_count(tenant, "sessions", have)
+        self.quotas.admit_session(tenant, have)
     }
 
     /// Refuses a new map of `tenant`'s (an upload, or its copy of a bundled map) past its quota
     /// of maps or of map bytes, or past the memory budget of every map.
     pub(super) fn admit_map(&self, tenant: &Tenant, grid: &Grid) -> Result<(), ServiceError> {
-        let (maps, bytes) = self.maps.usage(tenant);
         let adding = map_bytes(grid.len());
-        self.quotas.admit_count(tenant, "maps", maps)?;
-        self.quotas.admit_map_bytes(tenant, bytes, adding)?;
+        self.quotas.admit_map(tenant, self.maps.usage(tenant), adding)?;
         self.budget.admit_map(self.maps.bytes(), adding)
     }
 

@@ -109,25 +109,22 @@ impl Quotas {
         self.config.of(tenant.name())
     }
 
-    /// Refuses one more of `what` when `tenant` has `have` of them already.
-    pub fn admit_count(&self, tenant: &Tenant, what: &str, have: u64) -> Result<(), ServiceError> {
-        let q = self.of(tenant);
-        let limit = match what {
-            "sessions" => q.sessions,
-            _ => q.maps,
-        };
-        if have < limit {
-            return Ok(());
-        }
-        Err(ServiceError::Quota {
-            message: format!("tenant {}: {have} {what}, its quota (quotas.{what} {limit})", tenant.name()),
-            retry_after_s: 60,
-        })
+    /// Refuses one more session when `tenant` has `have` already.
+    pub fn admit_session(&self, tenant: &Tenant, have: u64) -> Result<(), ServiceError> {
+        count(tenant, "sessions", have, self.of(tenant).sessions)
     }
 
-    /// Refuses a map that would take `tenant`'s maps past their bytes.
-    pub fn admit_map_bytes(&self, tenant: &Tenant, have: u64, adding: u64) -> Result<(), ServiceError> {
-        let limit = self.of(tenant).map_bytes;
+    /// Refuses a map of `adding` bytes when `tenant` has `maps` maps of `have` bytes already,
+    /// at its quota of maps or past its quota of their bytes.
+    pub fn admit_map(
+        &self,
+        tenant: &Tenant,
+        (maps, have): (u64, u64),
+        adding: u64,
+    ) -> Result<(), ServiceError> {
+        let q = self.of(tenant);
+        count(tenant, "maps", maps, q.maps)?;
+        let limit = q.map_bytes;
         if have + adding <= limit {
             return Ok(());
         }
@@ -169,6 +166,17 @@ impl Quotas {
     }
 }
 
+/// Refuses one more of `what` (a quota's name) when `tenant` has `have` of `limit`.
+fn count(tenant: &Tenant, what: &str, have: u64, limit: u64) -> Result<(), ServiceError> {
+    if have < limit {
+        return Ok(());
+    }
+    Err(ServiceError::Quota {
+        message: format!("tenant {}: {have} {what}, its quota (quotas.{what} {limit})", tenant.name()),
+        retry_after_s: 60,
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -197,11 +205,12 @@ mod tests {
     fn counts_and_bytes_past_the_quota_are_refused_naming_it() {
         let quotas = Quotas::new(QuotaConfig { sessions: 2, map_mb: 1, ..QuotaConfig::default() });
         let t = Tenant::named("t");
-        assert!(quotas.admit_count(&t, "sessions", 1).is_ok());
-        let e = quotas.admit_count(&t, "sessions", 2).unwrap_err();
+        assert!(quotas.admit_session(&t, 1).is_ok());
+        let e = quotas.admit_session(&t, 2).unwrap_err();
         assert!(e.to_string().contains("quotas.sessions 2"), "{e}");
-        assert!(quotas.admit_map_bytes(&t, 0, 1 << 20).is_ok());
-        assert!(quotas.admit_map_bytes(&t, 1, 1 << 20).unwrap_err().to_string().contains("quotas.map_mb 1"));
+        assert!(quotas.admit_map(&t, (0, 0), 1 << 20).is_ok());
+        assert!(quotas.admit_map(&t, (1, 1), 1 << 20).unwrap_err().to_string().contains("quotas.map_mb 1"));
+        assert!(quotas.admit_map(&t, (100, 0), 1).unwrap_err().to_string().contains("quotas.maps 100"));
         let bad = QuotaConfig { events_per_s: 0.0, ..QuotaConfig::default() };
         assert!(bad.check().unwrap_err().contains("quotas.events_per_s"));
     }
