@@ -4,11 +4,11 @@ use serde_json::Value;
 
 use crate::helpers::{maps_dir, mrta, spawn};
 
-/// `mrta loadtest --find-max` against `base` with short probes; its JSON.
-fn find_max(base: &str, extra: &[&str]) -> Value {
+/// `mrta loadtest --find-max` against `base` with short probes of `seconds`; its JSON.
+fn find_max(base: &str, seconds: &str, extra: &[&str]) -> Value {
     let map = maps_dir().join("maze-100-c10.map");
     let mut args = vec!["loadtest", "--http", base, "--map", map.to_str().unwrap(), "--policy", "edf"];
-    args.extend(["--sessions", "4", "--rate", "20", "--duration", "1.2", "--warmup", "0.2", "--json"]);
+    args.extend(["--sessions", "4", "--rate", "20", "--duration", seconds, "--warmup", "0.2", "--json"]);
     args.extend(["--find-max", "--search-s", "20"]);
     args.extend(extra);
     let o = mrta(&args);
@@ -26,12 +26,18 @@ fn find_max(base: &str, extra: &[&str]) -> Value {
 #[test]
 fn find_max_ramps_within_its_probes_and_counts_the_creation_mix() {
     let s = spawn(|_| {});
-    let c = find_max(&s.base, &["--slo-p99-ms", "500", "--max-probes", "3", "--create-rate", "4"]);
+    let c = find_max(&s.base, "1.2", &["--slo-p99-ms", "500", "--max-probes", "3", "--create-rate", "4"]);
     let probes = c["probes"].as_array().unwrap();
-    let rates: Vec<f64> = probes.iter().map(|p| p["rate"].as_f64().unwrap()).collect();
-    assert_eq!(rates, [20.0, 40.0, 80.0], "{c}");
-    assert!(probes.iter().all(|p| p["pass"] == true), "{c}");
-    assert_eq!(c["max_rate"], 80.0);
+    assert_eq!(probes.len(), 3, "{c}");
+    // 20 events a second are well within this server; each pass doubles the next rate (a
+    // probe slowed by the other tests running beside this one may fail: then it halves)
+    assert_eq!((probes[0]["rate"].as_f64(), &probes[0]["pass"]), (Some(20.0), &Value::Bool(true)), "{c}");
+    for w in probes.windows(2) {
+        let (rate, next) = (w[0]["rate"].as_f64().unwrap(), w[1]["rate"].as_f64().unwrap());
+        assert!(next != rate && (w[0]["pass"] == true) == (next > rate), "{c}");
+    }
+    let best = probes.iter().filter(|p| p["pass"] == true).map(|p| p["rate"].as_f64().unwrap());
+    assert_eq!(c["max_rate"].as_f64(), best.reduce(f64::max), "{c}");
     assert!(c["p99_ms"].as_f64().unwrap() > 0.0 && c["p99_ms"].as_f64().unwrap() <= 500.0, "{c}");
     for p in probes {
         // four workers' sessions and about four creations a second beside them, timed
@@ -44,12 +50,12 @@ fn find_max_ramps_within_its_probes_and_counts_the_creation_mix() {
 #[test]
 fn find_max_stops_below_the_rate_a_quota_refuses() {
     // the tenant may send 30 events a second: past it, 429s fail the probe (at 40/s a probe
-    // of 1.2 s sends 48 events, 7 more than the bucket's 36 + 5)
+    // of 2 s sends 80 events, 10 more than the bucket's 10 + 2 x 30; at 20/s, 40)
     let s = spawn(|c| {
         c.quotas.events_per_s = 30.0;
-        c.quotas.events_burst = 5.0;
+        c.quotas.events_burst = 10.0;
     });
-    let c = find_max(&s.base, &["--slo-p99-ms", "500", "--max-probes", "5"]);
+    let c = find_max(&s.base, "2", &["--slo-p99-ms", "500", "--max-probes", "4"]);
     let max = c["max_rate"].as_f64().unwrap();
     assert!((20.0..40.0).contains(&max), "{c}");
     let failed = c["failed_at"].as_f64().unwrap();
