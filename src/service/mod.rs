@@ -284,31 +284,41 @@ impl App {
         event: Event,
     ) -> Result<Vec<Assignment>, ServiceError> {
         self.quotas.admit_event(tenant)?;
-        // a copy that another replica (or a failed write) left behind is reloaded, then retried
+        self.on_current(tenant, id, |s| self.try_event((id, s), event_id.clone(), event.clone()))
+    }
+
+    /// Runs `f` on session `id` of `tenant` as this process holds it, once that copy is
+    /// current: a copy that another replica (or a failed write) left behind is dropped and the
+    /// stored one loaded. `f` answers `None` when it found its copy stale after all (and
+    /// dropped it): it runs again on the reloaded one.
+    fn on_current<T>(
+        &self,
+        tenant: &Tenant,
+        id: &str,
+        mut f: impl FnMut(&mut Session) -> Result<Option<T>, ServiceError>,
+    ) -> Result<T, ServiceError> {
         for _ in 0..4 {
-            if let Some(reply) = self.try_event(tenant, id, event_id.clone(), event.clone())? {
-                return Ok(reply);
+            let session = self.session(id)?;
+            let mut s = self.lock(id, &session.session)?;
+            s.owned_by(tenant)?;
+            if !self.holds(id, &session) || !self.is_current(&s)? {
+                self.sessions.invalidate(id);
+            } else if let Some(done) = f(&mut s)? {
+                return Ok(done);
             }
         }
         Err(ServiceError::Unavailable(format!("session {id} kept changing on other replicas")))
     }
 
-    /// One try of [`App::event`]; `None` when this process's copy of the session was out of
-    /// date (it is dropped, and the next try loads the stored one).
+    /// One try of [`App::event`] on the current copy `s` of session `id`; `None` when the
+    /// store says another replica went first (the copy is dropped, and the next try loads the
+    /// stored one).
     fn try_event(
         &self,
-        tenant: &Tenant,
-        id: &str,
+        (id, s): (&str, &mut Session),
         event_id: Option<String>,
         event: Event,
     ) -> Result<Option<Vec<Assignment>>, ServiceError> {
-        let session = self.session(id)?;
-        let mut s = self.lock(id, &session.session)?;
-        s.owned_by(tenant)?;
-        if !self.holds(id, &session) || !self.is_current(&s)? {
-            self.sessions.invalidate(id);
-            return Ok(None);
-        }
         let span = tracing::info_span!("event", session = %s.id, policy = %s.policy_name);
         let _enter = span.enter();
         if let Some(reply) = s.admit(event_id.as_deref(), &event)? {
@@ -357,16 +367,7 @@ impl App {
 
     /// The state of session `id` (blocking: it waits for the session's lock).
     pub fn view(&self, tenant: &Tenant, id: &str) -> Result<SessionView, ServiceError> {
-        for _ in 0..4 {
-            let session = self.session(id)?;
-            let s = self.lock(id, &session.session)?;
-            s.owned_by(tenant)?;
-            if self.holds(id, &session) && self.is_current(&s)? {
-                return Ok(s.view());
-            }
-            self.sessions.invalidate(id);
-        }
-        Err(ServiceError::Unavailable(format!("session {id} kept changing on other replicas")))
+        self.on_current(tenant, id, |s| Ok(Some(s.view())))
     }
 
     /// Session `id`'s lock. A decision that panicked (a bug) left its state half-changed: the

@@ -97,11 +97,15 @@ async fn method_not_allowed(req: Request, next: Next) -> Response {
     ServiceError::MethodNotAllowed { allow: allow.join(", ") }.into_response()
 }
 
+/// The request's `Authorization` header, when it is text.
+fn authorization(req: &Request) -> Option<&str> {
+    req.headers().get(header::AUTHORIZATION).and_then(|v| v.to_str().ok())
+}
+
 /// Every API request names its tenant by its key (`Authorization: Bearer KEY`), or is refused
 /// with 401 before it takes a slot.
 async fn authenticated(State(app): State<Arc<App>>, mut req: Request, next: Next) -> Response {
-    let authorization = req.headers().get(header::AUTHORIZATION).and_then(|v| v.to_str().ok());
-    match app.auth.authenticate(authorization) {
+    match app.auth.authenticate(authorization(&req)) {
         Ok(tenant) => {
             req.extensions_mut().insert(tenant);
             next.run(req).await
@@ -199,7 +203,7 @@ async fn render_metrics(State(app): State<Arc<App>>, req: Request) -> Result<Res
         MetricsAccess::Key => false,
     };
     if !open {
-        app.auth.authenticate(req.headers().get(header::AUTHORIZATION).and_then(|v| v.to_str().ok()))?;
+        app.auth.authenticate(authorization(&req))?;
     }
     let gauges = Gauges {
         sessions: app.session_count(),
