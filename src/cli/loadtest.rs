@@ -77,6 +77,12 @@ pub fn run(a: &LoadtestArgs) -> Result {
     if a.sessions == 0 || !positive(a.rate) || !positive(duration) || a.robots == 0 || a.tasks == 0 {
         return Err(bad("--sessions, --rate, --duration, --robots and --tasks must be positive"));
     }
+    if !(a.warmup >= 0.0 && a.warmup < duration) {
+        return Err(bad(format!(
+            "--warmup {}: must be at least 0 and shorter than --duration {duration}",
+            a.warmup
+        )));
+    }
     if !(a.create_rate >= 0.0 && a.create_rate.is_finite()) {
         return Err(bad(format!(
             "--create-rate {}: must be a number of creations per second, 0 or more",
@@ -100,7 +106,7 @@ pub fn run(a: &LoadtestArgs) -> Result {
         robots: a.robots,
         tasks: a.tasks,
         seed: a.seed,
-        warmup: Duration::from_secs_f64(a.warmup.clamp(0.0, duration)),
+        warmup: Duration::from_secs_f64(a.warmup),
         event_ids: !a.without_event_ids,
         api_key: a.api_key.clone(),
         create_rate: a.create_rate,

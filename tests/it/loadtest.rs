@@ -63,3 +63,12 @@ fn find_max_stops_below_the_rate_a_quota_refuses() {
     let refused = c["probes"].as_array().unwrap().iter().find(|p| p["rate"] == failed).unwrap();
     assert!(refused["why"].as_str().unwrap().contains("quota_exceeded"), "{refused}");
 }
+
+#[test]
+fn a_warm_up_as_long_as_the_run_is_refused_before_any_request() {
+    // no server: the arguments are checked first
+    let o = mrta(&["loadtest", "--http", "http://127.0.0.1:9", "--duration", "2", "--warmup", "2"]);
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{stderr}");
+    assert!(stderr.contains("--warmup 2: must be at least 0 and shorter than --duration 2"), "{stderr}");
+}
