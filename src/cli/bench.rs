@@ -10,7 +10,7 @@ use mrta::bench::{bench_decisions, bench_distances, bench_recovery, compare_with
 use mrta::map::{Connectivity, DistanceCache, RoutingMap, parse_size, read_map};
 use mrta::problem::{Instance, Preset, generate_instance};
 
-use super::{ModelArgs, POLICY_HELP, Result, bad, internal, print_json};
+use super::{InstanceSize, ModelArgs, POLICY_HELP, Result, bad, internal, print_json};
 
 #[derive(Subcommand)]
 pub enum BenchCommand {
@@ -72,12 +72,8 @@ pub enum BenchCommand {
         /// Resample the map to WIDTHxHEIGHT first (nearest neighbour).
         #[arg(long, value_parser = parse_size)]
         fit: Option<(u32, u32)>,
-        #[arg(long, default_value_t = 7)]
-        robots: usize,
-        #[arg(long, default_value_t = 100)]
-        tasks: usize,
-        #[arg(long, default_value_t = 0)]
-        seed: u64,
+        #[command(flatten)]
+        size: InstanceSize,
         /// 4- or 8-connected moves.
         #[arg(long, default_value_t = 8)]
         connectivity: u8,
@@ -98,8 +94,8 @@ pub fn run(command: BenchCommand) -> Result {
         BenchCommand::Recovery { sessions, events, policy, store, map, maps_dir, models_dir, json } => {
             return recovery(sessions, events, &policy, store, &map, (maps_dir, models_dir), json);
         }
-        BenchCommand::Distances { map, fit, robots, tasks, seed, connectivity, cache_mb, json } => {
-            return distances(&map, fit, (robots, tasks, seed), (connectivity, cache_mb), json);
+        BenchCommand::Distances { map, fit, size, connectivity, cache_mb, json } => {
+            return distances(&map, fit, size, (connectivity, cache_mb), json);
         }
     };
     if robots == 0 || tasks == 0 || episodes == 0 {
@@ -190,11 +186,11 @@ fn recovery(
 fn distances(
     map: &std::path::Path,
     fit: Option<(u32, u32)>,
-    size: (usize, usize, u64),
+    size: InstanceSize,
     (connectivity, cache_mb): (u8, u64),
     json: bool,
 ) -> Result {
-    if size.0 == 0 || size.1 == 0 {
+    if size.robots == 0 || size.tasks == 0 {
         return Err(bad("--robots and --tasks must be at least 1"));
     }
     let connectivity = match connectivity {
@@ -209,6 +205,7 @@ fn distances(
     };
     let name = map.to_string_lossy();
     let routing = RoutingMap::new(name.as_ref(), Arc::new(grid), connectivity);
+    let size = (size.robots, size.tasks, size.seed);
     let b = bench_distances((&name, &routing), size, cache_mb << 20).map_err(bad)?;
     if json {
         return print_json(&b);

@@ -7,7 +7,7 @@ use std::time::Duration;
 use clap::Args;
 use mrta::loadtest::{LoadReport, LoadSpec, Probe, Search, Workload};
 
-use super::{Result, bad, internal, print_json};
+use super::{InstanceSize, Result, bad, internal, print_json};
 
 /// Drive live sessions against a running server and report the decision latency.
 #[derive(Args)]
@@ -36,12 +36,8 @@ pub struct LoadtestArgs {
     /// Map to generate instances on; registered on the server under its file stem.
     #[arg(long, default_value = "maps/maze-100-c10.map")]
     map: PathBuf,
-    #[arg(long, default_value_t = 7)]
-    robots: usize,
-    #[arg(long, default_value_t = 100)]
-    tasks: usize,
-    #[arg(long, default_value_t = 0)]
-    seed: u64,
+    #[command(flatten)]
+    size: InstanceSize,
     /// Send events without ids (by default each carries one, as a client that retries safely
     /// does, and the server records each reply).
     #[arg(long)]
@@ -74,7 +70,8 @@ pub struct LoadtestArgs {
 pub fn run(a: &LoadtestArgs) -> Result {
     let duration = a.duration.unwrap_or(if a.find_max { 10.0 } else { 30.0 });
     let positive = |x: f64| x > 0.0 && x.is_finite();
-    if a.sessions == 0 || !positive(a.rate) || !positive(duration) || a.robots == 0 || a.tasks == 0 {
+    if a.sessions == 0 || !positive(a.rate) || !positive(duration) || a.size.robots == 0 || a.size.tasks == 0
+    {
         return Err(bad("--sessions, --rate, --duration, --robots and --tasks must be positive"));
     }
     if !(a.warmup >= 0.0 && a.warmup < duration) {
@@ -103,9 +100,9 @@ pub fn run(a: &LoadtestArgs) -> Result {
         duration: Duration::from_secs_f64(duration),
         policy: a.policy.clone(),
         map_id: map_id.clone(),
-        robots: a.robots,
-        tasks: a.tasks,
-        seed: a.seed,
+        robots: a.size.robots,
+        tasks: a.size.tasks,
+        seed: a.size.seed,
         warmup: Duration::from_secs_f64(a.warmup),
         event_ids: !a.without_event_ids,
         api_key: a.api_key.clone(),

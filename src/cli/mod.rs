@@ -63,6 +63,17 @@ impl From<DeviceArg> for Device {
 pub const POLICY_HELP: &str = "Policy: random, edf, nearest, bigmrta, a model in --models-dir by name \
 (e2an-basic, ffe-payload, ... as GET /v1/policies lists them), or e2an for the model file at --model";
 
+/// The size and seed of the generated `basic` instance(s) a command runs on.
+#[derive(Args, Clone, Copy)]
+pub struct InstanceSize {
+    #[arg(long, default_value_t = 7)]
+    pub robots: usize,
+    #[arg(long, default_value_t = 100)]
+    pub tasks: usize,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+}
+
 /// How a command finds and runs the model a `--policy` names.
 #[derive(Args)]
 pub struct ModelArgs {

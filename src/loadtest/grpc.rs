@@ -2,7 +2,7 @@
 //! on its own bidirectional `Stream`, paced like the REST workers.
 
 use std::sync::Arc;
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
 use super::{LoadSpec, Pacer, Tally, event_id, joined, micros};
 use crate::fleet::IdleReplay;
@@ -126,7 +126,6 @@ pub(super) async fn run_grpc(
     requests: Arc<Vec<pb::SolveRequest>>,
     start: Instant,
 ) -> Vec<Result<Tally, String>> {
-    let interval = Duration::from_secs_f64(spec.sessions as f64 / spec.rate.max(1e-3));
     let deadline = start + spec.duration;
     let n = spec.sessions;
     let pace = Pace {
@@ -138,7 +137,7 @@ pub(super) async fn run_grpc(
     let handles: Vec<_> = (0..n)
         .map(|w| {
             let (url, requests, pace) = (url.to_string(), requests.clone(), pace.clone());
-            let pacer = Pacer::new(start, interval, (w, n));
+            let pacer = Pacer::worker(spec, start, w);
             tokio::spawn(grpc_worker(url, requests, (w, n), pacer, pace))
         })
         .collect();

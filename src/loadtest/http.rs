@@ -175,18 +175,17 @@ impl Worker {
 pub(super) async fn run_http(
     spec: &LoadSpec,
     bodies: &Arc<Vec<Value>>,
+    client: &HttpClient,
     start: Instant,
-    worker: impl Fn(Instant) -> Worker,
 ) -> Vec<Result<Tally, String>> {
-    let interval = Duration::from_secs_f64(spec.sessions as f64 / spec.rate.max(1e-3));
     let deadline = start + spec.duration;
     let mut handles = Vec::new();
     for w in 0..spec.sessions {
-        let mut worker = worker(start);
+        let mut worker = Worker::new(client, spec, start);
+        let mut pacer = Pacer::worker(spec, start, w);
         let bodies = bodies.clone();
         let n = spec.sessions;
         handles.push(tokio::spawn(async move {
-            let mut pacer = Pacer::new(start, interval, (w, n));
             let mut k = w;
             while Instant::now() < deadline {
                 worker.session(&bodies[k % bodies.len()], &mut pacer, deadline).await;

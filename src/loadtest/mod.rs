@@ -102,6 +102,13 @@ impl Pacer {
         Self { next: start + interval.mul_f64(w as f64 / n.max(1) as f64), interval, started: false }
     }
 
+    /// Event worker `w` of load test `spec` started at `start`: each of the spec's sessions
+    /// sends its share of the rate.
+    fn worker(spec: &LoadSpec, start: Instant, w: usize) -> Self {
+        let interval = Duration::from_secs_f64(spec.sessions as f64 / spec.rate.max(1e-3));
+        Self::new(start, interval, (w, spec.sessions))
+    }
+
     /// Waits for the next send's moment.
     async fn tick(&mut self) {
         if !self.started {
@@ -152,9 +159,9 @@ pub fn bodies(spec: &LoadSpec, instances: &[InstanceSpec]) -> Result<Vec<Value>,
 pub async fn run(spec: &LoadSpec, load: &Workload) -> LoadReport {
     let start = Instant::now();
     let client = http::client(spec.sessions + 1);
-    let worker = |start: Instant| http::Worker::new(&client, spec, start);
     let creator = (spec.create_rate > 0.0).then(|| {
-        let (mut creator, bodies, rate) = (worker(start), load.bodies.clone(), spec.create_rate);
+        let mut creator = http::Worker::new(&client, spec, start);
+        let (bodies, rate) = (load.bodies.clone(), spec.create_rate);
         let deadline = start + spec.duration;
         tokio::spawn(async move {
             creator.creations(&bodies, rate, deadline).await;
@@ -163,7 +170,7 @@ pub async fn run(spec: &LoadSpec, load: &Workload) -> LoadReport {
     });
     let (transport, mut done) = match &load.grpc {
         Some((url, requests)) => ("grpc", grpc::run_grpc(spec, url, requests.clone(), start).await),
-        None => ("http", http::run_http(spec, &load.bodies, start, worker).await),
+        None => ("http", http::run_http(spec, &load.bodies, &client, start).await),
     };
     if let Some(creator) = creator {
         done.push(creator.await.map_err(|e| format!("session creator failed: {e}")));

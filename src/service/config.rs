@@ -222,7 +222,7 @@ impl ServiceConfig {
                 mib(machine)
             ));
         }
-        let side = self.limits.map_side as usize;
+        let (robots, tasks, side) = (self.limits.robots, self.limits.tasks, self.limits.map_side as usize);
         let largest_map = map_bytes(side * side);
         if largest_map > m.maps {
             return Err(format!(
@@ -231,7 +231,6 @@ impl ServiceConfig {
                 mib(m.maps)
             ));
         }
-        let (robots, tasks, side) = (self.limits.robots, self.limits.tasks, self.limits.map_side as usize);
         let largest = footprint(robots, tasks, side * side, true);
         if largest.resident > m.sessions {
             return Err(format!(

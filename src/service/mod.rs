@@ -125,11 +125,12 @@ impl App {
         );
         let ttl = Duration::from_secs(config.session_ttl_s.max(1));
         let memory = config.check_fit()?;
-        if maps.bytes() > memory.maps {
+        let bundled = maps.bytes();
+        if bundled > memory.maps {
             let (dir, mib) = (config.maps_dir.display(), |b: u64| b.div_ceil(1 << 20));
             return Err(format!(
                 "the maps of {dir} keep {} MiB, more than memory.maps_mb {}",
-                mib(maps.bytes()),
+                mib(bundled),
                 mib(memory.maps)
             ));
         }
