@@ -26,7 +26,7 @@ pub struct ServeArgs {
     models_dir: Option<PathBuf>,
     /// TOML file with any of: http, grpc, maps_dir, models_dir, session_ttl_s, cache_mb,
     /// json_logs, shutdown_grace_s, device, store, keys_file, insecure_no_auth, metrics_access,
-    /// tls_cert, tls_key, [limits] body_bytes, map_side, robots, tasks, sessions, event_ids,
+    /// tls_cert, tls_key, [batch] max, max_delay_us, [limits] body_bytes, map_side, robots, tasks, sessions, event_ids,
     /// concurrency, request_timeout_ms, body_timeout_ms, header_timeout_ms, connections,
     /// [memory] request_mb, in_flight_mb, sessions_mb, [quotas] sessions, maps, map_mb,
     /// events_per_s, events_burst, [quotas.tenant.NAME] (the same keys, for one tenant).
@@ -79,6 +79,15 @@ pub struct ServeArgs {
     /// and falls back to the CPU with a warning (the log and /metrics say which runs).
     #[arg(long, env = "MRTA_DEVICE", value_enum)]
     device: Option<DeviceArg>,
+    /// Most decisions of different sessions run as one call of their model (dynamic
+    /// batching); 1 runs each alone [default: 8].
+    #[arg(long, env = "MRTA_BATCH_MAX", value_parser = clap::value_parser!(u64).range(1..=1024))]
+    batch_max: Option<u64>,
+    /// Longest a batch short of --batch-max waits for decisions still building their inputs,
+    /// in microseconds; 0 batches only what is already waiting, and a lone decision never
+    /// waits [default: 0].
+    #[arg(long, env = "MRTA_BATCH_DELAY_US", value_parser = clap::value_parser!(u64).range(0..=100_000))]
+    batch_delay_us: Option<u64>,
 }
 
 impl ServeArgs {
@@ -130,6 +139,12 @@ impl ServeArgs {
         }
         if let Some(d) = self.device {
             c.device = d.into();
+        }
+        if let Some(v) = self.batch_max {
+            c.batch.max = v as usize;
+        }
+        if let Some(v) = self.batch_delay_us {
+            c.batch.max_delay_us = v;
         }
         Ok(c)
     }

@@ -13,7 +13,7 @@ use std::time::SystemTime;
 use serde::Serialize;
 
 use super::onnx::read_card;
-use super::{Device, Heuristic, ModelError, OnnxModel, OnnxPolicy, Policy};
+use super::{Batching, Device, Heuristic, ModelError, OnnxModel, OnnxPolicy, Policy};
 
 /// A policy as the API and the CLI list it.
 #[derive(Debug, Clone, Serialize)]
@@ -34,6 +34,8 @@ pub struct Catalog {
     device: Device,
     /// With `Device::Cuda`: fail instead of falling back to the CPU.
     strict: bool,
+    /// How each model batches its decisions.
+    batching: Batching,
     /// The policy used when a request names none.
     default: String,
     /// The execution provider the default model runs on ("none" without a model).
@@ -72,15 +74,17 @@ impl Catalog {
             dir: dir.to_path_buf(),
             device,
             strict,
+            batching: Batching::default(),
             default: "edf".into(),
             provider: "none",
             loaded: Mutex::default(),
         }
     }
 
-    /// The catalog over `dir`; the default policy is `default_model` when it loads, else edf.
-    pub fn new(dir: &Path, device: Device, default_model: &str) -> Self {
-        let mut catalog = Self::open(dir, device, false);
+    /// The catalog over `dir`, its models batching as `batching` says; the default policy is
+    /// `default_model` when it loads, else edf.
+    pub fn new(dir: &Path, device: Device, batching: Batching, default_model: &str) -> Self {
+        let mut catalog = Self { batching, ..Self::open(dir, device, false) };
         match catalog.load(default_model) {
             Ok(m) => {
                 catalog.default = default_model.to_string();
@@ -124,7 +128,7 @@ impl Catalog {
             return Ok(model.clone());
         }
         let failed = |source| CatalogError::Model { name: name.to_string(), source };
-        let model = OnnxModel::load(&file, self.device, self.strict).map_err(failed)?;
+        let model = OnnxModel::load(&file, self.device, self.strict, self.batching).map_err(failed)?;
         let bytes =
             std::fs::read(&file).map_err(|e| failed(ModelError::Load { file, message: e.to_string() }))?;
         let sha256 = hex::encode(<sha2::Sha256 as sha2::Digest>::digest(&bytes));

@@ -14,7 +14,7 @@ pub use bigmrta::BigMrta;
 pub use catalog::{Catalog, CatalogError, PolicyInfo};
 pub use episode::{EpisodeError, decide, run_episode};
 pub use heuristics::{Edf, Nearest, RandomPolicy};
-pub use onnx::{Device, ModelError, OnnxModel, OnnxPolicy};
+pub use onnx::{Batching, Device, ModelError, OnnxModel, OnnxPolicy};
 
 use crate::sim::SimState;
 

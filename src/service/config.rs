@@ -10,10 +10,14 @@ use serde::Deserialize;
 use super::budget::{MemoryBytes, MemoryConfig, footprint, machine_bytes};
 use super::maps::map_bytes;
 use super::quota::QuotaConfig;
-use crate::policy::Device;
+use crate::policy::{Batching, Device};
 
 /// The store `mrta serve` keeps its sessions in unless told otherwise.
 pub const DEFAULT_STORE: &str = "sqlite://data/mrta.db";
+
+/// The largest batch of decisions, and the longest a batch may wait to fill, in microseconds.
+pub const MAX_BATCH: usize = 1024;
+pub const MAX_BATCH_DELAY_US: u64 = 100_000;
 
 /// Everything `mrta serve` can be told.
 #[derive(Debug, Clone, Deserialize)]
@@ -37,6 +41,8 @@ pub struct ServiceConfig {
     pub shutdown_grace_s: u64,
     /// Where models run inference: "cpu" or "cuda" (falls back to the CPU with a warning).
     pub device: Device,
+    /// How decisions of different sessions share a run of their model (`[batch]`).
+    pub batch: Batching,
     /// Where sessions and maps are kept: `sqlite://PATH` (one server), `postgres://...` (any
     /// number of replicas) or `memory` (nothing survives the process).
     pub store: String,
@@ -109,6 +115,7 @@ impl Default for ServiceConfig {
             json_logs: false,
             shutdown_grace_s: 30,
             device: Device::Cpu,
+            batch: Batching::default(),
             store: DEFAULT_STORE.into(),
             keys_file: None,
             insecure_no_auth: false,
@@ -160,7 +167,27 @@ impl ServiceConfig {
         let Some(file) = file else { return Ok(Self::default()) };
         let text =
             std::fs::read_to_string(file).map_err(|e| format!("{}: cannot read: {e}", file.display()))?;
-        toml::from_str(&text).map_err(|e| format!("{}: {e}", file.display()))
+        let config: Self = toml::from_str(&text).map_err(|e| format!("{}: {e}", file.display()))?;
+        config.check_batch().map_err(|e| format!("{}: {e}", file.display()))?;
+        Ok(config)
+    }
+
+    /// Batching within the bounds the flags allow.
+    fn check_batch(&self) -> Result<(), String> {
+        let b = self.batch;
+        if !(1..=MAX_BATCH).contains(&b.max) {
+            return Err(format!(
+                "batch.max {} is not within 1..={MAX_BATCH} (1 runs each decision alone)",
+                b.max
+            ));
+        }
+        if b.max_delay_us > MAX_BATCH_DELAY_US {
+            return Err(format!(
+                "batch.max_delay_us {} is more than {MAX_BATCH_DELAY_US} (a batch would hold decisions longer than any latency SLO allows)",
+                b.max_delay_us
+            ));
+        }
+        Ok(())
     }
 }
 

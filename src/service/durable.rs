@@ -19,7 +19,7 @@ impl App {
         &self,
         call: impl std::future::Future<Output = Result<T, StoreError>>,
     ) -> Result<T, ServiceError> {
-        Ok(self.exec.off_core(|| self.runtime.block_on(call))?)
+        Ok(crate::cores::lend_while(|| self.runtime.block_on(call))?)
     }
 
     /// Map `id` as `tenant` sees it: its own (an upload, or its changed copy of a bundled

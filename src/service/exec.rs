@@ -9,29 +9,7 @@ use std::time::Duration;
 use tokio::sync::{OwnedSemaphorePermit, Semaphore};
 
 use super::{Limits, ServiceError, metrics};
-use crate::cancel;
-
-thread_local! {
-    /// The core permit of the blocking job running on this thread (see [`Exec::off_core`]).
-    static CORE: std::cell::RefCell<Option<OwnedSemaphorePermit>> = const { std::cell::RefCell::new(None) };
-}
-
-/// A job's core, kept where [`Exec::off_core`] finds it, and freed when the job ends (even
-/// by a panic: the pool's thread lives on).
-struct HoldCore;
-
-impl HoldCore {
-    fn new(core: OwnedSemaphorePermit) -> Self {
-        CORE.set(Some(core));
-        Self
-    }
-}
-
-impl Drop for HoldCore {
-    fn drop(&mut self) {
-        CORE.take();
-    }
-}
+use crate::{cancel, cores};
 
 /// How long a job may hold a core.
 #[derive(Clone, Copy, PartialEq, Eq)]
@@ -112,26 +90,12 @@ impl Exec {
         // dropped with this future (a timeout): the job stops at its next check
         let armed = cancel::Armed::new(flag.clone());
         let done = tokio::task::spawn_blocking(move || {
-            let _held = (bulk, HoldCore::new(core));
+            let _held = (bulk, cores::Held::new(core));
             cancel::scope(flag, || span.in_scope(f))
         })
         .await;
         armed.disarm();
         done.map_err(|e| ServiceError::Internal(format!("worker failed: {e}")))?
-    }
-
-    /// Runs `io` (a wait on the disk or the network, no CPU work) from inside a blocking job,
-    /// with the job's core given to the jobs waiting for one, so concurrent events reach the
-    /// store together and share its commit. The job takes a core back when one is free and
-    /// otherwise goes on without: what follows a store write is short, and a job back from the
-    /// disk must not queue behind a new session's distance fields.
-    pub fn off_core<T>(&self, io: impl FnOnce() -> T) -> T {
-        let lent = CORE.take().is_some();
-        let out = io();
-        if lent {
-            CORE.set(self.cpu.clone().try_acquire_owned().ok());
-        }
-        out
     }
 
     /// One whole unit of work: admitted, then run on the pool within the deadline.
@@ -203,7 +167,7 @@ mod tests {
         let during = exec
             .call(Work::Decision, move || {
                 let held = inside.idle_cores();
-                let lent = inside.off_core(|| inside.idle_cores());
+                let lent = cores::lend_while(|| inside.idle_cores());
                 Ok((held, lent, inside.idle_cores()))
             })
             .await
@@ -217,7 +181,7 @@ mod tests {
         let job = tokio::spawn(async move {
             outside
                 .call(Work::Decision, move || {
-                    let after = inner.off_core(|| rx.recv().unwrap());
+                    let after = cores::lend_while(|| rx.recv().unwrap());
                     Ok((after, inner.idle_cores()))
                 })
                 .await

@@ -5,20 +5,11 @@ use std::fmt::Write;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Duration;
 
-/// Upper bounds of the decision-latency buckets, in seconds.
-const BUCKETS: [f64; 12] = [0.0005, 0.001, 0.002, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5];
+use crate::histogram::Histogram;
 
-struct Histogram {
-    counts: [AtomicU64; BUCKETS.len()],
-    count: AtomicU64,
-    sum_ns: AtomicU64,
-}
-
-static DECISIONS: Histogram = Histogram {
-    counts: [const { AtomicU64::new(0) }; BUCKETS.len()],
-    count: AtomicU64::new(0),
-    sum_ns: AtomicU64::new(0),
-};
+/// Decision latency, in seconds.
+static DECISIONS: Histogram<12> =
+    Histogram::new([0.0005, 0.001, 0.002, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5]);
 static REQUESTS: AtomicU64 = AtomicU64::new(0);
 static CLIENT_ERRORS: AtomicU64 = AtomicU64::new(0);
 static SERVER_ERRORS: AtomicU64 = AtomicU64::new(0);
@@ -26,14 +17,7 @@ static SHED: AtomicU64 = AtomicU64::new(0);
 
 /// One policy decision took `d`.
 pub fn observe_decision(d: Duration) {
-    let s = d.as_secs_f64();
-    for (bound, count) in BUCKETS.iter().zip(&DECISIONS.counts) {
-        if s <= *bound {
-            count.fetch_add(1, Ordering::Relaxed);
-        }
-    }
-    DECISIONS.count.fetch_add(1, Ordering::Relaxed);
-    DECISIONS.sum_ns.fetch_add(u64::try_from(d.as_nanos()).unwrap_or(u64::MAX), Ordering::Relaxed);
+    DECISIONS.observe(d.as_secs_f64());
 }
 
 /// A request finished with `status`.
@@ -69,17 +53,17 @@ pub struct Gauges {
 /// The Prometheus text exposition of everything above.
 pub fn render(g: &Gauges) -> String {
     let mut out = String::new();
-    let _ = writeln!(out, "# HELP mrta_decision_seconds Time a policy took to choose one task.");
-    let _ = writeln!(out, "# TYPE mrta_decision_seconds histogram");
-    for (bound, count) in BUCKETS.iter().zip(&DECISIONS.counts) {
-        let _ =
-            writeln!(out, "mrta_decision_seconds_bucket{{le=\"{bound}\"}} {}", count.load(Ordering::Relaxed));
-    }
-    let n = DECISIONS.count.load(Ordering::Relaxed);
-    let _ = writeln!(out, "mrta_decision_seconds_bucket{{le=\"+Inf\"}} {n}");
-    let _ =
-        writeln!(out, "mrta_decision_seconds_sum {}", DECISIONS.sum_ns.load(Ordering::Relaxed) as f64 / 1e9);
-    let _ = writeln!(out, "mrta_decision_seconds_count {n}");
+    DECISIONS.render(&mut out, "mrta_decision_seconds", "Time a policy took to choose one task.");
+    crate::policy::onnx::BATCH_SIZES.render(
+        &mut out,
+        "mrta_inference_batch_size",
+        "Decisions in each run of a model's node graph (dynamic batching across sessions).",
+    );
+    crate::policy::onnx::BATCH_QUEUE.render(
+        &mut out,
+        "mrta_inference_queue_seconds",
+        "Time a decision's inputs waited for a run of the node graph.",
+    );
     let counters = [
         ("mrta_requests_total", "Requests answered.", &REQUESTS),
         ("mrta_client_errors_total", "Requests answered with a 4xx status.", &CLIENT_ERRORS),

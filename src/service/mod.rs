@@ -117,7 +117,7 @@ impl App {
             "memory" => None,
             url => Some(Store::open(url).await.map_err(|e| e.to_string())?),
         };
-        let catalog = Catalog::new(&config.models_dir, config.device, DEFAULT_POLICY);
+        let catalog = Catalog::new(&config.models_dir, config.device, config.batch, DEFAULT_POLICY);
         tracing::info!(
             default_policy = catalog.default_policy(),
             provider = catalog.provider(),

@@ -2,6 +2,7 @@
 
 mod auth;
 mod bad_input;
+mod batching;
 mod budget;
 mod cli;
 mod deploy;

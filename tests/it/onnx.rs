@@ -171,7 +171,8 @@ fn a_model_with_malformed_outputs_is_an_error_not_a_panic() {
     let state = SimState::new(&inst);
     let err = mrta::policy::Policy::choose(&mut policy, &state, 0).unwrap_err();
     assert!(
-        err.to_string().contains("malformed model output: the node graph gave 2 logits for 10 tasks"),
+        err.to_string()
+            .contains("malformed model output: the node graph gave 2 logits for 1 decision(s) of 10 tasks"),
         "{err}"
     );
     let err = mrta::policy::run_episode(&inst, &mut policy).unwrap_err();

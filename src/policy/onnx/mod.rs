@@ -6,14 +6,18 @@
 //! logits; models without an edge encoder have only the second. One file per concern:
 //! [`runtime`] finds and loads the ONNX Runtime library, [`card`] reads the model card,
 //! [`model`] loads a model and pools its sessions, `packing` keeps the cached edge terms in the
-//! packed task order, and [`policy`] decides.
+//! packed task order, `inputs` holds the node graph's inputs and stacks them into batches,
+//! [`batch`] runs decisions of different sessions together, and [`policy`] decides.
 
+mod batch;
 mod card;
+mod inputs;
 mod model;
 mod packing;
 mod policy;
 pub mod runtime;
 
+pub use batch::{BATCH_QUEUE, BATCH_SIZES, BatchStats, Batching};
 pub use card::{ModelCard, read_card};
 pub use model::OnnxModel;
 pub use policy::OnnxPolicy;

@@ -1,39 +1,27 @@
-//! A loaded model: its card and a pool of ONNX Runtime sessions that every policy using it
-//! shares.
+//! A loaded model: its card, pools of ONNX Runtime sessions for its two graphs, and the queue
+//! that batches its decisions; every policy using it shares them.
 
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Condvar, Mutex};
 
 use ort::session::Session;
 
+use super::batch::{BatchStats, Batcher, Batching};
 use super::{Device, ModelCard, ModelError, read_card, runtime};
 use crate::policy::PolicyError;
 
-/// The two ONNX Runtime sessions of one model; `run` needs them exclusively.
-pub(super) struct Graphs {
-    pub nodes: Session,
-    pub edges: Option<Session>,
-}
-
-/// A decision borrows one pair of sessions and gives it back, so a thousand live sessions of a
-/// service need as many ONNX Runtime sessions as decisions run at once.
+/// A decision builds its inputs, runs the edge graph on an edge session of its own, and queues
+/// the node graph's inputs with the [`Batcher`], which runs them (alone, or with other
+/// sessions' decisions) on a node session. So a thousand live sessions of a service need only
+/// as many ONNX Runtime sessions as runs happen at once.
 pub struct OnnxModel {
-    file: PathBuf,
-    device: Device,
     card: ModelCard,
     provider: &'static str,
     /// The node graph's input names, in its order (FFE models take fewer).
     pub(super) node_inputs: Vec<String>,
-    pool: Mutex<Pool>,
-    returned: Condvar,
-}
-
-/// Sessions not in use, and how many exist: at most one per core, since each runs on one
-/// thread and more would only contend for the same cores.
-struct Pool {
-    idle: Vec<Graphs>,
-    open: usize,
-    max: usize,
+    pub(super) nodes: Sessions,
+    pub(super) edges: Option<Sessions>,
+    pub(super) batcher: Batcher,
 }
 
 impl std::fmt::Debug for OnnxModel {
@@ -43,15 +31,31 @@ impl std::fmt::Debug for OnnxModel {
 }
 
 /// The node graph's inputs this build knows how to feed, besides the card's edge terms.
-const NODE_INPUTS: [&str; 6] = ["robot_x", "task_x", "edge_x", "edge_mask", "action_mask", "robot"];
+pub(super) const NODE_INPUTS: [&str; 6] =
+    ["robot_x", "task_x", "edge_x", "edge_mask", "action_mask", "robot"];
 
 impl OnnxModel {
-    /// Loads `model` (with its card) for one inference thread per session on `device`.
-    pub fn load(model: &Path, device: Device, strict: bool) -> Result<Arc<Self>, ModelError> {
+    /// Loads `model` (with its card) for one inference thread per session on `device`, its
+    /// decisions batched as `batching` says.
+    pub fn load(
+        model: &Path,
+        device: Device,
+        strict: bool,
+        batching: Batching,
+    ) -> Result<Arc<Self>, ModelError> {
         let card = read_card(model)?;
-        let (graphs, provider) = Self::open(model, &card, device, strict)?;
-        let node_inputs: Vec<String> = graphs.nodes.inputs().iter().map(|i| i.name().to_string()).collect();
+        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+        // Batches form only while every node session is busy: with one per core, the jobs
+        // running them would hold every core and no decision could build its inputs to queue.
+        // So with batching on, half the cores run batches and the rest build the next ones.
+        let node_sessions = if batching.max > 1 { (cores / 2).max(1) } else { cores };
+        let (nodes, provider) = Sessions::first(model, device, strict, node_sessions)?;
+        let edges = match &card.edge_graph {
+            Some(name) => Some(Sessions::first(&model.with_file_name(name), device, strict, cores)?.0),
+            None => None,
+        };
         let fail = |message: String| ModelError::Load { file: model.to_path_buf(), message };
+        let (node_inputs, node_outputs) = nodes.names();
         if let Some(odd) =
             node_inputs.iter().find(|n| !NODE_INPUTS.contains(&n.as_str()) && !card.edge_terms.contains(n))
         {
@@ -59,72 +63,19 @@ impl OnnxModel {
                 "unknown input {odd:?} (this build feeds {NODE_INPUTS:?} and the card's edge_terms)"
             )));
         }
-        if graphs.nodes.outputs().is_empty() {
+        if node_outputs.is_empty() {
             return Err(fail("the node graph has no output (expected the logits)".into()));
         }
-        if let Some(edges) = &graphs.edges {
-            let outputs: Vec<&str> = edges.outputs().iter().map(|o| o.name()).collect();
+        if let Some(edges) = &edges {
+            let outputs = edges.names().1;
             if outputs != card.edge_terms {
                 return Err(fail(format!(
                     "the edge graph's outputs {outputs:?} are not the card's edge_terms"
                 )));
             }
         }
-        tracing::info!(model = %card.name, provider, edge_terms = card.edge_terms.len(), "model loaded");
-        Ok(Arc::new(Self {
-            file: model.to_path_buf(),
-            device,
-            card,
-            provider,
-            node_inputs,
-            pool: Mutex::new(Pool {
-                idle: vec![graphs],
-                open: 1,
-                max: std::thread::available_parallelism().map_or(1, |n| n.get()),
-            }),
-            returned: Condvar::new(),
-        }))
-    }
-
-    fn open(
-        model: &Path,
-        card: &ModelCard,
-        device: Device,
-        strict: bool,
-    ) -> Result<(Graphs, &'static str), ModelError> {
-        let (nodes, provider) = open_session(model, device, strict)?;
-        let edges = match &card.edge_graph {
-            Some(name) => Some(open_session(&model.with_file_name(name), device, strict)?.0),
-            None => None,
-        };
-        Ok((Graphs { nodes, edges }, provider))
-    }
-
-    /// A pair of sessions from the pool: an idle one, a new one while fewer than one per core
-    /// exist, else the next one given back.
-    pub(super) fn checkout(&self) -> Result<Graphs, PolicyError> {
-        let mut pool = self.pool.lock().unwrap_or_else(|e| e.into_inner());
-        loop {
-            if let Some(g) = pool.idle.pop() {
-                return Ok(g);
-            }
-            if pool.open < pool.max {
-                pool.open += 1;
-                drop(pool);
-                // the first load succeeded on this device; a fallback to the CPU is not strict here
-                let opened = Self::open(&self.file, &self.card, self.device, false);
-                if opened.is_err() {
-                    self.pool.lock().unwrap_or_else(|e| e.into_inner()).open -= 1;
-                }
-                return opened.map(|(g, _)| g).map_err(|e| PolicyError::Inference(e.to_string()));
-            }
-            pool = self.returned.wait(pool).unwrap_or_else(|e| e.into_inner());
-        }
-    }
-
-    pub(super) fn checkin(&self, g: Graphs) {
-        self.pool.lock().unwrap_or_else(|e| e.into_inner()).idle.push(g);
-        self.returned.notify_one();
+        tracing::info!(model = %card.name, provider, edge_terms = card.edge_terms.len(), batch_max = batching.max, "model loaded");
+        Ok(Arc::new(Self { card, provider, node_inputs, nodes, edges, batcher: Batcher::new(batching) }))
     }
 
     pub fn card(&self) -> &ModelCard {
@@ -134,6 +85,113 @@ impl OnnxModel {
     /// The execution provider actually in use ("cpu" or "cuda").
     pub fn provider(&self) -> &'static str {
         self.provider
+    }
+
+    /// How its decisions were batched so far.
+    pub fn batch_stats(&self) -> BatchStats {
+        self.batcher.stats()
+    }
+}
+
+/// The ONNX Runtime sessions of one graph file: the idle ones, and how many exist (at most one
+/// per core, since each runs on one thread and more would only contend for the same cores).
+pub(super) struct Sessions {
+    file: PathBuf,
+    device: Device,
+    pool: Mutex<Pool>,
+    returned: Condvar,
+}
+
+struct Pool {
+    idle: Vec<Session>,
+    open: usize,
+    max: usize,
+}
+
+/// A session to use: an idle one, or leave to open one more.
+pub(super) enum Slot {
+    Idle(Session),
+    New,
+}
+
+impl Sessions {
+    /// The pool of `file`, with its first session open (which checks that the file loads), of
+    /// at most `max` sessions.
+    fn first(
+        file: &Path,
+        device: Device,
+        strict: bool,
+        max: usize,
+    ) -> Result<(Self, &'static str), ModelError> {
+        let (session, provider) = open_session(file, device, strict)?;
+        let pool = Pool { idle: vec![session], open: 1, max };
+        Ok((
+            Self { file: file.to_path_buf(), device, pool: Mutex::new(pool), returned: Condvar::new() },
+            provider,
+        ))
+    }
+
+    fn lock(&self) -> std::sync::MutexGuard<'_, Pool> {
+        self.pool.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    /// The graph's input and output names.
+    fn names(&self) -> (Vec<String>, Vec<String>) {
+        let pool = self.lock();
+        let s = &pool.idle[0];
+        (
+            s.inputs().iter().map(|i| i.name().to_string()).collect(),
+            s.outputs().iter().map(|o| o.name().to_string()).collect(),
+        )
+    }
+
+    /// An idle session, or leave to open one while fewer than one per core exist; `None` when
+    /// every session is in use.
+    pub fn try_take(&self) -> Option<Slot> {
+        let mut pool = self.lock();
+        if let Some(s) = pool.idle.pop() {
+            return Some(Slot::Idle(s));
+        }
+        (pool.open < pool.max).then(|| {
+            pool.open += 1;
+            Slot::New
+        })
+    }
+
+    /// The session of `slot`, opening it if it is new.
+    pub fn open(&self, slot: Slot) -> Result<Session, PolicyError> {
+        match slot {
+            Slot::Idle(s) => Ok(s),
+            Slot::New => {
+                // the first session loaded on this device; a fallback to the CPU is not strict here
+                let opened = open_session(&self.file, self.device, false);
+                if opened.is_err() {
+                    self.lock().open -= 1;
+                }
+                opened.map(|(s, _)| s).map_err(|e| PolicyError::Inference(e.to_string()))
+            }
+        }
+    }
+
+    /// A session, waiting (the core lent) for one to be given back when all are in use.
+    pub fn take(&self) -> Result<Session, PolicyError> {
+        let mut pool = self.lock();
+        loop {
+            if let Some(s) = pool.idle.pop() {
+                return Ok(s);
+            }
+            if pool.open < pool.max {
+                pool.open += 1;
+                drop(pool);
+                return self.open(Slot::New);
+            }
+            pool = crate::cores::lend_while(|| self.returned.wait(pool).unwrap_or_else(|e| e.into_inner()));
+        }
+    }
+
+    pub fn put(&self, s: Session) {
+        self.lock().idle.push(s);
+        self.returned.notify_one();
     }
 }
 

@@ -38,13 +38,11 @@ pub(super) struct Term {
     pub channels: usize,
     /// [C, R, T] or [C, T, R] over every task
     data: Vec<f32>,
-    /// The node graph's input: the first `live` packed tasks only.
-    pub packed: Vec<f32>,
 }
 
 impl Term {
     pub fn new(name: &str, layout: TermLayout) -> Self {
-        Self { name: name.to_string(), layout, channels: 0, data: Vec::new(), packed: Vec::new() }
+        Self { name: name.to_string(), layout, channels: 0, data: Vec::new() }
     }
 
     /// Index of (channel, robot row, packed position) in `data`.
@@ -94,27 +92,27 @@ impl Term {
         }
     }
 
-    /// Fills `packed` with the first `live` packed positions: `[C, R, live]` or `[C, live, R]`.
-    pub fn pack(&mut self, live: usize, (robots, tasks): (usize, usize)) {
-        self.packed.clear();
+    /// The node graph's input: the first `live` packed positions, `[C, R, live]` or
+    /// `[C, live, R]`, appended to `out`.
+    pub fn pack(&self, live: usize, (robots, tasks): (usize, usize), out: &mut Vec<f32>) {
         for ch in 0..self.channels {
             match self.layout {
                 TermLayout::RobotMajor => {
                     for row in 0..robots {
                         let at = (ch * robots + row) * tasks;
-                        self.packed.extend_from_slice(&self.data[at..at + live]);
+                        out.extend_from_slice(&self.data[at..at + live]);
                     }
                 }
                 TermLayout::TaskMajor => {
                     let at = ch * tasks * robots;
-                    self.packed.extend_from_slice(&self.data[at..at + live * robots]);
+                    out.extend_from_slice(&self.data[at..at + live * robots]);
                 }
             }
         }
     }
 }
 
-/// The packed task order of the current episode and the node graph's other packed inputs.
+/// The packed task order of the current episode.
 #[derive(Debug, Default)]
 pub(super) struct Packing {
     /// Packed position -> task; the first `live` are the pending tasks.
@@ -122,10 +120,6 @@ pub(super) struct Packing {
     /// Task -> packed position.
     pos: Vec<usize>,
     pub live: usize,
-    pub task_x: Vec<f32>,
-    pub action_mask: Vec<bool>,
-    pub edge_x: Vec<f32>,
-    pub edge_mask: Vec<bool>,
 }
 
 impl Packing {
@@ -157,25 +151,34 @@ impl Packing {
         }
     }
 
-    /// The node graph's packed inputs from `f`: every task's features and mask in packed
-    /// order, and the edges of the live tasks only.
-    pub fn pack_nodes(&mut self, f: &GraphFeatures, payload_types: usize) {
+    /// Every task's features `[T, F]`, in packed order, appended to `out`.
+    pub fn task_x(&self, f: &GraphFeatures, payload_types: usize, out: &mut Vec<f32>) {
         let ft = task_feature_count(payload_types);
         debug_assert_eq!(f.robot_x.len(), f.robots * robot_feature_count(payload_types));
-        self.task_x.clear();
-        self.action_mask.clear();
         for &task in &self.order {
-            self.task_x.extend_from_slice(&f.task_x[task * ft..(task + 1) * ft]);
-            self.action_mask.push(f.action_mask[task]);
+            out.extend_from_slice(&f.task_x[task * ft..(task + 1) * ft]);
         }
-        self.edge_x.clear();
-        self.edge_mask.clear();
+    }
+
+    /// Every task's action mask `[T]`, in packed order.
+    pub fn action_mask(&self, f: &GraphFeatures, out: &mut Vec<bool>) {
+        out.extend(self.order.iter().map(|&task| f.action_mask[task]));
+    }
+
+    /// The live tasks' edge attributes `[R, live, E]`.
+    pub fn edge_x(&self, f: &GraphFeatures, out: &mut Vec<f32>) {
         for row in 0..f.robots {
             for &task in &self.order[..self.live] {
                 let i = row * f.tasks + task;
-                self.edge_x.extend_from_slice(&f.edge_x[i * EDGE_FEATURES..(i + 1) * EDGE_FEATURES]);
-                self.edge_mask.push(f.edge_mask[i]);
+                out.extend_from_slice(&f.edge_x[i * EDGE_FEATURES..(i + 1) * EDGE_FEATURES]);
             }
+        }
+    }
+
+    /// The live tasks' edge mask `[R, live]`.
+    pub fn edge_mask(&self, f: &GraphFeatures, out: &mut Vec<bool>) {
+        for row in 0..f.robots {
+            out.extend(self.order[..self.live].iter().map(|&task| f.edge_mask[row * f.tasks + task]));
         }
     }
 }
@@ -230,6 +233,12 @@ mod tests {
         want
     }
 
+    fn packed(term: &Term, k: &Packing) -> Vec<f32> {
+        let mut out = Vec::new();
+        term.pack(k.live, SHAPE, &mut out);
+        out
+    }
+
     #[test]
     fn a_fresh_order_puts_pending_tasks_first() {
         let mut k = Packing::default();
@@ -247,8 +256,7 @@ mod tests {
             k.reorder(&[true, false, true, true, true]);
             let mut term = Term::new("t", layout);
             term.store_rows(&output(layout, &[0, 1]), CHANNELS, &[0, 1], SHAPE, &k);
-            term.pack(k.live, SHAPE);
-            assert_eq!(term.packed, expected(layout, &k), "{layout:?}");
+            assert_eq!(packed(&term, &k), expected(layout, &k), "{layout:?}");
         }
     }
 
@@ -264,12 +272,10 @@ mod tests {
             // already removed: nothing moves
             k.remove(1, &mut terms, SHAPE);
             assert_eq!((k.order.as_slice(), k.live), (&[0, 3, 2, 4, 1][..], 3));
-            terms[0].pack(k.live, SHAPE);
-            assert_eq!(terms[0].packed, expected(layout, &k), "{layout:?}");
+            assert_eq!(packed(&terms[0], &k), expected(layout, &k), "{layout:?}");
             // only one robot moved: its row is rewritten, the other keeps its cached terms
             terms[0].store_rows(&output(layout, &[1]), CHANNELS, &[1], SHAPE, &k);
-            terms[0].pack(k.live, SHAPE);
-            assert_eq!(terms[0].packed, expected(layout, &k), "{layout:?}");
+            assert_eq!(packed(&terms[0], &k), expected(layout, &k), "{layout:?}");
         }
     }
 }

@@ -1,15 +1,16 @@
 //! The policy over a loaded model: greedy over its logits, with one episode's cached features
 //! and edge terms. The edge graph runs only on the rows of robots that moved; the node graph
-//! runs at every decision on the pending tasks (the packed order, `packing`).
+//! runs at every decision on the pending tasks (the packed order, `packing`), batched with
+//! other sessions' decisions when they meet (`batch`).
 
-use std::borrow::Cow;
 use std::path::Path;
 use std::sync::Arc;
 
-use ort::session::{Session, SessionInputValue};
+use ort::session::Session;
 use ort::value::TensorRef;
 
-use super::model::Graphs;
+use super::batch::Batching;
+use super::inputs::{NodeInputs, malformed};
 use super::packing::{Packing, Term, TermLayout};
 use super::{Device, ModelCard, ModelError, OnnxModel};
 use crate::graph::{EDGE_FEATURES, GraphFeatures, GraphState, robot_feature_count};
@@ -26,6 +27,8 @@ pub struct OnnxPolicy {
     /// Scratch for the changed rows: their edge attributes.
     rows_x: Vec<f32>,
     packing: Packing,
+    /// The node graph's inputs, refilled at each decision.
+    inputs: NodeInputs,
 }
 
 impl std::fmt::Debug for OnnxPolicy {
@@ -34,14 +37,11 @@ impl std::fmt::Debug for OnnxPolicy {
     }
 }
 
-fn inference(e: ort::Error) -> PolicyError {
-    PolicyError::Inference(e.to_string())
-}
-
 impl OnnxPolicy {
-    /// Loads `model` (with its card) for one inference thread on `device`.
+    /// Loads `model` (with its card) for one inference thread on `device`, batching as by
+    /// default (a lone decision runs at once).
     pub fn load(model: &Path, device: Device, strict: bool) -> Result<Self, ModelError> {
-        Ok(Self::new(OnnxModel::load(model, device, strict)?))
+        Ok(Self::new(OnnxModel::load(model, device, strict, Batching::default())?))
     }
 
     /// A policy over an already loaded model.
@@ -52,6 +52,7 @@ impl OnnxPolicy {
             terms: Vec::new(),
             rows_x: Vec::new(),
             packing: Packing::default(),
+            inputs: NodeInputs::default(),
         }
     }
 
@@ -65,28 +66,17 @@ impl OnnxPolicy {
     }
 
     /// Masked logits for `state` with `robot` deciding (`-inf` where the action mask is
-    /// false), with the features it used. Reuses the episode's cached features and edge terms.
+    /// false), with the features it used. Reuses the episode's cached features and edge terms;
+    /// the node graph may run in a batch with other policies' decisions on the same model.
     pub fn logits(
         &mut self,
         state: &SimState<'_>,
         robot: usize,
     ) -> Result<(Vec<f32>, &GraphFeatures), PolicyError> {
         let model = self.model.clone();
-        let mut graphs = model.checkout()?;
-        let logits = self.logits_with(&mut graphs, state, robot);
-        model.checkin(graphs);
-        Ok((logits?, self.graph.features()))
-    }
-
-    /// `logits` on borrowed sessions.
-    fn logits_with(
-        &mut self,
-        graphs: &mut Graphs,
-        state: &SimState<'_>,
-        robot: usize,
-    ) -> Result<Vec<f32>, PolicyError> {
+        let preparing = model.batcher.preparing();
         let p = state.instance().payload_types;
-        let card = self.model.card();
+        let card = model.card();
         if let Some(want) = card.payload_types.filter(|&w| w != p) {
             return Err(PolicyError::Inference(format!(
                 "model {} was trained for {want} payload type(s), the instance has {p}",
@@ -95,64 +85,57 @@ impl OnnxPolicy {
         }
         self.graph.update(state, robot);
         self.repack();
-        self.refresh_terms(graphs.edges.as_mut())?;
-        let (f, k) = (self.graph.features(), &mut self.packing);
-        let (r, t, live) = (f.robots, f.tasks, k.live);
-        if live == 0 {
-            return Ok(vec![f32::NEG_INFINITY; t]);
+        if let Some(edges) = &model.edges {
+            let mut session = edges.take()?;
+            let refreshed = self.refresh_terms(&mut session);
+            edges.put(session);
+            refreshed?;
         }
-        k.pack_nodes(f, p);
-        for term in &mut self.terms {
-            term.pack(live, (r, t));
+        let t = self.graph.features().tasks;
+        if self.packing.live == 0 {
+            return Ok((vec![f32::NEG_INFINITY; t], self.graph.features()));
         }
+        self.fill_inputs(p)?;
+        let inputs = std::mem::take(&mut self.inputs);
+        let (inputs, packed) = model.batcher.run(preparing, &model.nodes, &model.node_inputs, inputs);
+        self.inputs = inputs;
+        let mut logits = vec![f32::NEG_INFINITY; t];
+        for (&task, &l) in self.packing.order.iter().zip(&packed?) {
+            logits[task] = l;
+        }
+        Ok((logits, self.graph.features()))
+    }
 
+    /// The node graph's inputs for the last graph update, in its order.
+    fn fill_inputs(&mut self, p: usize) -> Result<(), PolicyError> {
+        let (f, k) = (self.graph.features(), &self.packing);
+        let (r, t, live) = (f.robots, f.tasks, k.live);
         let (fr, ft) = (robot_feature_count(p), crate::graph::task_feature_count(p));
-        let robot = [f.robot as i64];
-        let mut inputs: Vec<(Cow<'_, str>, SessionInputValue<'_>)> =
-            Vec::with_capacity(self.model.node_inputs.len());
-        for name in &self.model.node_inputs {
-            let value: SessionInputValue<'_> = match name.as_str() {
-                "robot_x" => {
-                    TensorRef::from_array_view(([1, r, fr], &f.robot_x[..])).map_err(inference)?.into()
-                }
-                "task_x" => {
-                    TensorRef::from_array_view(([1, t, ft], &k.task_x[..])).map_err(inference)?.into()
-                }
-                "edge_x" => TensorRef::from_array_view(([1, r, live, EDGE_FEATURES], &k.edge_x[..]))
-                    .map_err(inference)?
-                    .into(),
-                "edge_mask" => {
-                    TensorRef::from_array_view(([1, r, live], &k.edge_mask[..])).map_err(inference)?.into()
-                }
-                "action_mask" => {
-                    TensorRef::from_array_view(([1, t], &k.action_mask[..])).map_err(inference)?.into()
-                }
-                "robot" => TensorRef::from_array_view(([1], &robot[..])).map_err(inference)?.into(),
+        let n = &mut self.inputs;
+        (n.shape, n.live) = ((r, t), live);
+        for (i, name) in self.model.node_inputs.iter().enumerate() {
+            let input = n.input(i);
+            match name.as_str() {
+                "robot_x" => input.f32s(&[r, fr], None).extend_from_slice(&f.robot_x),
+                "task_x" => k.task_x(f, p, input.f32s(&[t, ft], None)),
+                "edge_x" => k.edge_x(f, input.f32s(&[r, live, EDGE_FEATURES], Some(1))),
+                "edge_mask" => k.edge_mask(f, input.bools(&[r, live], Some(1))),
+                "action_mask" => k.action_mask(f, input.bools(&[t], None)),
+                "robot" => input.i64s(&[]).push(f.robot as i64),
                 // `load` checked that every other input is an edge term
                 term => {
                     let Some(c) = self.terms.iter().find(|c| c.name == term) else {
                         return Err(PolicyError::Inference(format!("edge term {term} was not computed")));
                     };
-                    let shape = match c.layout {
-                        TermLayout::RobotMajor => [1, c.channels, r, live],
-                        TermLayout::TaskMajor => [1, c.channels, live, r],
+                    let out = match c.layout {
+                        TermLayout::RobotMajor => input.f32s(&[c.channels, r, live], Some(2)),
+                        TermLayout::TaskMajor => input.f32s(&[c.channels, live, r], Some(1)),
                     };
-                    TensorRef::from_array_view((shape, &c.packed[..])).map_err(inference)?.into()
+                    c.pack(live, (r, t), out);
                 }
-            };
-            inputs.push((Cow::Borrowed(name.as_str()), value));
+            }
         }
-        let outputs = graphs.nodes.run(inputs).map_err(inference)?;
-        let first = outputs.values().next().ok_or_else(|| malformed("the node graph gave no output"))?;
-        let (_, packed) = first.try_extract_tensor::<f32>().map_err(inference)?;
-        if packed.len() != t {
-            return Err(malformed(&format!("the node graph gave {} logits for {t} tasks", packed.len())));
-        }
-        let mut logits = vec![f32::NEG_INFINITY; t];
-        for (&task, &l) in k.order.iter().zip(packed) {
-            logits[task] = l;
-        }
-        Ok(logits)
+        Ok(())
     }
 
     /// Forgets the cached episode: the next decision rebuilds every feature and edge term.
@@ -177,8 +160,7 @@ impl OnnxPolicy {
 
     /// Runs the edge graph on the rows the last graph update changed and stores their terms
     /// (for the pending tasks, in packed order).
-    fn refresh_terms(&mut self, edges: Option<&mut Session>) -> Result<(), PolicyError> {
-        let Some(edges) = edges else { return Ok(()) };
+    fn refresh_terms(&mut self, edges: &mut Session) -> Result<(), PolicyError> {
         let (f, rows) = (self.graph.features(), self.graph.changed_rows());
         let (n_r, n_t) = (f.robots, f.tasks);
         if rows.is_empty() {
@@ -200,7 +182,7 @@ impl OnnxPolicy {
                 .collect();
         }
         if outputs.len() != self.terms.len() {
-            return Err(malformed(&format!(
+            return Err(malformed(format!(
                 "the edge graph gave {} outputs for {} edge terms",
                 outputs.len(),
                 self.terms.len()
@@ -220,10 +202,6 @@ impl OnnxPolicy {
         }
         Ok(())
     }
-}
-
-fn malformed(what: &str) -> PolicyError {
-    PolicyError::Inference(format!("malformed model output: {what}"))
 }
 
 impl Policy for OnnxPolicy {
