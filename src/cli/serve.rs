@@ -80,7 +80,8 @@ pub struct ServeArgs {
     #[arg(long, env = "MRTA_DEVICE", value_enum)]
     device: Option<DeviceArg>,
     /// Most decisions of different sessions run as one call of their model (dynamic
-    /// batching); 1 runs each alone [default: 8].
+    /// batching, e.g. 8: worth it where a model's call costs more than its arithmetic, as on a
+    /// GPU); 1 runs each alone [default: 1].
     #[arg(long, env = "MRTA_BATCH_MAX", value_parser = clap::value_parser!(u64).range(1..=1024))]
     batch_max: Option<u64>,
     /// Longest a batch short of --batch-max waits for decisions still building their inputs,

@@ -56,10 +56,10 @@ fn batched_decisions_give_the_logits_and_choices_of_unbatched_ones() {
     // and the batch pads the shorter ones
     let instances: Vec<Arc<Instance>> =
         (0..6).map(|seed| Arc::new(basic_instance("maze-100-c10.map", 7, 100, 40 + seed))).collect();
-    let alone = load(Batching { max: 1, max_delay_us: 0 });
+    let alone = load(Batching::default());
     let mut reference = OnnxPolicy::new(alone.clone());
     let want: Vec<Steps> = instances.iter().map(|inst| episode(&mut reference, inst)).collect();
-    assert_eq!(alone.batch_stats().largest, 1, "batch.max 1 runs each decision alone");
+    assert_eq!(alone.batch_stats().largest, 1, "by default each decision runs alone");
     for batching in [Batching { max: 8, max_delay_us: 0 }, Batching { max: 4, max_delay_us: 2_000 }] {
         let model = load(batching);
         let threads: Vec<_> = instances
@@ -131,7 +131,7 @@ fn concurrent_live_sessions_are_their_offline_episodes_with_batching_on() {
             })
         })
         .collect();
-    let mut offline = OnnxPolicy::new(load(Batching { max: 1, max_delay_us: 0 }));
+    let mut offline = OnnxPolicy::new(load(Batching::default()));
     for thread in threads {
         let (schedule, local) = thread.join().unwrap();
         schedule.validate(&local).unwrap();

@@ -36,9 +36,12 @@ pub struct Batching {
     pub max_delay_us: u64,
 }
 
+/// Off by default: on a 2-core CPU batching bought at most a quarter more events per second at
+/// a 25 ms p99, and session creation under that load took seconds at its p99 instead of tens of
+/// milliseconds (docs/BENCHMARKS.md, "Dynamic batching across sessions").
 impl Default for Batching {
     fn default() -> Self {
-        Self { max: 8, max_delay_us: 0 }
+        Self { max: 1, max_delay_us: 0 }
     }
 }
 
