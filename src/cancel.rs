@@ -22,6 +22,11 @@ pub fn scope<T>(flag: Arc<AtomicBool>, f: impl FnOnce() -> T) -> T {
     f()
 }
 
+/// The flag of the scope this thread runs in, to run helper threads under it too.
+pub fn current() -> Option<Arc<AtomicBool>> {
+    FLAG.with_borrow(|f| f.clone())
+}
+
 /// Whether the work running on this thread should stop (false outside any [`scope`]).
 pub fn requested() -> bool {
     FLAG.with_borrow(|f| f.as_ref().is_some_and(|f| f.load(Ordering::Relaxed)))

@@ -1,6 +1,6 @@
 //! `mrta bench distances`: the distance matrices of one fresh instance, as a session or a
-//! solve builds them (`DistanceCache::matrices`, one task's field at a time), from a cold
-//! cache and again from the warm one, and the process's peak memory.
+//! solve builds them (`DistanceCache::matrices`, one task's field at a time on each thread),
+//! from a cold cache and again from the warm one, and the process's peak memory.
 
 use std::time::Instant;
 
@@ -19,6 +19,8 @@ pub struct DistanceBench {
     pub free_cells: usize,
     pub robots: usize,
     pub tasks: usize,
+    /// Threads computing fields at once.
+    pub threads: usize,
     /// The matrices from an empty cache.
     pub cold_ms: f64,
     /// The same matrices again, from what the cache kept.
@@ -31,18 +33,18 @@ pub struct DistanceBench {
 }
 
 /// Builds `robots` x `tasks` matrices of a `basic` instance (seeded) on `map` with a cache of
-/// `cache_bytes`.
+/// `cache_bytes` computing fields on `threads` threads.
 pub fn bench_distances(
     (name, map): (&str, &RoutingMap),
     (robots, tasks, seed): (usize, usize, u64),
-    cache_bytes: u64,
+    (cache_bytes, threads): (u64, usize),
 ) -> Result<DistanceBench, ScenarioError> {
     let mut params = Preset::Basic.params();
     (params.robots, params.tasks) = (robots, tasks);
     let spec = generate_instance(Preset::Basic, &params, map.grid(), "map.map", seed)?;
     let robot_cells: Vec<_> = spec.robots.iter().map(|r| r.cell).collect();
     let task_cells: Vec<_> = spec.tasks.iter().map(|t| t.cell).collect();
-    let cache = DistanceCache::new(cache_bytes);
+    let cache = DistanceCache::new(cache_bytes).with_threads(threads);
     let timed = || {
         let started = Instant::now();
         let m = cache.matrices(map, &robot_cells, &task_cells);
@@ -60,6 +62,7 @@ pub fn bench_distances(
         free_cells: grid.free_count(),
         robots,
         tasks,
+        threads,
         cold_ms,
         warm_ms,
         fields_computed: stats.misses,

@@ -80,6 +80,9 @@ pub enum BenchCommand {
         /// The field cache's budget, in MiB (the server's `cache_mb`).
         #[arg(long, default_value_t = 256)]
         cache_mb: u64,
+        /// Threads computing fields at once (each holds one field) [default: every core].
+        #[arg(long, value_parser = clap::value_parser!(u64).range(1..=1024))]
+        threads: Option<u64>,
         /// Print one JSON object instead of text.
         #[arg(long)]
         json: bool,
@@ -94,8 +97,9 @@ pub fn run(command: BenchCommand) -> Result {
         BenchCommand::Recovery { sessions, events, policy, store, map, maps_dir, models_dir, json } => {
             return recovery(sessions, events, &policy, store, &map, (maps_dir, models_dir), json);
         }
-        BenchCommand::Distances { map, fit, size, connectivity, cache_mb, json } => {
-            return distances(&map, fit, size, (connectivity, cache_mb), json);
+        BenchCommand::Distances { map, fit, size, connectivity, cache_mb, threads, json } => {
+            let threads = threads.map_or_else(super::cores, |t| t as usize);
+            return distances(&map, fit, size, (connectivity, cache_mb, threads), json);
         }
     };
     if robots == 0 || tasks == 0 || episodes == 0 {
@@ -187,7 +191,7 @@ fn distances(
     map: &std::path::Path,
     fit: Option<(u32, u32)>,
     size: InstanceSize,
-    (connectivity, cache_mb): (u8, u64),
+    (connectivity, cache_mb, threads): (u8, u64, usize),
     json: bool,
 ) -> Result {
     if size.robots == 0 || size.tasks == 0 {
@@ -206,13 +210,13 @@ fn distances(
     let name = map.to_string_lossy();
     let routing = RoutingMap::new(name.as_ref(), Arc::new(grid), connectivity);
     let size = (size.robots, size.tasks, size.seed);
-    let b = bench_distances((&name, &routing), size, cache_mb << 20).map_err(bad)?;
+    let b = bench_distances((&name, &routing), size, (cache_mb << 20, threads)).map_err(bad)?;
     if json {
         return print_json(&b);
     }
     println!(
-        "{} ({}x{}, {} free cells), {} robots / {} tasks:",
-        b.map, b.width, b.height, b.free_cells, b.robots, b.tasks
+        "{} ({}x{}, {} free cells), {} robots / {} tasks, {} thread(s):",
+        b.map, b.width, b.height, b.free_cells, b.robots, b.tasks, b.threads
     );
     println!(
         "  cold_ms {:.1}   warm_ms {:.1}   ({} fields computed, {:.0} MiB kept in the cache)",

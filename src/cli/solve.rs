@@ -24,7 +24,8 @@ pub struct SolveArgs {
 }
 
 pub fn run(a: &SolveArgs) -> Result {
-    let cache = DistanceCache::default();
+    // one instance: its fields on every core
+    let cache = DistanceCache::default().with_threads(super::cores());
     let instance = load_instance(&a.instance, &cache).map_err(bad)?;
     for w in instance.warnings() {
         eprintln!("warning: {w}");

@@ -3,8 +3,8 @@
 //! task-to-task matrices built from it. Distances are symmetric, so both matrices come from the
 //! task fields alone.
 
-use std::sync::Arc;
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex};
 
 use serde::Serialize;
 
@@ -30,6 +30,8 @@ pub struct DistanceCache {
     fields: moka::sync::Cache<FieldKey, Arc<DistanceField>>,
     hits: Arc<AtomicU64>,
     misses: Arc<AtomicU64>,
+    /// Threads that compute one instance's fields at once (each holds one field at a time).
+    threads: usize,
 }
 
 /// What a [`DistanceCache`] has done so far.
@@ -63,7 +65,14 @@ impl DistanceCache {
             .max_capacity(max_bytes)
             .weigher(|_k: &FieldKey, v: &Arc<DistanceField>| v.bytes().try_into().unwrap_or(u32::MAX))
             .build();
-        Self { fields, hits: Arc::default(), misses: Arc::default() }
+        Self { fields, hits: Arc::default(), misses: Arc::default(), threads: 1 }
+    }
+
+    /// The same cache, computing one instance's fields on `threads` threads at once (1: on the
+    /// caller's thread). The service keeps 1, since its bulk jobs already run on several
+    /// cores; a lone solve or benchmark of a large map uses every core.
+    pub fn with_threads(self, threads: usize) -> Self {
+        Self { threads: threads.max(1), ..self }
     }
 
     /// Hits, misses and size so far (shared by every clone of this cache).
@@ -112,29 +121,61 @@ impl DistanceCache {
         self.matrices_until(map, robots, tasks, || false).expect("never stopped")
     }
 
-    /// [`DistanceCache::matrices`], one task's field at a time (a field is dropped once its row
-    /// is filled, unless the cache keeps it), checking `stop` before each; `None` when it said
-    /// to stop.
+    /// [`DistanceCache::matrices`], one task's field at a time on each of the cache's threads
+    /// (a field is dropped once its row is filled, unless the cache keeps it), checking `stop`
+    /// before each; `None` when it said to stop. Every thread runs under the caller's
+    /// cancellation scope ([`crate::cancel`]).
     pub fn matrices_until(
         &self,
         map: &RoutingMap,
         robots: &[Cell],
         tasks: &[Cell],
-        stop: impl Fn() -> bool,
+        stop: impl Fn() -> bool + Sync,
     ) -> Option<DistanceMatrices> {
-        let mut robot_task = Matrix::from_fn(robots.len(), tasks.len(), |_, _| None);
-        let mut task_task = Matrix::from_fn(tasks.len(), tasks.len(), |_, _| None);
-        for (t, &cell) in tasks.iter().enumerate() {
-            if stop() {
-                return None;
+        let matrices = Mutex::new(DistanceMatrices {
+            robot_task: Matrix::from_fn(robots.len(), tasks.len(), |_, _| None),
+            task_task: Matrix::from_fn(tasks.len(), tasks.len(), |_, _| None),
+        });
+        let (next, stopped) = (AtomicUsize::new(0), AtomicBool::new(false));
+        let work = || {
+            while !stopped.load(Ordering::Relaxed) {
+                let t = next.fetch_add(1, Ordering::Relaxed);
+                if t >= tasks.len() {
+                    return;
+                }
+                if stop() {
+                    stopped.store(true, Ordering::Relaxed);
+                    return;
+                }
+                let Some(field) = self.field(map, tasks[t]) else { continue };
+                let task_row: Vec<_> = tasks.iter().map(|&c| field.get(c)).collect();
+                let robot_col: Vec<_> = robots.iter().map(|&c| field.get(c)).collect();
+                drop(field);
+                let mut m = matrices.lock().unwrap_or_else(|e| e.into_inner());
+                m.task_task.set_row(t, |j| task_row[j]);
+                for (r, d) in robot_col.into_iter().enumerate() {
+                    m.robot_task.set(r, t, d);
+                }
             }
-            let Some(field) = self.field(map, cell) else { continue };
-            task_task.set_row(t, |j| field.get(tasks[j]));
-            for (r, &from) in robots.iter().enumerate() {
-                robot_task.set(r, t, field.get(from));
-            }
+        };
+        let threads = self.threads.min(tasks.len()).max(1);
+        if threads == 1 {
+            work();
+        } else {
+            let scope = crate::cancel::current();
+            std::thread::scope(|s| {
+                for _ in 0..threads {
+                    s.spawn(|| match scope.clone() {
+                        Some(flag) => crate::cancel::scope(flag, work),
+                        None => work(),
+                    });
+                }
+            });
         }
-        Some(DistanceMatrices { robot_task, task_task })
+        if stopped.into_inner() {
+            return None;
+        }
+        Some(matrices.into_inner().unwrap_or_else(|e| e.into_inner()))
     }
 
     /// Bytes held now (moka's count may lag behind the latest inserts).

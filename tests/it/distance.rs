@@ -108,6 +108,32 @@ fn matrices_match_fields_from_every_point() {
 }
 
 #[test]
+fn fields_on_several_threads_give_the_same_matrices_and_stop_when_told() {
+    let g = read_map(&maps_dir().join("rooms-100-r8.map")).unwrap();
+    let map = RoutingMap::new("rooms", Arc::new(g), Connectivity::Eight);
+    let cells: Vec<Cell> = map.grid().free_cells().step_by(131).take(60).collect();
+    let (robots, tasks) = cells.split_at(7);
+    let one = DistanceCache::default().matrices(&map, robots, tasks);
+    let cache = DistanceCache::new(0).with_threads(3);
+    let three = cache.matrices(&map, robots, tasks);
+    assert_eq!(three.robot_task.to_rows(), one.robot_task.to_rows());
+    assert_eq!(three.task_task.to_rows(), one.task_task.to_rows());
+    assert_eq!(cache.stats().misses, tasks.len() as u64, "each field computed once");
+    // a stop seen by any thread stops them all
+    let asked = std::sync::atomic::AtomicUsize::new(0);
+    let stopped = cache.matrices_until(&map, robots, tasks, || {
+        asked.fetch_add(1, std::sync::atomic::Ordering::Relaxed) >= 5
+    });
+    assert!(stopped.is_none());
+    assert!(cache.stats().misses < 2 * tasks.len() as u64 - 10, "it stopped early");
+    // the helper threads see the caller's cancellation (a request past its deadline)
+    let cancelled = Arc::new(std::sync::atomic::AtomicBool::new(true));
+    let got =
+        mrta::cancel::scope(cancelled, || cache.matrices_until(&map, robots, tasks, mrta::cancel::requested));
+    assert!(got.is_none(), "a cancelled scope stops every thread");
+}
+
+#[test]
 fn cache_hits_share_fields_and_respect_the_revision() {
     let cache = DistanceCache::default();
     let a = RoutingMap::new("m", Arc::new(Grid::from_fn(6, 1, |_| true)), Connectivity::Eight);
