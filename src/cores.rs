@@ -6,6 +6,11 @@ use std::cell::RefCell;
 
 use tokio::sync::OwnedSemaphorePermit;
 
+/// This machine's cores (the CPUs this process may use).
+pub fn count() -> usize {
+    std::thread::available_parallelism().map_or(1, |n| n.get())
+}
+
 thread_local! {
     /// The core permit of the blocking job running on this thread.
     static CORE: RefCell<Option<OwnedSemaphorePermit>> = const { RefCell::new(None) };

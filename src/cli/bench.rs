@@ -98,7 +98,7 @@ pub fn run(command: BenchCommand) -> Result {
             return recovery(sessions, events, &policy, store, &map, (maps_dir, models_dir), json);
         }
         BenchCommand::Distances { map, fit, size, connectivity, cache_mb, threads, json } => {
-            let threads = threads.map_or_else(super::cores, |t| t as usize);
+            let threads = threads.map_or_else(mrta::cores::count, |t| t as usize);
             return distances(&map, fit, size, (connectivity, cache_mb, threads), json);
         }
     };

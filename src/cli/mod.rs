@@ -113,11 +113,6 @@ impl ModelArgs {
     }
 }
 
-/// This machine's cores (or the CPUs this process may use).
-pub fn cores() -> usize {
-    std::thread::available_parallelism().map_or(1, |n| n.get())
-}
-
 pub fn print_json(value: &impl serde::Serialize) -> Result {
     let mut out = std::io::stdout().lock();
     serde_json::to_writer_pretty(&mut out, value).map_err(internal)?;

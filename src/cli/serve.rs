@@ -5,7 +5,7 @@
 use std::path::PathBuf;
 
 use clap::Args;
-use mrta::service::{App, MetricsAccess, ServiceConfig};
+use mrta::service::{App, MAX_BATCH, MAX_BATCH_DELAY_US, MetricsAccess, ServiceConfig};
 
 use super::{DeviceArg, Result, bad, internal};
 
@@ -82,12 +82,12 @@ pub struct ServeArgs {
     /// Most decisions of different sessions run as one call of their model (dynamic
     /// batching, e.g. 8: worth it where a model's call costs more than its arithmetic, as on a
     /// GPU); 1 runs each alone [default: 1].
-    #[arg(long, env = "MRTA_BATCH_MAX", value_parser = clap::value_parser!(u64).range(1..=1024))]
+    #[arg(long, env = "MRTA_BATCH_MAX", value_parser = clap::value_parser!(u64).range(1..=MAX_BATCH as u64))]
     batch_max: Option<u64>,
     /// Longest a batch short of --batch-max waits for decisions still building their inputs,
     /// in microseconds; 0 batches only what is already waiting, and a lone decision never
     /// waits [default: 0].
-    #[arg(long, env = "MRTA_BATCH_DELAY_US", value_parser = clap::value_parser!(u64).range(0..=100_000))]
+    #[arg(long, env = "MRTA_BATCH_DELAY_US", value_parser = clap::value_parser!(u64).range(0..=MAX_BATCH_DELAY_US))]
     batch_delay_us: Option<u64>,
 }
 

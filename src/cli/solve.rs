@@ -25,7 +25,7 @@ pub struct SolveArgs {
 
 pub fn run(a: &SolveArgs) -> Result {
     // one instance: its fields on every core
-    let cache = DistanceCache::default().with_threads(super::cores());
+    let cache = DistanceCache::default().with_threads(mrta::cores::count());
     let instance = load_instance(&a.instance, &cache).map_err(bad)?;
     for w in instance.warnings() {
         eprintln!("warning: {w}");

@@ -34,7 +34,7 @@ pub struct Exec {
 
 impl Exec {
     pub fn new(limits: &Limits) -> Self {
-        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+        let cores = cores::count();
         let concurrency = limits.concurrency.max(1);
         Self {
             inflight: Arc::new(Semaphore::new(concurrency)),

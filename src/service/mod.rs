@@ -29,7 +29,7 @@ use std::time::Duration;
 use crate::fleet::{Assignment, Event};
 pub use auth::{Auth, KeyRing, Tenant};
 pub use budget::{MemoryBudget, MemoryBytes, MemoryConfig, footprint};
-pub use config::{DEFAULT_STORE, Limits, MetricsAccess, ServiceConfig};
+pub use config::{DEFAULT_STORE, Limits, MAX_BATCH, MAX_BATCH_DELAY_US, MetricsAccess, ServiceConfig};
 pub use error::ServiceError;
 pub use exec::{Exec, Work};
 pub use maps::{MapEntry, MapInfo, MapRegistry};

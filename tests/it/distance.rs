@@ -91,10 +91,15 @@ fn unreachable_and_blocked_are_explicit() {
     assert_eq!(m.task_task.to_rows(), vec![vec![Some(0.0), None], vec![None, Some(0.0)]]);
 }
 
+/// The bundled rooms map, 8-connected.
+fn rooms() -> RoutingMap {
+    let g = read_map(&maps_dir().join("rooms-100-r8.map")).unwrap();
+    RoutingMap::new("rooms", Arc::new(g), Connectivity::Eight)
+}
+
 #[test]
 fn matrices_match_fields_from_every_point() {
-    let g = read_map(&maps_dir().join("rooms-100-r8.map")).unwrap();
-    let map = RoutingMap::new("rooms", Arc::new(g), Connectivity::Eight);
+    let map = rooms();
     let cells: Vec<Cell> = map.grid().free_cells().step_by(397).take(12).collect();
     let (robots, tasks) = cells.split_at(4);
     let m = DistanceCache::default().matrices(&map, robots, tasks);
@@ -109,8 +114,7 @@ fn matrices_match_fields_from_every_point() {
 
 #[test]
 fn fields_on_several_threads_give_the_same_matrices_and_stop_when_told() {
-    let g = read_map(&maps_dir().join("rooms-100-r8.map")).unwrap();
-    let map = RoutingMap::new("rooms", Arc::new(g), Connectivity::Eight);
+    let map = rooms();
     let cells: Vec<Cell> = map.grid().free_cells().step_by(131).take(60).collect();
     let (robots, tasks) = cells.split_at(7);
     let one = DistanceCache::default().matrices(&map, robots, tasks);

@@ -32,34 +32,44 @@ pub(super) struct Input {
     pub live_axis: Option<usize>,
 }
 
+/// A type an input's values can have.
+pub(super) trait Element: Copy + Default + Sized {
+    /// The values of `data` as this type, `None` when they are another.
+    fn view(data: &Data) -> Option<&[Self]>;
+    /// The values of `data` as this type, made so (empty) when they are another.
+    fn slot(data: &mut Data) -> &mut Vec<Self>;
+}
+
+macro_rules! element {
+    ($t:ty, $variant:ident) => {
+        impl Element for $t {
+            fn view(data: &Data) -> Option<&[Self]> {
+                match data {
+                    Data::$variant(v) => Some(v),
+                    _ => None,
+                }
+            }
+
+            fn slot(data: &mut Data) -> &mut Vec<Self> {
+                if !matches!(data, Data::$variant(_)) {
+                    *data = Data::$variant(Vec::new());
+                }
+                let Data::$variant(v) = data else { unreachable!() };
+                v
+            }
+        }
+    };
+}
+
+element!(f32, F32);
+element!(bool, Bool);
+element!(i64, I64);
+
 impl Input {
-    /// The values, emptied for refilling as `f32` in `shape` (their buffer is kept).
-    pub fn f32s(&mut self, shape: &[usize], live_axis: Option<usize>) -> &mut Vec<f32> {
+    /// The values, emptied for refilling as `T` in `shape` (their buffer is kept).
+    pub fn values<T: Element>(&mut self, shape: &[usize], live_axis: Option<usize>) -> &mut Vec<T> {
         self.reshape(shape, live_axis);
-        if !matches!(self.data, Data::F32(_)) {
-            self.data = Data::F32(Vec::new());
-        }
-        let Data::F32(v) = &mut self.data else { unreachable!() };
-        v.clear();
-        v
-    }
-
-    pub fn bools(&mut self, shape: &[usize], live_axis: Option<usize>) -> &mut Vec<bool> {
-        self.reshape(shape, live_axis);
-        if !matches!(self.data, Data::Bool(_)) {
-            self.data = Data::Bool(Vec::new());
-        }
-        let Data::Bool(v) = &mut self.data else { unreachable!() };
-        v.clear();
-        v
-    }
-
-    pub fn i64s(&mut self, shape: &[usize]) -> &mut Vec<i64> {
-        self.reshape(shape, None);
-        if !matches!(self.data, Data::I64(_)) {
-            self.data = Data::I64(Vec::new());
-        }
-        let Data::I64(v) = &mut self.data else { unreachable!() };
+        let v = T::slot(&mut self.data);
         v.clear();
         v
     }
@@ -106,20 +116,19 @@ enum Stacked<'a> {
 
 /// Input `i` of every decision stacked on a new first axis, the live axis padded to `live`
 /// with `T::default()` (zero, or a false mask).
-fn stack<'a, T: Copy + Default>(
+fn stack<'a, T: Element>(
     batch: &[&'a NodeInputs],
     i: usize,
     live: usize,
-    values: impl Fn(&'a Data) -> Option<&'a [T]>,
 ) -> Result<Cow<'a, [T]>, PolicyError> {
     let mismatch = || PolicyError::Inference(format!("node input {i} differs in type within a batch"));
     if let [one] = batch {
-        return values(&one.inputs[i].data).map(Cow::Borrowed).ok_or_else(mismatch);
+        return T::view(&one.inputs[i].data).map(Cow::Borrowed).ok_or_else(mismatch);
     }
     let mut out = Vec::new();
     for n in batch {
         let input = &n.inputs[i];
-        let data = values(&input.data).ok_or_else(mismatch)?;
+        let data = T::view(&input.data).ok_or_else(mismatch)?;
         match input.around_live() {
             None => out.extend_from_slice(data),
             Some((outer, own, inner)) => {
@@ -155,18 +164,9 @@ pub(super) fn run(
             shape[ax + 1] = live;
         }
         let values = match input.data {
-            Data::F32(_) => Stacked::F32(stack(batch, i, live, |d| match d {
-                Data::F32(v) => Some(&v[..]),
-                _ => None,
-            })?),
-            Data::Bool(_) => Stacked::Bool(stack(batch, i, live, |d| match d {
-                Data::Bool(v) => Some(&v[..]),
-                _ => None,
-            })?),
-            Data::I64(_) => Stacked::I64(stack(batch, i, live, |d| match d {
-                Data::I64(v) => Some(&v[..]),
-                _ => None,
-            })?),
+            Data::F32(_) => Stacked::F32(stack(batch, i, live)?),
+            Data::Bool(_) => Stacked::Bool(stack(batch, i, live)?),
+            Data::I64(_) => Stacked::I64(stack(batch, i, live)?),
         };
         stacked.push((shape, values));
     }

@@ -31,8 +31,7 @@ impl std::fmt::Debug for OnnxModel {
 }
 
 /// The node graph's inputs this build knows how to feed, besides the card's edge terms.
-pub(super) const NODE_INPUTS: [&str; 6] =
-    ["robot_x", "task_x", "edge_x", "edge_mask", "action_mask", "robot"];
+const NODE_INPUTS: [&str; 6] = ["robot_x", "task_x", "edge_x", "edge_mask", "action_mask", "robot"];
 
 impl OnnxModel {
     /// Loads `model` (with its card) for one inference thread per session on `device`, its
@@ -44,7 +43,7 @@ impl OnnxModel {
         batching: Batching,
     ) -> Result<Arc<Self>, ModelError> {
         let card = read_card(model)?;
-        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+        let cores = crate::cores::count();
         // Batches form only while every node session is busy: with one per core, the jobs
         // running them would hold every core and no decision could build its inputs to queue.
         // So with batching on, half the cores run batches and the rest build the next ones.
@@ -108,6 +107,19 @@ struct Pool {
     max: usize,
 }
 
+impl Pool {
+    /// An idle session, or leave to open one more while under `max`.
+    fn claim(&mut self) -> Option<Slot> {
+        if let Some(s) = self.idle.pop() {
+            return Some(Slot::Idle(s));
+        }
+        (self.open < self.max).then(|| {
+            self.open += 1;
+            Slot::New
+        })
+    }
+}
+
 /// A session to use: an idle one, or leave to open one more.
 pub(super) enum Slot {
     Idle(Session),
@@ -148,14 +160,7 @@ impl Sessions {
     /// An idle session, or leave to open one while fewer than one per core exist; `None` when
     /// every session is in use.
     pub fn try_take(&self) -> Option<Slot> {
-        let mut pool = self.lock();
-        if let Some(s) = pool.idle.pop() {
-            return Some(Slot::Idle(s));
-        }
-        (pool.open < pool.max).then(|| {
-            pool.open += 1;
-            Slot::New
-        })
+        self.lock().claim()
     }
 
     /// The session of `slot`, opening it if it is new.
@@ -177,13 +182,9 @@ impl Sessions {
     pub fn take(&self) -> Result<Session, PolicyError> {
         let mut pool = self.lock();
         loop {
-            if let Some(s) = pool.idle.pop() {
-                return Ok(s);
-            }
-            if pool.open < pool.max {
-                pool.open += 1;
+            if let Some(slot) = pool.claim() {
                 drop(pool);
-                return self.open(Slot::New);
+                return self.open(slot);
             }
             pool = crate::cores::lend_while(|| self.returned.wait(pool).unwrap_or_else(|e| e.into_inner()));
         }

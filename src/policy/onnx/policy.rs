@@ -116,20 +116,20 @@ impl OnnxPolicy {
         for (i, name) in self.model.node_inputs.iter().enumerate() {
             let input = n.input(i);
             match name.as_str() {
-                "robot_x" => input.f32s(&[r, fr], None).extend_from_slice(&f.robot_x),
-                "task_x" => k.task_x(f, p, input.f32s(&[t, ft], None)),
-                "edge_x" => k.edge_x(f, input.f32s(&[r, live, EDGE_FEATURES], Some(1))),
-                "edge_mask" => k.edge_mask(f, input.bools(&[r, live], Some(1))),
-                "action_mask" => k.action_mask(f, input.bools(&[t], None)),
-                "robot" => input.i64s(&[]).push(f.robot as i64),
+                "robot_x" => input.values(&[r, fr], None).extend_from_slice(&f.robot_x),
+                "task_x" => k.task_x(f, p, input.values(&[t, ft], None)),
+                "edge_x" => k.edge_x(f, input.values(&[r, live, EDGE_FEATURES], Some(1))),
+                "edge_mask" => k.edge_mask(f, input.values(&[r, live], Some(1))),
+                "action_mask" => k.action_mask(f, input.values(&[t], None)),
+                "robot" => input.values(&[], None).push(f.robot as i64),
                 // `load` checked that every other input is an edge term
                 term => {
                     let Some(c) = self.terms.iter().find(|c| c.name == term) else {
                         return Err(PolicyError::Inference(format!("edge term {term} was not computed")));
                     };
                     let out = match c.layout {
-                        TermLayout::RobotMajor => input.f32s(&[c.channels, r, live], Some(2)),
-                        TermLayout::TaskMajor => input.f32s(&[c.channels, live, r], Some(1)),
+                        TermLayout::RobotMajor => input.values(&[c.channels, r, live], Some(2)),
+                        TermLayout::TaskMajor => input.values(&[c.channels, live, r], Some(1)),
                     };
                     c.pack(live, (r, t), out);
                 }
