@@ -8,7 +8,7 @@ edges alone (docs/graph-features.md, "Model graphs"):
   for the robot rows whose edges changed.
 - `NAME.onnx`: the node graph, the features plus those tensors -> masked task logits.
 An encoder that ignores edges (FFE) has K = 0 and no edge graph. Batch, robots and tasks are
-dynamic axes. `NAME.json` is the model card and `NAME.pt` the PyTorch weights (state dict and
+dynamic axes; every Reshape takes a constant target all the same (`static_reshapes`). `NAME.json` is the model card and `NAME.pt` the PyTorch weights (state dict and
 architecture only, for the Python-side evaluation and benchmark).
 """
 
@@ -20,7 +20,9 @@ import subprocess
 from pathlib import Path
 
 import numpy as np
+import onnx
 import torch
+from onnx import numpy_helper
 from torch import nn
 
 from .data import load_instances
@@ -90,6 +92,85 @@ def edges_path(path: str | Path) -> Path:
     return Path(path).with_suffix(".edges.onnx")
 
 
+# Unrelated sizes (batch, robots, tasks, edge tasks) at which `static_reshapes` watches the graph run:
+# no axis is 1 and no two axes are equal, so a dimension that follows an input's never looks constant.
+WATCH_SIZES = [(2, 3, 11, 5), (3, 5, 13, 7), (5, 2, 7, 3)]
+
+
+def _feeds(model: E2AN, batch: int, robots: int, tasks: int, edge_tasks: int) -> dict[str, np.ndarray]:
+    """Every input of either graph, by name, for `dummy_inputs` of that size."""
+    x = dummy_inputs(model, batch, robots, tasks, edge_tasks=edge_tasks)
+    with torch.no_grad():
+        terms = model.edge_terms(x[2])
+    return dict(zip(INPUTS, (v.numpy() for v in x))) | {k: v.numpy() for k, v in terms.items()}
+
+
+def static_reshapes(path: Path, model: E2AN) -> int:
+    """Rewrites the graph at `path` so that every Reshape takes a constant target, and drops the
+    Shape, Gather, Unsqueeze and Concat chains that computed them at run time (a third of the
+    nodes left after onnxruntime's optimiser, 8% of a 7/100 decision; docs/BENCHMARKS.md).
+
+    The exporter builds each target from the input's run-time shape because the axes are
+    dynamic. The targets are read off the graph running at `WATCH_SIZES`: a dimension equal at
+    every size is a constant, one equal to the same dimension of the Reshape's input is 0
+    (ONNX: keep the input's), and at most one other is -1 (inferred). A Reshape that fits none
+    is left as it was. Returns how many were made constant."""
+    import onnxruntime as ort
+
+    graph = onnx.load(str(path))
+    reshapes = [n for n in graph.graph.node if n.op_type == "Reshape"]
+    watched = onnx.ModelProto()
+    watched.CopyFrom(graph)
+    known = {o.name for o in watched.graph.output}
+    names = sorted({t for n in reshapes for t in (n.input[0], n.output[0])} - known)
+    watched.graph.output.extend(onnx.helper.make_empty_tensor_value_info(t) for t in names)
+    opts = ort.SessionOptions()
+    opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_DISABLE_ALL
+    session = ort.InferenceSession(watched.SerializeToString(), opts, providers=["CPUExecutionProvider"])
+    wanted = [o.name for o in session.get_outputs()]
+    runs = []
+    for size in WATCH_SIZES:
+        feeds = _feeds(model, *size)
+        values = session.run(wanted, {i.name: feeds[i.name] for i in session.get_inputs()})
+        runs.append({n: v.shape for n, v in zip(wanted, values)})
+    made = 0
+    for node in reshapes:
+        ins, outs = [r[node.input[0]] for r in runs], [r[node.output[0]] for r in runs]
+        target = []
+        for k in range(len(outs[0])):
+            seen = {o[k] for o in outs}
+            if len(seen) == 1:
+                target.append(seen.pop())
+            elif all(k < len(i) and i[k] == o[k] for i, o in zip(ins, outs)):
+                target.append(0)
+            else:
+                target.append(-1)
+        if target.count(-1) > 1 or any(a.name == "allowzero" and a.i for a in node.attribute):
+            continue
+        name = f"{node.output[0]}/target"
+        graph.graph.initializer.append(numpy_helper.from_array(np.array(target, np.int64), name))
+        node.input[1] = name
+        made += 1
+    _drop_unused(graph.graph)
+    onnx.save(graph, str(path))
+    return made
+
+
+def _drop_unused(g: onnx.GraphProto) -> None:
+    """Removes the nodes and initializers nothing reads any more."""
+    while True:
+        read = {i for n in g.node for i in n.input} | {o.name for o in g.output}
+        kept = [n for n in g.node if any(o in read for o in n.output)]
+        if len(kept) == len(g.node):
+            break
+        del g.node[:]
+        g.node.extend(kept)
+    read = {i for n in g.node for i in n.input}
+    kept = [i for i in g.initializer if i.name in read]
+    del g.initializer[:]
+    g.initializer.extend(kept)
+
+
 def _export(module: nn.Module, args: tuple, path: Path, inputs: list[str], outputs: list[str]) -> None:
     with torch.no_grad():
         torch.onnx.export(
@@ -113,11 +194,15 @@ def export_onnx(model: E2AN, path: str | Path) -> list[Path]:
         terms = model.edge_terms(x[2])
     if not terms:
         _export(model, x, Path(path), INPUTS, OUTPUTS)
-        return [Path(path)]
-    names = list(terms)
-    _export(_EdgeGraph(model), (x[2],), edges_path(path), ["edge_x"], names)
-    _export(_NodeGraph(model, names), (*x, *terms.values()), Path(path), INPUTS + names, OUTPUTS)
-    return [edges_path(path), Path(path)]
+        written = [Path(path)]
+    else:
+        names = list(terms)
+        _export(_EdgeGraph(model), (x[2],), edges_path(path), ["edge_x"], names)
+        _export(_NodeGraph(model, names), (*x, *terms.values()), Path(path), INPUTS + names, OUTPUTS)
+        written = [edges_path(path), Path(path)]
+    for graph in written:
+        static_reshapes(graph, model)
+    return written
 
 
 class OnnxModel:

@@ -1,6 +1,7 @@
 """The E2AN model: the attention shortcut, masks, equivariance, and ONNX parity."""
 
 import numpy as np
+import onnx
 import onnxruntime as ort
 import pytest
 import torch
@@ -56,6 +57,10 @@ def test_onnx_export_matches_pytorch_up_to_100_robots_and_1000_tasks(tmp_path, e
     path = tmp_path / "m.onnx"
     written = export_onnx(model, path)
     assert edges_path(path).exists() == (encoder == "e2hgat") == (len(written) == 2)
+    for graph in map(onnx.load, written):
+        constants = {i.name for i in graph.graph.initializer}
+        computed = [n.name for n in graph.graph.node if n.op_type == "Reshape" and n.input[1] not in constants]
+        assert computed == [], f"Reshape targets computed at run time: {computed}"
     onnx_model = OnnxModel(path)
     sizes = [(1, 1, 1), (4, 7, 100), (2, 14, 200)] + ([(1, 100, 1000)] if decoder == "attention" else [])
     for batch, robots, tasks in sizes:
