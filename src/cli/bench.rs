@@ -1,4 +1,4 @@
-//! `mrta bench decision`: per-decision latency of a policy over whole `basic` episodes;
+//! `mrta bench decision`: per-decision latency of a policy over whole episodes;
 //! `mrta bench recovery`: a restarted server's first answer for each of many stored sessions;
 //! `mrta bench distances`: one instance's distance matrices, cold and warm.
 
@@ -10,17 +10,24 @@ use mrta::bench::{bench_decisions, bench_distances, bench_recovery, compare_with
 use mrta::map::{Connectivity, DistanceCache, RoutingMap, parse_size, read_map};
 use mrta::problem::{Instance, Preset, generate_instance};
 
+use super::scenario::PresetArg;
 use super::{InstanceSize, ModelArgs, POLICY_HELP, Result, bad, internal, print_json};
 
 #[derive(Subcommand)]
 pub enum BenchCommand {
-    /// Per-decision latency (features + model run + mask, one thread) over whole `basic`
-    /// episodes, and the process's peak memory.
+    /// Per-decision latency (features + model run + mask, one thread) over whole episodes of a
+    /// preset, and the process's peak memory.
     Decision {
-        #[arg(long, default_value_t = 7)]
-        robots: usize,
-        #[arg(long, default_value_t = 100)]
-        tasks: usize,
+        /// Scenario preset of the episodes (`payload` for the payload models: robots that
+        /// cannot serve most tasks, so most edges are masked).
+        #[arg(long, value_enum, default_value = "basic")]
+        preset: PresetArg,
+        /// Robots per episode [default: the preset's, 7 basic / 15 payload].
+        #[arg(long)]
+        robots: Option<usize>,
+        /// Tasks per episode [default: the preset's, 100].
+        #[arg(long)]
+        tasks: Option<usize>,
         /// Map to place robots and tasks on (fitted to 100x100).
         #[arg(long, default_value = "maps/maze-100-c10.map")]
         map: PathBuf,
@@ -90,9 +97,9 @@ pub enum BenchCommand {
 }
 
 pub fn run(command: BenchCommand) -> Result {
-    let (robots, tasks, map, policy, episodes, json, model) = match command {
-        BenchCommand::Decision { robots, tasks, map, policy, episodes, json, model } => {
-            (robots, tasks, map, policy, episodes, json, model)
+    let (preset, robots, tasks, map, policy, episodes, json, model) = match command {
+        BenchCommand::Decision { preset, robots, tasks, map, policy, episodes, json, model } => {
+            (Preset::from(preset), robots, tasks, map, policy, episodes, json, model)
         }
         BenchCommand::Recovery { sessions, events, policy, store, map, maps_dir, models_dir, json } => {
             return recovery(sessions, events, &policy, store, &map, (maps_dir, models_dir), json);
@@ -102,7 +109,7 @@ pub fn run(command: BenchCommand) -> Result {
             return distances(&map, fit, size, (connectivity, cache_mb, threads), json);
         }
     };
-    if robots == 0 || tasks == 0 || episodes == 0 {
+    if robots == Some(0) || tasks == Some(0) || episodes == 0 {
         return Err(bad("--robots, --tasks and --episodes must be at least 1"));
     }
     let grid = read_map(&map).map_err(bad)?.fit(100, 100);
@@ -110,12 +117,12 @@ pub fn run(command: BenchCommand) -> Result {
     // Each task's field is read once, while its instance is built: a small cache keeps the
     // process's peak memory about inference, not about fields nobody reads again.
     let cache = DistanceCache::new(16 << 20);
-    let mut params = Preset::Basic.params();
-    (params.robots, params.tasks) = (robots, tasks);
+    let mut params = preset.params();
+    params.robots = robots.unwrap_or(params.robots);
+    params.tasks = tasks.unwrap_or(params.tasks);
     let instances = (0..episodes as u64)
         .map(|seed| {
-            let spec =
-                generate_instance(Preset::Basic, &params, routing.grid(), "map.map", seed).map_err(bad)?;
+            let spec = generate_instance(preset, &params, routing.grid(), "map.map", seed).map_err(bad)?;
             Instance::new(spec, &routing, &cache).map_err(internal)
         })
         .collect::<Result<Vec<_>>>()?;

@@ -242,6 +242,12 @@ fn bench_decision_reports_latency_percentiles_and_memory() {
     assert!(0.0 <= p50 && p50 <= p99 && p99 <= max, "{b}");
     assert!(b["peak_rss_mb"].as_f64().unwrap() > 1.0);
     assert_bad_input(&mrta(&["bench", "decision", "--tasks", "0"]), "at least 1");
+
+    // the payload preset, at its own default size
+    let o = mrta(&["bench", "decision", "--preset", "payload", "--policy", "edf", "--episodes", "1", "--json"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let b: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!((b["robots"].as_u64(), b["tasks"].as_u64()), (Some(15), Some(100)), "{b}");
 }
 
 #[test]

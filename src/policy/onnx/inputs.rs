@@ -12,6 +12,7 @@ use std::borrow::Cow;
 use ort::session::{Session, SessionInputValue};
 use ort::value::TensorRef;
 
+use super::denormals::FlushToZero;
 use crate::policy::PolicyError;
 
 /// One input's values.
@@ -186,7 +187,10 @@ pub(super) fn run(
         };
         inputs.push((Cow::Borrowed(name.as_str()), value));
     }
-    let outputs = session.run(inputs).map_err(err)?;
+    let outputs = {
+        let _ftz = FlushToZero::on();
+        session.run(inputs).map_err(err)?
+    };
     let first = outputs.values().next().ok_or_else(|| malformed("the node graph gave no output".into()))?;
     let (_, logits) = first.try_extract_tensor::<f32>().map_err(err)?;
     if logits.len() != b * tasks {

@@ -6,11 +6,13 @@
 //! logits; models without an edge encoder have only the second. One file per concern:
 //! [`runtime`] finds and loads the ONNX Runtime library, [`card`] reads the model card,
 //! [`model`] loads a model and pools its sessions, `packing` keeps the cached edge terms in the
-//! packed task order, `inputs` holds the node graph's inputs and stacks them into batches,
+//! packed task order, `inputs` holds the node graph's inputs and stacks them into batches, `denormals`
+//! flushes denormal floats to zero while a graph runs,
 //! [`batch`] runs decisions of different sessions together, and [`policy`] decides.
 
 mod batch;
 mod card;
+mod denormals;
 mod inputs;
 mod model;
 mod packing;

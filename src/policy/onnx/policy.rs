@@ -10,6 +10,7 @@ use ort::session::Session;
 use ort::value::TensorRef;
 
 use super::batch::Batching;
+use super::denormals::FlushToZero;
 use super::inputs::{NodeInputs, malformed};
 use super::packing::{Packing, Term, TermLayout};
 use super::{Device, ModelCard, ModelError, OnnxModel};
@@ -174,7 +175,10 @@ impl OnnxPolicy {
         let err = |e: ort::Error| PolicyError::Inference(format!("edge graph: {e}"));
         let input = TensorRef::from_array_view(([1, rows.len(), n_t, EDGE_FEATURES], &self.rows_x[..]))
             .map_err(err)?;
-        let outputs = edges.run(ort::inputs![input]).map_err(err)?;
+        let outputs = {
+            let _ftz = FlushToZero::on();
+            edges.run(ort::inputs![input]).map_err(err)?
+        };
         let card = self.model.card();
         if self.terms.len() != card.edge_terms.len() {
             self.terms = (card.edge_terms.iter())
