@@ -351,9 +351,18 @@ components:
       required: [name, kind]
       properties:
         name: {type: string}
-        kind: {type: string, enum: [heuristic, model]}
+        kind: {type: string, enum: [heuristic, model, rollout]}
         payload_types: {type: integer}
         validation_success_rate: {type: number}
+        options:
+          type: object
+          description: "The options a name may add after a colon (rollout:KEY=VALUE,...), each with its default and help"
+          additionalProperties:
+            type: object
+            required: [help]
+            properties:
+              default: {nullable: true}
+              help: {type: string}
     Robot:
       type: object
       required: [id, cell, capacity]
@@ -375,7 +384,7 @@ components:
       required: [map_id, speed, payload_types, robots, tasks]
       properties:
         map_id: {type: string}
-        policy: {type: string, minLength: 1, nullable: true, description: "A name from /v1/policies (absent or null: the bundled model that fits the payload types, else edf)"}
+        policy: {type: string, minLength: 1, nullable: true, description: "A name from /v1/policies (absent or null: the bundled model that fits the payload types, else edf); rollout takes options after a colon, e.g. rollout:guide=e2an-basic,base=bigmrta,k=4,budget_ms=20"}
         seed: {type: integer, minimum: 0, description: For policies that sample (default 0)}
         connectivity: {type: integer, enum: [4, 8]}
         speed: {type: number, minimum: 1.0e-3, maximum: 1.0e6, description: Cells per time unit}

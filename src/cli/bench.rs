@@ -126,7 +126,7 @@ pub fn run(command: BenchCommand) -> Result {
             Instance::new(spec, &routing, &cache).map_err(internal)
         })
         .collect::<Result<Vec<_>>>()?;
-    let mut p = model.build(&policy, 0)?;
+    let mut p = model.build(&policy, 0, preset.payload_types())?;
     let mut b = bench_decisions(p.as_mut(), &instances).map_err(internal)?;
     if let Some(file) = model.model_file(&policy) {
         compare_with_torch(&mut b, &file, &instances, routing.grid());

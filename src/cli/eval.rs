@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 
 use clap::Args;
 use mrta::eval::{EvalError, EvalSummary, SetOutputs, evaluate_set};
-use mrta::policy::{Policy, run_episode};
+use mrta::policy::{Policy, RolloutSpec, run_episode};
 use mrta::problem::instance_seed;
 use mrta::sim::{Plans, schedule_from_plans};
 
@@ -55,20 +55,21 @@ pub struct ReplayArgs {
 }
 
 pub fn eval(a: &EvalArgs) -> Result {
-    // A model is deterministic and costly to load: one for every instance.
-    let mut shared = match a.model.model_file(&a.policy) {
-        Some(_) => Some(a.model.build(&a.policy, a.seed)?),
-        None => None,
-    };
+    // A model or a rollout is deterministic, and a model costly to load: one for every instance,
+    // made for the first one's payload types.
+    let shared_policy = a.model.model_file(&a.policy).is_some() || RolloutSpec::parse(&a.policy).is_some();
+    let mut shared: Option<Box<dyn Policy>> = None;
     let out = SetOutputs { csv: a.csv.as_deref(), schedules: a.schedules.as_deref(), cache_mb: a.cache_mb };
     summarise(&a.dir, &a.policy, out, |i, _, instance| {
         let mut fresh;
-        let current: &mut dyn Policy = match shared.as_mut() {
-            Some(p) => p.as_mut(),
-            None => {
-                fresh = a.model.build(&a.policy, instance_seed(a.seed, i as u64))?;
-                fresh.as_mut()
+        let current: &mut dyn Policy = if shared_policy {
+            if shared.is_none() {
+                shared = Some(a.model.build(&a.policy, a.seed, instance.payload_types)?);
             }
+            shared.as_mut().expect("built above").as_mut()
+        } else {
+            fresh = a.model.build(&a.policy, instance_seed(a.seed, i as u64), instance.payload_types)?;
+            fresh.as_mut()
         };
         run_episode(instance, current).map_err(internal)
     })

@@ -15,7 +15,7 @@ use std::path::{Path, PathBuf};
 
 use clap::{Args, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
-use mrta::policy::{Catalog, DEFAULT_MODEL, Device, Heuristic, OnnxPolicy, Policy};
+use mrta::policy::{Catalog, DEFAULT_MODEL, Device, Heuristic, OnnxPolicy, Policy, RolloutSpec};
 
 /// A failed command: bad input exits with 2, anything else with 1.
 pub enum Failure {
@@ -61,7 +61,8 @@ impl From<DeviceArg> for Device {
 
 /// The help of every `--policy`.
 pub const POLICY_HELP: &str = "Policy: random, edf, nearest, bigmrta, a model in --models-dir by name \
-(e2an-basic, ffe-payload, ... as GET /v1/policies lists them), or e2an for the model file at --model";
+(e2an-basic, ffe-payload, ... as GET /v1/policies lists them), e2an for the model file at --model, or \
+rollout (a lookahead over a base policy; options after a colon, e.g. rollout:guide=e2an-basic,base=edf,k=4,budget_ms=20)";
 
 /// The size and seed of the generated `basic` instance(s) a command runs on.
 #[derive(Args, Clone, Copy)]
@@ -96,20 +97,25 @@ impl ModelArgs {
     /// The model file `policy` names, or `None` for a heuristic.
     pub fn model_file(&self, policy: &str) -> Option<PathBuf> {
         match policy {
-            _ if Heuristic::named(policy).is_some() => None,
+            _ if Heuristic::named(policy).is_some() || RolloutSpec::parse(policy).is_some() => None,
             "e2an" => Some(self.model.clone()),
             name => Some(self.models_dir.join(format!("{name}.onnx"))),
         }
     }
 
-    /// A fresh `policy`; `seed` drives the ones that sample.
-    pub fn build(&self, policy: &str, seed: u64) -> Result<Box<dyn Policy>> {
+    /// A fresh `policy` for instances with `payload_types` types (a rollout's guide is the
+    /// bundled model that fits them unless it names one); `seed` drives the ones that sample.
+    pub fn build(&self, policy: &str, seed: u64, payload_types: usize) -> Result<Box<dyn Policy>> {
         if policy == "e2an" {
             let device = self.device.into();
             return Ok(Box::new(OnnxPolicy::load(&self.model, device, self.strict).map_err(bad)?));
         }
         let catalog = Catalog::open(&self.models_dir, self.device.into(), self.strict);
-        Ok(catalog.build(Some(policy), seed).map_err(bad)?.1)
+        let name = match RolloutSpec::parse(policy) {
+            Some(_) => catalog.choose(Some(policy), payload_types).map_err(bad)?,
+            None => policy.to_string(),
+        };
+        Ok(catalog.build(Some(&name), seed).map_err(bad)?.1)
     }
 }
 

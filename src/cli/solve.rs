@@ -30,7 +30,7 @@ pub fn run(a: &SolveArgs) -> Result {
     for w in instance.warnings() {
         eprintln!("warning: {w}");
     }
-    let mut policy = a.model.build(&a.policy, a.seed)?;
+    let mut policy = a.model.build(&a.policy, a.seed, instance.payload_types)?;
     let schedule = run_episode(&instance, policy.as_mut()).map_err(internal)?;
     schedule.validate(&instance).map_err(|e| internal(format!("schedule failed validation: {e}")))?;
     print_json(&schedule)

@@ -13,18 +13,23 @@ use std::time::SystemTime;
 use serde::Serialize;
 
 use super::onnx::read_card;
-use super::{Batching, Device, Heuristic, ModelError, OnnxModel, OnnxPolicy, Policy};
+use super::{
+    Batching, Device, Heuristic, ModelError, OnnxModel, OnnxPolicy, Policy, ROLLOUT, Rollout, RolloutSpec,
+};
 
 /// A policy as the API and the CLI list it.
 #[derive(Debug, Clone, Serialize)]
 pub struct PolicyInfo {
     pub name: String,
-    /// "heuristic" or "model".
+    /// "heuristic", "model" or "rollout".
     pub kind: &'static str,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub payload_types: Option<usize>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub validation_success_rate: Option<f64>,
+    /// The options a name may add after a colon, with their defaults (the rollout policy).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub options: Option<serde_json::Value>,
 }
 
 /// The heuristics and the models folder.
@@ -58,7 +63,12 @@ pub enum CatalogError {
     Model { name: String, source: ModelError },
     #[error("policy {name} was trained for {trained} payload type(s); the instance has {instance}")]
     Mismatch { name: String, trained: usize, instance: usize },
+    #[error("policy {name:?}: {message}")]
+    Options { name: String, message: String },
 }
+
+/// The bundled model for one payload type, a rollout's guide when nothing else is said.
+const DEFAULT_GUIDE: &str = "e2an-basic";
 
 /// The bundled model for instances with several payload types, the default for them.
 pub const PAYLOAD_MODEL: &str = "e2an-payload";
@@ -153,8 +163,27 @@ impl Catalog {
         if let Some(h) = Heuristic::named(&name) {
             return Ok((name, h.build(seed)));
         }
+        if let Some(spec) = RolloutSpec::parse(&name) {
+            let spec = spec.map_err(|message| CatalogError::Options { name: name.clone(), message })?;
+            let guide = spec.guide.clone().unwrap_or_else(|| self.guide_for(1));
+            let (_, guide) = self.build(Some(&guide), seed)?;
+            let rollout = Rollout::new(name.clone(), guide, spec.base.build(seed), &spec);
+            return Ok((name, Box::new(rollout)));
+        }
         let model = self.load(&name)?;
         Ok((name, Box::new(OnnxPolicy::new(model))))
+    }
+
+    /// The guide of a rollout that names none, for an instance with `payload_types` types:
+    /// the first model of the default policy, the bundled one-type model and the bundled
+    /// payload model that was trained for that many, else edf.
+    fn guide_for(&self, payload_types: usize) -> String {
+        let fits = |name: &str| {
+            Heuristic::named(name).is_none()
+                && self.load(name).is_ok_and(|m| m.card().payload_types.is_none_or(|t| t == payload_types))
+        };
+        let models = [self.default.as_str(), DEFAULT_GUIDE, PAYLOAD_MODEL];
+        models.into_iter().find(|&name| fits(name)).unwrap_or(Heuristic::Edf.as_str()).to_string()
     }
 
     /// The policy for an instance with `payload_types` types: `name` when it can serve them
@@ -165,6 +194,16 @@ impl Catalog {
         let trained = |name: &str| -> Result<Option<usize>, CatalogError> {
             Ok(self.load(name)?.card().payload_types.filter(|&t| t != payload_types))
         };
+        if let Some(spec) = name.and_then(RolloutSpec::parse) {
+            // the guide resolved as a policy of its own, and every option spelled out
+            let mut spec =
+                spec.map_err(|message| CatalogError::Options { name: name.unwrap_or("").into(), message })?;
+            spec.guide = Some(match spec.guide.as_deref() {
+                Some(guide) => self.choose(Some(guide), payload_types)?,
+                None => self.guide_for(payload_types),
+            });
+            return Ok(spec.name());
+        }
         if let Some(name) = name {
             if Heuristic::named(name).is_none()
                 && let Some(trained) = trained(name)?
@@ -190,8 +229,22 @@ impl Catalog {
                 kind: "heuristic",
                 payload_types: None,
                 validation_success_rate: None,
+                options: None,
             })
             .collect();
+        let defaults = RolloutSpec::default();
+        out.push(PolicyInfo {
+            name: ROLLOUT.into(),
+            kind: "rollout",
+            payload_types: None,
+            validation_success_rate: None,
+            options: Some(serde_json::json!({
+                "guide": {"default": null, "help": "a heuristic or model ranking the candidates (default: the bundled model that fits the instance)"},
+                "base": {"default": defaults.base.as_str(), "help": "edf, nearest or bigmrta: plays each simulated episode to its end"},
+                "k": {"default": defaults.k, "help": "candidates per decision, the base policy's choice included"},
+                "budget_ms": {"default": null, "help": "milliseconds one decision may take before it tries no further candidate; the base policy's choice is always tried (default: no limit but k)"},
+            })),
+        });
         let mut files: Vec<PathBuf> =
             std::fs::read_dir(&self.dir).map(|d| d.flatten().map(|e| e.path()).collect()).unwrap_or_default();
         files.sort();
@@ -209,6 +262,7 @@ impl Catalog {
                     kind: "model",
                     payload_types: card.payload_types,
                     validation_success_rate: card.validation_success_rate,
+                    options: None,
                 });
             }
         }

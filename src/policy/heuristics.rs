@@ -4,7 +4,7 @@ use rand::SeedableRng;
 use rand::seq::IteratorRandom;
 use rand_chacha::ChaCha8Rng;
 
-use super::{Policy, PolicyError, best_on_time_first};
+use super::{Policy, PolicyError, best_on_time_first, rank_on_time_first};
 use crate::sim::SimState;
 
 /// Uniform over the valid tasks (the paper's RD).
@@ -43,6 +43,12 @@ impl Policy for Edf {
         let tasks = &state.instance().tasks;
         Ok(best_on_time_first(state, robot, |t| tasks[t].deadline))
     }
+
+    fn rank(&mut self, state: &SimState<'_>, robot: usize, out: &mut Vec<usize>) -> Result<(), PolicyError> {
+        let tasks = &state.instance().tasks;
+        rank_on_time_first(state, robot, |t| tasks[t].deadline, out);
+        Ok(())
+    }
 }
 
 /// Shortest travel among the tasks the robot can still finish on time, else the shortest
@@ -57,5 +63,10 @@ impl Policy for Nearest {
 
     fn choose(&mut self, state: &SimState<'_>, robot: usize) -> Result<Option<usize>, PolicyError> {
         Ok(best_on_time_first(state, robot, |t| state.distance(robot, t).unwrap_or(f64::INFINITY)))
+    }
+
+    fn rank(&mut self, state: &SimState<'_>, robot: usize, out: &mut Vec<usize>) -> Result<(), PolicyError> {
+        rank_on_time_first(state, robot, |t| state.distance(robot, t).unwrap_or(f64::INFINITY), out);
+        Ok(())
     }
 }

@@ -9,12 +9,14 @@ mod catalog;
 mod episode;
 mod heuristics;
 pub mod onnx;
+mod rollout;
 
 pub use bigmrta::BigMrta;
 pub use catalog::{Catalog, CatalogError, PolicyInfo};
 pub use episode::{EpisodeError, decide, run_episode};
 pub use heuristics::{Edf, Nearest, RandomPolicy};
 pub use onnx::{Batching, Device, ModelError, OnnxModel, OnnxPolicy};
+pub use rollout::{ROLLOUT, Rollout, RolloutSpec};
 
 use crate::sim::SimState;
 
@@ -23,6 +25,15 @@ use crate::sim::SimState;
 pub trait Policy: Send {
     fn name(&self) -> &str;
     fn choose(&mut self, state: &SimState<'_>, robot: usize) -> Result<Option<usize>, PolicyError>;
+
+    /// Valid tasks of the decision robot, best first, into `out` (cleared first): the
+    /// candidates a rollout guided by this policy tries. The first is what `choose` picks;
+    /// by default it is the only one.
+    fn rank(&mut self, state: &SimState<'_>, robot: usize, out: &mut Vec<usize>) -> Result<(), PolicyError> {
+        out.clear();
+        out.extend(self.choose(state, robot)?);
+        Ok(())
+    }
 }
 
 /// A policy that could not decide.
@@ -81,6 +92,22 @@ impl std::fmt::Display for Heuristic {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.write_str(self.as_str())
     }
+}
+
+/// The order of [`best_on_time_first`], every valid task: on time first, then by `key`, then
+/// by index.
+pub(crate) fn rank_on_time_first(
+    state: &SimState<'_>,
+    robot: usize,
+    key: impl Fn(usize) -> f64,
+    out: &mut Vec<usize>,
+) {
+    out.clear();
+    out.extend(state.valid_tasks(robot));
+    out.sort_by(|&a, &b| {
+        let rank = |t| (!state.on_time(robot, t), key(t));
+        rank(a).partial_cmp(&rank(b)).unwrap_or(std::cmp::Ordering::Equal).then(a.cmp(&b))
+    });
 }
 
 /// The valid task minimising `key`, preferring tasks `robot` can finish on time; ties go to

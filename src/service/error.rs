@@ -221,6 +221,7 @@ impl From<crate::policy::CatalogError> for ServiceError {
         match e {
             CatalogError::Unknown { name, .. } => Self::NotFound { what: "policy", id: name },
             CatalogError::Mismatch { .. } => Self::PolicyMismatch { message: e.to_string() },
+            CatalogError::Options { .. } => Self::invalid("policy", e.to_string()),
             CatalogError::Model { name, source } => match source {
                 M::Runtime(_) | M::CudaUnavailable(_) => Self::Internal(format!("model {name}: {source}")),
                 M::Card { .. } | M::SpecVersion { .. } | M::Load { .. } => {

@@ -43,21 +43,22 @@ pub struct Schedule {
 /// serve it) counts as failed and adds -1, as if it finished at its deadline: which tasks are
 /// unservable depends only on the instance, so this shifts every policy's reward equally.
 pub fn reward(instance: &Instance, finish: &[Option<f64>], robot_end: &[f64]) -> f64 {
-    let late: Vec<f64> = instance
-        .tasks
-        .iter()
-        .zip(finish)
-        .filter_map(|(t, f)| match *f {
-            Some(f) if f <= t.deadline => None,
-            Some(f) => Some(f / t.deadline),
-            None => Some(1.0),
-        })
-        .collect();
-    if late.is_empty() {
-        (-robot_end.iter().sum::<f64>() / instance.max_deadline()).exp()
-    } else {
-        -late.iter().sum::<f64>()
+    let late = instance.tasks.iter().zip(finish).filter_map(|(t, f)| match *f {
+        Some(f) if f <= t.deadline => None,
+        Some(f) => Some(f / t.deadline),
+        None => Some(1.0),
+    });
+    reward_from(instance, late, robot_end.iter().sum())
+}
+
+/// [`reward`] from the failed tasks' ratios `C_i / D_i` (1 for a task never assigned) and the
+/// robots' final times summed.
+pub(crate) fn reward_from(instance: &Instance, late: impl Iterator<Item = f64>, robot_end_sum: f64) -> f64 {
+    let (mut failed, mut sum) = (false, 0.0);
+    for ratio in late {
+        (failed, sum) = (true, sum + ratio);
     }
+    if failed { -sum } else { (-robot_end_sum / instance.max_deadline()).exp() }
 }
 
 impl Schedule {

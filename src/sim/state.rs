@@ -302,6 +302,19 @@ impl<'a> SimState<'a> {
         best
     }
 
+    /// How the episode has gone so far: the tasks finished on time, and the reward
+    /// ([`crate::sim::reward`]) with every pending task counted as never assigned. Allocates
+    /// nothing, so a rollout can score each simulated ending.
+    pub fn outcome(&self) -> (usize, f64) {
+        let tasks = &self.instance.tasks;
+        let visits = self.visits.iter().flatten();
+        let on_time = visits.clone().filter(|v| v.on_time).count();
+        let late = visits.filter(|v| !v.on_time).map(|v| v.finish / tasks[v.task].deadline);
+        let never = std::iter::repeat_n(1.0, self.n_pending);
+        let end: f64 = self.robots.iter().map(|r| r.time).sum();
+        (on_time, super::schedule::reward_from(self.instance, late.chain(never), end))
+    }
+
     /// Robot `r` goes to task `t` and does it.
     pub fn assign(&mut self, r: usize, t: usize) -> Result<Visit, SimError> {
         if r >= self.robots.len() {

@@ -244,7 +244,8 @@ fn bench_decision_reports_latency_percentiles_and_memory() {
     assert_bad_input(&mrta(&["bench", "decision", "--tasks", "0"]), "at least 1");
 
     // the payload preset, at its own default size
-    let o = mrta(&["bench", "decision", "--preset", "payload", "--policy", "edf", "--episodes", "1", "--json"]);
+    let o =
+        mrta(&["bench", "decision", "--preset", "payload", "--policy", "edf", "--episodes", "1", "--json"]);
     assert!(o.status.success(), "{}", stderr(&o));
     let b: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     assert_eq!((b["robots"].as_u64(), b["tasks"].as_u64()), (Some(15), Some(100)), "{b}");
@@ -293,7 +294,12 @@ fn every_policy_the_service_offers_is_a_cli_policy() {
         let o = mrta(&["solve", "--policy", &name, file.to_str().unwrap()]);
         assert!(o.status.success(), "--policy {name}: {}", stderr(&o));
         let schedule: Schedule = serde_json::from_slice(&o.stdout).unwrap();
-        assert_eq!(schedule.policy, name, "the schedule names the model from its card");
+        if name == "rollout" {
+            // its guide resolved to the bundled model that fits, every option spelled out
+            assert_eq!(schedule.policy, "rollout:guide=e2an-payload,base=bigmrta,k=4");
+        } else {
+            assert_eq!(schedule.policy, name, "the schedule names the model from its card");
+        }
     }
     assert_bad_input(&mrta(&["solve", "--policy", "e2an-nothing", file.to_str().unwrap()]), "e2an-nothing");
 }

@@ -20,6 +20,7 @@ mod policies;
 mod process;
 mod replicas;
 mod retries;
+mod rollout;
 mod service;
 mod sim;
 mod store;

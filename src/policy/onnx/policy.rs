@@ -225,4 +225,13 @@ impl Policy for OnnxPolicy {
         }
         Ok(best.map(|(t, _)| t))
     }
+
+    /// Valid tasks by logit, highest first (the lowest index among equals, as `choose`).
+    fn rank(&mut self, state: &SimState<'_>, robot: usize, out: &mut Vec<usize>) -> Result<(), PolicyError> {
+        let (logits, features) = self.logits(state, robot)?;
+        out.clear();
+        out.extend((0..logits.len()).filter(|&t| features.action_mask[t]));
+        out.sort_by(|&a, &b| logits[b].total_cmp(&logits[a]).then(a.cmp(&b)));
+        Ok(())
+    }
 }

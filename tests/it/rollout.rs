@@ -1,0 +1,90 @@
+//! The rollout policy: never worse than its base policy, the same live as offline, and named
+//! with its options in the catalog and the API.
+
+use mrta::policy::{Catalog, Device, run_episode};
+use serde_json::json;
+
+use crate::helpers::{basic_instance, drive, error_of, instance, spawn, with};
+
+fn catalog() -> Catalog {
+    Catalog::open(std::path::Path::new("models"), Device::Cpu, false)
+}
+
+#[test]
+fn a_rollout_is_never_worse_than_its_base_policy_and_sometimes_better() {
+    let catalog = catalog();
+    let mut gained = 0;
+    for seed in 0..6 {
+        let inst = basic_instance("maze-100-c10.map", 3, 40, 900 + seed);
+        for base in ["edf", "nearest", "bigmrta"] {
+            let (_, mut alone) = catalog.build(Some(base), 0).unwrap();
+            let want = run_episode(&inst, alone.as_mut()).unwrap();
+            let name = format!("rollout:guide=nearest,base={base},k=3");
+            let (_, mut rollout) = catalog.build(Some(&name), 0).unwrap();
+            let got = run_episode(&inst, rollout.as_mut()).unwrap();
+            got.validate(&inst).unwrap();
+            assert_eq!(got.policy, name);
+            assert!(
+                got.success >= want.success,
+                "seed {seed}, {name}: {} on time, {base} alone {}",
+                got.success,
+                want.success
+            );
+            gained += usize::from(got.success > want.success);
+        }
+    }
+    assert!(gained > 0, "the rollout never did better than its base policy");
+}
+
+#[test]
+fn with_one_candidate_a_rollout_is_its_base_policy() {
+    let catalog = catalog();
+    let inst = basic_instance("warehouse-100-s10.map", 4, 30, 5);
+    let (_, mut base) = catalog.build(Some("bigmrta"), 0).unwrap();
+    let (_, mut rollout) = catalog.build(Some("rollout:guide=edf,base=bigmrta,k=1"), 0).unwrap();
+    let (a, b) = (run_episode(&inst, base.as_mut()).unwrap(), run_episode(&inst, rollout.as_mut()).unwrap());
+    assert_eq!(a.robots, b.robots);
+}
+
+#[test]
+fn a_live_rollout_session_decides_as_the_offline_episode() {
+    let s = spawn(|_| {});
+    let (body, local) = instance("warehouse-100-s10", 4, 30, 17);
+    let created = s.post("/v1/sessions", &with(body, "policy", json!("rollout:k=3")));
+    assert_eq!(created.status, 201, "{:?}", created.body);
+    let id = created.body["id"].as_str().unwrap();
+    let view = s.get(&format!("/v1/sessions/{id}"));
+    // the guide resolved to the bundled model that fits, every option spelled out
+    let name = "rollout:guide=e2an-basic,base=bigmrta,k=3";
+    assert_eq!(view.body["policy"], name, "{:?}", view.body);
+    drive(&s, id, &created.body["assignments"], &local);
+    let view = s.get(&format!("/v1/sessions/{id}"));
+    let live: mrta::sim::Schedule = serde_json::from_value(view.body["schedule"].clone()).unwrap();
+    let (_, mut offline) = catalog().build(Some(name), 0).unwrap();
+    assert_eq!(live.robots, run_episode(&local, offline.as_mut()).unwrap().robots);
+}
+
+#[test]
+fn the_api_lists_the_rollout_with_its_options_and_names_a_bad_one() {
+    let s = spawn(|_| {});
+    let listed = s.get("/v1/policies");
+    let rollout =
+        listed.body["policies"].as_array().unwrap().iter().find(|p| p["name"] == "rollout").cloned();
+    let rollout = rollout.expect("rollout listed");
+    assert_eq!(rollout["kind"], "rollout");
+    for option in ["guide", "base", "k", "budget_ms"] {
+        assert!(rollout["options"][option]["help"].is_string(), "{option}: {rollout}");
+    }
+    let (body, _) = instance("warehouse-100-s10", 2, 10, 1);
+    for (policy, says) in
+        [("rollout:k=0", "k=\"0\""), ("rollout:base=random", "base"), ("rollout:guide=nope", "nope")]
+    {
+        let r = s.post("/v1/sessions", &with(body.clone(), "policy", json!(policy)));
+        assert!(r.status == 400 || r.status == 404, "{policy}: {} {:?}", r.status, r.body);
+        let message = r.body["error"]["message"].as_str().unwrap_or_default();
+        assert!(message.contains(says), "{policy}: {message}");
+        if r.status == 400 {
+            assert_eq!(error_of(&r).1, Some("policy"), "{policy}: {:?}", r.body);
+        }
+    }
+}
