@@ -141,12 +141,12 @@ paths:
                     items: {$ref: "#/components/schemas/Policy"}
   /v1/solve:
     post:
-      summary: Run the simulator to the end with a policy and return the schedule
+      summary: Run the simulator to the end with a policy and return the schedule (with budget_ms, the best schedule found in that time)
       requestBody:
         required: true
         content:
           application/json:
-            schema: {$ref: "#/components/schemas/InstanceRequest"}
+            schema: {$ref: "#/components/schemas/SolveRequest"}
             example: {map_id: maze-100-c10, policy: edf, connectivity: 8, speed: 4.0, payload_types: 1,
               robots: [{id: r0, cell: [73, 47], capacity: [1.97]}, {id: r1, cell: [65, 87], capacity: [1.37]}],
               tasks: [{id: t0, cell: [64, 45], workload: 12.3, payload: 0, deadline: 319.7},
@@ -391,6 +391,12 @@ components:
         payload_types: {type: integer, minimum: 1, description: "Robots' capacity lists have one entry per payload type, and tasks' payloads are below it"}
         robots: {type: array, minItems: 1, items: {$ref: "#/components/schemas/Robot"}}
         tasks: {type: array, minItems: 1, items: {$ref: "#/components/schemas/Task"}}
+    SolveRequest:
+      allOf:
+        - {$ref: "#/components/schemas/InstanceRequest"}
+        - type: object
+          properties:
+            budget_ms: {type: number, exclusiveMinimum: true, minimum: 0, maximum: 60000, description: "Search this long for a better schedule than the policy's greedy one (rollouts guided by it over bigmrta); the reply is never worse than greedy and says how the time was spent under search"}
     Visit:
       type: object
       required: [task, arrive, start, finish, on_time]
@@ -418,6 +424,24 @@ components:
         tasks: {type: integer}
         success_rate: {type: number}
         reward: {type: number}
+        search:
+          type: object
+          description: Only with budget_ms
+          required: [budget_ms, spent_ms, attempts, best]
+          properties:
+            budget_ms: {type: number}
+            spent_ms: {type: number}
+            best: {type: integer, description: The index in attempts of the schedule returned}
+            attempts:
+              type: array
+              items:
+                type: object
+                required: [method, success, reward, at_ms]
+                properties:
+                  method: {type: string, description: "greedy, or rollout k=K"}
+                  success: {type: integer}
+                  reward: {type: number}
+                  at_ms: {type: number}
     Assignment:
       type: object
       required: [robot, task, time]

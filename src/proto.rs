@@ -25,6 +25,7 @@ pub fn solve_request(spec: &InstanceSpec, policy: Option<&str>) -> SolveRequest 
         connectivity: u32::from(u8::from(spec.connectivity)),
         speed: spec.speed,
         payload_types: spec.payload_types as u32,
+        budget_ms: None,
         robots: (spec.robots.iter())
             .map(|r| Robot { id: r.id.clone(), cell: cell(r.cell), capacity: r.capacity.clone() })
             .collect(),

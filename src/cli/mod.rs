@@ -41,6 +41,13 @@ pub fn internal(e: impl std::fmt::Display) -> Failure {
 
 pub type Result<T = ()> = std::result::Result<T, Failure>;
 
+/// A policy that broke an episode is this program's fault, not the input's.
+impl From<mrta::policy::EpisodeError> for Failure {
+    fn from(e: mrta::policy::EpisodeError) -> Self {
+        internal(e)
+    }
+}
+
 /// Where inference runs, as the command line says it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum DeviceArg {

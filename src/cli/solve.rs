@@ -1,10 +1,11 @@
 //! `mrta solve`: one policy on one instance, the schedule as JSON.
 
 use std::path::PathBuf;
+use std::time::Duration;
 
 use clap::Args;
 use mrta::map::DistanceCache;
-use mrta::policy::run_episode;
+use mrta::policy::{anytime_solve, run_episode, search_time};
 use mrta::problem::load_instance;
 
 use super::{ModelArgs, POLICY_HELP, Result, bad, internal, print_json};
@@ -19,6 +20,11 @@ pub struct SolveArgs {
     /// Seed for policies that sample (random).
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// Search this long for a better schedule than the policy's greedy one (rollouts guided
+    /// by it over bigmrta, more candidates each time), and print how the time was spent
+    /// under "search".
+    #[arg(long, value_parser = |s: &str| s.parse::<f64>().map_err(|e| e.to_string()).and_then(search_time))]
+    budget_ms: Option<Duration>,
     #[command(flatten)]
     model: ModelArgs,
 }
@@ -30,8 +36,17 @@ pub fn run(a: &SolveArgs) -> Result {
     for w in instance.warnings() {
         eprintln!("warning: {w}");
     }
-    let mut policy = a.model.build(&a.policy, a.seed, instance.payload_types)?;
-    let schedule = run_episode(&instance, policy.as_mut()).map_err(internal)?;
+    let types = instance.payload_types;
+    let mut policy = a.model.build(&a.policy, a.seed, types)?;
+    let Some(budget) = a.budget_ms else {
+        let schedule = run_episode(&instance, policy.as_mut()).map_err(internal)?;
+        schedule.validate(&instance).map_err(|e| internal(format!("schedule failed validation: {e}")))?;
+        return print_json(&schedule);
+    };
+    let guide = || a.model.build(&a.policy, a.seed, types);
+    let (schedule, search) = anytime_solve(&instance, policy.as_mut(), guide, budget)?;
     schedule.validate(&instance).map_err(|e| internal(format!("schedule failed validation: {e}")))?;
-    print_json(&schedule)
+    let mut out = serde_json::to_value(&schedule).map_err(internal)?;
+    out["search"] = serde_json::to_value(&search).map_err(internal)?;
+    print_json(&out)
 }

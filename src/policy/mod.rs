@@ -4,6 +4,7 @@
 //! [`Catalog`] finds either by name. [`decide`] is the one decision step of offline episodes
 //! and live fleets alike.
 
+mod anytime;
 mod bigmrta;
 mod catalog;
 mod episode;
@@ -11,6 +12,7 @@ mod heuristics;
 pub mod onnx;
 mod rollout;
 
+pub use anytime::{Attempt, MAX_SEARCH_MS, SearchReport, anytime_solve, search_time};
 pub use bigmrta::BigMrta;
 pub use catalog::{Catalog, CatalogError, PolicyInfo};
 pub use episode::{EpisodeError, decide, run_episode};

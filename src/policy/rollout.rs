@@ -117,6 +117,8 @@ pub struct Rollout {
     base: Box<dyn Policy>,
     k: usize,
     budget: Option<Duration>,
+    /// Past it, every decision is the base policy's (an anytime search finishing in time).
+    deadline: Option<Instant>,
     ranked: Vec<usize>,
 }
 
@@ -124,7 +126,12 @@ impl Rollout {
     /// A rollout over `base` with the candidates of `guide`, named `name`.
     pub fn new(name: String, guide: Box<dyn Policy>, base: Box<dyn Policy>, spec: &RolloutSpec) -> Self {
         let budget = spec.budget_ms.map(|ms| Duration::from_secs_f64(ms / 1000.0));
-        Self { name, guide, base, k: spec.k, budget, ranked: Vec::new() }
+        Self { name, guide, base, k: spec.k, budget, deadline: None, ranked: Vec::new() }
+    }
+
+    /// The same rollout deciding as its base policy alone from `deadline` on.
+    pub fn until(self, deadline: Instant) -> Self {
+        Self { deadline: Some(deadline), ..self }
     }
 
     /// The outcome of `robot` taking `task` now and the base policy deciding every step
@@ -154,6 +161,10 @@ impl Policy for Rollout {
     fn choose(&mut self, state: &SimState<'_>, robot: usize) -> Result<Option<usize>, PolicyError> {
         let started = Instant::now();
         let Some(first) = self.base.choose(state, robot)? else { return Ok(None) };
+        if self.k == 1 || self.deadline.is_some_and(|d| started >= d) {
+            // one candidate: nothing to compare it with
+            return Ok(Some(first));
+        }
         let mut best = (first, self.simulate(state, robot, first)?);
         let mut ranked = std::mem::take(&mut self.ranked);
         let ranking = self.guide.rank(state, robot, &mut ranked);

@@ -215,6 +215,13 @@ impl IntoResponse for ServiceError {
     }
 }
 
+/// A policy that broke an episode is the server's fault.
+impl From<crate::policy::EpisodeError> for ServiceError {
+    fn from(e: crate::policy::EpisodeError) -> Self {
+        Self::Internal(format!("episode failed: {e}"))
+    }
+}
+
 impl From<crate::policy::CatalogError> for ServiceError {
     fn from(e: crate::policy::CatalogError) -> Self {
         use crate::policy::{CatalogError, ModelError as M};

@@ -7,9 +7,10 @@ use std::sync::Arc;
 use tokio_stream::{Stream, StreamExt};
 use tonic::{Request, Response, Status, Streaming};
 
-use super::{App, ServiceError, Tenant, Work, metrics};
+use super::{App, ServiceError, Tenant, Weighed, Work, metrics, search_budget};
 use crate::fleet::{Assignment, Event};
 use crate::map::{Cell, Connectivity};
+use crate::policy::SearchReport;
 use crate::problem::{InstanceSpec, Robot, Task};
 use crate::sim::Schedule;
 
@@ -114,6 +115,23 @@ fn schedule(s: Schedule) -> pb::Schedule {
         tasks: s.tasks as u64,
         success_rate: s.success_rate,
         reward: s.reward,
+        search: None,
+    }
+}
+
+fn search(r: SearchReport) -> pb::SearchReport {
+    pb::SearchReport {
+        budget_ms: r.budget_ms,
+        spent_ms: r.spent_ms,
+        attempts: (r.attempts.into_iter())
+            .map(|a| pb::Attempt {
+                method: a.method,
+                success: a.success as u64,
+                reward: a.reward,
+                at_ms: a.at_ms,
+            })
+            .collect(),
+        best: r.best as u32,
     }
 }
 
@@ -192,12 +210,16 @@ type ReplyStream = Pin<Box<dyn Stream<Item = Result<pb::EventReply, Status>> + S
 impl Allocator for Grpc {
     async fn solve(&self, request: Request<pb::SolveRequest>) -> Result<Response<pb::Schedule>, Status> {
         let tenant = tenant_of(&request)?;
-        let weigh = spec(request.into_inner()).map(|(map_id, policy, seed, spec)| {
-            move |app: &App| app.weigh(&tenant, &map_id, policy, seed, spec)
-        });
+        let budget = search_budget(request.get_ref().budget_ms);
+        let weigh = budget.and_then(|budget| Ok((budget, spec(request.into_inner())?))).map(
+            |(search, (map_id, policy, seed, spec))| {
+                move |app: &App| Ok(Weighed { search, ..app.weigh(&tenant, &map_id, policy, seed, spec)? })
+            },
+        );
         let w = guarded(&self.app, weigh, Work::Decision).await?;
-        let s = guarded(&self.app, Ok(move |app: &App| app.solve(app.prepare(w)?)), Work::Bulk).await?;
-        Ok(Response::new(schedule(s)))
+        let (s, report) =
+            guarded(&self.app, Ok(move |app: &App| app.solve(app.prepare(w)?)), Work::Bulk).await?;
+        Ok(Response::new(pb::Schedule { search: report.map(search), ..schedule(s) }))
     }
 
     async fn create_session(
@@ -205,6 +227,10 @@ impl Allocator for Grpc {
         request: Request<pb::SolveRequest>,
     ) -> Result<Response<pb::SessionCreated>, Status> {
         let tenant = tenant_of(&request)?;
+        if request.get_ref().budget_ms.is_some() {
+            let why = "only Solve takes a search budget";
+            return Err(ServiceError::invalid("budget_ms", why).into());
+        }
         let weigh = spec(request.into_inner()).map(|(map_id, policy, seed, spec)| {
             move |app: &App| {
                 app.admit_session(&tenant)?;

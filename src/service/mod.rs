@@ -39,7 +39,7 @@ pub use server::serve;
 pub use session::{Session, SessionView};
 
 use crate::map::{DistanceCache, MapLimits};
-use crate::policy::{Catalog, run_episode};
+use crate::policy::{Catalog, SearchReport, anytime_solve, run_episode, search_time};
 use crate::problem::{Instance, InstanceSpec};
 use crate::sim::Schedule;
 use crate::store::{EventRecord, SessionRecord, Store, now_ms, redact};
@@ -98,6 +98,13 @@ pub struct Weighed {
     /// What it takes, reserved from the budget until the request ends.
     pub footprint: budget::Footprint,
     pub memory: budget::Hold,
+    /// A solve's search time (`budget_ms`): `None` runs the policy once.
+    pub search: Option<std::time::Duration>,
+}
+
+/// A solve's `budget_ms` as a duration, checked.
+pub fn search_budget(budget_ms: Option<f64>) -> Result<Option<std::time::Duration>, ServiceError> {
+    budget_ms.map(search_time).transpose().map_err(|m| ServiceError::invalid("budget_ms", m))
 }
 
 /// A weighed request with its instance built (its distances computed).
@@ -217,7 +224,7 @@ impl App {
         // that needs more memory than it may take
         let policy = self.catalog.choose(policy.as_deref(), spec.payload_types)?;
         let (footprint, memory) = self.reserve(&spec, &map, &policy)?;
-        Ok(Weighed { tenant: tenant.clone(), map, policy, seed, spec, footprint, memory })
+        Ok(Weighed { tenant: tenant.clone(), map, policy, seed, spec, footprint, memory, search: None })
     }
 
     /// Builds a weighed request's instance: its distances (blocking, the bulk of the work).
@@ -227,18 +234,25 @@ impl App {
         Ok(InstanceRequest { weighed, instance })
     }
 
-    /// Runs the simulator to the end (blocking: call it off the async executor).
-    pub fn solve(&self, req: InstanceRequest) -> Result<Schedule, ServiceError> {
+    /// Runs the simulator to the end (blocking: call it off the async executor); with a
+    /// search budget, the best schedule found in it ([`anytime_solve`]) and how it was found.
+    pub fn solve(&self, req: InstanceRequest) -> Result<(Schedule, Option<SearchReport>), ServiceError> {
         let w = &req.weighed;
         let (name, mut policy) = self.catalog.build(Some(&w.policy), w.seed)?;
         let span = tracing::info_span!("solve", map = %w.map.id, policy = %name);
         let _enter = span.enter();
-        let schedule = run_episode(&req.instance, policy.as_mut())
-            .map_err(|e| ServiceError::Internal(format!("episode failed: {e}")))?;
+        let (schedule, search) = match w.search {
+            None => (run_episode(&req.instance, policy.as_mut())?, None),
+            Some(budget) => {
+                let guide = || Ok::<_, ServiceError>(self.catalog.build(Some(&w.policy), w.seed)?.1);
+                let (schedule, report) = anytime_solve(&req.instance, policy.as_mut(), guide, budget)?;
+                (schedule, Some(report))
+            }
+        };
         schedule
             .validate(&req.instance)
             .map_err(|e| ServiceError::Internal(format!("schedule invalid: {e}")))?;
-        Ok(schedule)
+        Ok((schedule, search))
     }
 
     /// Creates a session and hands out the first assignments (blocking).

@@ -19,7 +19,7 @@ use super::config::MetricsAccess;
 use super::error::path_error;
 use super::json::{is_json, parse_json};
 use super::metrics::{self, Gauges};
-use super::{App, ServiceError, Tenant, Weighed, Work};
+use super::{App, ServiceError, Tenant, Weighed, Work, search_budget};
 use crate::fleet::Event;
 use crate::problem::InstanceSpec;
 
@@ -273,6 +273,8 @@ struct InstanceBody {
     policy: Option<String>,
     #[serde(default)]
     seed: u64,
+    /// `POST /v1/solve` only: search this long for a better schedule.
+    budget_ms: Option<f64>,
     /// The instance's own fields, checked as [`InstanceSpec`] once the map is known.
     #[serde(flatten)]
     instance: serde_json::Map<String, serde_json::Value>,
@@ -288,13 +290,19 @@ async fn weighed(app: &Arc<App>, tenant: Tenant, body: Bytes, session: bool) -> 
             if session {
                 worker.admit_session(&tenant)?;
             }
-            instance_request(&worker, &tenant, &body)
+            instance_request(&worker, &tenant, &body, session)
         })
         .await
 }
 
-fn instance_request(app: &App, tenant: &Tenant, body: &[u8]) -> Result<Weighed> {
-    let InstanceBody { map_id, policy, seed, mut instance } = parse_json(body)?;
+fn instance_request(app: &App, tenant: &Tenant, body: &[u8], session: bool) -> Result<Weighed> {
+    let InstanceBody { map_id, policy, seed, budget_ms, mut instance } = parse_json(body)?;
+    let search = match budget_ms {
+        Some(_) if session => {
+            return Err(ServiceError::invalid("budget_ms", "only POST /v1/solve takes a search budget"));
+        }
+        budget => search_budget(budget)?,
+    };
     let map_id =
         map_id.ok_or_else(|| ServiceError::invalid("map_id", "missing: the id of a registered map"))?;
     if instance.contains_key("map") {
@@ -304,7 +312,7 @@ fn instance_request(app: &App, tenant: &Tenant, body: &[u8]) -> Result<Weighed> 
     instance.insert("map".into(), serde_json::Value::String(map_id.clone()));
     let spec: InstanceSpec =
         serde_path_to_error::deserialize(serde_json::Value::Object(instance)).map_err(path_error)?;
-    app.weigh(tenant, &map_id, policy, seed, spec)
+    Ok(Weighed { search, ..app.weigh(tenant, &map_id, policy, seed, spec)? })
 }
 
 async fn solve(
@@ -315,8 +323,13 @@ async fn solve(
 ) -> Result<Response> {
     let b = json_body(&headers, b)?;
     let w = weighed(&app, tenant, b, false).await?;
-    let schedule = (app.clone().exec).blocking(Work::Bulk, move || app.solve(app.prepare(w)?)).await?;
-    Ok(Json(schedule).into_response())
+    let (schedule, search) =
+        (app.clone().exec).blocking(Work::Bulk, move || app.solve(app.prepare(w)?)).await?;
+    let mut body = serde_json::to_value(schedule).map_err(|e| ServiceError::Internal(e.to_string()))?;
+    if let Some(search) = search {
+        body["search"] = serde_json::to_value(search).map_err(|e| ServiceError::Internal(e.to_string()))?;
+    }
+    Ok(Json(body).into_response())
 }
 
 async fn create_session(

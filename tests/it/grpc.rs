@@ -32,6 +32,20 @@ async fn solve_and_errors_mirror_rest() {
         want.robots.iter().map(|p| p.visits.iter().map(|v| v.task.clone()).collect()).collect();
     assert_eq!(got.robots.iter().map(visits).collect::<Vec<_>>(), want_visits);
 
+    let mut searched = request(&body, "edf");
+    searched.budget_ms = Some(150.0);
+    let got = client.solve(searched).await.unwrap().into_inner();
+    let search = got.search.expect("a solve with a budget reports its search");
+    assert_eq!(
+        (search.attempts[0].method.as_str(), search.attempts[0].success),
+        ("greedy", want.success as u64)
+    );
+    assert!(got.success as usize >= want.success && search.budget_ms == 150.0);
+    let mut session = request(&body, "edf");
+    session.budget_ms = Some(150.0);
+    let e = client.create_session(session).await.unwrap_err();
+    assert!(e.code() == tonic::Code::InvalidArgument && e.message().contains("budget_ms"), "{}", e.message());
+
     let mut unknown = request(&body, "edf");
     unknown.map_id = "atlantis".into();
     assert_eq!(client.solve(unknown).await.unwrap_err().code(), tonic::Code::NotFound);

@@ -88,3 +88,52 @@ fn the_api_lists_the_rollout_with_its_options_and_names_a_bad_one() {
         }
     }
 }
+
+#[test]
+fn a_solve_with_a_budget_is_never_worse_than_greedy_and_says_how_it_spent_it() {
+    let s = spawn(|_| {});
+    let (body, local) = instance("maze-100-c10", 3, 60, 33);
+    let body = with(body, "policy", json!("edf"));
+    let greedy = s.post("/v1/solve", &body);
+    assert_eq!(greedy.status, 200, "{:?}", greedy.body);
+    assert!(greedy.body.get("search").is_none(), "no budget, no search");
+    let searched = s.post("/v1/solve", &with(body.clone(), "budget_ms", json!(300)));
+    assert_eq!(searched.status, 200, "{:?}", searched.body);
+    let schedule: mrta::sim::Schedule = serde_json::from_value(searched.body.clone()).unwrap();
+    schedule.validate(&local).unwrap();
+    assert_eq!(schedule.policy, "edf");
+    let search = &searched.body["search"];
+    let attempts = search["attempts"].as_array().unwrap();
+    assert_eq!(attempts[0]["method"], "greedy");
+    assert_eq!(attempts[0]["success"], greedy.body["success"]);
+    assert!(attempts.len() >= 2, "300 ms leaves time for a rollout: {search}");
+    let best = &attempts[search["best"].as_u64().unwrap() as usize];
+    assert_eq!(best["success"], searched.body["success"]);
+    assert!(attempts.iter().all(|a| a["success"].as_u64() <= best["success"].as_u64()), "{search}");
+    assert!(schedule.success >= greedy.body["success"].as_u64().unwrap() as usize);
+
+    for bad in [json!(0), json!(-5), json!(1e9), json!("soon")] {
+        let r = s.post("/v1/solve", &with(body.clone(), "budget_ms", bad.clone()));
+        assert_eq!((r.status, error_of(&r).1), (400, Some("budget_ms")), "{bad}: {:?}", r.body);
+    }
+    let r = s.post("/v1/sessions", &with(body, "budget_ms", json!(100)));
+    assert_eq!((r.status, error_of(&r).1), (400, Some("budget_ms")), "{:?}", r.body);
+}
+
+#[test]
+fn mrta_solve_with_a_budget_prints_the_search() {
+    let dir = tempfile::tempdir().unwrap();
+    let map = crate::helpers::maps_dir().join("maze-100-c10.map");
+    let out = dir.path().to_str().unwrap();
+    let args = ["scenario", "gen", "--preset", "basic", "--map", map.to_str().unwrap(), "--count", "1"];
+    let o = crate::helpers::mrta(&[&args[..], &["--robots", "3", "--tasks", "50", "--out", out]].concat());
+    assert!(o.status.success(), "{}", crate::helpers::stderr(&o));
+    let file = dir.path().join("instance-0000.json");
+    let o = crate::helpers::mrta(&["solve", "--policy", "edf", "--budget-ms", "200", file.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", crate::helpers::stderr(&o));
+    let reply: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(reply["search"]["attempts"][0]["method"], "greedy", "{reply}");
+    assert_eq!(reply["search"]["budget_ms"], 200.0);
+    let o = crate::helpers::mrta(&["solve", "--policy", "edf", "--budget-ms", "0", file.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(2), "{}", crate::helpers::stderr(&o));
+}

@@ -1,0 +1,91 @@
+//! An anytime solve: the greedy schedule of a policy first, then rollouts guided by it over
+//! BiG-MRTA with more candidates each time (2, 4, 8, ...), the best schedule kept, until the
+//! budget is spent. Never worse than the greedy schedule, since it is the first one found; a
+//! rollout still running when the budget ends finishes as its base policy, so the search
+//! overruns by one base-policy episode at most.
+
+use std::time::{Duration, Instant};
+
+use serde::Serialize;
+
+use super::{EpisodeError, Heuristic, Policy, Rollout, RolloutSpec, run_episode};
+use crate::problem::Instance;
+use crate::sim::Schedule;
+
+/// The most candidates a rollout of the search tries per decision.
+const MAX_K: usize = 64;
+/// The longest search one may ask for, in milliseconds.
+pub const MAX_SEARCH_MS: f64 = 60_000.0;
+
+/// A search budget in milliseconds as a duration: above 0 and at most [`MAX_SEARCH_MS`].
+pub fn search_time(ms: f64) -> Result<Duration, String> {
+    if ms > 0.0 && ms <= MAX_SEARCH_MS {
+        Ok(Duration::from_secs_f64(ms / 1e3))
+    } else {
+        Err(format!("budget_ms {ms}: must be above 0 and at most {MAX_SEARCH_MS}"))
+    }
+}
+
+/// How the budget was spent: every schedule tried, in order, and which one won.
+#[derive(Debug, Clone, Serialize)]
+pub struct SearchReport {
+    pub budget_ms: f64,
+    pub spent_ms: f64,
+    pub attempts: Vec<Attempt>,
+    /// The index in `attempts` of the schedule returned.
+    pub best: usize,
+}
+
+/// One schedule the search made.
+#[derive(Debug, Clone, Serialize)]
+pub struct Attempt {
+    /// `greedy` or `rollout k=K`.
+    pub method: String,
+    pub success: usize,
+    pub reward: f64,
+    /// When it was done, from the start of the search.
+    pub at_ms: f64,
+}
+
+/// The best schedule found for `instance` within `budget`, starting from the greedy episode
+/// of `policy`; `guide()` makes a fresh copy of that policy to guide each rollout. The
+/// schedule keeps the policy's name, and says how it was found in the report.
+pub fn anytime_solve<E: From<EpisodeError>>(
+    instance: &Instance,
+    policy: &mut dyn Policy,
+    mut guide: impl FnMut() -> Result<Box<dyn Policy>, E>,
+    budget: Duration,
+) -> Result<(Schedule, SearchReport), E> {
+    let started = Instant::now();
+    let deadline = started + budget;
+    let ms = |at: Instant| at.duration_since(started).as_secs_f64() * 1e3;
+    let mut best = run_episode(instance, policy)?;
+    let attempt = |method: String, s: &Schedule| Attempt {
+        method,
+        success: s.success,
+        reward: s.reward,
+        at_ms: ms(Instant::now()),
+    };
+    let mut report = SearchReport {
+        budget_ms: budget.as_secs_f64() * 1e3,
+        spent_ms: 0.0,
+        attempts: vec![attempt("greedy".into(), &best)],
+        best: 0,
+    };
+    let mut k = 2;
+    while Instant::now() < deadline && k <= MAX_K {
+        let spec = RolloutSpec { guide: None, base: Heuristic::Bigmrta, k, budget_ms: None };
+        let base = spec.base.build(0);
+        let mut rollout = Rollout::new(spec.name(), guide()?, base, &spec).until(deadline);
+        let found = run_episode(instance, &mut rollout)?;
+        report.attempts.push(attempt(format!("rollout k={k}"), &found));
+        if (found.success, found.reward) > (best.success, best.reward) {
+            best = found;
+            report.best = report.attempts.len() - 1;
+        }
+        k *= 2;
+    }
+    best.policy = policy.name().to_string();
+    report.spent_ms = ms(Instant::now());
+    Ok((best, report))
+}
