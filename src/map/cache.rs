@@ -103,7 +103,10 @@ impl DistanceCache {
         }
         self.misses.fetch_add(1, Ordering::Relaxed);
         // `field` is Some for a free source, checked above.
-        self.fields.try_get_with(key, || map.field(source).map(Arc::new).ok_or(())).ok()
+        let field = self.fields.try_get_with(key, || map.field(source).map(Arc::new).ok_or(())).ok();
+        // moka evicts in batches of pending writes; fields are megabytes each, so evict now
+        self.fields.run_pending_tasks();
+        field
     }
 
     /// Robot-to-task and task-to-task matrices. Cells that are not free are unreachable from
