@@ -396,7 +396,7 @@ components:
         - {$ref: "#/components/schemas/InstanceRequest"}
         - type: object
           properties:
-            budget_ms: {type: number, exclusiveMinimum: true, minimum: 0, maximum: 60000, description: "Search this long for a better schedule than the policy's greedy one (rollouts guided by it over bigmrta); the reply is never worse than greedy and says how the time was spent under search"}
+            budget_ms: {type: number, exclusiveMinimum: true, minimum: 0, maximum: 60000, description: "Search this long for a better schedule than the policy's greedy one (rollouts guided by it over bigmrta); the reply is never worse than greedy and says how the time was spent under search. It must end before the request times out (limits.request_timeout_ms, 30 s by default)"}
     Visit:
       type: object
       required: [task, arrive, start, finish, on_time]

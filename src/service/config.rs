@@ -7,10 +7,11 @@ use std::time::Duration;
 
 use serde::Deserialize;
 
+use super::ServiceError;
 use super::budget::{MemoryBytes, MemoryConfig, footprint, machine_bytes};
 use super::maps::map_bytes;
 use super::quota::QuotaConfig;
-use crate::policy::{Batching, Device};
+use crate::policy::{Batching, Device, search_time};
 
 /// The store `mrta serve` keeps its sessions in unless told otherwise.
 pub const DEFAULT_STORE: &str = "sqlite://data/mrta.db";
@@ -150,6 +151,20 @@ impl Default for Limits {
 impl Limits {
     pub fn request_timeout(&self) -> Duration {
         Duration::from_millis(self.request_timeout_ms)
+    }
+
+    /// A solve's `budget_ms` as a duration, checked; it must end before the request times
+    /// out, or the client would get the timeout instead of the best schedule found.
+    pub fn search_budget(&self, budget_ms: Option<f64>) -> Result<Option<Duration>, ServiceError> {
+        let invalid = |m: String| ServiceError::invalid("budget_ms", m);
+        let Some(budget) = budget_ms.map(search_time).transpose().map_err(invalid)? else { return Ok(None) };
+        if budget >= self.request_timeout() {
+            let ms = self.request_timeout_ms;
+            return Err(invalid(format!(
+                "must end before the request times out (limits.request_timeout_ms = {ms})"
+            )));
+        }
+        Ok(Some(budget))
     }
 
     pub fn body_timeout(&self) -> Duration {

@@ -7,7 +7,7 @@ use std::sync::Arc;
 use tokio_stream::{Stream, StreamExt};
 use tonic::{Request, Response, Status, Streaming};
 
-use super::{App, ServiceError, Tenant, Weighed, Work, metrics, search_budget};
+use super::{App, ServiceError, Tenant, Weighed, Work, metrics};
 use crate::fleet::{Assignment, Event};
 use crate::map::{Cell, Connectivity};
 use crate::policy::SearchReport;
@@ -210,7 +210,7 @@ type ReplyStream = Pin<Box<dyn Stream<Item = Result<pb::EventReply, Status>> + S
 impl Allocator for Grpc {
     async fn solve(&self, request: Request<pb::SolveRequest>) -> Result<Response<pb::Schedule>, Status> {
         let tenant = tenant_of(&request)?;
-        let budget = search_budget(request.get_ref().budget_ms);
+        let budget = self.app.config.limits.search_budget(request.get_ref().budget_ms);
         let weigh = budget.and_then(|budget| Ok((budget, spec(request.into_inner())?))).map(
             |(search, (map_id, policy, seed, spec))| {
                 move |app: &App| Ok(Weighed { search, ..app.weigh(&tenant, &map_id, policy, seed, spec)? })

@@ -39,7 +39,7 @@ pub use server::serve;
 pub use session::{Session, SessionView};
 
 use crate::map::{DistanceCache, MapLimits};
-use crate::policy::{Catalog, SearchReport, anytime_solve, run_episode, search_time};
+use crate::policy::{Catalog, SearchReport, anytime_solve, run_episode};
 use crate::problem::{Instance, InstanceSpec};
 use crate::sim::Schedule;
 use crate::store::{EventRecord, SessionRecord, Store, now_ms, redact};
@@ -100,11 +100,6 @@ pub struct Weighed {
     pub memory: budget::Hold,
     /// A solve's search time (`budget_ms`): `None` runs the policy once.
     pub search: Option<std::time::Duration>,
-}
-
-/// A solve's `budget_ms` as a duration, checked.
-pub fn search_budget(budget_ms: Option<f64>) -> Result<Option<std::time::Duration>, ServiceError> {
-    budget_ms.map(search_time).transpose().map_err(|m| ServiceError::invalid("budget_ms", m))
 }
 
 /// A weighed request with its instance built (its distances computed).

@@ -19,7 +19,7 @@ use super::config::MetricsAccess;
 use super::error::path_error;
 use super::json::{is_json, parse_json};
 use super::metrics::{self, Gauges};
-use super::{App, ServiceError, Tenant, Weighed, Work, search_budget};
+use super::{App, ServiceError, Tenant, Weighed, Work};
 use crate::fleet::Event;
 use crate::problem::InstanceSpec;
 
@@ -301,7 +301,7 @@ fn instance_request(app: &App, tenant: &Tenant, body: &[u8], session: bool) -> R
         Some(_) if session => {
             return Err(ServiceError::invalid("budget_ms", "only POST /v1/solve takes a search budget"));
         }
-        budget => search_budget(budget)?,
+        budget => app.config.limits.search_budget(budget)?,
     };
     let map_id =
         map_id.ok_or_else(|| ServiceError::invalid("map_id", "missing: the id of a registered map"))?;

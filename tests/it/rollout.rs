@@ -112,7 +112,8 @@ fn a_solve_with_a_budget_is_never_worse_than_greedy_and_says_how_it_spent_it() {
     assert!(attempts.iter().all(|a| a["success"].as_u64() <= best["success"].as_u64()), "{search}");
     assert!(schedule.success >= greedy.body["success"].as_u64().unwrap() as usize);
 
-    for bad in [json!(0), json!(-5), json!(1e9), json!("soon")] {
+    // 40 s is within the 60 s a search may take, but past the request's 30 s timeout
+    for bad in [json!(0), json!(-5), json!(1e9), json!("soon"), json!(40_000)] {
         let r = s.post("/v1/solve", &with(body.clone(), "budget_ms", bad.clone()));
         assert_eq!((r.status, error_of(&r).1), (400, Some("budget_ms")), "{bad}: {:?}", r.body);
     }
