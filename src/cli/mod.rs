@@ -113,11 +113,27 @@ impl ModelArgs {
     /// A fresh `policy` for instances with `payload_types` types (a rollout's guide is the
     /// bundled model that fits them unless it names one); `seed` drives the ones that sample.
     pub fn build(&self, policy: &str, seed: u64, payload_types: usize) -> Result<Box<dyn Policy>> {
+        self.build_in(&self.catalog(), policy, seed, payload_types)
+    }
+
+    /// The catalog of `--models-dir`: [`ModelArgs::build_in`] it to load each model once
+    /// for several policies.
+    pub fn catalog(&self) -> Catalog {
+        Catalog::open(&self.models_dir, self.device.into(), self.strict)
+    }
+
+    /// [`ModelArgs::build`] with the models of `catalog`.
+    pub fn build_in(
+        &self,
+        catalog: &Catalog,
+        policy: &str,
+        seed: u64,
+        payload_types: usize,
+    ) -> Result<Box<dyn Policy>> {
         if policy == "e2an" {
             let device = self.device.into();
             return Ok(Box::new(OnnxPolicy::load(&self.model, device, self.strict).map_err(bad)?));
         }
-        let catalog = Catalog::open(&self.models_dir, self.device.into(), self.strict);
         let name = match RolloutSpec::parse(policy) {
             Some(_) => catalog.choose(Some(policy), payload_types).map_err(bad)?,
             None => policy.to_string(),

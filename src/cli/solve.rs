@@ -36,14 +36,15 @@ pub fn run(a: &SolveArgs) -> Result {
     for w in instance.warnings() {
         eprintln!("warning: {w}");
     }
-    let types = instance.payload_types;
-    let mut policy = a.model.build(&a.policy, a.seed, types)?;
+    let (types, catalog) = (instance.payload_types, a.model.catalog());
+    let mut policy = a.model.build_in(&catalog, &a.policy, a.seed, types)?;
     let Some(budget) = a.budget_ms else {
         let schedule = run_episode(&instance, policy.as_mut()).map_err(internal)?;
         schedule.validate(&instance).map_err(|e| internal(format!("schedule failed validation: {e}")))?;
         return print_json(&schedule);
     };
-    let guide = || a.model.build(&a.policy, a.seed, types);
+    // every guide from the same catalog, so a model is loaded once for the whole search
+    let guide = || a.model.build_in(&catalog, &a.policy, a.seed, types);
     let (schedule, search) = anytime_solve(&instance, policy.as_mut(), guide, budget)?;
     schedule.validate(&instance).map_err(|e| internal(format!("schedule failed validation: {e}")))?;
     let mut out = serde_json::to_value(&schedule).map_err(internal)?;

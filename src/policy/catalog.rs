@@ -73,6 +73,12 @@ const DEFAULT_GUIDE: &str = "e2an-basic";
 /// The bundled model for instances with several payload types, the default for them.
 pub const PAYLOAD_MODEL: &str = "e2an-payload";
 
+/// `Some` when `name` names the rollout policy: its options, or the error naming what is wrong.
+fn rollout_spec(name: &str) -> Option<Result<RolloutSpec, CatalogError>> {
+    let options = |message| CatalogError::Options { name: name.to_string(), message };
+    RolloutSpec::parse(name).map(|spec| spec.map_err(options))
+}
+
 fn heuristics() -> String {
     Heuristic::ALL.map(Heuristic::as_str).join(", ")
 }
@@ -163,8 +169,8 @@ impl Catalog {
         if let Some(h) = Heuristic::named(&name) {
             return Ok((name, h.build(seed)));
         }
-        if let Some(spec) = RolloutSpec::parse(&name) {
-            let spec = spec.map_err(|message| CatalogError::Options { name: name.clone(), message })?;
+        if let Some(spec) = rollout_spec(&name) {
+            let spec = spec?;
             let guide = spec.guide.clone().unwrap_or_else(|| self.guide_for(1));
             let (_, guide) = self.build(Some(&guide), seed)?;
             let rollout = Rollout::new(name.clone(), guide, spec.base.build(seed), &spec);
@@ -174,13 +180,18 @@ impl Catalog {
         Ok((name, Box::new(OnnxPolicy::new(model))))
     }
 
+    /// The payload types model `name` was trained for when they are not `payload_types`
+    /// (`None`: it fits).
+    fn trained(&self, name: &str, payload_types: usize) -> Result<Option<usize>, CatalogError> {
+        Ok(self.load(name)?.card().payload_types.filter(|&t| t != payload_types))
+    }
+
     /// The guide of a rollout that names none, for an instance with `payload_types` types:
     /// the first model of the default policy, the bundled one-type model and the bundled
     /// payload model that was trained for that many, else edf.
     fn guide_for(&self, payload_types: usize) -> String {
         let fits = |name: &str| {
-            Heuristic::named(name).is_none()
-                && self.load(name).is_ok_and(|m| m.card().payload_types.is_none_or(|t| t == payload_types))
+            Heuristic::named(name).is_none() && matches!(self.trained(name, payload_types), Ok(None))
         };
         let models = [self.default.as_str(), DEFAULT_GUIDE, PAYLOAD_MODEL];
         models.into_iter().find(|&name| fits(name)).unwrap_or(Heuristic::Edf.as_str()).to_string()
@@ -191,13 +202,10 @@ impl Catalog {
     /// cannot; without a name, the default model when it fits, else [`PAYLOAD_MODEL`] when it
     /// fits, else edf.
     pub fn choose(&self, name: Option<&str>, payload_types: usize) -> Result<String, CatalogError> {
-        let trained = |name: &str| -> Result<Option<usize>, CatalogError> {
-            Ok(self.load(name)?.card().payload_types.filter(|&t| t != payload_types))
-        };
-        if let Some(spec) = name.and_then(RolloutSpec::parse) {
+        let trained = |name: &str| self.trained(name, payload_types);
+        if let Some(spec) = name.and_then(rollout_spec) {
             // the guide resolved as a policy of its own, and every option spelled out
-            let mut spec =
-                spec.map_err(|message| CatalogError::Options { name: name.unwrap_or("").into(), message })?;
+            let mut spec = spec?;
             spec.guide = Some(match spec.guide.as_deref() {
                 Some(guide) => self.choose(Some(guide), payload_types)?,
                 None => self.guide_for(payload_types),

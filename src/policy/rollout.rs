@@ -14,7 +14,7 @@
 
 use std::time::{Duration, Instant};
 
-use super::{Heuristic, Policy, PolicyError};
+use super::{Heuristic, Policy, PolicyError, decide};
 use crate::sim::SimState;
 
 /// The name of the rollout policy, and the prefix of a name with options.
@@ -146,8 +146,7 @@ impl Rollout {
         let broke = |e: &dyn std::fmt::Display| PolicyError::Inference(format!("rollout: {e}"));
         sim.assign(robot, task).map_err(|e| broke(&e))?;
         while let Some(r) = sim.decision_robot() {
-            let t = self.base.choose(&sim, r)?.ok_or_else(|| broke(&"the base policy chose nothing"))?;
-            sim.assign(r, t).map_err(|e| broke(&e))?;
+            decide(&mut sim, self.base.as_mut(), r).map_err(|e| broke(&e))?;
         }
         Ok(sim.outcome())
     }
