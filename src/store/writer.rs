@@ -6,7 +6,9 @@
 //! busy handler's sleeps. Each caller waits for the commit that holds its write.
 
 use sqlx::pool::PoolConnection;
-use sqlx::{Any, AnyConnection, AnyPool, Connection};
+use std::collections::HashSet;
+
+use sqlx::{Any, AnyConnection, AnyPool, AssertSqlSafe, Connection, Row};
 use tokio::sync::{mpsc, oneshot};
 
 use super::{Appended, EventRecord, SessionRecord, StoreError, json, now_ms, revision_text};
@@ -154,7 +156,11 @@ async fn run(pool: AnyPool, mut waiting: mpsc::UnboundedReceiver<Pending>) {
 async fn write_batch(mut conn: PoolConnection<Any>, batch: &mut Vec<Pending>) -> Option<PoolConnection<Any>> {
     if batch.len() > 1 {
         batch.sort_by(|a, b| a.write.key().cmp(&b.write.key()));
-        if let Ok(outcomes) = commit(&mut conn, batch).await {
+        let written = match appends(batch) {
+            Some(rows) => append_many(&mut conn, &rows).await,
+            None => commit(&mut conn, batch).await,
+        };
+        if let Ok(outcomes) = written {
             for (p, outcome) in batch.drain(..).zip(outcomes) {
                 let _ = p.done.send(Ok(outcome));
             }
@@ -219,6 +225,84 @@ async fn apply(conn: &mut AnyConnection, write: &Write) -> Result<Written, sqlx:
     }
 }
 
+/// The rows of a batch of appends only, each to a sequence number of its own (what RETURNING
+/// tells apart); None if it holds anything else. `batch` is sorted by `Write::key`.
+fn appends(batch: &[Pending]) -> Option<Vec<&EventRow>> {
+    let rows: Vec<&EventRow> = batch
+        .iter()
+        .map(|p| match &p.write {
+            Write::Append(e) => Some(e),
+            _ => None,
+        })
+        .collect::<Option<_>>()?;
+    let distinct = rows.windows(2).all(|w| (&w[0].session, w[0].seq) != (&w[1].session, w[1].seq));
+    distinct.then_some(rows)
+}
+
+/// Several appends as one statement: atomic without BEGIN/COMMIT, so one round trip where a
+/// transaction takes one per row and two more. A row it did not insert (its seq or event id
+/// taken, or its session gone) is told apart afterwards, as `append` does; a session deleted
+/// meanwhile by another replica fails the statement, and the caller writes each row alone.
+async fn append_many(conn: &mut AnyConnection, rows: &[&EventRow]) -> Result<Vec<Written>, sqlx::Error> {
+    // VALUES names its columns column1..column7, in SQLite and PostgreSQL alike
+    let mut sql = String::from(
+        "INSERT INTO events (session_id, seq, event_id, event, map_revision, reply, at_ms) \
+         SELECT v.column1, v.column2, v.column3, v.column4, v.column5, v.column6, v.column7 \
+         FROM (VALUES ",
+    );
+    for i in 0..rows.len() {
+        let n = i * 7;
+        let sep = if i == 0 { "" } else { ", " };
+        sql += &format!(
+            "{sep}(${}, CAST(${} AS BIGINT), ${}, ${}, ${}, ${}, CAST(${} AS BIGINT))",
+            n + 1,
+            n + 2,
+            n + 3,
+            n + 4,
+            n + 5,
+            n + 6,
+            n + 7
+        );
+    }
+    sql += ") AS v WHERE EXISTS (SELECT 1 FROM sessions WHERE id = v.column1) \
+             ON CONFLICT DO NOTHING RETURNING session_id, seq";
+    // built from placeholders alone: every value is bound
+    let mut query = sqlx::query(AssertSqlSafe(sql));
+    for e in rows {
+        query = query
+            .bind(&e.session)
+            .bind(e.seq)
+            .bind(e.event_id.as_deref())
+            .bind(&e.event)
+            .bind(&e.map_revision)
+            .bind(&e.reply)
+            .bind(e.at_ms);
+    }
+    let inserted: HashSet<(String, i64)> = query
+        .fetch_all(&mut *conn)
+        .await?
+        .iter()
+        .map(|row| Ok((row.try_get(0)?, row.try_get(1)?)))
+        .collect::<Result<_, sqlx::Error>>()?;
+    let mut outcomes = Vec::with_capacity(rows.len());
+    for e in rows {
+        let outcome = if inserted.contains(&(e.session.clone(), e.seq)) {
+            Appended::Done
+        } else {
+            not_inserted(conn, &e.session).await?
+        };
+        outcomes.push(Written::Appended(outcome));
+    }
+    Ok(outcomes)
+}
+
+/// Why an append inserted nothing: its session is there (a seq or event id taken) or gone.
+async fn not_inserted(conn: &mut AnyConnection, session: &str) -> Result<Appended, sqlx::Error> {
+    let stored =
+        sqlx::query("SELECT 1 FROM sessions WHERE id = $1").bind(session).fetch_optional(&mut *conn).await?;
+    Ok(if stored.is_some() { Appended::Conflict } else { Appended::Gone })
+}
+
 /// Inserts `e` unless its seq or event id is taken (Conflict) or its session is gone (Gone);
 /// neither aborts the transaction it is part of.
 async fn append(conn: &mut AnyConnection, e: &EventRow) -> Result<Appended, sqlx::Error> {
@@ -243,9 +327,5 @@ async fn append(conn: &mut AnyConnection, e: &EventRow) -> Result<Appended, sqlx
         Err(sqlx::Error::Database(d)) if d.is_foreign_key_violation() => return Ok(Appended::Gone),
         Err(e) => return Err(e),
     }
-    let stored = sqlx::query("SELECT 1 FROM sessions WHERE id = $1")
-        .bind(&e.session)
-        .fetch_optional(&mut *conn)
-        .await?;
-    Ok(if stored.is_some() { Appended::Conflict } else { Appended::Gone })
+    not_inserted(conn, &e.session).await
 }

@@ -293,7 +293,10 @@ async fn the_log_takes_each_sequence_number_and_event_id_once() {
 
 /// Writes sent at one moment share commits (group commit), and each still gets its own
 /// outcome: of two appends with one sequence number exactly one is Done, an append to a
-/// session deleted in the same burst is Gone, and the logs hold exactly what was Done.
+/// session deleted in the same burst is Gone, and the logs hold exactly what was Done. The
+/// first burst shares its commit with a deletion (a transaction); the second holds appends
+/// only, each to a sequence number of its own (one statement): a new one is Done, a taken one
+/// Conflict, one to the deleted session Gone.
 pub async fn concurrent_writes_keep_their_own_outcomes(url: &str) {
     use mrta::store::{Appended, Store};
     let store = std::sync::Arc::new(Store::open(url).await.unwrap());
@@ -304,40 +307,52 @@ pub async fn concurrent_writes_keep_their_own_outcomes(url: &str) {
         creations.spawn(async move { store.create_session(&start_record(&id)).await });
     }
     creations.join_all().await.into_iter().collect::<Result<Vec<()>, _>>().unwrap();
-    let mut burst = tokio::task::JoinSet::new();
-    for (i, id) in ids.iter().enumerate() {
-        for (who, event_id) in [("a", format!("{i}-a")), ("b", format!("{i}-b"))] {
-            let (store, id) = (store.clone(), id.clone());
+    // (session, seq, event id) for each append
+    let burst = |appends: Vec<(String, u64, String)>| {
+        let mut burst = tokio::task::JoinSet::new();
+        for (id, seq, event_id) in appends {
+            let store = store.clone();
             burst.spawn(async move {
-                (id.clone(), who, store.append(&id, &event_record(1, Some(&event_id))).await.unwrap())
+                let outcome = store.append(&id, &event_record(seq, Some(&event_id))).await.unwrap();
+                (id, event_id, outcome)
             });
         }
-    }
+        burst
+    };
+    let first =
+        burst(ids.iter().flat_map(|id| ["a", "b"].map(|w| (id.clone(), 1, format!("{id}-1{w}")))).collect());
     let (doomed, doomed_store) = (ids[0].clone(), store.clone());
     let deletion = tokio::spawn(async move { doomed_store.delete_session(&doomed).await.unwrap() });
-    let outcomes = burst.join_all().await;
+    let first = first.join_all().await;
     assert!(deletion.await.unwrap(), "the session was stored");
+    let second = burst(
+        ids.iter()
+            .flat_map(|id| [(id.clone(), 2, format!("{id}-2")), (id.clone(), 1, format!("{id}-1c"))])
+            .collect(),
+    )
+    .join_all()
+    .await;
+    let outcome = |id: &str, event_id: &str| {
+        second.iter().find(|(s, e, _)| s == id && e == event_id).map(|(_, _, o)| *o).unwrap()
+    };
     for id in &ids[1..] {
-        let done: Vec<&str> = outcomes
-            .iter()
-            .filter(|(s, _, o)| s == id && *o == Appended::Done)
-            .map(|(_, who, _)| *who)
-            .collect();
-        assert_eq!(done.len(), 1, "{id}: one of the two appends of seq 1 is done: {outcomes:?}");
+        let done: Vec<&String> =
+            first.iter().filter(|(s, _, o)| s == id && *o == Appended::Done).map(|(_, e, _)| e).collect();
+        assert_eq!(done.len(), 1, "{id}: one of the two appends of seq 1 is done: {first:?}");
         assert!(
-            outcomes.iter().any(|(s, _, o)| s == id && *o == Appended::Conflict),
-            "{id}: the other conflicts: {outcomes:?}"
+            first.iter().any(|(s, _, o)| s == id && *o == Appended::Conflict),
+            "{id}: the other conflicts: {first:?}"
         );
+        assert_eq!(outcome(id, &format!("{id}-2")), Appended::Done, "{id}: seq 2 is new");
+        assert_eq!(outcome(id, &format!("{id}-1c")), Appended::Conflict, "{id}: seq 1 is taken");
         let (_, log) = store.session(id).await.unwrap().unwrap();
-        let kept = format!("{}-{}", id.trim_start_matches("s-"), done[0]);
-        assert_eq!(log, vec![event_record(1, Some(&kept))], "{id}: the log holds the append that was done");
+        let kept = vec![event_record(1, Some(done[0])), event_record(2, Some(&format!("{id}-2")))];
+        assert_eq!(log, kept, "{id}: the log holds the appends that were done");
     }
     assert!(store.session(&ids[0]).await.unwrap().is_none(), "deleted");
-    assert_eq!(
-        store.append(&ids[0], &event_record(2, None)).await.unwrap(),
-        Appended::Gone,
-        "an append after the deletion"
-    );
+    for event_id in [format!("{}-2", ids[0]), format!("{}-1c", ids[0])] {
+        assert_eq!(outcome(&ids[0], &event_id), Appended::Gone, "{event_id}: an append after the deletion");
+    }
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
