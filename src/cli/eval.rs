@@ -3,10 +3,11 @@
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
+use std::time::Duration;
 
 use clap::Args;
 use mrta::eval::{EvalError, EvalSummary, SetOutputs, evaluate_set};
-use mrta::policy::{Policy, RolloutSpec, run_episode};
+use mrta::policy::{Policy, RolloutSpec, anytime_solve, run_episode, search_time};
 use mrta::problem::instance_seed;
 use mrta::sim::{Plans, schedule_from_plans};
 
@@ -31,6 +32,10 @@ pub struct EvalArgs {
     /// Memory bound of the distance-field cache shared by all instances, in MiB.
     #[arg(long, default_value_t = 256)]
     cache_mb: u64,
+    /// Solve each instance anytime within this budget, as `mrta solve --budget-ms` does,
+    /// rather than by one greedy episode.
+    #[arg(long, value_parser = |s: &str| s.parse::<f64>().map_err(|e| e.to_string()).and_then(search_time))]
+    budget_ms: Option<Duration>,
     #[command(flatten)]
     model: ModelArgs,
 }
@@ -59,19 +64,27 @@ pub fn eval(a: &EvalArgs) -> Result {
     // made for the first one's payload types.
     let shared_policy = a.model.model_file(&a.policy).is_some() || RolloutSpec::parse(&a.policy).is_some();
     let mut shared: Option<Box<dyn Policy>> = None;
+    let catalog = a.model.catalog();
     let out = SetOutputs { csv: a.csv.as_deref(), schedules: a.schedules.as_deref(), cache_mb: a.cache_mb };
     summarise(&a.dir, &a.policy, out, |i, _, instance| {
+        let (seed, types) = (instance_seed(a.seed, i as u64), instance.payload_types);
         let mut fresh;
         let current: &mut dyn Policy = if shared_policy {
             if shared.is_none() {
-                shared = Some(a.model.build(&a.policy, a.seed, instance.payload_types)?);
+                shared = Some(a.model.build_in(&catalog, &a.policy, a.seed, types)?);
             }
             shared.as_mut().expect("built above").as_mut()
         } else {
-            fresh = a.model.build(&a.policy, instance_seed(a.seed, i as u64), instance.payload_types)?;
+            fresh = a.model.build_in(&catalog, &a.policy, seed, types)?;
             fresh.as_mut()
         };
-        run_episode(instance, current).map_err(internal)
+        match a.budget_ms {
+            None => run_episode(instance, current).map_err(internal),
+            Some(budget) => {
+                let guide = || a.model.build_in(&catalog, &a.policy, seed, types);
+                Ok(anytime_solve(instance, current, guide, budget)?.0)
+            }
+        }
     })
 }
 

@@ -21,8 +21,8 @@ pub struct SolveArgs {
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// Search this long for a better schedule than the policy's greedy one (rollouts guided
-    /// by it over bigmrta, more candidates each time), and print how the time was spent
-    /// under "search".
+    /// by it over bigmrta, more candidates each time, then local search on the task
+    /// sequences), and print how the time was spent under "search".
     #[arg(long, value_parser = |s: &str| s.parse::<f64>().map_err(|e| e.to_string()).and_then(search_time))]
     budget_ms: Option<Duration>,
     #[command(flatten)]

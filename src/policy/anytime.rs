@@ -1,6 +1,6 @@
 //! An anytime solve: the greedy schedule of a policy first, then rollouts guided by it over
-//! BiG-MRTA with more candidates each time (2, 4, 8, ...), the best schedule kept, until the
-//! budget is spent. Never worse than the greedy schedule, since it is the first one found; a
+//! BiG-MRTA with more candidates each time (2, 4, 8, ...), then local search on the best
+//! schedule's task sequences, the best schedule kept, until the budget is spent. Never worse than the greedy schedule, since it is the first one found; a
 //! rollout still running when the budget ends finishes as its base policy, so the search
 //! overruns by one base-policy episode at most.
 
@@ -8,12 +8,14 @@ use std::time::{Duration, Instant};
 
 use serde::Serialize;
 
-use super::{EpisodeError, Heuristic, Policy, Rollout, RolloutSpec, run_episode};
+use super::{EpisodeError, Heuristic, Policy, Rollout, RolloutSpec, local_search, run_episode};
 use crate::problem::Instance;
 use crate::sim::Schedule;
 
 /// The most candidates a rollout of the search tries per decision.
 const MAX_K: usize = 64;
+/// The share of the budget that rollouts may start in.
+const ROLLOUT_SHARE: f64 = 0.5;
 /// The longest search one may ask for, in milliseconds.
 pub const MAX_SEARCH_MS: f64 = 60_000.0;
 
@@ -39,7 +41,7 @@ pub struct SearchReport {
 /// One schedule the search made.
 #[derive(Debug, Clone, Serialize)]
 pub struct Attempt {
-    /// `greedy` or `rollout k=K`.
+    /// `greedy`, `rollout k=K` or `local search: N moves, M better`.
     pub method: String,
     pub success: usize,
     pub reward: f64,
@@ -58,6 +60,8 @@ pub fn anytime_solve<E: From<EpisodeError>>(
 ) -> Result<(Schedule, SearchReport), E> {
     let started = Instant::now();
     let deadline = started + budget;
+    // rollouts start in the first half of the budget; local search has the rest
+    let rollouts_end = started + budget.mul_f64(ROLLOUT_SHARE);
     let ms = |at: Instant| at.duration_since(started).as_secs_f64() * 1e3;
     let mut best = run_episode(instance, policy)?;
     let attempt = |method: String, s: &Schedule| Attempt {
@@ -73,10 +77,10 @@ pub fn anytime_solve<E: From<EpisodeError>>(
         best: 0,
     };
     let mut k = 2;
-    while Instant::now() < deadline && k <= MAX_K {
+    while Instant::now() < rollouts_end && k <= MAX_K {
         let spec = RolloutSpec { guide: None, base: Heuristic::Bigmrta, k, budget_ms: None };
         let base = spec.base.build(0);
-        let mut rollout = Rollout::new(spec.name(), guide()?, base, &spec).until(deadline);
+        let mut rollout = Rollout::new(spec.name(), guide()?, base, &spec).until(rollouts_end);
         let found = run_episode(instance, &mut rollout)?;
         report.attempts.push(attempt(format!("rollout k={k}"), &found));
         if (found.success, found.reward) > (best.success, best.reward) {
@@ -84,6 +88,16 @@ pub fn anytime_solve<E: From<EpisodeError>>(
             report.best = report.attempts.len() - 1;
         }
         k *= 2;
+    }
+    if Instant::now() < deadline {
+        let (found, stats) = local_search::improve(instance, &best, deadline, 0);
+        let method = format!("local search: {} moves, {} better", stats.tried, stats.improved);
+        let found = found.unwrap_or_else(|| best.clone());
+        report.attempts.push(attempt(method, &found));
+        if (found.success, found.reward) > (best.success, best.reward) {
+            best = found;
+            report.best = report.attempts.len() - 1;
+        }
     }
     best.policy = policy.name().to_string();
     report.spent_ms = ms(Instant::now());

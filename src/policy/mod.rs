@@ -9,6 +9,7 @@ mod bigmrta;
 mod catalog;
 mod episode;
 mod heuristics;
+pub mod local_search;
 pub mod onnx;
 mod rollout;
 

@@ -106,7 +106,9 @@ fn a_solve_with_a_budget_is_never_worse_than_greedy_and_says_how_it_spent_it() {
     let attempts = search["attempts"].as_array().unwrap();
     assert_eq!(attempts[0]["method"], "greedy");
     assert_eq!(attempts[0]["success"], greedy.body["success"]);
-    assert!(attempts.len() >= 2, "300 ms leaves time for a rollout: {search}");
+    assert!(attempts.len() >= 3, "300 ms leaves time for a rollout and local search: {search}");
+    let last = attempts.last().unwrap()["method"].as_str().unwrap();
+    assert!(last.starts_with("local search: "), "the search ends with local search: {search}");
     let best = &attempts[search["best"].as_u64().unwrap() as usize];
     assert_eq!(best["success"], searched.body["success"]);
     assert!(attempts.iter().all(|a| a["success"].as_u64() <= best["success"].as_u64()), "{search}");
@@ -122,7 +124,30 @@ fn a_solve_with_a_budget_is_never_worse_than_greedy_and_says_how_it_spent_it() {
 }
 
 #[test]
-fn mrta_solve_with_a_budget_prints_the_search() {
+fn local_search_improves_a_poor_schedule_and_keeps_it_valid() {
+    use mrta::policy::local_search::improve;
+    let inst = basic_instance("maze-100-c10.map", 3, 40, 77);
+    let (_, mut random) = catalog().build(Some("random"), 3).unwrap();
+    let start = run_episode(&inst, random.as_mut()).unwrap();
+    let deadline = std::time::Instant::now() + std::time::Duration::from_millis(200);
+    let (found, stats) = improve(&inst, &start, deadline, 0);
+    let found = found.expect("a random schedule can be improved");
+    found.validate(&inst).unwrap();
+    assert_eq!(found.policy, start.policy);
+    assert!(found.success > start.success, "{} on time, from {}", found.success, start.success);
+    assert!(stats.improved > 0 && stats.tried >= stats.improved, "{stats:?}");
+    // every task the start scheduled is still scheduled, once
+    let tasks = |s: &mrta::sim::Schedule| {
+        let mut t: Vec<String> =
+            s.robots.iter().flat_map(|r| r.visits.iter().map(|v| v.task.clone())).collect();
+        t.sort();
+        t
+    };
+    assert_eq!(tasks(&found), tasks(&start));
+}
+
+#[test]
+fn mrta_solve_and_eval_with_a_budget_search() {
     let dir = tempfile::tempdir().unwrap();
     let map = crate::helpers::maps_dir().join("maze-100-c10.map");
     let out = dir.path().to_str().unwrap();
@@ -136,5 +161,16 @@ fn mrta_solve_with_a_budget_prints_the_search() {
     assert_eq!(reply["search"]["attempts"][0]["method"], "greedy", "{reply}");
     assert_eq!(reply["search"]["budget_ms"], 200.0);
     let o = crate::helpers::mrta(&["solve", "--policy", "edf", "--budget-ms", "0", file.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(2), "{}", crate::helpers::stderr(&o));
+    // `mrta eval --budget-ms` solves each instance so, and is never worse than the greedy eval
+    let mean = |extra: &[&str]| {
+        let o = crate::helpers::mrta(&[&["eval", "--policy", "edf", out][..], extra].concat());
+        assert!(o.status.success(), "{}", crate::helpers::stderr(&o));
+        let summary: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+        summary["success_rate"]["mean"].as_f64().unwrap()
+    };
+    let (greedy, searched) = (mean(&[]), mean(&["--budget-ms", "150"]));
+    assert!(searched >= greedy, "eval --budget-ms {searched}, greedy {greedy}");
+    let o = crate::helpers::mrta(&["eval", "--policy", "edf", out, "--budget-ms", "soon"]);
     assert_eq!(o.status.code(), Some(2), "{}", crate::helpers::stderr(&o));
 }

@@ -1,0 +1,165 @@
+//! Local search on the per-robot task sequences of a schedule: relocate a task (to another
+//! place in its robot's sequence or to another robot's), swap two tasks, or reverse a stretch of
+//! one sequence (2-opt), each candidate scored by replaying the sequences in the simulator.
+//! Late tasks are picked first half of the time, since moving them is what can turn them on
+//! time. A move is kept when the schedule is at least as good (on-time tasks, then reward), so
+//! the search walks plateaus; the best schedule seen is returned.
+
+use std::time::Instant;
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+use crate::problem::Instance;
+use crate::sim::{Schedule, SimState};
+
+/// What a search did.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct LocalSearchStats {
+    /// Candidates scored.
+    pub tried: usize,
+    /// Candidates better than the best before them.
+    pub improved: usize,
+}
+
+/// Per-robot task sequences, by index, and their score.
+#[derive(Clone)]
+struct Sequences {
+    robots: Vec<Vec<usize>>,
+    score: (usize, f64),
+    late: Vec<usize>,
+}
+
+impl Sequences {
+    /// Scores `robots` by replaying them; None if one robot cannot do one of its tasks.
+    fn scored(instance: &Instance, robots: Vec<Vec<usize>>) -> Option<Self> {
+        let mut state = SimState::new(instance);
+        let mut late = Vec::new();
+        for (r, tasks) in robots.iter().enumerate() {
+            for &t in tasks {
+                if !state.assign(r, t).ok()?.on_time {
+                    late.push(t);
+                }
+            }
+        }
+        Some(Self { robots, score: state.outcome(), late })
+    }
+
+    fn better_than(&self, other: &Self) -> bool {
+        self.score.0 > other.score.0 || (self.score.0 == other.score.0 && self.score.1 > other.score.1)
+    }
+
+    fn position(&self, task: usize) -> (usize, usize) {
+        self.robots
+            .iter()
+            .enumerate()
+            .find_map(|(r, seq)| seq.iter().position(|&t| t == task).map(|i| (r, i)))
+            .expect("every scheduled task is in a sequence")
+    }
+}
+
+/// Improves `start` (a schedule of `instance`) until `deadline`; None when nothing better was
+/// found. `seed` drives the choice of moves.
+pub fn improve(
+    instance: &Instance,
+    start: &Schedule,
+    deadline: Instant,
+    seed: u64,
+) -> (Option<Schedule>, LocalSearchStats) {
+    let mut stats = LocalSearchStats::default();
+    let index: std::collections::HashMap<&str, usize> =
+        instance.tasks.iter().enumerate().map(|(i, t)| (t.id.as_str(), i)).collect();
+    let robots: Vec<Vec<usize>> =
+        start.robots.iter().map(|p| p.visits.iter().map(|v| index[v.task.as_str()]).collect()).collect();
+    let Some(mut current) = Sequences::scored(instance, robots) else {
+        return (None, stats);
+    };
+    let initial = current.score;
+    let fresh = SimState::new(instance);
+    let can = |r: usize, t: usize| fresh.is_valid(r, t);
+    let mut best = current.clone();
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let scheduled: usize = current.robots.iter().map(Vec::len).sum();
+    while scheduled > 1 && Instant::now() < deadline {
+        let Some(candidate) = neighbour(&current, &mut rng, &can) else {
+            continue;
+        };
+        stats.tried += 1;
+        let Some(candidate) = Sequences::scored(instance, candidate) else {
+            continue;
+        };
+        if candidate.better_than(&best) {
+            best = candidate.clone();
+            stats.improved += 1;
+        }
+        if !current.better_than(&candidate) {
+            current = candidate;
+        }
+    }
+    if best.score == initial {
+        return (None, stats);
+    }
+    let mut state = SimState::new(instance);
+    for (r, tasks) in best.robots.iter().enumerate() {
+        for &t in tasks {
+            state.assign(r, t).expect("scored above");
+        }
+    }
+    (Some(Schedule::from_state(&state, &start.policy)), stats)
+}
+
+/// One random move from `s`: the new sequences, or None when the move drawn does not apply.
+fn neighbour(
+    s: &Sequences,
+    rng: &mut ChaCha8Rng,
+    can: &impl Fn(usize, usize) -> bool,
+) -> Option<Vec<Vec<usize>>> {
+    let task = if !s.late.is_empty() && rng.random_bool(0.5) {
+        s.late[rng.random_range(0..s.late.len())]
+    } else {
+        let r = rng.random_range(0..s.robots.len());
+        let seq = &s.robots[r];
+        if seq.is_empty() {
+            return None;
+        }
+        seq[rng.random_range(0..seq.len())]
+    };
+    let (r, i) = s.position(task);
+    let mut robots = s.robots.clone();
+    match rng.random_range(0..3) {
+        // relocate
+        0 => {
+            let to = rng.random_range(0..robots.len());
+            if !can(to, task) {
+                return None;
+            }
+            robots[r].remove(i);
+            let at = rng.random_range(0..=robots[to].len());
+            robots[to].insert(at, task);
+        }
+        // swap with another task
+        1 => {
+            let other = rng.random_range(0..robots.len());
+            if robots[other].is_empty() {
+                return None;
+            }
+            let j = rng.random_range(0..robots[other].len());
+            let t2 = robots[other][j];
+            if t2 == task || !can(other, task) || !can(r, t2) {
+                return None;
+            }
+            robots[r][i] = t2;
+            robots[other][j] = task;
+        }
+        // 2-opt: reverse the stretch between this task and another of its robot
+        _ => {
+            let j = rng.random_range(0..robots[r].len());
+            let (a, b) = (i.min(j), i.max(j));
+            if a == b {
+                return None;
+            }
+            robots[r][a..=b].reverse();
+        }
+    }
+    Some(robots)
+}
