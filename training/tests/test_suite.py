@@ -131,6 +131,41 @@ def test_methods_are_listed_heuristics_first_and_budgets_in_increasing_order():
     assert got == ["random", "edf", "e2an-basic", "milp-60s", "ortools-0.2s", "ortools-1s", "ortools-10s"]
 
 
+def test_searches_run_where_asked_and_list_last_and_long_budgets_only_where_a_cell_names_them(settings):
+    s, _ = settings
+    s.quick = False
+    long = Cell("tiny-long", "basic", "maze-100-c10", 2, 6, long_budgets=(30.0,))
+    plain, search = Experiment("8", "t", "t", [CELL], ["ortools"]), Experiment("9", "t", "t", [long], ["ortools"], True)
+    assert not any(m == "rollout" or m.startswith("anytime") for m in runner.methods_for(plain, CELL, s))
+    got = runner.methods_for(search, long, s)
+    assert {"rollout", "anytime-0.1s", "anytime-1s", "ortools-0.1s", "ortools-30s"} <= set(got)
+    assert "ortools-30s" not in runner.methods_for(plain, CELL, s)
+    s.quick = True
+    assert "ortools-30s" not in runner.methods_for(search, long, s)
+    assert catalogue.order(["anytime-1s", "rollout", "ortools-1s", "anytime-0.1s", "edf"]) == [
+        "edf",
+        "ortools-1s",
+        "rollout",
+        "anytime-0.1s",
+        "anytime-1s",
+    ]
+    assert catalogue.policy_args("anytime-1s", "e2an-payload") == ["--policy", "e2an-payload", "--budget-ms", "1000"]
+    assert catalogue.policy_args("rollout") == ["--policy", "rollout"]
+
+
+def test_the_search_table_compares_each_search_with_its_rivals():
+    ref = {"success_rate": [0.90, 0.92, 0.91, 0.93, 0.90, 0.94]}
+    better = {"success_rate": [0.95, 0.97, 0.95, 0.99, 0.96, 0.98]}
+    exp = Experiment("9", "t", "t", [CELL], ["ortools"], True)
+    data = {CELL.name: {"e2an-basic": ref, "bigmrta": ref, "rollout": better, "edf": ref}}
+    rows = report.search_table([exp], data)[2:]
+    assert len(rows) == 1, rows  # the rollout only: edf is no search
+    cols = rows[0].split(" | ")
+    assert cols[1:3] == ["rollout", "0.9667"]
+    assert cols[3].startswith("+5.00, **p") and cols[4].startswith("+5.00, **p")
+    assert cols[5].strip(" |") == ""  # no OR-Tools 10 s in this cell
+
+
 def test_each_result_records_its_commit_and_the_report_names_them_and_the_machine(settings, monkeypatch, tmp_path):
     s, _ = settings
     exp = Experiment("9", "tiny", "A tiny cell.", [CELL], ["ortools"])

@@ -21,6 +21,8 @@ class Cell:
     tasks: int = 100
     # keep only instances whose scarcest specific robot type has exactly this many robots
     scarcest: int | None = None
+    # OR-Tools budgets (seconds) run on this cell besides the suite's (not with --quick)
+    long_budgets: tuple[float, ...] = ()
 
     @property
     def reference(self) -> str:
@@ -35,6 +37,7 @@ class Experiment:
     about: str
     cells: list[Cell]
     solvers: list[str] = field(default_factory=list)  # "ortools", "milp"
+    search: bool = False  # the rollout policy and the anytime solve run here too
 
 
 MAZE, COMPLEX = "maze-128-128-10", "maze-128-128-2"
@@ -52,6 +55,7 @@ EXPERIMENTS = [
         "The paper's training setting.",
         [Cell("basic-maze", "basic", MAZE, 7)],
         ["milp", "ortools"],
+        search=True,
     ),
     Experiment(
         "2",
@@ -61,6 +65,7 @@ EXPERIMENTS = [
             Cell(f"basic-{m}", "basic", m, 7)
             for m in [COMPLEX, "maze-32-32-4", "room-64-64-16", "room-64-64-8", "Berlin_1_256", "random-64-64-20"]
         ],
+        search=True,
     ),
     Experiment(
         "3",
@@ -89,15 +94,20 @@ EXPERIMENTS = [
     Experiment(
         "6",
         "Hard regimes, where policies differ",
-        "Fewer robots than the paper's setting, and the payload preset with its scarcest robot type at 2 robots.",
+        "Fewer robots than the paper's setting, and the payload preset with its scarcest robot type at 2 "
+        "robots; the last three cells, harder still, run OR-Tools at 30 s too.",
         [
             Cell("hard5-maze", "basic", MAZE, 5),
             Cell("hard4-maze", "basic", MAZE, 4),
             Cell("hard5-complex", "basic", COMPLEX, 5),
             Cell("hard4-complex", "basic", COMPLEX, 4),
             Cell("payload15-scarce2", "payload", "den520d", 15, scarcest=2),
+            Cell("hard3-complex", "basic", COMPLEX, 3, long_budgets=(30.0,)),
+            Cell("hard3-room", "basic", "room-64-64-8", 3, long_budgets=(30.0,)),
+            Cell("hard4-150", "basic", MAZE, 4, 150, long_budgets=(30.0,)),
         ],
         ["ortools"],
+        search=True,
     ),
 ]
 # Experiment 7: per-decision latency and memory of every policy at these (robots, tasks).
@@ -119,8 +129,21 @@ STAND_INS = {
 }
 
 
+ROLLOUT = "rollout"  # the rollout policy with its defaults
+
+
 def budget_label(s: float) -> str:
     return f"ortools-{s:g}s"
+
+
+def anytime_label(s: float) -> str:
+    """The anytime solve (`mrta eval --budget-ms`) guided by the cell's reference model."""
+    return f"anytime-{s:g}s"
+
+
+def anytime_seconds(method: str) -> float | None:
+    name, _, budget = method.rpartition("-")
+    return float(budget[:-1]) if name == "anytime" and budget.endswith("s") else None
 
 
 def method_seconds(method: str) -> float | None:
@@ -142,18 +165,25 @@ def models_for(preset_name: str) -> list[str]:
     return names
 
 
-def policy_args(method: str) -> list:
-    """The `--policy` arguments of `mrta eval` and `mrta bench decision` for a heuristic or a model."""
-    if method in HEURISTICS:
+def policy_args(method: str, reference: str = "e2an-basic") -> list:
+    """The `--policy` arguments of `mrta eval` and `mrta bench decision` for a heuristic, a model,
+    the rollout policy or (`mrta eval` only) the anytime solve guided by `reference`."""
+    if method in HEURISTICS or method == ROLLOUT:
         return ["--policy", method]
+    seconds = anytime_seconds(method)
+    if seconds is not None:
+        return ["--policy", reference, "--budget-ms", f"{seconds * 1e3:g}"]
     return ["--policy", "e2an", "--model", REPO / "models" / f"{method}.onnx"]
 
 
 def order(methods: list[str]) -> list[str]:
-    """Heuristics first, then by name, a solver's budgets in increasing order (1 s before 10 s)."""
+    """Heuristics first, then by name, a solver's budgets in increasing order (1 s before 10 s),
+    and last the searches: the rollout policy, then the anytime solve by budget."""
 
     def key(m: str):
+        if m == ROLLOUT or anytime_seconds(m) is not None:
+            return (1, "", anytime_seconds(m) or 0.0)
         seconds = method_seconds(m)
-        return (m, 0.0) if seconds is None else (m.rpartition("-")[0], seconds)
+        return (0, m, 0.0) if seconds is None else (0, m.rpartition("-")[0], seconds)
 
     return [m for m in HEURISTICS if m in methods] + sorted((m for m in methods if m not in HEURISTICS), key=key)

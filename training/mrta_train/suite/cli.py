@@ -29,7 +29,7 @@ def settings(args) -> Settings:
         maps = None
     if args.quick:
         out = args.out or REPO / "target" / "eval-quick"
-        return Settings(out, True, mrta, maps, 3, args.budgets or [0.2, 1.0], 5.0)
+        return Settings(out, True, mrta, maps, 3, args.budgets or [0.2, 1.0], 5.0, anytime=(0.05, 0.2))
     # 10 s rather than 30 s as the long budget: 16 cells x 100 instances x 30 s is 13 hours of one
     # core, and on a sample of hard cells 10 s already gets most of what 30 s adds over 1 s
     return Settings(args.out or REPO / "results", False, mrta, maps, 100, args.budgets or [1.0, 10.0], 60.0)

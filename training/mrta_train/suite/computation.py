@@ -1,6 +1,7 @@
-"""Experiment 7: per-decision latency and memory of every basic policy (`mrta bench decision`
-on the benchmark maze at each of SCALES, cached as computation/METHOD-RxT.json), and its table,
-where the solvers' rows are their wall time per instance on the cells of the same scales."""
+"""Experiment 7: per-decision latency and memory of every basic policy and of the rollout policy
+(`mrta bench decision` on the benchmark maze at each of SCALES, cached as
+computation/METHOD-RxT.json), and its table, where the solvers' rows are their wall time per
+instance on the cells of the same scales."""
 
 from __future__ import annotations
 
@@ -10,7 +11,7 @@ import sys
 import numpy as np
 
 from ..presets import HEURISTICS
-from .catalogue import MAZE, SCALE_CELLS, SCALES, models_for, order, policy_args
+from .catalogue import MAZE, ROLLOUT, SCALE_CELLS, SCALES, models_for, order, policy_args
 from .runner import Settings, run
 
 
@@ -19,7 +20,7 @@ def computation(s: Settings) -> None:
     folder = s.out / "computation"
     folder.mkdir(parents=True, exist_ok=True)
     for robots, tasks in SCALES:
-        for m in [*HEURISTICS, *models_for("basic")]:
+        for m in [*HEURISTICS, *models_for("basic"), ROLLOUT]:
             out = folder / f"{m}-{robots}x{tasks}.json"
             if out.exists():
                 continue

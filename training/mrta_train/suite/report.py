@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .catalogue import EXPERIMENTS, SEED, Cell, Experiment, order
+from .catalogue import EXPERIMENTS, ROLLOUT, SEED, Cell, Experiment, anytime_seconds, order
 from .computation import computation_table
 from .plots import box_plot
 from .runner import Settings, head_commit, load, methods_for
@@ -62,6 +62,34 @@ def cell_table(cell: Cell, results: dict[str, dict], expected: list[str]) -> lis
     for m in expected:
         if m not in results:
             lines.append(f"| {m} | pending: not run yet | | | | | |")
+    return lines
+
+
+def search_table(exps: list[Experiment], data: dict[str, dict[str, dict]]) -> list[str]:
+    """The searches (the rollout policy, the anytime solve) against BiG-MRTA, the cell's E2AN
+    model and OR-Tools at its longest budgets: mean success and the difference in points, with
+    the paired t-test's p."""
+    rivals = ["bigmrta", "reference", "ortools-10s", "ortools-30s"]
+    lines = [
+        "| cell | method | mean | " + " | ".join(f"vs {r}" for r in rivals) + " |",
+        "| --- | --- | --- |" + " --- |" * len(rivals),
+    ]
+    for exp in (e for e in exps if e.search):
+        for cell in exp.cells:
+            r = data.get(cell.name, {})
+            for m in order([m for m in r if m == ROLLOUT or anytime_seconds(m) is not None]):
+                x = r[m]["success_rate"]
+                cells = []
+                for rival in rivals:
+                    y = r.get(cell.reference if rival == "reference" else rival)
+                    if y is None or len(y.get("success_rate", [])) != len(x):
+                        cells.append("")
+                        continue
+                    diff = 100 * (np.mean(x) - np.mean(y["success_rate"]))
+                    p = paired_p(x, y["success_rate"])
+                    p_text = "" if p is None else (f", **p {p:.2g}**" if p < 0.05 else f", p {p:.2g}")
+                    cells.append(f"{diff:+.2f}{p_text}")
+                lines.append(f"| {cell.name} | {m} | {np.mean(x):.4f} | " + " | ".join(cells) + " |")
     return lines
 
 
@@ -159,6 +187,19 @@ def report(exps: list[Experiment], s: Settings, md: Path, figures: Path) -> None
         if fig.exists():
             out += [f"![Experiment {exp.key}]({rel}/{fig.name})", ""]
     out += [
+        "## Beyond greedy: the rollout policy and the anytime solve",
+        "",
+        (
+            "`rollout` is the rollout policy with its defaults (the cell's E2AN model as the guide, 4 "
+            "candidates per decision, each played out by BiG-MRTA); `anytime-Ts` is `mrta eval --budget-ms` "
+            "guided by the cell's E2AN model: its greedy schedule, rollouts with more candidates in the first "
+            "half of the budget, then local search on the task sequences. Each column is the mean difference "
+            "in points of success rate against that method on the same instances (positive: the search is "
+            "ahead), with the paired t-test's p (bold when < 0.05); reference = the cell's E2AN model."
+        ),
+        "",
+        *search_table(exps, data),
+        "",
         "## Experiment 5: ablations (E2AN vs FFE vs FFD)",
         "",
         (

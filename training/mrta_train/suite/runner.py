@@ -15,7 +15,18 @@ from pathlib import Path
 from ..instances import PATTERN, instance_files, read
 from ..paths import REPO
 from ..presets import BASIC_TYPES, HEURISTICS
-from .catalogue import SEED, STAND_INS, Cell, Experiment, budget_label, method_seconds, models_for, policy_args
+from .catalogue import (
+    ROLLOUT,
+    SEED,
+    STAND_INS,
+    Cell,
+    Experiment,
+    anytime_label,
+    budget_label,
+    method_seconds,
+    models_for,
+    policy_args,
+)
 
 
 @dataclass
@@ -30,6 +41,7 @@ class Settings:
     milp_rows: int = 400_000
     skip_slow: bool = False  # leave out OR-Tools budgets over 1 s and the MILP where it is built
     jobs: int = 1  # solver instances at a time
+    anytime: tuple[float, ...] = (0.1, 1.0)  # the anytime solve's budgets in seconds per instance
 
     def slow(self, cell: Cell, method: str) -> bool:
         if method.startswith("ortools"):
@@ -62,10 +74,13 @@ def head_commit() -> str:
 
 def methods_for(exp: Experiment, cell: Cell, s: Settings) -> list[str]:
     out = [*HEURISTICS, *models_for(cell.preset)]
+    if exp.search:
+        out += [ROLLOUT, *(anytime_label(b) for b in s.anytime)]
     if "milp" in exp.solvers:
         out.append(f"milp-{s.milp_s:g}s")
     if "ortools" in exp.solvers:
-        out += [budget_label(b) for b in s.budgets]
+        long = () if s.quick else cell.long_budgets
+        out += [budget_label(b) for b in sorted({*s.budgets, *long})]
     return out
 
 
@@ -112,7 +127,7 @@ def result_from(summary: str, csv: Path, **extra) -> dict:
 
 def rust_method(cell: Cell, method: str, folder: Path, s: Settings) -> dict:
     csv = folder.parent / f"{method}.csv"
-    summary = run([s.mrta, "eval", *policy_args(method), folder, "--csv", csv, "--seed", SEED])
+    summary = run([s.mrta, "eval", *policy_args(method, cell.reference), folder, "--csv", csv, "--seed", SEED])
     return result_from(summary, csv)
 
 
