@@ -184,3 +184,17 @@ def test_each_result_records_its_commit_and_the_report_names_them_and_the_machin
     assert f"at commit `{head}` from results computed at `0000000`, `{head}`" in text
     cores = len(os.sched_getaffinity(0))
     assert f"on a machine with {cores} core" in text and report.cpu_model() in text
+
+
+def test_the_papers_claims_are_judged_by_the_numbers():
+    from mrta_train.suite.claims import paper_claims
+
+    high = {"success_rate": [0.99, 0.98, 1.0, 0.97, 0.99, 0.98]}
+    low = {"success_rate": [0.90, 0.91, 0.92, 0.90, 0.93, 0.91]}
+    data = {"basic-maze": {"e2an-basic": high, "cam-basic": low, "capam-basic": high, "bigmrta": high, "edf": high}}
+    lines = {line.split("**")[1]: line for line in paper_claims(data)}
+    assert "reproduces. Ahead with p < 0.05 on 1 of 1" in lines["E2AN above CAM"]
+    assert "does not reproduce" in lines["CAM above CapAM"]
+    assert "partly" in lines["CapAM above BiG-MRTA"]  # equal: not significant
+    assert "E2AN above BiG-MRTA" in lines and "BiG-MRTA above random (RD)" not in lines  # no random run
+    assert "0.9850 to 0.9850" in lines["EDF, which the paper never ran"]

@@ -12,25 +12,11 @@ from pathlib import Path
 import numpy as np
 
 from .catalogue import EXPERIMENTS, ROLLOUT, SEED, Cell, Experiment, anytime_seconds, order
+from .claims import paper_claims
 from .computation import computation_table
 from .plots import box_plot
 from .runner import Settings, head_commit, load, methods_for
-
-
-def paired_p(a: list[float], b: list[float]) -> float | None:
-    """Two-sided paired t-test p-value; 1.0 when the two never differ."""
-    import warnings
-
-    from scipy import stats
-
-    d = np.asarray(a) - np.asarray(b)
-    if len(d) < 2:
-        return None
-    if np.allclose(d, 0):
-        return 1.0
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # near-identical samples
-        return float(stats.ttest_rel(a, b).pvalue)
+from .stats import paired_p
 
 
 def cell_table(cell: Cell, results: dict[str, dict], expected: list[str]) -> list[str]:
@@ -199,6 +185,15 @@ def report(exps: list[Experiment], s: Settings, md: Path, figures: Path) -> None
         ),
         "",
         *search_table(exps, data),
+        "",
+        "## The paper's claims, measured here",
+        "",
+        (
+            "The paper ranks E2AN > CAM > CapAM > BiG-MRTA ≈ CLIP > RD in its own setting. Each claim below "
+            "is checked on every basic-preset cell of experiments 1, 2, 3 and 6 (paired t-tests, p < 0.05)."
+        ),
+        "",
+        *paper_claims(data),
         "",
         "## Experiment 5: ablations (E2AN vs FFE vs FFD)",
         "",
