@@ -230,6 +230,25 @@ paths:
         "204": {description: Deleted}
         "404": {$ref: "#/components/responses/Error"}
         "503": {$ref: "#/components/responses/Error"}
+  /v1/sessions/{id}/forecast:
+    get:
+      operationId: getForecast
+      summary: The rest of the episode as the session's own policy would play it from now
+      description: |
+        Played on a copy of the session's state by a fresh copy of its policy: the session is
+        unchanged. Robots keep their current tasks; every pending task gets the robot expected to
+        take it, its predicted finish and its slack (deadline minus finish, negative when late).
+      parameters:
+        - {name: id, in: path, required: true, schema: {type: string}}
+      responses:
+        "401": {$ref: "#/components/responses/Unauthenticated"}
+        "200":
+          description: The forecast
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/Forecast"}
+        "404": {$ref: "#/components/responses/Error"}
+        "503": {$ref: "#/components/responses/Error"}
   /v1/sessions/{id}/events:
     post:
       operationId: postEvent
@@ -460,6 +479,38 @@ components:
         map_id: {type: string}
         policy: {type: string}
         assignments: {type: array, items: {$ref: "#/components/schemas/Assignment"}}
+    Forecast:
+      type: object
+      required: [policy, tasks, robots, on_time, late, unassigned]
+      properties:
+        policy: {type: string}
+        tasks:
+          type: array
+          description: Every pending task a robot is expected to take, by predicted finish
+          items:
+            type: object
+            required: [task, robot, arrive, finish, deadline, on_time, slack]
+            properties:
+              task: {type: string}
+              robot: {type: string, description: The robot expected to take it}
+              arrive: {type: number}
+              finish: {type: number}
+              deadline: {type: number}
+              on_time: {type: boolean}
+              slack: {type: number, description: "deadline - finish: negative when late"}
+        robots:
+          type: array
+          items:
+            type: object
+            required: [robot, current, sequence, free_at]
+            properties:
+              robot: {type: string}
+              current: {type: string, nullable: true, description: The task it is on now (or last did)}
+              sequence: {type: array, items: {type: string}, description: The pending tasks it is expected to take, in order}
+              free_at: {type: number, description: When it is expected to be done with all of them}
+        on_time: {type: integer, minimum: 0}
+        late: {type: integer, minimum: 0}
+        unassigned: {type: array, items: {type: string}, description: Pending tasks no robot is expected to take}
     Session:
       type: object
       required: [id, map_id, map_revision, policy, pending_tasks, robots, schedule]

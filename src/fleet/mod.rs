@@ -10,10 +10,12 @@
 
 mod changes;
 mod event;
+mod forecast;
 mod replay;
 mod restore;
 
 pub use event::{Assignment, Event, FleetError, RobotStatus, RobotView};
+pub use forecast::{Forecast, RobotForecast, TaskForecast};
 pub use replay::IdleReplay;
 pub use restore::{Logged, RestoreError};
 
@@ -49,7 +51,7 @@ impl Member {
 }
 
 /// One live fleet on one map revision.
-#[derive(Debug)]
+#[derive(Debug, Clone)]
 pub struct Fleet {
     instance: Instance,
     progress: Progress,

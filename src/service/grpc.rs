@@ -8,7 +8,7 @@ use tokio_stream::{Stream, StreamExt};
 use tonic::{Request, Response, Status, Streaming};
 
 use super::{App, ServiceError, Tenant, Weighed, Work, metrics};
-use crate::fleet::{Assignment, Event};
+use crate::fleet::{Assignment, Event, Forecast};
 use crate::map::{Cell, Connectivity};
 use crate::policy::SearchReport;
 use crate::problem::{InstanceSpec, Robot, Task};
@@ -135,6 +135,34 @@ fn search(r: SearchReport) -> pb::SearchReport {
     }
 }
 
+fn forecast(f: Forecast) -> pb::SessionForecast {
+    pb::SessionForecast {
+        policy: f.policy,
+        tasks: (f.tasks.into_iter())
+            .map(|t| pb::TaskForecast {
+                task: t.task,
+                robot: t.robot,
+                arrive: t.arrive,
+                finish: t.finish,
+                deadline: t.deadline,
+                on_time: t.on_time,
+                slack: t.slack,
+            })
+            .collect(),
+        robots: (f.robots.into_iter())
+            .map(|r| pb::RobotForecast {
+                robot: r.robot,
+                current: r.current,
+                sequence: r.sequence,
+                free_at: r.free_at,
+            })
+            .collect(),
+        on_time: f.on_time as u64,
+        late: f.late as u64,
+        unassigned: f.unassigned,
+    }
+}
+
 fn assignment(a: Assignment) -> pb::Assignment {
     pb::Assignment {
         robot: a.robot,
@@ -246,6 +274,16 @@ impl Allocator for Grpc {
             policy: c.policy,
             assignments: c.assignments.into_iter().map(assignment).collect(),
         }))
+    }
+
+    async fn forecast(
+        &self,
+        request: Request<pb::SessionRef>,
+    ) -> Result<Response<pb::SessionForecast>, Status> {
+        let tenant = tenant_of(&request)?;
+        let id = request.into_inner().session_id;
+        let f = guarded(&self.app, Ok(move |app: &App| app.forecast(&tenant, &id)), Work::Bulk).await?;
+        Ok(Response::new(forecast(f)))
     }
 
     type StreamStream = ReplyStream;

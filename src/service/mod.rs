@@ -26,7 +26,7 @@ mod tls;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
-use crate::fleet::{Assignment, Event};
+use crate::fleet::{Assignment, Event, Forecast};
 pub use auth::{Auth, KeyRing, Tenant};
 pub use budget::{MemoryBudget, MemoryBytes, MemoryConfig, footprint};
 pub use config::{DEFAULT_STORE, Limits, MAX_BATCH, MAX_BATCH_DELAY_US, MetricsAccess, ServiceConfig};
@@ -378,6 +378,16 @@ impl App {
     /// The state of session `id` (blocking: it waits for the session's lock).
     pub fn view(&self, tenant: &Tenant, id: &str) -> Result<SessionView, ServiceError> {
         self.on_current(tenant, id, |s| Ok(Some(s.view())))
+    }
+
+    /// The forecast of session `id` (blocking): its own policy, a fresh copy from the catalog,
+    /// plays the rest of the episode on a copy of its fleet, made under the session's lock and
+    /// played after it, so that events to the session need not wait for a forecast.
+    pub fn forecast(&self, tenant: &Tenant, id: &str) -> Result<Forecast, ServiceError> {
+        let (fleet, policy) =
+            self.on_current(tenant, id, |s| Ok(Some((s.fleet_copy(), s.policy_name.clone()))))?;
+        let (_, mut policy) = self.catalog.build(Some(&policy), 0)?;
+        Ok(fleet.forecast(policy.as_mut())?)
     }
 
     /// Session `id`'s lock. A decision that panicked (a bug) left its state half-changed: the

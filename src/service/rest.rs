@@ -27,7 +27,7 @@ type Result<T> = std::result::Result<T, ServiceError>;
 
 /// Every route `router` serves, as (method, path); openapi.yaml documents exactly these (a
 /// test checks both against each other and against the running server).
-pub const ROUTES: [(&str, &str); 12] = [
+pub const ROUTES: [(&str, &str); 13] = [
     ("GET", "/healthz"),
     ("GET", "/readyz"),
     ("GET", "/metrics"),
@@ -40,6 +40,7 @@ pub const ROUTES: [(&str, &str); 12] = [
     ("GET", "/v1/sessions/{id}"),
     ("DELETE", "/v1/sessions/{id}"),
     ("POST", "/v1/sessions/{id}/events"),
+    ("GET", "/v1/sessions/{id}/forecast"),
 ];
 
 /// Every route, with the limits of `app.config`.
@@ -53,6 +54,7 @@ pub fn router(app: Arc<App>) -> Router {
         .route("/v1/sessions", post(create_session))
         .route("/v1/sessions/{id}", get(get_session).delete(delete_session))
         .route("/v1/sessions/{id}/events", post(post_event))
+        .route("/v1/sessions/{id}/forecast", get(get_forecast))
         .layer(middleware::from_fn_with_state(app.clone(), admitted))
         .layer(middleware::from_fn_with_state(app.clone(), buffered))
         .layer(middleware::from_fn_with_state(app.clone(), authenticated));
@@ -396,6 +398,14 @@ async fn get_session(
 ) -> Result<Json<super::SessionView>> {
     // the session's lock is a blocking one: taken on the pool, never on the executor
     Ok(Json(app.clone().exec.blocking(Work::Decision, move || app.view(&tenant, &id)).await?))
+}
+
+async fn get_forecast(
+    State(app): State<Arc<App>>,
+    Extension(tenant): Extension<Tenant>,
+    Path(id): Path<String>,
+) -> Result<Json<crate::fleet::Forecast>> {
+    Ok(Json(app.clone().exec.blocking(Work::Bulk, move || app.forecast(&tenant, &id)).await?))
 }
 
 async fn delete_session(

@@ -150,6 +150,11 @@ impl Session {
         Ok(reply)
     }
 
+    /// A copy of the fleet now, to read without holding the session (a forecast).
+    pub fn fleet_copy(&self) -> Fleet {
+        self.fleet.clone()
+    }
+
     /// Checks a `cells_changed` event before the shared map changes.
     pub fn check_cells(&self, time: f64, blocked: &[Cell]) -> Result<(), ServiceError> {
         Ok(self.fleet.check_cells(time, blocked)?)

@@ -66,6 +66,19 @@ async fn a_live_fleet_on_one_stream_is_the_offline_episode() {
     let (body, local) = instance("warehouse-100-s10", 4, 40, 22);
     let mut client = AllocatorClient::connect(s.grpc.clone()).await.unwrap();
     let created = client.create_session(request(&body, "edf")).await.unwrap().into_inner();
+    // the forecast over gRPC is the REST one
+    let session = pb::SessionRef { session_id: created.id.clone() };
+    let forecast = client.forecast(session).await.unwrap().into_inner();
+    let rest = s.get(&format!("/v1/sessions/{}/forecast", created.id)).body;
+    let rest_tasks: Vec<&str> =
+        rest["tasks"].as_array().unwrap().iter().map(|t| t["task"].as_str().unwrap()).collect();
+    assert_eq!(forecast.tasks.iter().map(|t| t.task.as_str()).collect::<Vec<_>>(), rest_tasks);
+    assert_eq!(
+        (forecast.on_time, forecast.robots.len()),
+        (rest["on_time"].as_u64().unwrap(), local.robots.len())
+    );
+    let missing = client.forecast(pb::SessionRef { session_id: "s-none".into() }).await.unwrap_err();
+    assert_eq!(missing.code(), tonic::Code::NotFound);
     let (tx, rx) = tokio::sync::mpsc::channel(8);
     let mut replies =
         client.stream(tokio_stream::wrappers::ReceiverStream::new(rx)).await.unwrap().into_inner();

@@ -8,6 +8,7 @@ mod cli;
 mod deploy;
 mod distance;
 mod fleet;
+mod forecast;
 mod fuzz;
 mod grpc;
 mod helpers;

@@ -1,0 +1,88 @@
+//! A session's forecast: the rest of the episode as its own policy would play it, without
+//! changing the session; driven at the predicted times, the session does exactly that.
+
+use serde_json::{Value, json};
+
+use crate::helpers::{drive, error_of, instance, spawn, with};
+
+/// (robot, task, finish) of every visit of a schedule or of a forecast's tasks.
+fn visits(schedule: &Value) -> Vec<(String, String, f64)> {
+    let mut out: Vec<(String, String, f64)> = schedule["robots"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .flat_map(|r| {
+            let robot = r["id"].as_str().unwrap().to_string();
+            r["visits"].as_array().unwrap().iter().map(move |v| {
+                (robot.clone(), v["task"].as_str().unwrap().to_string(), v["finish"].as_f64().unwrap())
+            })
+        })
+        .collect();
+    out.sort_by(|a, b| a.1.cmp(&b.1));
+    out
+}
+
+#[test]
+fn a_forecast_predicts_the_episode_and_changes_nothing() {
+    let s = spawn(|_| {});
+    for policy in ["edf", "e2an-basic"] {
+        let (body, local) = instance("maze-100-c10", 3, 30, 41);
+        let created = s.post("/v1/sessions", &with(body, "policy", json!(policy)));
+        assert_eq!(created.status, 201, "{:?}", created.body);
+        let id = created.body["id"].as_str().unwrap();
+        let before = s.get(&format!("/v1/sessions/{id}"));
+        let forecast = s.get(&format!("/v1/sessions/{id}/forecast"));
+        assert_eq!(forecast.status, 200, "{:?}", forecast.body);
+        let f = &forecast.body;
+        assert_eq!(f["policy"], policy);
+        assert_eq!(
+            s.get(&format!("/v1/sessions/{id}")).body,
+            before.body,
+            "{policy}: the forecast changed the session"
+        );
+
+        // the first tasks are current; every other task is forecast, once
+        let first = created.body["assignments"].as_array().unwrap();
+        let assigned = first.iter().filter(|a| a["task"].is_string()).count();
+        let tasks = f["tasks"].as_array().unwrap();
+        assert_eq!(tasks.len() + assigned + f["unassigned"].as_array().unwrap().len(), local.tasks.len());
+        assert_eq!(f["on_time"].as_u64().unwrap() + f["late"].as_u64().unwrap(), tasks.len() as u64);
+        for t in tasks {
+            let slack = t["deadline"].as_f64().unwrap() - t["finish"].as_f64().unwrap();
+            assert!((t["slack"].as_f64().unwrap() - slack).abs() < 1e-9, "{t}");
+            assert_eq!(t["on_time"].as_bool().unwrap(), slack >= 0.0, "{t}");
+        }
+        let robots = f["robots"].as_array().unwrap();
+        assert_eq!(robots.len(), local.robots.len());
+        let sequenced: usize = robots.iter().map(|r| r["sequence"].as_array().unwrap().len()).sum();
+        assert_eq!(sequenced, tasks.len());
+
+        // driven at the predicted times, the session does what the forecast said
+        drive(&s, id, &created.body["assignments"], &local);
+        let done = s.get(&format!("/v1/sessions/{id}"));
+        let happened = visits(&done.body["schedule"]);
+        let mut predicted: Vec<(String, String, f64)> = (first.iter().filter(|a| a["task"].is_string()))
+            .map(|a| {
+                (
+                    a["robot"].as_str().unwrap().into(),
+                    a["task"].as_str().unwrap().into(),
+                    a["finish"].as_f64().unwrap(),
+                )
+            })
+            .chain(tasks.iter().map(|t| {
+                (
+                    t["robot"].as_str().unwrap().into(),
+                    t["task"].as_str().unwrap().into(),
+                    t["finish"].as_f64().unwrap(),
+                )
+            }))
+            .collect();
+        predicted.sort_by(|a, b| a.1.cmp(&b.1));
+        assert_eq!(happened, predicted, "{policy}: the episode went another way than forecast");
+        // at the end nothing is left to forecast
+        let last = s.get(&format!("/v1/sessions/{id}/forecast"));
+        assert_eq!(last.body["tasks"], json!([]), "{:?}", last.body);
+    }
+    let missing = s.get("/v1/sessions/s-nosuchsession/forecast");
+    assert_eq!((missing.status, error_of(&missing).0), (404, "not_found"), "{:?}", missing.body);
+}
