@@ -249,6 +249,24 @@ paths:
               schema: {$ref: "#/components/schemas/Forecast"}
         "404": {$ref: "#/components/responses/Error"}
         "503": {$ref: "#/components/responses/Error"}
+  /v1/sessions/{id}/routes:
+    get:
+      operationId: getRoutes
+      summary: Every robot's current route on the grid, for robots on a task
+      description: |
+        From the cell the robot set out from to its task's cell, both included, on the session's
+        map revision: a shortest path (along decreasing distance in the task's distance field).
+      parameters:
+        - {name: id, in: path, required: true, schema: {type: string}}
+      responses:
+        "401": {$ref: "#/components/responses/Unauthenticated"}
+        "200":
+          description: The routes
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/Routes"}
+        "404": {$ref: "#/components/responses/Error"}
+        "503": {$ref: "#/components/responses/Error"}
   /v1/sessions/{id}/events:
     post:
       operationId: postEvent
@@ -479,6 +497,19 @@ components:
         map_id: {type: string}
         policy: {type: string}
         assignments: {type: array, items: {$ref: "#/components/schemas/Assignment"}}
+    Routes:
+      type: object
+      required: [robots]
+      properties:
+        robots:
+          type: array
+          items:
+            type: object
+            required: [robot, task, route]
+            properties:
+              robot: {type: string}
+              task: {type: string}
+              route: {type: array, items: {$ref: "#/components/schemas/Cell"}}
     Forecast:
       type: object
       required: [policy, tasks, robots, on_time, late, unassigned]

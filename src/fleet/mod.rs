@@ -13,11 +13,13 @@ mod event;
 mod forecast;
 mod replay;
 mod restore;
+mod route;
 
 pub use event::{Assignment, Event, FleetError, RobotStatus, RobotView};
 pub use forecast::{Forecast, RobotForecast, TaskForecast};
 pub use replay::IdleReplay;
 pub use restore::{Logged, RestoreError};
+pub use route::RobotRoute;
 
 use std::collections::HashMap;
 use std::sync::Arc;

@@ -101,6 +101,38 @@ impl RoutingMap {
         )
     }
 
+    /// A shortest path from `from` to the source of `field` (a field of this map), both ends
+    /// included: each step goes to the neighbour whose distance plus the step's cost is the
+    /// least, which is the current cell's distance on a shortest path. `None` when the source
+    /// cannot be reached from `from`.
+    ///
+    /// ```
+    /// use std::sync::Arc;
+    /// use mrta::map::{Cell, Connectivity, Grid, RoutingMap};
+    /// // a wall at x = 1 with a gap at the bottom row
+    /// let map = RoutingMap::new("demo", Arc::new(Grid::from_fn(3, 3, |c| c.x != 1 || c.y == 2)), Connectivity::Four);
+    /// let to = map.field(Cell::new(2, 0)).unwrap();
+    /// let path = map.route(&to, Cell::new(0, 0)).unwrap();
+    /// assert_eq!(path.len(), 7);
+    /// assert_eq!((path[0], path[3], path[6]), (Cell::new(0, 0), Cell::new(1, 2), Cell::new(2, 0)));
+    /// ```
+    pub fn route(&self, field: &DistanceField, from: Cell) -> Option<Vec<Cell>> {
+        let mut at = from;
+        let mut left = field.get(at)?;
+        let mut path = vec![at];
+        // a shortest path visits each cell once: the grid's size bounds a walk gone wrong
+        while left > 0.0 && path.len() <= self.grid.len() {
+            let (next, d) = self
+                .neighbours(at)
+                .filter_map(|(n, cost)| field.get(n).map(|d| (n, d, d + cost)))
+                .min_by(|a, b| a.2.total_cmp(&b.2))
+                .map(|(n, d, _)| (n, d))?;
+            (at, left) = (next, d);
+            path.push(at);
+        }
+        (left == 0.0).then_some(path)
+    }
+
     /// The exact distance from `source` to every cell; `None` when `source` is not a free cell.
     ///
     /// ```

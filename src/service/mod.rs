@@ -18,6 +18,7 @@ mod listen;
 mod maps;
 pub mod metrics;
 mod quota;
+mod reads;
 mod rest;
 mod server;
 mod session;
@@ -26,7 +27,7 @@ mod tls;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
-use crate::fleet::{Assignment, Event, Forecast};
+use crate::fleet::{Assignment, Event};
 pub use auth::{Auth, KeyRing, Tenant};
 pub use budget::{MemoryBudget, MemoryBytes, MemoryConfig, footprint};
 pub use config::{DEFAULT_STORE, Limits, MAX_BATCH, MAX_BATCH_DELAY_US, MetricsAccess, ServiceConfig};
@@ -34,6 +35,7 @@ pub use error::ServiceError;
 pub use exec::{Exec, Work};
 pub use maps::{MapEntry, MapInfo, MapRegistry};
 pub use quota::{QuotaConfig, Quotas, TenantQuota};
+pub use reads::Routes;
 pub use rest::{ROUTES, router};
 pub use server::serve;
 pub use session::{Session, SessionView};
@@ -373,21 +375,6 @@ impl App {
     /// lock, when it went stale).
     fn holds(&self, id: &str, session: &Arc<Held>) -> bool {
         self.sessions.get(id).is_some_and(|held| Arc::ptr_eq(&held, session))
-    }
-
-    /// The state of session `id` (blocking: it waits for the session's lock).
-    pub fn view(&self, tenant: &Tenant, id: &str) -> Result<SessionView, ServiceError> {
-        self.on_current(tenant, id, |s| Ok(Some(s.view())))
-    }
-
-    /// The forecast of session `id` (blocking): its own policy, a fresh copy from the catalog,
-    /// plays the rest of the episode on a copy of its fleet, made under the session's lock and
-    /// played after it, so that events to the session need not wait for a forecast.
-    pub fn forecast(&self, tenant: &Tenant, id: &str) -> Result<Forecast, ServiceError> {
-        let (fleet, policy) =
-            self.on_current(tenant, id, |s| Ok(Some((s.fleet_copy(), s.policy_name.clone()))))?;
-        let (_, mut policy) = self.catalog.build(Some(&policy), 0)?;
-        Ok(fleet.forecast(policy.as_mut())?)
     }
 
     /// Session `id`'s lock. A decision that panicked (a bug) left its state half-changed: the

@@ -27,7 +27,7 @@ type Result<T> = std::result::Result<T, ServiceError>;
 
 /// Every route `router` serves, as (method, path); openapi.yaml documents exactly these (a
 /// test checks both against each other and against the running server).
-pub const ROUTES: [(&str, &str); 13] = [
+pub const ROUTES: [(&str, &str); 14] = [
     ("GET", "/healthz"),
     ("GET", "/readyz"),
     ("GET", "/metrics"),
@@ -41,6 +41,7 @@ pub const ROUTES: [(&str, &str); 13] = [
     ("DELETE", "/v1/sessions/{id}"),
     ("POST", "/v1/sessions/{id}/events"),
     ("GET", "/v1/sessions/{id}/forecast"),
+    ("GET", "/v1/sessions/{id}/routes"),
 ];
 
 /// Every route, with the limits of `app.config`.
@@ -55,6 +56,7 @@ pub fn router(app: Arc<App>) -> Router {
         .route("/v1/sessions/{id}", get(get_session).delete(delete_session))
         .route("/v1/sessions/{id}/events", post(post_event))
         .route("/v1/sessions/{id}/forecast", get(get_forecast))
+        .route("/v1/sessions/{id}/routes", get(get_routes))
         .layer(middleware::from_fn_with_state(app.clone(), admitted))
         .layer(middleware::from_fn_with_state(app.clone(), buffered))
         .layer(middleware::from_fn_with_state(app.clone(), authenticated));
@@ -406,6 +408,14 @@ async fn get_forecast(
     Path(id): Path<String>,
 ) -> Result<Json<crate::fleet::Forecast>> {
     Ok(Json(app.clone().exec.blocking(Work::Bulk, move || app.forecast(&tenant, &id)).await?))
+}
+
+async fn get_routes(
+    State(app): State<Arc<App>>,
+    Extension(tenant): Extension<Tenant>,
+    Path(id): Path<String>,
+) -> Result<Json<super::Routes>> {
+    Ok(Json(app.clone().exec.blocking(Work::Decision, move || app.routes(&tenant, &id)).await?))
 }
 
 async fn delete_session(

@@ -8,7 +8,7 @@ use serde::Serialize;
 
 use super::maps::MapEntry;
 use super::{Limits, ServiceError, Tenant, metrics};
-use crate::fleet::{Assignment, Event, Fleet, FleetLimits, RobotView};
+use crate::fleet::{Assignment, Event, Fleet, FleetLimits, RobotRoute, RobotView};
 use crate::map::{Cell, DistanceCache};
 use crate::policy::{Policy, PolicyError};
 use crate::problem::Instance;
@@ -148,6 +148,11 @@ impl Session {
             self.replies.insert(id, (event, reply.clone()));
         }
         Ok(reply)
+    }
+
+    /// Every robot's current route (fields from `cache`).
+    pub fn routes(&self, cache: &DistanceCache) -> Vec<RobotRoute> {
+        self.fleet.routes(cache)
     }
 
     /// A copy of the fleet now, to read without holding the session (a forecast).

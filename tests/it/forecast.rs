@@ -86,3 +86,38 @@ fn a_forecast_predicts_the_episode_and_changes_nothing() {
     let missing = s.get("/v1/sessions/s-nosuchsession/forecast");
     assert_eq!((missing.status, error_of(&missing).0), (404, "not_found"), "{:?}", missing.body);
 }
+
+#[test]
+fn each_robot_on_a_task_has_a_shortest_route_to_it() {
+    let s = spawn(|_| {});
+    let (body, local) = instance("maze-100-c10", 3, 30, 43);
+    let created = s.post("/v1/sessions", &with(body, "policy", json!("edf")));
+    let id = created.body["id"].as_str().unwrap();
+    let routes = s.get(&format!("/v1/sessions/{id}/routes"));
+    assert_eq!(routes.status, 200, "{:?}", routes.body);
+    let routes = routes.body["robots"].as_array().unwrap();
+    let assigned =
+        created.body["assignments"].as_array().unwrap().iter().filter(|a| a["task"].is_string()).count();
+    assert_eq!(routes.len(), assigned);
+    for r in routes {
+        let robot = local.robots.iter().position(|x| x.id == r["robot"]).unwrap();
+        let task = local.tasks.iter().position(|x| x.id == r["task"]).unwrap();
+        let cells: Vec<(i64, i64)> = (r["route"].as_array().unwrap().iter())
+            .map(|c| (c[0].as_i64().unwrap(), c[1].as_i64().unwrap()))
+            .collect();
+        let at = |c: mrta::map::Cell| (c.x as i64, c.y as i64);
+        assert_eq!(cells.first(), Some(&at(local.robots[robot].cell)), "{r}");
+        assert_eq!(cells.last(), Some(&at(local.tasks[task].cell)), "{r}");
+        // one step at a time, and as long as the exact distance
+        let mut length = 0.0;
+        for w in cells.windows(2) {
+            let (dx, dy) = ((w[1].0 - w[0].0).abs(), (w[1].1 - w[0].1).abs());
+            assert!(dx <= 1 && dy <= 1 && dx + dy > 0, "{r}: a jump from {:?} to {:?}", w[0], w[1]);
+            length += if dx + dy == 2 { std::f64::consts::SQRT_2 } else { 1.0 };
+        }
+        let want = local.distances.robot_task.get(robot, task).unwrap();
+        assert!((length - want).abs() < 1e-6, "{r}: {length} cells long, the distance is {want}");
+    }
+    let missing = s.get("/v1/sessions/s-nosuchsession/routes");
+    assert_eq!(missing.status, 404);
+}
