@@ -267,6 +267,37 @@ paths:
               schema: {$ref: "#/components/schemas/Routes"}
         "404": {$ref: "#/components/responses/Error"}
         "503": {$ref: "#/components/responses/Error"}
+  /v1/sessions/{id}/watch:
+    get:
+      operationId: watchSession
+      summary: The session's changes as they happen, as server-sent events (for viewers)
+      description: |
+        A `text/event-stream` that stays open. Each message has an `event:` name and JSON `data:`:
+        `hello` `{session, seq}` first (the number of the last event the session accepted);
+        `change` `{seq, event, assignments}` for each event accepted from then on (its SSE `id`
+        is `seq`; a retried event is not a change); `resync` `{reason}` when the viewer missed
+        changes (it fell behind limits.watch_buffer, reconnected with an older `Last-Event-ID`,
+        or another replica accepted events, seen within 5 s): read the session again; `gone`
+        when the session is deleted or expires and `closing` when the server shuts down, after
+        which the stream ends. A slow viewer never slows the session. At most limits.viewers
+        streams are open at once (past it, 503 with Retry-After).
+      parameters:
+        - {name: id, in: path, required: true, schema: {type: string}}
+        - name: Last-Event-ID
+          in: header
+          required: false
+          description: The `seq` of the last change a reconnecting viewer got
+          schema: {type: string, pattern: "^[0-9]{1,19}$"}
+      responses:
+        "401": {$ref: "#/components/responses/Unauthenticated"}
+        "200":
+          description: The stream of changes
+          content:
+            text/event-stream:
+              schema: {type: string}
+        "400": {$ref: "#/components/responses/Error"}
+        "404": {$ref: "#/components/responses/Error"}
+        "503": {$ref: "#/components/responses/Error"}
   /v1/sessions/{id}/events:
     post:
       operationId: postEvent

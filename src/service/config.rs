@@ -102,6 +102,10 @@ pub struct Limits {
     pub header_timeout_ms: u64,
     /// Connections open at once, per transport; past it, new ones wait to be accepted.
     pub connections: usize,
+    /// Viewers of sessions' changes at once (`/watch` streams, over every session).
+    pub viewers: usize,
+    /// Changes buffered per watched session; a viewer further behind is told to resync.
+    pub watch_buffer: usize,
 }
 
 impl Default for ServiceConfig {
@@ -144,6 +148,8 @@ impl Default for Limits {
             body_timeout_ms: 10_000,
             header_timeout_ms: 10_000,
             connections: 1024,
+            viewers: 256,
+            watch_buffer: 64,
         }
     }
 }

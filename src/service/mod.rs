@@ -22,7 +22,9 @@ mod reads;
 mod rest;
 mod server;
 mod session;
+mod sse;
 mod tls;
+mod watch;
 
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
@@ -39,6 +41,7 @@ pub use reads::Routes;
 pub use rest::{ROUTES, router};
 pub use server::serve;
 pub use session::{Session, SessionView};
+pub use watch::{Change, Message, Viewer, Watchers};
 
 use crate::map::{DistanceCache, MapLimits};
 use crate::policy::{Catalog, SearchReport, anytime_solve, run_episode};
@@ -85,6 +88,8 @@ pub struct App {
     map_writes: Mutex<()>,
     /// Whether the service is ready (a map is registered), for gRPC health to follow.
     ready: tokio::sync::watch::Sender<bool>,
+    /// Who watches which session, for the changes this process accepts.
+    pub watchers: Watchers,
 }
 
 /// A request for an instance, checked and weighed (its memory reserved) but not yet built:
@@ -153,6 +158,7 @@ impl App {
             runtime: tokio::runtime::Handle::current(),
             map_writes: Mutex::default(),
             ready: tokio::sync::watch::Sender::new(false),
+            watchers: Watchers::new(config.limits.viewers, config.limits.watch_buffer),
             config,
         };
         if let Some(store) = store {
@@ -343,7 +349,7 @@ impl App {
             s.check_cells(*time, blocked)?;
             map = self.change_cells(&s.tenant, &map, blocked, freed)?;
         }
-        let logged = self.store.is_some().then(|| (event_id.clone(), event.clone()));
+        let logged = (event_id.clone(), event.clone());
         let map_revision = map.revision();
         let reply = match s.apply(event_id, event, map, &self.cache) {
             Ok(reply) => reply,
@@ -355,20 +361,25 @@ impl App {
                 return Err(e);
             }
         };
-        let Some((event_id, event)) = logged else { return Ok(Some(reply)) };
+        let (event_id, event) = logged;
         let record = EventRecord { seq: s.seq(), event_id, event, map_revision, reply };
-        match self.store_event(id, &record) {
-            Ok(true) => Ok(Some(record.reply)),
-            // another replica went first: this copy is stale
-            Ok(false) => {
-                self.sessions.invalidate(id);
-                Ok(None)
-            }
-            Err(e) => {
-                self.sessions.invalidate(id);
-                Err(e)
+        if self.store.is_some() {
+            match self.store_event(id, &record) {
+                Ok(true) => {}
+                // another replica went first: this copy is stale
+                Ok(false) => {
+                    self.sessions.invalidate(id);
+                    return Ok(None);
+                }
+                Err(e) => {
+                    self.sessions.invalidate(id);
+                    return Err(e);
+                }
             }
         }
+        let EventRecord { seq, event, reply, .. } = record;
+        self.watchers.publish(id, Change { seq, event, assignments: reply.clone() });
+        Ok(Some(reply))
     }
 
     /// Whether `session` is still the copy this process serves (it is dropped, under its
@@ -410,6 +421,7 @@ impl App {
         // the store first: a request meanwhile finds the held copy, and once that is gone,
         // nothing to restore it from
         let stored = self.unstore_session(id)?;
+        self.watchers.close(id);
         if self.sessions.remove(id) || stored {
             Ok(())
         } else {

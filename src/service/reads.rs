@@ -2,7 +2,7 @@
 
 use serde::Serialize;
 
-use super::{App, ServiceError, SessionView, Tenant};
+use super::{App, ServiceError, SessionView, Tenant, Viewer};
 use crate::fleet::{Forecast, RobotRoute};
 
 /// Every robot's current route (`GET /v1/sessions/{id}/routes`): robots on a task only.
@@ -30,5 +30,29 @@ impl App {
     /// Every robot's current route in session `id` (blocking; the fields are cached).
     pub fn routes(&self, tenant: &Tenant, id: &str) -> Result<Routes, ServiceError> {
         self.on_current(tenant, id, |s| Ok(Some(Routes { robots: s.routes(&self.cache) })))
+    }
+}
+
+impl App {
+    /// A new viewer of session `id` (blocking): it gets every change this process accepts after
+    /// the state it starts from (`viewer.seen`, read after subscribing, so none falls between).
+    pub fn watch(&self, tenant: &Tenant, id: &str) -> Result<Viewer, ServiceError> {
+        let mut viewer = self.watchers.subscribe(id)?;
+        match self.seq_of(tenant, id) {
+            Ok(seq) => {
+                viewer.seen = seq;
+                Ok(viewer)
+            }
+            Err(e) => {
+                drop(viewer);
+                self.watchers.unwatched(id);
+                Err(e)
+            }
+        }
+    }
+
+    /// How many events session `id` accepted, on whichever replica (blocking).
+    pub fn seq_of(&self, tenant: &Tenant, id: &str) -> Result<u64, ServiceError> {
+        self.on_current(tenant, id, |s| Ok(Some(s.seq())))
     }
 }

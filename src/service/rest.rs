@@ -27,7 +27,7 @@ type Result<T> = std::result::Result<T, ServiceError>;
 
 /// Every route `router` serves, as (method, path); openapi.yaml documents exactly these (a
 /// test checks both against each other and against the running server).
-pub const ROUTES: [(&str, &str); 14] = [
+pub const ROUTES: [(&str, &str); 15] = [
     ("GET", "/healthz"),
     ("GET", "/readyz"),
     ("GET", "/metrics"),
@@ -42,6 +42,7 @@ pub const ROUTES: [(&str, &str); 14] = [
     ("POST", "/v1/sessions/{id}/events"),
     ("GET", "/v1/sessions/{id}/forecast"),
     ("GET", "/v1/sessions/{id}/routes"),
+    ("GET", "/v1/sessions/{id}/watch"),
 ];
 
 /// Every route, with the limits of `app.config`.
@@ -57,6 +58,7 @@ pub fn router(app: Arc<App>) -> Router {
         .route("/v1/sessions/{id}/events", post(post_event))
         .route("/v1/sessions/{id}/forecast", get(get_forecast))
         .route("/v1/sessions/{id}/routes", get(get_routes))
+        .route("/v1/sessions/{id}/watch", get(super::sse::watch))
         .layer(middleware::from_fn_with_state(app.clone(), admitted))
         .layer(middleware::from_fn_with_state(app.clone(), buffered))
         .layer(middleware::from_fn_with_state(app.clone(), authenticated));

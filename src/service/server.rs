@@ -16,8 +16,11 @@ pub async fn serve(
     shutdown: impl std::future::Future<Output = ()> + Send + 'static,
 ) -> std::io::Result<()> {
     let (stop, stopped) = tokio::sync::watch::channel(false);
+    let watched = app.clone();
     tokio::spawn(async move {
         shutdown.await;
+        // viewers' streams never end by themselves
+        watched.watchers.stop();
         let _ = stop.send(true);
     });
     let wait = |mut rx: tokio::sync::watch::Receiver<bool>| async move {

@@ -28,3 +28,4 @@ mod store;
 mod structure;
 mod telemetry;
 mod tls;
+mod watch;
