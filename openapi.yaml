@@ -205,6 +205,26 @@ paths:
         "413": {$ref: "#/components/responses/Error"}
         "503": {$ref: "#/components/responses/Error"}
         "429": {$ref: "#/components/responses/Quota"}
+    get:
+      operationId: listSessions
+      summary: Your sessions, with how each goes so far
+      description: |
+        Every session of the caller's tenant (oldest first with a store), each with its map,
+        policy, clock and task counts; a session held by another replica is read from the store.
+      responses:
+        "401": {$ref: "#/components/responses/Unauthenticated"}
+        "200":
+          description: The sessions
+          content:
+            application/json:
+              schema:
+                type: object
+                required: [sessions]
+                properties:
+                  sessions:
+                    type: array
+                    items: {$ref: "#/components/schemas/SessionSummary"}
+        "503": {$ref: "#/components/responses/Error"}
   /v1/sessions/{id}:
     get:
       operationId: getSession
@@ -265,6 +285,21 @@ paths:
           content:
             application/json:
               schema: {$ref: "#/components/schemas/Routes"}
+        "404": {$ref: "#/components/responses/Error"}
+        "503": {$ref: "#/components/responses/Error"}
+  /v1/sessions/{id}/map:
+    get:
+      operationId: getSessionMap
+      summary: The grid the session runs on now, for drawing it
+      parameters:
+        - {name: id, in: path, required: true, schema: {type: string}}
+      responses:
+        "401": {$ref: "#/components/responses/Unauthenticated"}
+        "200":
+          description: The grid
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/SessionMap"}
         "404": {$ref: "#/components/responses/Error"}
         "503": {$ref: "#/components/responses/Error"}
   /v1/sessions/{id}/watch:
@@ -575,13 +610,20 @@ components:
         unassigned: {type: array, items: {type: string}, description: Pending tasks no robot is expected to take}
     Session:
       type: object
-      required: [id, map_id, map_revision, policy, pending_tasks, robots, schedule]
+      required: [id, map_id, map_revision, policy, time, seq, pending_tasks, robots, tasks, schedule]
       properties:
         id: {type: string}
         map_id: {type: string}
         map_revision: {type: string, description: The map revision the session's distances come from}
         policy: {type: string}
+        time: {type: number, description: "The latest time an accepted event carried (0 before any)"}
+        seq: {type: integer, description: How many events the session accepted}
+        last_decision_ms: {type: number, nullable: true, description: "How long the policy took over the session's last decision, on the replica that answers (null before one there)"}
         pending_tasks: {type: integer}
+        tasks:
+          type: array
+          description: Every task of the session (a cancelled one leaves)
+          items: {$ref: "#/components/schemas/Task"}
         robots:
           type: array
           items:
@@ -598,6 +640,36 @@ components:
                 description: "assigned: on a task or done with it; waiting: told there is nothing to do (an event that brings work wakes it); left: left the fleet"
               task: {type: string, nullable: true}
         schedule: {$ref: "#/components/schemas/Schedule"}
+    SessionSummary:
+      type: object
+      required: [id, map_id, policy, time, seq, robots, tasks, pending, on_time, late]
+      properties:
+        id: {type: string}
+        map_id: {type: string}
+        policy: {type: string}
+        time: {type: number}
+        seq: {type: integer}
+        robots: {type: integer}
+        tasks: {type: integer}
+        pending: {type: integer, description: "Tasks no robot has been given yet (the forecast tells which no robot can serve)"}
+        on_time: {type: integer, description: Tasks handed out whose predicted finish meets the deadline}
+        late: {type: integer, description: Tasks handed out that will finish after their deadline}
+    SessionMap:
+      type: object
+      required: [map_id, revision, width, height, rows, blocked_by_events]
+      properties:
+        map_id: {type: string}
+        revision: {type: string}
+        width: {type: integer}
+        height: {type: integer}
+        rows:
+          type: array
+          description: "One string per row, top to bottom: `.` free, `@` blocked"
+          items: {type: string}
+        blocked_by_events:
+          type: array
+          description: Cells this session's cells_changed events blocked and did not free since
+          items: {$ref: "#/components/schemas/Cell"}
     Event:
       description: |
         What happened in the fleet. Every event carries the fleet's clock `time`; robots waiting

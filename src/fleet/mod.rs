@@ -120,6 +120,11 @@ impl Fleet {
         &self.instance
     }
 
+    /// The grid the fleet runs on now.
+    pub fn grid(&self) -> &Arc<crate::map::Grid> {
+        self.routing.grid()
+    }
+
     /// The map revision the fleet's distances come from.
     pub fn revision(&self) -> u64 {
         self.routing.revision()

@@ -72,6 +72,11 @@ impl HeldSessions {
         self.cache.entry_count()
     }
 
+    /// The ids of `tenant`'s sessions held now.
+    pub fn ids_of(&self, tenant: &str) -> Vec<String> {
+        self.cache.iter().filter(|(_, held)| held.tenant == tenant).map(|(id, _)| id.to_string()).collect()
+    }
+
     /// Sessions of `tenant` held now.
     pub fn count_of(&self, tenant: &str) -> u64 {
         self.cache.iter().filter(|(_, held)| held.tenant == tenant).count() as u64

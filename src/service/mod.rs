@@ -24,6 +24,8 @@ mod server;
 mod session;
 mod sse;
 mod tls;
+mod ui;
+mod views;
 mod watch;
 
 use std::sync::{Arc, Mutex};
@@ -41,6 +43,7 @@ pub use reads::Routes;
 pub use rest::{ROUTES, router};
 pub use server::serve;
 pub use session::{Session, SessionView};
+pub use ui::UI_ROUTES;
 pub use watch::{Change, Message, Viewer, Watchers};
 
 use crate::map::{DistanceCache, MapLimits};

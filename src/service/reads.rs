@@ -2,6 +2,7 @@
 
 use serde::Serialize;
 
+use super::session::SessionMap;
 use super::{App, ServiceError, SessionView, Tenant, Viewer};
 use crate::fleet::{Forecast, RobotRoute};
 
@@ -11,7 +12,70 @@ pub struct Routes {
     pub robots: Vec<RobotRoute>,
 }
 
+/// One session in a list (`GET /v1/sessions`): what it runs and how it goes so far. On time
+/// and late count the tasks handed out, by their predicted finish; pending, the rest (the
+/// forecast tells which of those no robot can serve).
+#[derive(Debug, Clone, Serialize)]
+pub struct SessionSummary {
+    pub id: String,
+    pub map_id: String,
+    pub policy: String,
+    pub time: f64,
+    pub seq: u64,
+    pub robots: usize,
+    pub tasks: usize,
+    pub pending: usize,
+    pub on_time: usize,
+    pub late: usize,
+}
+
+impl SessionSummary {
+    fn of(view: SessionView) -> Self {
+        let visits = || view.schedule.robots.iter().flat_map(|r| &r.visits);
+        Self {
+            on_time: visits().filter(|v| v.on_time).count(),
+            late: visits().filter(|v| !v.on_time).count(),
+            robots: view.robots.len(),
+            tasks: view.tasks.len(),
+            pending: view.pending_tasks,
+            id: view.id,
+            map_id: view.map_id,
+            policy: view.policy,
+            time: view.time,
+            seq: view.seq,
+        }
+    }
+}
+
 impl App {
+    /// The sessions of `tenant`, oldest first with a store (blocking: each is read under its
+    /// lock, and one this process does not hold is restored).
+    pub fn sessions_of(&self, tenant: &Tenant) -> Result<Vec<SessionSummary>, ServiceError> {
+        let ids = match &self.store {
+            Some(store) => self.wait(store.session_ids(tenant.name()))?,
+            None => {
+                let mut ids = self.sessions.ids_of(tenant.name());
+                ids.sort();
+                ids
+            }
+        };
+        let mut out = Vec::with_capacity(ids.len());
+        for id in ids {
+            match self.view(tenant, &id) {
+                Ok(view) => out.push(SessionSummary::of(view)),
+                // deleted or expired meanwhile
+                Err(ServiceError::NotFound { .. }) => {}
+                Err(e) => return Err(e),
+            }
+        }
+        Ok(out)
+    }
+
+    /// The grid session `id` runs on now (blocking).
+    pub fn session_map(&self, tenant: &Tenant, id: &str) -> Result<SessionMap, ServiceError> {
+        self.on_current(tenant, id, |s| Ok(Some(s.grid())))
+    }
+
     /// The state of session `id` (blocking: it waits for the session's lock).
     pub fn view(&self, tenant: &Tenant, id: &str) -> Result<SessionView, ServiceError> {
         self.on_current(tenant, id, |s| Ok(Some(s.view())))

@@ -19,7 +19,7 @@ use super::config::MetricsAccess;
 use super::error::path_error;
 use super::json::{is_json, parse_json};
 use super::metrics::{self, Gauges};
-use super::{App, ServiceError, Tenant, Weighed, Work};
+use super::{App, ServiceError, Tenant, Weighed, Work, views};
 use crate::fleet::Event;
 use crate::problem::InstanceSpec;
 
@@ -27,7 +27,7 @@ type Result<T> = std::result::Result<T, ServiceError>;
 
 /// Every route `router` serves, as (method, path); openapi.yaml documents exactly these (a
 /// test checks both against each other and against the running server).
-pub const ROUTES: [(&str, &str); 15] = [
+pub const ROUTES: [(&str, &str); 17] = [
     ("GET", "/healthz"),
     ("GET", "/readyz"),
     ("GET", "/metrics"),
@@ -37,11 +37,13 @@ pub const ROUTES: [(&str, &str); 15] = [
     ("GET", "/v1/policies"),
     ("POST", "/v1/solve"),
     ("POST", "/v1/sessions"),
+    ("GET", "/v1/sessions"),
     ("GET", "/v1/sessions/{id}"),
     ("DELETE", "/v1/sessions/{id}"),
     ("POST", "/v1/sessions/{id}/events"),
     ("GET", "/v1/sessions/{id}/forecast"),
     ("GET", "/v1/sessions/{id}/routes"),
+    ("GET", "/v1/sessions/{id}/map"),
     ("GET", "/v1/sessions/{id}/watch"),
 ];
 
@@ -53,11 +55,12 @@ pub fn router(app: Arc<App>) -> Router {
         .route("/v1/maps/{id}", get(get_map))
         .route("/v1/policies", get(list_policies))
         .route("/v1/solve", post(solve))
-        .route("/v1/sessions", post(create_session))
-        .route("/v1/sessions/{id}", get(get_session).delete(delete_session))
+        .route("/v1/sessions", post(create_session).get(views::list_sessions))
+        .route("/v1/sessions/{id}", get(views::get_session).delete(delete_session))
         .route("/v1/sessions/{id}/events", post(post_event))
-        .route("/v1/sessions/{id}/forecast", get(get_forecast))
-        .route("/v1/sessions/{id}/routes", get(get_routes))
+        .route("/v1/sessions/{id}/forecast", get(views::get_forecast))
+        .route("/v1/sessions/{id}/routes", get(views::get_routes))
+        .route("/v1/sessions/{id}/map", get(views::get_session_map))
         .route("/v1/sessions/{id}/watch", get(super::sse::watch))
         .layer(middleware::from_fn_with_state(app.clone(), admitted))
         .layer(middleware::from_fn_with_state(app.clone(), buffered))
@@ -67,6 +70,7 @@ pub fn router(app: Arc<App>) -> Router {
         .route("/readyz", get(readyz))
         .route("/metrics", get(render_metrics))
         .merge(api)
+        .merge(super::ui::routes())
         .fallback(not_found)
         .layer(axum::extract::DefaultBodyLimit::max(limits.body_bytes))
         .layer(middleware::from_fn(method_not_allowed))
@@ -393,31 +397,6 @@ async fn post_event(
     let assignments =
         app.clone().exec.blocking(Work::Decision, move || app.event(&tenant, &id, event_id, event)).await?;
     Ok(Json(json!({"assignments": assignments})))
-}
-
-async fn get_session(
-    State(app): State<Arc<App>>,
-    Extension(tenant): Extension<Tenant>,
-    Path(id): Path<String>,
-) -> Result<Json<super::SessionView>> {
-    // the session's lock is a blocking one: taken on the pool, never on the executor
-    Ok(Json(app.clone().exec.blocking(Work::Decision, move || app.view(&tenant, &id)).await?))
-}
-
-async fn get_forecast(
-    State(app): State<Arc<App>>,
-    Extension(tenant): Extension<Tenant>,
-    Path(id): Path<String>,
-) -> Result<Json<crate::fleet::Forecast>> {
-    Ok(Json(app.clone().exec.blocking(Work::Bulk, move || app.forecast(&tenant, &id)).await?))
-}
-
-async fn get_routes(
-    State(app): State<Arc<App>>,
-    Extension(tenant): Extension<Tenant>,
-    Path(id): Path<String>,
-) -> Result<Json<super::Routes>> {
-    Ok(Json(app.clone().exec.blocking(Work::Decision, move || app.routes(&tenant, &id)).await?))
 }
 
 async fn delete_session(

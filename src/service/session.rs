@@ -1,7 +1,7 @@
 //! A live session: a [`Fleet`] (the domain: instance, progress, events) with what serving it
 //! needs beside: its id, its map entry, and the policy it was created with.
 
-use std::collections::HashMap;
+use std::collections::{BTreeSet, HashMap};
 use std::sync::Arc;
 
 use serde::Serialize;
@@ -11,7 +11,7 @@ use super::{Limits, ServiceError, Tenant, metrics};
 use crate::fleet::{Assignment, Event, Fleet, FleetLimits, RobotRoute, RobotView};
 use crate::map::{Cell, DistanceCache};
 use crate::policy::{Policy, PolicyError};
-use crate::problem::Instance;
+use crate::problem::{Instance, Task};
 use crate::sim::{Schedule, SimState};
 use crate::store::EventRecord;
 
@@ -26,9 +26,30 @@ pub struct SessionView {
     /// The map revision the session's distances come from.
     pub map_revision: String,
     pub policy: String,
+    /// The latest time an accepted event carried (the fleet's clock; 0 before any).
+    pub time: f64,
+    /// How many events the session accepted.
+    pub seq: u64,
+    /// How long the policy took over its last decision, in this process (none yet: null).
+    pub last_decision_ms: Option<f64>,
     pub pending_tasks: usize,
     pub robots: Vec<RobotView>,
+    /// Every task of the session (cancelled ones leave).
+    pub tasks: Vec<Task>,
     pub schedule: Schedule,
+}
+
+/// The grid a session runs on now (`GET /v1/sessions/{id}/map`), for drawing it.
+#[derive(Debug, Clone, Serialize)]
+pub struct SessionMap {
+    pub map_id: String,
+    pub revision: String,
+    pub width: u32,
+    pub height: u32,
+    /// One string per row, top to bottom: `.` free, `@` blocked.
+    pub rows: Vec<String>,
+    /// Cells this session's `cells_changed` events blocked (and did not free since).
+    pub blocked_by_events: Vec<Cell>,
 }
 
 pub struct Session {
@@ -45,6 +66,9 @@ pub struct Session {
     max_event_ids: usize,
     /// Accepted events so far: the next one is number `seq + 1` of the session's log.
     seq: u64,
+    /// The latest time an accepted event carried, and the cells its events blocked.
+    clock: f64,
+    blocked: BTreeSet<Cell>,
 }
 
 impl Session {
@@ -58,13 +82,16 @@ impl Session {
         policy: Box<dyn Policy>,
         limits: &Limits,
     ) -> Result<(Self, Vec<Assignment>), ServiceError> {
-        let mut policy = Timed(policy);
+        let mut policy = Timed(policy, None);
         let routing = map.routing(instance.connectivity).clone();
         let max_event_ids = limits.event_ids;
         let limits = FleetLimits { robots: limits.robots, tasks: limits.tasks };
         let (fleet, first) = Fleet::start(instance, routing, limits, &mut policy)?;
         let replies = HashMap::new();
-        Ok((Self { id, tenant, map, policy_name, fleet, policy, replies, max_event_ids, seq: 0 }, first))
+        let (seq, clock, blocked) = (0, 0.0, BTreeSet::new());
+        let session =
+            Self { id, tenant, map, policy_name, fleet, policy, replies, max_event_ids, seq, clock, blocked };
+        Ok((session, first))
     }
 
     /// The session a log rebuilt ([`Fleet::restore`]), deciding with `policy` from now on; the
@@ -79,8 +106,25 @@ impl Session {
         let replies = (log.iter())
             .filter_map(|e| Some((e.event_id.clone()?, (e.event.clone(), e.reply.clone()))))
             .collect();
-        let (policy, max_event_ids, seq) = (Timed(policy), limits.event_ids, log.len() as u64);
-        Self { id, tenant, map, policy_name, fleet, policy, replies, max_event_ids, seq }
+        let (policy, max_event_ids, seq) = (Timed(policy, None), limits.event_ids, log.len() as u64);
+        let (clock, blocked) = (0.0, BTreeSet::new());
+        let mut session =
+            Self { id, tenant, map, policy_name, fleet, policy, replies, max_event_ids, seq, clock, blocked };
+        for e in log {
+            session.observe(&e.event);
+        }
+        session
+    }
+
+    /// Follows an accepted event's clock and cell changes.
+    fn observe(&mut self, event: &Event) {
+        self.clock = self.clock.max(event.time());
+        if let Event::CellsChanged { blocked, freed, .. } = event {
+            self.blocked.extend(blocked);
+            for c in freed {
+                self.blocked.remove(c);
+            }
+        }
     }
 
     /// The session, to its tenant; to any other, not found (as if it did not exist).
@@ -142,7 +186,9 @@ impl Session {
         let routing = map.routing(self.fleet.instance().connectivity).clone();
         self.map = map;
         let seen = event_id.map(|id| (id, event.clone()));
+        let observed = event.clone();
         let reply = self.fleet.apply(event, routing, cache, &mut self.policy)?;
+        self.observe(&observed);
         self.seq += 1;
         if let Some((id, event)) = seen {
             self.replies.insert(id, (event, reply.clone()));
@@ -172,15 +218,35 @@ impl Session {
             map_id: self.map.public_id().to_string(),
             map_revision: format!("{:016x}", self.fleet.revision()),
             policy: self.policy_name.clone(),
+            time: self.clock,
+            seq: self.seq,
+            last_decision_ms: self.policy.1.map(|d| d.as_secs_f64() * 1e3),
             pending_tasks: self.fleet.pending_count(),
             robots: self.fleet.robots(),
+            tasks: self.fleet.instance().tasks.clone(),
             schedule: self.fleet.schedule(self.policy.name()),
+        }
+    }
+
+    /// The grid the session runs on now.
+    pub fn grid(&self) -> SessionMap {
+        let grid = self.fleet.grid();
+        let row =
+            |y| (0..grid.width()).map(|x| if grid.is_free(Cell::new(x, y)) { '.' } else { '@' }).collect();
+        SessionMap {
+            map_id: self.map.public_id().to_string(),
+            revision: format!("{:016x}", self.fleet.revision()),
+            width: grid.width(),
+            height: grid.height(),
+            rows: (0..grid.height()).map(row).collect(),
+            blocked_by_events: self.blocked.iter().copied().collect(),
         }
     }
 }
 
-/// The session's policy, each decision timed into the decision-latency histogram.
-struct Timed(Box<dyn Policy>);
+/// The session's policy, each decision timed into the decision-latency histogram; the last
+/// one's time is kept for the session's view.
+struct Timed(Box<dyn Policy>, Option<std::time::Duration>);
 
 impl Policy for Timed {
     fn name(&self) -> &str {
@@ -190,7 +256,9 @@ impl Policy for Timed {
     fn choose(&mut self, state: &SimState<'_>, robot: usize) -> Result<Option<usize>, PolicyError> {
         let started = std::time::Instant::now();
         let choice = self.0.choose(state, robot);
-        metrics::observe_decision(started.elapsed());
+        let took = started.elapsed();
+        metrics::observe_decision(took);
+        self.1 = Some(took);
         choice
     }
 }

@@ -308,6 +308,13 @@ impl Store {
         Ok((seq, head.map(|h| parse_revision(&h)).transpose().map_err(StoreError::Corrupt)?))
     }
 
+    /// Tenant `tenant`'s sessions, oldest first.
+    pub async fn session_ids(&self, tenant: &str) -> Result<Vec<String>, StoreError> {
+        let q = sqlx::query("SELECT id FROM sessions WHERE tenant = $1 ORDER BY created_ms, id").bind(tenant);
+        let rows = q.fetch_all(&self.pool).await?;
+        Ok(rows.iter().map(|r| r.try_get(0)).collect::<Result<_, _>>()?)
+    }
+
     /// Stored sessions: all of them, or one tenant's.
     pub async fn session_count(&self, tenant: Option<&str>) -> Result<u64, StoreError> {
         let row = match tenant {

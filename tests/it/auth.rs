@@ -92,6 +92,9 @@ fn keys_name_tenants_and_a_tenant_sees_only_its_own_sessions() {
         for (method, path, body) in [
             ("GET", format!("/v1/sessions/{id}"), None),
             ("POST", format!("/v1/sessions/{id}/events"), Some(&idle)),
+            ("GET", format!("/v1/sessions/{id}/map"), None),
+            ("GET", format!("/v1/sessions/{id}/forecast"), None),
+            ("GET", format!("/v1/sessions/{id}/watch"), None),
             ("DELETE", format!("/v1/sessions/{id}"), None),
         ] {
             let r = call(s, method, &path, Some(&globex), body);
@@ -100,6 +103,14 @@ fn keys_name_tenants_and_a_tenant_sees_only_its_own_sessions() {
         }
         let own = call(s, "GET", &format!("/v1/sessions/{id}"), Some(&acme), None);
         assert_eq!(own.status, 200, "acme sees its session: {:?}", own.body);
+        // each tenant lists its own sessions only (from the store, whichever process holds them)
+        let listed = |key: &str| -> Vec<Value> {
+            let r = call(s, "GET", "/v1/sessions", Some(key), None);
+            assert_eq!(r.status, 200, "{:?}", r.body);
+            r.body["sessions"].as_array().unwrap().iter().map(|s| s["id"].clone()).collect()
+        };
+        assert_eq!(listed(&acme), vec![json!(id)]);
+        assert_eq!(listed(&globex), Vec::<Value>::new());
     };
     check_tenancy(&s);
 

@@ -28,4 +28,5 @@ mod store;
 mod structure;
 mod telemetry;
 mod tls;
+mod views;
 mod watch;

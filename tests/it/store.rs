@@ -111,7 +111,13 @@ fn sessions_maps_and_event_ids_survive_a_restart() {
     assert_eq!(s.get(&format!("/v1/sessions/{}", gone.as_str().unwrap())).status, 404);
     for (policy, mut d, before) in drivers {
         let path = format!("/v1/sessions/{}", d.id);
-        assert_eq!(s.get(&path).body, before, "{policy}: the session is as it was");
+        // the last decision's latency is this process's own measurement: none yet after a restart
+        let (mut now, mut before) = (s.get(&path).body, before);
+        assert!(before["last_decision_ms"].as_f64().is_some() && now["last_decision_ms"].is_null());
+        for v in [&mut now, &mut before] {
+            v.as_object_mut().unwrap().remove("last_decision_ms");
+        }
+        assert_eq!(now, before, "{policy}: the session is as it was");
         // a retry of the last acknowledged event is answered from the log
         let (e, answer) = d.acknowledged.last().unwrap().clone();
         let again = s.post(&format!("{path}/events"), &e);
