@@ -1,7 +1,8 @@
 #!/usr/bin/env python3
 """The cost of a session forecast (docs/BENCHMARKS.md, issue 19): a session per (size, policy) on a
-running `mrta serve` at http://127.0.0.1:18282 (memory store), then 20 GET .../forecast and 20 GET
-of the session itself, timed from the client. Usage: benches/forecast.py (after cargo build --release)."""
+running `mrta serve` at http://127.0.0.1:18282 (memory store), then 8 rounds of an event and two
+GET .../forecast (a rollout, then the forecast kept for that state), and 20 GET of the session
+itself, timed from the client. Usage: benches/forecast.py (after cargo build --release)."""
 import json, subprocess, sys, time, urllib.request, statistics, os, tempfile
 base = "http://127.0.0.1:18282"
 def call(method, path, body=None):
@@ -18,11 +19,18 @@ for robots, tasks in [(7, 100), (35, 500)]:
     for policy in ["edf", "e2an-basic"]:
         body["policy"] = policy
         sid = call("POST", "/v1/sessions", body)["id"]
-        ms = []
-        for _ in range(21):
-            t = time.perf_counter(); f = call("GET", f"/v1/sessions/{sid}/forecast"); ms.append((time.perf_counter() - t) * 1e3)
-        ms = ms[1:]
+        # each round: an event (a new task) makes the state new, then two forecasts of it,
+        # the first a rollout, the second the kept one
+        rollout, kept = [], []
+        for k in range(8):
+            if k:
+                call("POST", f"/v1/sessions/{sid}/events", {"type": "task_added", "time": 0.5 * k,
+                     "task": {"id": f"extra-{k}", "cell": [1, 1], "workload": 5.0, "payload": 0, "deadline": 900.0}})
+            for out in (rollout, kept):
+                t = time.perf_counter(); f = call("GET", f"/v1/sessions/{sid}/forecast"); out.append((time.perf_counter() - t) * 1e3)
+        ms = rollout[1:]
         view = []
         for _ in range(20):
             t = time.perf_counter(); call("GET", f"/v1/sessions/{sid}"); view.append((time.perf_counter() - t) * 1e3)
-        print(f"{robots}/{tasks} {policy}: forecast p50 {statistics.median(ms):.2f} ms max {max(ms):.2f} ms ({len(f['tasks'])} tasks forecast); GET session p50 {statistics.median(view):.2f} ms", flush=True)
+        print(f"{robots}/{tasks} {policy}: forecast p50 {statistics.median(ms):.2f} ms max {max(ms):.2f} ms ({len(f['tasks'])} tasks forecast); "
+              f"kept (same state) p50 {statistics.median(kept):.2f} ms; GET session p50 {statistics.median(view):.2f} ms", flush=True)

@@ -283,7 +283,7 @@ impl Allocator for Grpc {
         let tenant = tenant_of(&request)?;
         let id = request.into_inner().session_id;
         let f = guarded(&self.app, Ok(move |app: &App| app.forecast(&tenant, &id)), Work::Bulk).await?;
-        Ok(Response::new(forecast(f)))
+        Ok(Response::new(forecast(std::sync::Arc::unwrap_or_clone(f))))
     }
 
     type StreamStream = ReplyStream;

@@ -1,5 +1,7 @@
 //! Reading a session without changing it: its state, its forecast and its robots' routes.
 
+use std::sync::Arc;
+
 use serde::Serialize;
 
 use super::session::SessionMap;
@@ -83,12 +85,26 @@ impl App {
 
     /// The forecast of session `id` (blocking): its own policy, a fresh copy from the catalog,
     /// plays the rest of the episode on a copy of its fleet, made under the session's lock and
-    /// played after it, so that events to the session need not wait for a forecast.
-    pub fn forecast(&self, tenant: &Tenant, id: &str) -> Result<Forecast, ServiceError> {
-        let (fleet, policy) =
-            self.on_current(tenant, id, |s| Ok(Some((s.fleet_copy(), s.policy_name.clone()))))?;
+    /// played after it, so that events to the session need not wait for a forecast. It is kept
+    /// until the session's next event: every viewer of a state shares one rollout.
+    pub fn forecast(&self, tenant: &Tenant, id: &str) -> Result<Arc<Forecast>, ServiceError> {
+        let (seq, work) = self.on_current(tenant, id, |s| {
+            let kept = s.forecast.as_ref().filter(|(seq, _)| *seq == s.seq()).map(|(_, f)| f.clone());
+            Ok(Some((s.seq(), kept.ok_or_else(|| (s.fleet_copy(), s.policy_name.clone())))))
+        })?;
+        let (fleet, policy) = match work {
+            Ok(kept) => return Ok(kept),
+            Err(work) => work,
+        };
         let (_, mut policy) = self.catalog.build(Some(&policy), 0)?;
-        Ok(fleet.forecast(policy.as_mut())?)
+        let forecast = Arc::new(fleet.forecast(policy.as_mut())?);
+        self.on_current(tenant, id, |s| {
+            if s.seq() == seq {
+                s.forecast = Some((seq, forecast.clone()));
+            }
+            Ok(Some(()))
+        })?;
+        Ok(forecast)
     }
 
     /// Every robot's current route in session `id` (blocking; the fields are cached).

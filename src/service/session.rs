@@ -8,7 +8,7 @@ use serde::Serialize;
 
 use super::maps::MapEntry;
 use super::{Limits, ServiceError, Tenant, metrics};
-use crate::fleet::{Assignment, Event, Fleet, FleetLimits, RobotRoute, RobotView};
+use crate::fleet::{Assignment, Event, Fleet, FleetLimits, Forecast, RobotRoute, RobotView};
 use crate::map::{Cell, DistanceCache};
 use crate::policy::{Policy, PolicyError};
 use crate::problem::{Instance, Task};
@@ -69,6 +69,8 @@ pub struct Session {
     /// The latest time an accepted event carried, and the cells its events blocked.
     clock: f64,
     blocked: BTreeSet<Cell>,
+    /// The last forecast, with the `seq` it was made at: until the next event it stands.
+    pub forecast: Option<(u64, Arc<Forecast>)>,
 }
 
 impl Session {
@@ -84,13 +86,12 @@ impl Session {
     ) -> Result<(Self, Vec<Assignment>), ServiceError> {
         let mut policy = Timed(policy, None);
         let routing = map.routing(instance.connectivity).clone();
-        let max_event_ids = limits.event_ids;
-        let limits = FleetLimits { robots: limits.robots, tasks: limits.tasks };
-        let (fleet, first) = Fleet::start(instance, routing, limits, &mut policy)?;
-        let replies = HashMap::new();
-        let (seq, clock, blocked) = (0, 0.0, BTreeSet::new());
-        let session =
-            Self { id, tenant, map, policy_name, fleet, policy, replies, max_event_ids, seq, clock, blocked };
+        let fleet_limits = FleetLimits { robots: limits.robots, tasks: limits.tasks };
+        let (fleet, first) = Fleet::start(instance, routing, fleet_limits, &mut policy)?;
+        // a session with an empty log, its first decisions timed
+        let Timed(policy, last) = policy;
+        let mut session = Self::restored((id, tenant, map, policy_name), fleet, policy, &[], limits);
+        session.policy.1 = last;
         Ok((session, first))
     }
 
@@ -107,9 +108,21 @@ impl Session {
             .filter_map(|e| Some((e.event_id.clone()?, (e.event.clone(), e.reply.clone()))))
             .collect();
         let (policy, max_event_ids, seq) = (Timed(policy, None), limits.event_ids, log.len() as u64);
-        let (clock, blocked) = (0.0, BTreeSet::new());
-        let mut session =
-            Self { id, tenant, map, policy_name, fleet, policy, replies, max_event_ids, seq, clock, blocked };
+        let (clock, blocked, forecast) = (0.0, BTreeSet::new(), None);
+        let mut session = Self {
+            id,
+            tenant,
+            map,
+            policy_name,
+            fleet,
+            policy,
+            replies,
+            max_event_ids,
+            seq,
+            clock,
+            blocked,
+            forecast,
+        };
         for e in log {
             session.observe(&e.event);
         }

@@ -33,7 +33,8 @@ pub async fn get_forecast(
     Extension(tenant): Extension<Tenant>,
     Path(id): Path<String>,
 ) -> Result<Json<crate::fleet::Forecast>> {
-    Ok(Json(app.clone().exec.blocking(Work::Bulk, move || app.forecast(&tenant, &id)).await?))
+    let forecast = app.clone().exec.blocking(Work::Bulk, move || app.forecast(&tenant, &id)).await?;
+    Ok(Json(Arc::unwrap_or_clone(forecast)))
 }
 
 pub async fn get_routes(

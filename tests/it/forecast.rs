@@ -121,3 +121,32 @@ fn each_robot_on_a_task_has_a_shortest_route_to_it() {
     let missing = s.get("/v1/sessions/s-nosuchsession/routes");
     assert_eq!(missing.status, 404);
 }
+
+#[test]
+fn a_forecast_is_kept_until_the_next_event_and_no_longer() {
+    let s = spawn(|_| {});
+    let (body, _) = instance("maze-100-c10", 3, 30, 43);
+    let created = s.post("/v1/sessions", &with(body, "policy", json!("edf")));
+    let id = created.body["id"].as_str().unwrap();
+    let path = format!("/v1/sessions/{id}/forecast");
+    let first = s.get(&path).body;
+    assert_eq!(s.get(&path).body, first, "the same state, the same forecast");
+    // the first robot to finish reports idle: the task it gets leaves the forecast
+    let a = created.body["assignments"].as_array().unwrap().iter().find(|a| a["task"].is_string()).unwrap();
+    let idle = json!({"type": "idle", "robot": a["robot"], "time": a["finish"]});
+    let reply = s.post(&format!("/v1/sessions/{id}/events"), &idle);
+    assert_eq!(reply.status, 200, "{:?}", reply.body);
+    let given = reply.body["assignments"][0]["task"].as_str().unwrap();
+    let tasks = |f: &Value| {
+        f["tasks"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|t| t["task"].as_str().unwrap().to_string())
+            .collect::<Vec<_>>()
+    };
+    assert!(tasks(&first).contains(&given.to_string()));
+    let after = s.get(&path).body;
+    assert!(!tasks(&after).contains(&given.to_string()), "{given} is current now, not forecast");
+    assert_eq!(tasks(&after).len() + 1, tasks(&first).len());
+}

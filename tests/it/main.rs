@@ -3,6 +3,7 @@
 mod auth;
 mod bad_input;
 mod batching;
+mod browser;
 mod budget;
 mod cli;
 mod deploy;
