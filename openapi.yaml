@@ -313,7 +313,8 @@ paths:
         is `seq`; a retried event is not a change); `resync` `{reason}` when the viewer missed
         changes (it fell behind limits.watch_buffer, reconnected with an older `Last-Event-ID`,
         or another replica accepted events, seen within 5 s): read the session again; `gone`
-        when the session is deleted or expires and `closing` when the server shuts down, after
+        when the session is deleted or expires and `closing` when the server shuts down or the
+        stream's time is up (limits.watch_lifetime_s, an hour: reconnect with Last-Event-ID), after
         which the stream ends. A slow viewer never slows the session. At most limits.viewers
         streams are open at once (past it, 503 with Retry-After).
       parameters:
@@ -329,7 +330,14 @@ paths:
           description: The stream of changes
           content:
             text/event-stream:
-              schema: {type: string}
+              schema:
+                type: object
+                description: One server-sent event; `data` is JSON as described above
+                required: [event, data]
+                properties:
+                  event: {type: string, enum: [hello, change, resync, gone, closing]}
+                  data: {type: string}
+                  id: {type: string}
         "400": {$ref: "#/components/responses/Error"}
         "404": {$ref: "#/components/responses/Error"}
         "503": {$ref: "#/components/responses/Error"}

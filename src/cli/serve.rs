@@ -27,7 +27,8 @@ pub struct ServeArgs {
     /// TOML file with any of: http, grpc, maps_dir, models_dir, session_ttl_s, cache_mb,
     /// json_logs, shutdown_grace_s, device, store, keys_file, insecure_no_auth, metrics_access,
     /// tls_cert, tls_key, [batch] max, max_delay_us, [limits] body_bytes, map_side, robots, tasks, sessions, event_ids,
-    /// concurrency, request_timeout_ms, body_timeout_ms, header_timeout_ms, connections,
+    /// concurrency, request_timeout_ms, body_timeout_ms, header_timeout_ms, connections, viewers,
+    /// watch_buffer, watch_lifetime_s,
     /// [memory] request_mb, in_flight_mb, sessions_mb, [quotas] sessions, maps, map_mb,
     /// events_per_s, events_burst, [quotas.tenant.NAME] (the same keys, for one tenant).
     #[arg(long, env = "MRTA_CONFIG")]

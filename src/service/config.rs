@@ -106,6 +106,9 @@ pub struct Limits {
     pub viewers: usize,
     /// Changes buffered per watched session; a viewer further behind is told to resync.
     pub watch_buffer: usize,
+    /// Longest a watch stream stays open, in seconds; then it ends with `closing` and the
+    /// client reconnects (with Last-Event-ID), perhaps to another replica.
+    pub watch_lifetime_s: u64,
 }
 
 impl Default for ServiceConfig {
@@ -150,6 +153,7 @@ impl Default for Limits {
             connections: 1024,
             viewers: 256,
             watch_buffer: 64,
+            watch_lifetime_s: 3600,
         }
     }
 }

@@ -4,7 +4,8 @@
 //! - `change` `{"seq", "event", "assignments"}` (its SSE `id` is `seq`) per accepted event;
 //! - `resync` `{"reason"}`: the viewer missed changes (it fell behind the buffer, it reconnected
 //!   with an older `Last-Event-ID`, or another replica accepted events): read the session again;
-//! - `gone` when the session is deleted, `closing` when the server shuts down; the stream ends.
+//! - `gone` when the session is deleted, `closing` when the server shuts down or the stream's
+//!   time (limits.watch_lifetime_s) is up; the stream ends.
 //!
 //! The stream is fed by its own task through a small channel: the fleet never waits on it.
 
@@ -70,7 +71,8 @@ async fn feed(
     let mut check = tokio::time::interval(CHECK_EVERY);
     check.tick().await;
     let stopped = app.watchers.stopped();
-    tokio::pin!(stopped);
+    let lifetime = tokio::time::sleep(Duration::from_secs(app.config.limits.watch_lifetime_s.max(1)));
+    tokio::pin!(stopped, lifetime);
     enum Next {
         Message(Message),
         Check,
@@ -81,6 +83,8 @@ async fn feed(
             m = viewer.next() => Next::Message(m),
             _ = check.tick() => Next::Check,
             () = &mut stopped => Next::End(Some(message("closing", json!({"reason": "the server is shutting down"})))),
+            () = &mut lifetime => Next::End(Some(message("closing", json!({"reason": "the stream's time is up \
+                (limits.watch_lifetime_s): reconnect with Last-Event-ID"})))),
             () = tx.closed() => Next::End(None),
         };
         // the message, and whether the stream ends with it

@@ -16,7 +16,10 @@ work=$(mktemp -d)
 trap 'kill "${pid:-}" 2>/dev/null || true; rm -rf "$work"' EXIT
 key=$("$bin" keys new --tenant contract --file "$work/keys.toml" | tail -n 1)
 port=$(python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])')
-"$bin" serve --http "127.0.0.1:$port" --grpc 127.0.0.1:0 --store memory --keys "$work/keys.toml" \
+# watch streams end after a second, as a client would reconnect (Schemathesis reads a stream
+# until it ends)
+printf '[limits]\nwatch_lifetime_s = 1\n' >"$work/config.toml"
+"$bin" serve --config "$work/config.toml" --http "127.0.0.1:$port" --grpc 127.0.0.1:0 --store memory --keys "$work/keys.toml" \
     --maps-dir maps --models-dir models >"$work/server.log" 2>&1 &
 pid=$!
 for _ in $(seq 100); do

@@ -224,3 +224,20 @@ fn viewers_are_bounded_checked_and_end_with_the_server() {
     assert_eq!(closing.event, "closing", "{closing:?}");
     assert!(started.elapsed() < Duration::from_secs(10), "shutdown waited on a viewer");
 }
+
+#[test]
+fn a_stream_ends_when_its_time_is_up_and_a_reconnect_goes_on() {
+    let s = spawn(|c| c.limits.watch_lifetime_s = 1);
+    let (id, first) = session(&s, 8);
+    let watch = Watch::open(&s.base, &id, &[]);
+    assert_eq!(watch.next().event, "hello");
+    let closing = watch.next();
+    assert_eq!(closing.event, "closing", "{closing:?}");
+    assert!(closing.data["reason"].as_str().unwrap().contains("limits.watch_lifetime_s"), "{closing:?}");
+    assert!(watch.ended());
+    // meanwhile an event: the reconnect says so
+    assert_eq!(s.post(&format!("/v1/sessions/{id}/events"), &idle_of(&first)).status, 200);
+    let again = Watch::open(&s.base, &id, &[("Last-Event-ID", "0")]);
+    assert_eq!(again.next().data["seq"], 1);
+    assert_eq!(again.next().event, "resync");
+}
