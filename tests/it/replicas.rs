@@ -231,3 +231,33 @@ async fn a_grpc_stream_goes_on_at_another_replica_after_kill_9() {
     assert_eq!(got.robots, offline(&local, "e2an-basic").robots, "the offline episode");
     tokio::task::spawn_blocking(move || drop(b)).await.unwrap();
 }
+
+#[test]
+fn a_viewer_on_one_replica_hears_of_events_another_accepted() {
+    let Some(store) = database() else { return };
+    let servers = replicas(&store, 2);
+    let (a, b) = (&servers[0].base, &servers[1].base);
+    let (body, _) = instance("maze-100-c10", 3, 20, 83);
+    let created = post(a, "/v1/sessions", &with(body, "policy", json!("edf")));
+    assert_eq!(created.status, 201, "{:?}", created.body);
+    let id = created.body["id"].as_str().unwrap();
+    let watch = crate::watch::Watch::open(a, id, &[]);
+    assert_eq!(watch.next().event, "hello");
+    let first =
+        created.body["assignments"].as_array().unwrap().iter().find(|a| a["task"].is_string()).unwrap();
+    let idle = json!({"type": "idle", "robot": first["robot"], "time": first["finish"]});
+    let on_b = post(b, &format!("/v1/sessions/{id}/events"), &idle);
+    assert_eq!(on_b.status, 200, "{:?}", on_b.body);
+    // A learns of it at its next check (every 5 s) and says so
+    let resync = watch.next();
+    assert_eq!(resync.event, "resync", "{resync:?}");
+    assert!(resync.data["reason"].as_str().unwrap().contains("another replica"), "{resync:?}");
+    // an event on A itself is a change, numbered after B's
+    let a_view = reply(agent().get(&format!("{a}/v1/sessions/{id}")).call());
+    assert_eq!(a_view.body["seq"], 1, "A reads B's event from the store");
+    let next = on_b.body["assignments"][0].clone();
+    let idle = json!({"type": "idle", "robot": next["robot"], "time": next["finish"]});
+    assert_eq!(post(a, &format!("/v1/sessions/{id}/events"), &idle).status, 200);
+    let change = watch.next();
+    assert_eq!((change.event.as_str(), &change.data["seq"]), ("change", &json!(2)), "{change:?}");
+}
