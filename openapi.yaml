@@ -490,6 +490,21 @@ components:
         workload: {type: number, minimum: 1.0e-6, maximum: 1.0e9}
         payload: {type: integer, minimum: 0}
         deadline: {type: number, minimum: 1.0e-6, maximum: 1.0e12}
+        robots: {$ref: "#/components/schemas/AllowedRobots"}
+        priority: {$ref: "#/components/schemas/Priority"}
+    AllowedRobots:
+      type: array
+      minItems: 1
+      uniqueItems: true
+      items: {type: string}
+      nullable: true
+      description: "Only these robots (ids of the session's robots) may take the task; one id pins it to that robot. Absent or null: any robot equipped for its payload. A task none of whose robots can serve it is unservable (a warning), like one no robot is equipped for."
+    Priority:
+      type: number
+      minimum: 1.0e-6
+      maximum: 1.0e6
+      default: 1
+      description: "The task's weight in weighted_success_rate. The heuristics use it (EDF breaks deadline ties by it, BiG-MRTA's incentive scales with it, the rollout and the anytime search count on-time tasks by it); the learned models ignore it."
     InstanceRequest:
       type: object
       required: [map_id, speed, payload_types, robots, tasks]
@@ -519,7 +534,7 @@ components:
         on_time: {type: boolean}
     Schedule:
       type: object
-      required: [policy, robots, unassigned, success, tasks, success_rate, reward]
+      required: [policy, robots, unassigned, success, tasks, success_rate, weighted_success_rate, reward]
       properties:
         policy: {type: string}
         robots:
@@ -534,6 +549,7 @@ components:
         success: {type: integer}
         tasks: {type: integer}
         success_rate: {type: number}
+        weighted_success_rate: {type: number, description: "The priorities of the tasks done on time over the sum of every task's priority; success_rate when every priority is 1"}
         reward: {type: number}
         search:
           type: object
@@ -690,6 +706,7 @@ components:
         - {$ref: "#/components/schemas/RobotJoinedEvent"}
         - {$ref: "#/components/schemas/RobotLeftEvent"}
         - {$ref: "#/components/schemas/CapacityChangedEvent"}
+        - {$ref: "#/components/schemas/TaskConstraintsChangedEvent"}
         - {$ref: "#/components/schemas/CellsChangedEvent"}
       discriminator: {propertyName: type}
     EventId:
@@ -754,6 +771,17 @@ components:
         time: {type: number, minimum: 0, maximum: 1.0e12}
         robot: {type: string}
         capacity: {type: array, items: {type: number, minimum: 0, maximum: 1.0e9}}
+    TaskConstraintsChangedEvent:
+      type: object
+      description: "A pending task's constraints are set anew (409 when it is already assigned): robots (absent or null: any robot equipped for it) and priority (absent: 1) replace what the task had. Robots waiting with nothing to do may take it at once."
+      required: [type, time, task]
+      properties:
+        type: {type: string, enum: [task_constraints_changed]}
+        event_id: {$ref: "#/components/schemas/EventId"}
+        time: {type: number, minimum: 0, maximum: 1.0e12}
+        task: {type: string, description: The task id}
+        robots: {$ref: "#/components/schemas/AllowedRobots"}
+        priority: {$ref: "#/components/schemas/Priority"}
     CellsChangedEvent:
       type: object
       description: |

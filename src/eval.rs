@@ -68,6 +68,7 @@ pub struct EvalSummary {
     pub dir: String,
     pub instances: usize,
     pub success_rate: Summary,
+    pub weighted_success_rate: Summary,
     pub reward: Summary,
     pub decisions_per_second: f64,
 }
@@ -124,10 +125,13 @@ pub fn evaluate_set<E: std::fmt::Display>(
         r.map_err(|source| EvalError::Output { file: file.to_path_buf(), source })
     };
     if let Some((file, w)) = csv_out.as_mut() {
-        written(file, writeln!(w, "instance,tasks,success,success_rate,reward,unassigned,ms"))?;
+        written(
+            file,
+            writeln!(w, "instance,tasks,success,success_rate,weighted_success_rate,reward,unassigned,ms"),
+        )?;
     }
     let cache = DistanceCache::new(out.cache_mb << 20);
-    let (mut rates, mut rewards) = (Vec::new(), Vec::new());
+    let (mut rates, mut weighted, mut rewards) = (Vec::new(), Vec::new(), Vec::new());
     let (mut decisions, mut solve_time) = (0usize, 0.0f64);
     for (i, file) in files.iter().enumerate() {
         let instance = load_instance(file, &cache)?;
@@ -143,10 +147,11 @@ pub fn evaluate_set<E: std::fmt::Display>(
             let name = file.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
             let row = writeln!(
                 w,
-                "{name},{},{},{},{},{},{:.3}",
+                "{name},{},{},{},{},{},{},{:.3}",
                 schedule.tasks,
                 schedule.success,
                 schedule.success_rate,
+                schedule.weighted_success_rate,
                 schedule.reward,
                 schedule.unassigned.len(),
                 secs * 1e3
@@ -158,6 +163,7 @@ pub fn evaluate_set<E: std::fmt::Display>(
             written(out, line.and_then(|()| writeln!(w)))?;
         }
         rates.push(schedule.success_rate);
+        weighted.push(schedule.weighted_success_rate);
         rewards.push(schedule.reward);
         step();
     }
@@ -171,6 +177,7 @@ pub fn evaluate_set<E: std::fmt::Display>(
         dir: dir.display().to_string(),
         instances: files.len(),
         success_rate: of(&rates)?,
+        weighted_success_rate: of(&weighted)?,
         reward: of(&rewards)?,
         decisions_per_second: decisions as f64 / solve_time.max(1e-12),
     })

@@ -36,6 +36,8 @@ pub fn solve_request(spec: &InstanceSpec, policy: Option<&str>) -> SolveRequest 
                 workload: t.workload,
                 payload: t.payload as u32,
                 deadline: t.deadline,
+                robots: t.robots.clone().unwrap_or_default(),
+                priority: (t.priority != 1.0).then_some(t.priority),
             })
             .collect(),
     }

@@ -247,6 +247,8 @@ function describe(change) {
     : e.type === "robot_joined" ? `${e.robot.id} joined`
     : e.type === "robot_left" ? `${e.robot} left`
     : e.type === "capacity_changed" ? `${e.robot} capacity changed`
+    : e.type === "task_constraints_changed"
+      ? `task ${e.task} for ${e.robots ? e.robots.join(", ") : "any robot"}, priority ${e.priority ?? 1}`
     : `${e.blocked?.length ?? 0} cells blocked, ${e.freed?.length ?? 0} freed`;
   const given = change.assignments.filter((a) => a.task).map((a) => `${a.robot} → ${a.task}`);
   return `#${change.seq} t=${fmt(e.time)} ${what}${given.length ? `: ${given.join(", ")}` : ""}`;

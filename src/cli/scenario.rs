@@ -7,7 +7,10 @@ use std::sync::Arc;
 use clap::{Subcommand, ValueEnum};
 use mrta::map::{Connectivity, DistanceCache, RoutingMap, parse_size, read_map, write_map};
 use mrta::policy::Heuristic;
-use mrta::problem::{BASIC_TYPES, Instance, Preset, SPECIFIC_TYPES, generate_instance, instance_seed};
+use mrta::problem::{
+    BASIC_TYPES, Constraints, Instance, Preset, SPECIFIC_TYPES, bounds, constrain, generate_instance,
+    instance_seed,
+};
 use serde_json::json;
 
 use super::{Result, bad, create_dir, internal, print_json, progress};
@@ -62,6 +65,18 @@ pub enum ScenarioCommand {
         /// Fill the "distances" matrices in every instance.
         #[arg(long)]
         with_distances: bool,
+        /// Restrict this share of the tasks (0 to 1) to a few robots each (a `robots` list of
+        /// 1 to --allowed-max robots equipped for the task). The robots, tasks and distances
+        /// stay those of the same set without it.
+        #[arg(long, default_value_t = 0.0, value_parser = parse_share)]
+        allowed_share: f64,
+        /// The most robots a restricted task allows.
+        #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u32).range(1..))]
+        allowed_max: u32,
+        /// Give each task a priority drawn uniformly from this comma-separated list (e.g.
+        /// 1,2,5); without it every priority is 1.
+        #[arg(long, value_delimiter = ',', value_parser = parse_priority)]
+        priorities: Vec<f64>,
     },
     /// Print the presets' parameters and the constants the trainer shares with this build
     /// (payload types, heuristic names); training/mrta_train/presets.json is this output.
@@ -74,7 +89,21 @@ pub enum ScenarioCommand {
 
 pub fn run(command: ScenarioCommand) -> Result {
     match command {
-        ScenarioCommand::Gen { preset, map, fit, robots, tasks, count, seed, out, with_distances } => {
+        ScenarioCommand::Gen {
+            preset,
+            map,
+            fit,
+            robots,
+            tasks,
+            count,
+            seed,
+            out,
+            with_distances,
+            allowed_share,
+            allowed_max,
+            priorities,
+        } => {
+            let constraints = Constraints { allowed_share, allowed_max: allowed_max as usize, priorities };
             let mut grid = read_map(&map).map_err(bad)?;
             if let Some((w, h)) = fit {
                 grid = grid.fit(w, h);
@@ -94,8 +123,11 @@ pub fn run(command: ScenarioCommand) -> Result {
             let bar = progress(count as u64, "instances");
             for i in 0..count {
                 let seed = instance_seed(seed, i as u64);
-                let spec =
+                let mut spec =
                     generate_instance(preset, &params, routing.grid(), "map.map", seed).map_err(bad)?;
+                if !constraints.is_none() {
+                    constrain(&mut spec, &constraints, seed);
+                }
                 let spec = if with_distances {
                     Instance::new(spec, &routing, &cache).map_err(internal)?.to_spec(true)
                 } else {
@@ -118,6 +150,21 @@ pub fn run(command: ScenarioCommand) -> Result {
             Ok(())
         }
         ScenarioCommand::Presets { json } => presets(json),
+    }
+}
+
+fn parse_share(s: &str) -> std::result::Result<f64, String> {
+    let v: f64 = s.parse().map_err(|_| format!("{s:?} is not a number"))?;
+    if (0.0..=1.0).contains(&v) { Ok(v) } else { Err(format!("must be in [0, 1], got {v}")) }
+}
+
+fn parse_priority(s: &str) -> std::result::Result<f64, String> {
+    let v: f64 = s.trim().parse().map_err(|_| format!("{s:?} is not a number"))?;
+    let (lo, hi) = bounds::PRIORITY;
+    if (lo..=hi).contains(&v) {
+        Ok(v)
+    } else {
+        Err(format!("a priority must be in [{lo:e}, {hi:e}], got {v}"))
     }
 }
 

@@ -4,7 +4,7 @@
 use super::{Assignment, Fleet, FleetError, Member, Result, RobotStatus};
 use crate::map::{Cell, DistanceCache};
 use crate::policy::Policy;
-use crate::problem::{Robot, Task, check_capacity, check_robot, check_task};
+use crate::problem::{Robot, Task, bounds, check_allowed, check_capacity, check_robot, check_task, within};
 use crate::sim::Location;
 
 impl Fleet {
@@ -16,6 +16,7 @@ impl Fleet {
         policy: &mut dyn Policy,
     ) -> Result<Vec<Assignment>> {
         check_task("task", &task, self.routing.grid(), self.instance.payload_types)?;
+        check_allowed("task.robots", task.robots.as_deref(), |id| self.robots.contains_key(id))?;
         if self.instance.tasks.iter().any(|t| t.id == task.id) {
             return Err(FleetError::Duplicate { what: "task", id: task.id });
         }
@@ -26,15 +27,40 @@ impl Fleet {
         self.wake(time, policy)
     }
 
-    pub(super) fn cancel_task(&mut self, task: &str, cache: &DistanceCache) -> Result<Vec<Assignment>> {
+    /// Sets pending task `task`'s `robots` list and priority; robots waiting with nothing to
+    /// do may now take it.
+    pub(super) fn constrain_task(
+        &mut self,
+        time: f64,
+        task: &str,
+        (robots, priority): (Option<Vec<String>>, f64),
+        policy: &mut dyn Policy,
+    ) -> Result<Vec<Assignment>> {
+        let t = self.pending_task(task, "changed")?;
+        within("priority", priority, bounds::PRIORITY)?;
+        check_allowed("robots", robots.as_deref(), |id| self.robots.contains_key(id))?;
+        let edited = &mut self.instance.tasks[t];
+        (edited.robots, edited.priority) = (robots, priority);
+        // the edge set changed: policies start their caches over
+        self.renew();
+        self.wake(time, policy)
+    }
+
+    /// The index of `task`, refused unless it is pending (`what` says what was tried).
+    fn pending_task(&self, task: &str, what: &str) -> Result<usize> {
         let t = (self.instance.tasks.iter().position(|x| x.id == task))
             .ok_or_else(|| FleetError::NotFound { what: "task", id: task.to_string() })?;
         if !self.progress.is_pending(t) {
             return Err(FleetError::conflict(
                 "task",
-                format!("task {task:?} is already assigned; only a pending task can be cancelled"),
+                format!("task {task:?} is already assigned; only a pending task can be {what}"),
             ));
         }
+        Ok(t)
+    }
+
+    pub(super) fn cancel_task(&mut self, task: &str, cache: &DistanceCache) -> Result<Vec<Assignment>> {
+        let t = self.pending_task(task, "cancelled")?;
         if self.instance.tasks.len() == 1 {
             return Err(FleetError::conflict("task", "a session keeps at least one task"));
         }

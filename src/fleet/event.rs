@@ -57,6 +57,17 @@ pub enum Event {
     /// A robot's capacity per payload type changes (payload switched, degraded); its current
     /// task keeps its times, the next ones use the new capacity.
     CapacityChanged { time: f64, robot: String, capacity: Vec<f64> },
+    /// A pending task's constraints are set anew: `robots` (absent: any robot equipped for it)
+    /// and `priority` (absent: 1) replace what the task had. A robot already on its way keeps
+    /// its task: only a pending task can be changed.
+    TaskConstraintsChanged {
+        time: f64,
+        task: String,
+        #[serde(default)]
+        robots: Option<Vec<String>>,
+        #[serde(default = "one")]
+        priority: f64,
+    },
     /// Cells of the fleet's map become blocked or free: the map gets a new revision (made by
     /// whoever owns the map, after [`crate::fleet::Fleet::check_cells`]) and the fleet
     /// continues on it.
@@ -83,9 +94,14 @@ impl Event {
             | Event::RobotJoined { time, .. }
             | Event::RobotLeft { time, .. }
             | Event::CapacityChanged { time, .. }
+            | Event::TaskConstraintsChanged { time, .. }
             | Event::CellsChanged { time, .. } => time,
         }
     }
+}
+
+fn one() -> f64 {
+    1.0
 }
 
 /// What a robot is doing, as the fleet sees it.

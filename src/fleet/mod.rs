@@ -147,7 +147,10 @@ impl Fleet {
         }
         let time = event.time();
         check_time(time)?;
-        let wakes = matches!(event, Event::CellsChanged { .. } | Event::TaskAdded { .. });
+        let wakes = matches!(
+            event,
+            Event::CellsChanged { .. } | Event::TaskAdded { .. } | Event::TaskConstraintsChanged { .. }
+        );
         let mut out = match event {
             Event::Idle { robot, time, cell, finished } => {
                 self.idle(&robot, time, (cell, finished.as_deref()), cache, policy).map(|a| vec![a])
@@ -158,6 +161,9 @@ impl Fleet {
             Event::RobotLeft { time, robot } => self.leave(time, &robot, policy),
             Event::CapacityChanged { time, robot, capacity } => {
                 self.set_capacity(time, &robot, capacity, policy)
+            }
+            Event::TaskConstraintsChanged { time, task, robots, priority } => {
+                self.constrain_task(time, &task, (robots, priority), policy)
             }
             // the map itself was changed by its owner (`check_cells` first) and rebased above
             Event::CellsChanged { time, .. } => self.wake(time, policy),

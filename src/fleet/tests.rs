@@ -90,7 +90,7 @@ fn an_added_task_wakes_a_waiting_robot_and_a_cancelled_one_is_gone() {
     let (mut fleet, _, routing, cache) = started();
     let idle = Event::idle("r1", 10.0);
     assert_eq!(fleet.apply(idle, routing.clone(), &cache, &mut Edf).unwrap()[0].task, None);
-    let task = Task { id: "t3".into(), cell: Cell::new(19, 10), workload: 2.0, payload: 1, deadline: 200.0 };
+    let task = Task::new("t3", Cell::new(19, 10), 2.0, 1, 200.0);
     let a = fleet.apply(Event::TaskAdded { time: 12.0, task }, routing.clone(), &cache, &mut Edf).unwrap();
     assert_eq!(a.len(), 1);
     assert_eq!((a[0].robot.as_str(), a[0].task.as_deref(), a[0].time), ("r1", Some("t3"), 12.0));
@@ -145,8 +145,7 @@ fn a_new_map_revision_reroutes_the_fleet() {
 fn refused_events_change_nothing() {
     let (mut fleet, first, routing, cache) = started();
     let finish = first[0].finish.unwrap();
-    let task =
-        |id: &str, cell: Cell, payload| Task { id: id.into(), cell, workload: 1.0, payload, deadline: 9.0 };
+    let task = |id: &str, cell: Cell, payload| Task::new(id, cell, 1.0, payload, 9.0);
     let refused: Vec<(Event, &str)> = vec![
         (Event::idle("nobody", 1.0), "robot"),
         (Event::idle("r0", f64::NAN), "time"),
@@ -199,7 +198,7 @@ fn growing_past_the_limits_is_refused() {
     let (routing, cache) = (open_map(20), DistanceCache::default());
     let limits = FleetLimits { robots: 2, tasks: 3 };
     let (mut fleet, _) = Fleet::start(small(&routing, &cache), routing.clone(), limits, &mut Edf).unwrap();
-    let task = Task { id: "t9".into(), cell: Cell::new(1, 1), workload: 1.0, payload: 0, deadline: 9.0 };
+    let task = Task::new("t9", Cell::new(1, 1), 1.0, 0, 9.0);
     let err =
         fleet.apply(Event::TaskAdded { time: 1.0, task }, routing.clone(), &cache, &mut Edf).unwrap_err();
     assert!(matches!(err, FleetError::TooLarge { what: "tasks", count: 4, limit: 3 }), "{err}");
@@ -276,7 +275,7 @@ fn a_fleet_restored_from_its_log_is_the_fleet_that_was() {
     let mut live = Heuristic::Random.build(3);
     let (fleet, first) = Fleet::start(instance.clone(), routing.clone(), LIMITS_BIG, live.as_mut()).unwrap();
     let mut rec = Recording { fleet, first, log: Vec::new() };
-    let task = Task { id: "t3".into(), cell: Cell::new(10, 10), workload: 2.0, payload: 0, deadline: 90.0 };
+    let task = Task::new("t3", Cell::new(10, 10), 2.0, 0, 90.0);
     rec.apply(Event::TaskAdded { time: 0.5, task }, &routing, &cache, live.as_mut());
     // the map changes: later entries are on another revision
     let wall = Arc::new(RoutingMap::new(

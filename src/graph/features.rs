@@ -222,8 +222,9 @@ fn edge_row(state: &SimState<'_>, r: usize, s: &Scale, edge_x: &mut [f32], edge_
     for t in 0..n_t {
         let i = r * n_t + t;
         let attrs = &mut edge_x[i * EDGE_FEATURES..(i + 1) * EDGE_FEATURES];
+        // an edge joins the robot to each task it could take: pending, allowed, equipped, reachable
         let (Some(d), Some(service), true) =
-            (state.distance(r, t), state.service_time(r, t), state.is_pending(t))
+            (state.distance(r, t), state.service_time(r, t), state.is_pending(t) && inst.allowed(r, t))
         else {
             edge_mask[i] = false;
             attrs.fill(0.0);

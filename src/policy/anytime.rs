@@ -49,6 +49,12 @@ pub struct Attempt {
     pub at_ms: f64,
 }
 
+/// Whether `a` beats `b`: more priority done on time (more tasks, when every priority is 1),
+/// then a higher reward.
+fn better(a: &Schedule, b: &Schedule) -> bool {
+    (a.weighted_success_rate, a.reward) > (b.weighted_success_rate, b.reward)
+}
+
 /// The best schedule found for `instance` within `budget`, starting from the greedy episode
 /// of `policy`; `guide()` makes a fresh copy of that policy to guide each rollout. The
 /// schedule keeps the policy's name, and says how it was found in the report.
@@ -83,7 +89,7 @@ pub fn anytime_solve<E: From<EpisodeError>>(
         let mut rollout = Rollout::new(spec.name(), guide()?, base, &spec).until(rollouts_end);
         let found = run_episode(instance, &mut rollout)?;
         report.attempts.push(attempt(format!("rollout k={k}"), &found));
-        if (found.success, found.reward) > (best.success, best.reward) {
+        if better(&found, &best) {
             best = found;
             report.best = report.attempts.len() - 1;
         }
@@ -94,7 +100,7 @@ pub fn anytime_solve<E: From<EpisodeError>>(
         let method = format!("local search: {} moves, {} better", stats.tried, stats.improved);
         let found = found.unwrap_or_else(|| best.clone());
         report.attempts.push(attempt(method, &found));
-        if (found.success, found.reward) > (best.success, best.reward) {
+        if better(&found, &best) {
             best = found;
             report.best = report.attempts.len() - 1;
         }

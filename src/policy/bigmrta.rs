@@ -8,23 +8,26 @@ use pathfinding::matrix::Matrix;
 use super::{Edf, Policy, PolicyError};
 use crate::sim::SimState;
 
-/// Incentives are scaled to integers for the Hungarian algorithm (at most D_max / D_t times
-/// this, far from overflow even summed over thousands of robots).
+/// Incentives are scaled to integers for the Hungarian algorithm.
 const SCALE: f64 = 1e8;
+/// The largest incentive: far from overflow even summed over a million robots.
+const MAX_INCENTIVE: f64 = 1e12;
 
 #[derive(Debug, Clone, Copy, Default)]
 pub struct BigMrta;
 
 impl BigMrta {
     /// Incentive of robot `r` doing task `t` now, when it would finish on time (else no edge,
-    /// 0): `(D_max / D_t) * exp(-finish / D_max)`. It falls with the finish time, and the
-    /// urgency factor makes the matching serve tight deadlines first; without it the matching
-    /// behaves like `nearest` (see docs/RESULTS.md).
+    /// 0): `priority_t * (D_max / D_t) * exp(-finish / D_max)`. It falls with the finish time,
+    /// and the urgency factor makes the matching serve tight deadlines first; without it the
+    /// matching behaves like `nearest` (see docs/RESULTS.md). The priority weighs a task as
+    /// `weighted_success_rate` does.
     fn incentive(state: &SimState<'_>, r: usize, t: usize, d_max: f64) -> i64 {
         let task = &state.instance().tasks[t];
         match state.finish_time(r, t) {
             Some(f) if state.is_valid(r, t) && f <= task.deadline => {
-                ((-f / d_max).exp() * (d_max / task.deadline) * SCALE).round().max(1.0) as i64
+                let value = task.priority * (-f / d_max).exp() * (d_max / task.deadline) * SCALE;
+                value.round().clamp(1.0, MAX_INCENTIVE) as i64
             }
             _ => 0,
         }

@@ -30,9 +30,17 @@ impl Policy for RandomPolicy {
 }
 
 /// Earliest deadline among the tasks the robot can still finish on time, else the earliest
-/// deadline overall.
+/// deadline overall; equal deadlines go to the higher priority.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct Edf;
+
+impl Edf {
+    /// The order EDF ranks task `t` by: its deadline, then its priority, highest first.
+    fn key(state: &SimState<'_>, t: usize) -> (f64, f64) {
+        let task = &state.instance().tasks[t];
+        (task.deadline, -task.priority)
+    }
+}
 
 impl Policy for Edf {
     fn name(&self) -> &str {
@@ -40,13 +48,11 @@ impl Policy for Edf {
     }
 
     fn choose(&mut self, state: &SimState<'_>, robot: usize) -> Result<Option<usize>, PolicyError> {
-        let tasks = &state.instance().tasks;
-        Ok(best_on_time_first(state, robot, |t| tasks[t].deadline))
+        Ok(best_on_time_first(state, robot, |t| Self::key(state, t)))
     }
 
     fn rank(&mut self, state: &SimState<'_>, robot: usize, out: &mut Vec<usize>) -> Result<(), PolicyError> {
-        let tasks = &state.instance().tasks;
-        rank_on_time_first(state, robot, |t| tasks[t].deadline, out);
+        rank_on_time_first(state, robot, |t| Self::key(state, t), out);
         Ok(())
     }
 }

@@ -26,7 +26,8 @@ pub struct LocalSearchStats {
 #[derive(Clone)]
 struct Sequences {
     robots: Vec<Vec<usize>>,
-    score: (usize, f64),
+    /// The on-time tasks' priorities summed, then the reward.
+    score: (f64, f64),
     late: Vec<usize>,
 }
 

@@ -99,10 +99,10 @@ impl std::fmt::Display for Heuristic {
 
 /// The order of [`best_on_time_first`], every valid task: on time first, then by `key`, then
 /// by index.
-pub(crate) fn rank_on_time_first(
+pub(crate) fn rank_on_time_first<K: PartialOrd>(
     state: &SimState<'_>,
     robot: usize,
-    key: impl Fn(usize) -> f64,
+    key: impl Fn(usize) -> K,
     out: &mut Vec<usize>,
 ) {
     out.clear();
@@ -115,17 +115,17 @@ pub(crate) fn rank_on_time_first(
 
 /// The valid task minimising `key`, preferring tasks `robot` can finish on time; ties go to
 /// the lowest index. The shared rule of EDF and nearest.
-pub(crate) fn best_on_time_first(
+pub(crate) fn best_on_time_first<K: PartialOrd>(
     state: &SimState<'_>,
     robot: usize,
-    key: impl Fn(usize) -> f64,
+    key: impl Fn(usize) -> K,
 ) -> Option<usize> {
-    let mut best: Option<(bool, f64, usize)> = None;
+    let mut best: Option<(bool, K, usize)> = None;
     for t in state.valid_tasks(robot) {
         let cand = (!state.on_time(robot, t), key(t), t);
         // Order: on-time first, then key, then index (`valid_tasks` is in index order, so
         // strict comparison keeps the lowest index among equals).
-        if best.is_none_or(|b| (cand.0, cand.1) < (b.0, b.1)) {
+        if best.as_ref().is_none_or(|b| (cand.0, &cand.1) < (b.0, &b.1)) {
             best = Some(cand);
         }
     }

@@ -1,7 +1,7 @@
 //! The rollout policy of approximate dynamic programming: at each decision, a few candidate
 //! tasks, each followed on a copy of the state by a fast base policy to the end of the
-//! episode; the candidate whose simulated episode finishes the most tasks on time wins (ties:
-//! the higher reward, then the earlier candidate).
+//! episode; the candidate whose simulated episode finishes the most tasks on time wins (counted
+//! by priority; ties: the higher reward, then the earlier candidate).
 //!
 //! The base policy's own choice is always the first candidate, so the rollout's ending is
 //! never worse than the base policy's from the same state; with a base policy that is
@@ -141,7 +141,7 @@ impl Rollout {
         state: &SimState<'_>,
         robot: usize,
         task: usize,
-    ) -> Result<(usize, f64), PolicyError> {
+    ) -> Result<(f64, f64), PolicyError> {
         let mut sim = state.clone();
         let broke = |e: &dyn std::fmt::Display| PolicyError::Inference(format!("rollout: {e}"));
         sim.assign(robot, task).map_err(|e| broke(&e))?;

@@ -20,7 +20,8 @@ pub struct Robot {
     pub capacity: Vec<f64>,
 }
 
-/// A task: where it is, how much work it takes, which payload type it needs, and its deadline.
+/// A task: where it is, how much work it takes, which payload type it needs, and its deadline;
+/// optionally which robots may take it and how much it matters.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Task {
@@ -29,6 +30,33 @@ pub struct Task {
     pub workload: f64,
     pub payload: usize,
     pub deadline: f64,
+    /// Only these robots (ids) may take the task; absent, any robot equipped for its payload.
+    /// One id pins the task to that robot.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub robots: Option<Vec<String>>,
+    /// The task's weight in `weighted_success_rate` (a positive number, 1 when absent).
+    #[serde(default = "default_priority", skip_serializing_if = "is_default_priority")]
+    pub priority: f64,
+}
+
+fn default_priority() -> f64 {
+    1.0
+}
+
+fn is_default_priority(p: &f64) -> bool {
+    *p == 1.0
+}
+
+impl Task {
+    /// A task any equipped robot may take, of priority 1.
+    pub fn new(id: impl Into<String>, cell: Cell, workload: f64, payload: usize, deadline: f64) -> Self {
+        Self { id: id.into(), cell, workload, payload, deadline, robots: None, priority: 1.0 }
+    }
+
+    /// Whether the robot with id `robot` may take this task (its `robots` list allows it).
+    pub fn allows(&self, robot: &str) -> bool {
+        self.robots.as_deref().is_none_or(|ids| ids.iter().any(|id| id == robot))
+    }
 }
 
 /// The instance JSON as written: not yet checked.
@@ -132,23 +160,43 @@ impl Instance {
         }
     }
 
-    /// Whether robot `r` can ever do task `t`: equipped for its payload and able to reach it.
+    /// Whether task `t`'s `robots` list lets robot `r` take it.
+    pub fn allowed(&self, r: usize, t: usize) -> bool {
+        self.tasks[t].allows(&self.robots[r].id)
+    }
+
+    /// Whether robot `r` can ever do task `t`: allowed to, equipped for its payload and able
+    /// to reach it.
     pub fn can_serve(&self, r: usize, t: usize) -> bool {
-        self.robots[r].capacity[self.tasks[t].payload] > 0.0 && self.distances.robot_task.get(r, t).is_some()
+        self.allowed(r, t)
+            && self.robots[r].capacity[self.tasks[t].payload] > 0.0
+            && self.distances.robot_task.get(r, t).is_some()
     }
 
     /// Tasks that no robot can serve: reported, not fatal; the simulator leaves them unassigned.
     pub fn warnings(&self) -> Vec<Warning> {
         (0..self.tasks.len())
             .filter(|&t| !(0..self.robots.len()).any(|r| self.can_serve(r, t)))
-            .map(|t| Warning {
-                field: format!("tasks[{t}]"),
-                message: format!(
-                    "task {:?} (payload {}) cannot be served: no robot is equipped for its payload and can reach its cell",
-                    self.tasks[t].id, self.tasks[t].payload
-                ),
+            .map(|t| {
+                let task = &self.tasks[t];
+                let who = match &task.robots {
+                    None => "no robot".to_string(),
+                    Some(ids) => format!("none of its allowed robots {ids:?}"),
+                };
+                Warning {
+                    field: format!("tasks[{t}]"),
+                    message: format!(
+                        "task {:?} (payload {}) cannot be served: {who} is equipped for its payload and can reach its cell",
+                        task.id, task.payload
+                    ),
+                }
             })
             .collect()
+    }
+
+    /// The sum of the tasks' priorities (the denominator of `weighted_success_rate`).
+    pub fn total_priority(&self) -> f64 {
+        self.tasks.iter().map(|t| t.priority).sum()
     }
 
     /// The largest deadline (D_max in the reward), at least a tiny positive number.
@@ -167,6 +215,8 @@ pub mod bounds {
     pub const CAPACITY: (f64, f64) = (1e-3, 1e9);
     pub const WORKLOAD: (f64, f64) = (1e-6, 1e9);
     pub const DEADLINE: (f64, f64) = (1e-6, 1e12);
+    /// A task's weight: the ratio of the largest to the smallest stays exact in a sum.
+    pub const PRIORITY: (f64, f64) = (1e-6, 1e6);
     /// Event times of a live fleet.
     pub const TIME: (f64, f64) = (0.0, 1e12);
 }
@@ -189,11 +239,38 @@ pub fn validate(spec: &InstanceSpec, grid: &Grid) -> Result<(), InstanceError> {
         unique_id(&mut ids, &r.id, format!("{field}.id"), "robots")?;
         check_robot(&field, r, grid, spec.payload_types)?;
     }
+    let robot_ids: std::collections::HashSet<&str> = ids.keys().copied().collect();
     ids.clear();
     for (i, t) in spec.tasks.iter().enumerate() {
         let field = format!("tasks[{i}]");
         unique_id(&mut ids, &t.id, format!("{field}.id"), "tasks")?;
         check_task(&field, t, grid, spec.payload_types)?;
+        check_allowed(&format!("{field}.robots"), t.robots.as_deref(), |id| robot_ids.contains(id))?;
+    }
+    Ok(())
+}
+
+/// Checks a task's `robots` list (named `field` in errors): not empty, no id twice, and every
+/// id one that `known` accepts (a robot of the instance or the fleet).
+pub fn check_allowed(
+    field: &str,
+    robots: Option<&[String]>,
+    known: impl Fn(&str) -> bool,
+) -> Result<(), InstanceError> {
+    let Some(ids) = robots else { return Ok(()) };
+    if ids.is_empty() {
+        return Err(invalid(
+            field,
+            "must name at least one robot (leave it out to let any robot take the task)",
+        ));
+    }
+    for (k, id) in ids.iter().enumerate() {
+        if !known(id) {
+            return Err(invalid(format!("{field}[{k}]"), format!("no robot {id:?}")));
+        }
+        if ids[..k].contains(id) {
+            return Err(invalid(format!("{field}[{k}]"), format!("robot {id:?} is listed twice")));
+        }
     }
     Ok(())
 }
@@ -227,7 +304,8 @@ pub fn check_capacity(field: &str, capacity: &[f64], payload_types: usize) -> Re
     Ok(())
 }
 
-/// Checks one task (named `field` in errors) against the grid, except for its id's uniqueness.
+/// Checks one task (named `field` in errors) against the grid, except for its id's uniqueness
+/// and its `robots` list ([`check_allowed`]).
 pub fn check_task(field: &str, t: &Task, grid: &Grid, payload_types: usize) -> Result<(), InstanceError> {
     if t.id.is_empty() {
         return Err(invalid(format!("{field}.id"), "must not be empty"));
@@ -236,6 +314,7 @@ pub fn check_task(field: &str, t: &Task, grid: &Grid, payload_types: usize) -> R
     // a task always takes time: an idle report at the moment a task was given is a repeat
     within(&format!("{field}.workload"), t.workload, bounds::WORKLOAD)?;
     within(&format!("{field}.deadline"), t.deadline, bounds::DEADLINE)?;
+    within(&format!("{field}.priority"), t.priority, bounds::PRIORITY)?;
     if t.payload >= payload_types {
         return Err(invalid(
             format!("{field}.payload"),

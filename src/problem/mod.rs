@@ -4,9 +4,10 @@ mod instance;
 mod scenario;
 
 pub use instance::{
-    Instance, InstanceError, InstanceSpec, Robot, Task, Warning, bounds, check_capacity, check_robot,
-    check_task, load_instance, map_path, read_spec, validate,
+    Instance, InstanceError, InstanceSpec, Robot, Task, Warning, bounds, check_allowed, check_capacity,
+    check_robot, check_task, load_instance, map_path, read_spec, validate, within,
 };
 pub use scenario::{
-    BASIC_TYPES, Params, Preset, SPECIFIC_TYPES, ScenarioError, generate_instance, instance_seed,
+    BASIC_TYPES, Constraints, Params, Preset, SPECIFIC_TYPES, ScenarioError, constrain, generate_instance,
+    instance_seed,
 };

@@ -167,7 +167,7 @@ pub fn generate_instance(
             };
             let workload = uniform(&mut rng, p.workload);
             let deadline = uniform(&mut rng, p.deadline);
-            Task { id: format!("t{i}"), cell, workload, payload, deadline }
+            Task::new(format!("t{i}"), cell, workload, payload, deadline)
         })
         .collect();
     Ok(InstanceSpec {
@@ -179,6 +179,58 @@ pub fn generate_instance(
         tasks,
         distances: None,
     })
+}
+
+/// Task constraints to add to generated instances: a share of the tasks restricted to a few
+/// robots, and priorities drawn from a list.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Constraints {
+    /// The share of tasks (0 to 1) that get a `robots` list.
+    pub allowed_share: f64,
+    /// A restricted task allows 1 to this many robots, drawn among those equipped for it.
+    pub allowed_max: usize,
+    /// Each task's priority is drawn uniformly from these (empty: every priority stays 1).
+    pub priorities: Vec<f64>,
+}
+
+impl Constraints {
+    /// Whether these constraints change nothing.
+    pub fn is_none(&self) -> bool {
+        self.allowed_share == 0.0 && self.priorities.is_empty()
+    }
+}
+
+/// Adds `c` to `spec` (drawn from `seed`, on a stream of its own: the robots, tasks and
+/// distances stay those of the unconstrained instance, so the two compare directly).
+///
+/// ```
+/// use mrta::map::Grid;
+/// use mrta::problem::{Constraints, Preset, constrain, generate_instance};
+/// let grid = Grid::from_fn(20, 20, |_| true);
+/// let mut spec = generate_instance(Preset::Basic, &Preset::Basic.params(), &grid, "map.map", 1).unwrap();
+/// let c = Constraints { allowed_share: 0.3, allowed_max: 3, priorities: vec![1.0, 2.0, 5.0] };
+/// constrain(&mut spec, &c, 1);
+/// let restricted = spec.tasks.iter().filter(|t| t.robots.is_some()).count();
+/// assert!((20..=40).contains(&restricted));
+/// assert!(spec.tasks.iter().all(|t| [1.0, 2.0, 5.0].contains(&t.priority)));
+/// ```
+pub fn constrain(spec: &mut InstanceSpec, c: &Constraints, seed: u64) {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0xC0A5_7A1E);
+    for task in &mut spec.tasks {
+        if rng.random_bool(c.allowed_share.clamp(0.0, 1.0)) {
+            let equipped: Vec<&Robot> =
+                spec.robots.iter().filter(|r| r.capacity[task.payload] > 0.0).collect();
+            let k = rng.random_range(1..=c.allowed_max.max(1)).min(equipped.len());
+            if k > 0 {
+                let mut picked = index::sample(&mut rng, equipped.len(), k).into_vec();
+                picked.sort_unstable();
+                task.robots = Some(picked.into_iter().map(|i| equipped[i].id.clone()).collect());
+            }
+        }
+        if !c.priorities.is_empty() {
+            task.priority = c.priorities[rng.random_range(0..c.priorities.len())];
+        }
+    }
 }
 
 /// Seed of instance `index` in a set generated with `seed`: a SplitMix64 step, so sets with

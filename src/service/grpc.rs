@@ -64,7 +64,15 @@ fn task(t: pb::Task, field: &str) -> Result<Task, ServiceError> {
         workload: t.workload,
         payload: t.payload as usize,
         deadline: t.deadline,
+        robots: allowed(t.robots),
+        priority: t.priority.unwrap_or(1.0),
     })
+}
+
+/// A task's `robots` list as the JSON says it: proto3 cannot tell an empty list from none, and
+/// an empty list means any robot.
+fn allowed(robots: Vec<String>) -> Option<Vec<String>> {
+    (!robots.is_empty()).then_some(robots)
 }
 
 /// The request as the instance JSON would say it.
@@ -114,6 +122,7 @@ fn schedule(s: Schedule) -> pb::Schedule {
         success: s.success as u64,
         tasks: s.tasks as u64,
         success_rate: s.success_rate,
+        weighted_success_rate: s.weighted_success_rate,
         reward: s.reward,
         search: None,
     }
@@ -199,6 +208,12 @@ fn event(e: pb::FleetEvent) -> Result<Received, ServiceError> {
         Some(E::CellsChanged(c)) => {
             Event::CellsChanged { time: c.time, blocked: cells(c.blocked), freed: cells(c.freed) }
         }
+        Some(E::TaskConstraintsChanged(c)) => Event::TaskConstraintsChanged {
+            time: c.time,
+            task: c.task,
+            robots: allowed(c.robots),
+            priority: c.priority.unwrap_or(1.0),
+        },
         None => return Err(ServiceError::invalid("event", "missing: one of the FleetEvent kinds")),
     };
     Ok(Received { session_id: e.session_id, event_id: e.event_id, event })

@@ -32,7 +32,16 @@ pub struct Schedule {
     pub success: usize,
     pub tasks: usize,
     pub success_rate: f64,
+    /// The priorities of the tasks finished by their deadline over the sum of every task's
+    /// priority (the success rate when every priority is 1).
+    pub weighted_success_rate: f64,
     pub reward: f64,
+}
+
+/// The on-time tasks' share of the priorities, from whether each task was done on time.
+fn weighted_rate(instance: &Instance, on_time: impl Iterator<Item = usize>) -> f64 {
+    let done: f64 = on_time.map(|t| instance.tasks[t].priority).sum();
+    done / instance.total_priority()
 }
 
 /// Reward of an episode (eq. 12-14), from each task's finish time (`None` = never assigned)
@@ -91,7 +100,8 @@ impl Schedule {
             .filter(|&t| state.is_pending(t))
             .map(|t| inst.tasks[t].id.clone())
             .collect();
-        let success = state.visits().iter().flatten().filter(|v| v.on_time).count();
+        let on_time = || state.visits().iter().flatten().filter(|v| v.on_time).map(|v| v.task);
+        let success = on_time().count();
         let robot_end: Vec<f64> = state.robots().iter().map(|r| r.time).collect();
         Self {
             policy: policy.to_string(),
@@ -100,6 +110,7 @@ impl Schedule {
             success,
             tasks: inst.tasks.len(),
             success_rate: success as f64 / inst.tasks.len() as f64,
+            weighted_success_rate: weighted_rate(inst, on_time()),
             reward: reward(inst, &finish, &robot_end),
         }
     }
@@ -118,7 +129,7 @@ impl Schedule {
         let mut finish: Vec<Option<f64>> = vec![None; inst.tasks.len()];
         let mut listed = vec![false; inst.tasks.len()];
         let mut robot_end = Vec::with_capacity(inst.robots.len());
-        let mut success = 0;
+        let mut on_time_tasks = Vec::new();
         for (r, (plan, robot)) in self.robots.iter().zip(&inst.robots).enumerate() {
             if plan.id != robot.id {
                 return Err(format!("robot plan {r} is for {:?}, expected {:?}", plan.id, robot.id));
@@ -136,6 +147,9 @@ impl Schedule {
                     Some(f) => inst.distances.task_task.get(f, t),
                 }
                 .ok_or_else(|| format!("robot {:?} cannot reach task {:?}", robot.id, v.task))?;
+                if !task.allows(&robot.id) {
+                    return Err(format!("robot {:?} is not in task {:?}'s robots list", robot.id, v.task));
+                }
                 let cap = robot.capacity[task.payload];
                 if cap <= 0.0 {
                     return Err(format!("robot {:?} is not equipped for task {:?}", robot.id, v.task));
@@ -153,7 +167,9 @@ impl Schedule {
                         robot.id, v.task, v.arrive, v.start, v.finish, v.on_time
                     ));
                 }
-                success += on_time as usize;
+                if on_time {
+                    on_time_tasks.push(t);
+                }
                 finish[t] = Some(done);
                 time = done;
                 from = Some(t);
@@ -175,18 +191,22 @@ impl Schedule {
         if let Some(t) = listed.iter().position(|&l| !l) {
             return Err(format!("task {:?} is neither visited nor unassigned", inst.tasks[t].id));
         }
+        let success = on_time_tasks.len();
         let rate = success as f64 / inst.tasks.len() as f64;
+        let weighted = weighted_rate(inst, on_time_tasks.into_iter());
         let score = reward(inst, &finish, &robot_end);
         if self.success != success
             || self.tasks != inst.tasks.len()
             || !close(self.success_rate, rate)
+            || !close(self.weighted_success_rate, weighted)
             || !close(self.reward, score)
         {
             return Err(format!(
-                "listed success {} of {} (rate {}, reward {}), derived {success} of {} (rate {rate}, reward {score})",
+                "listed success {} of {} (rate {}, weighted {}, reward {}), derived {success} of {} (rate {rate}, weighted {weighted}, reward {score})",
                 self.success,
                 self.tasks,
                 self.success_rate,
+                self.weighted_success_rate,
                 self.reward,
                 inst.tasks.len()
             ));

@@ -1,7 +1,8 @@
 //! The asynchronous allocation MDP (Algorithm 1 of the paper).
 //!
 //! The decision robot is the active robot with the smallest time (ties: lowest index). Its
-//! valid tasks are pending, payload-compatible and reachable; a robot with none becomes
+//! valid tasks are pending, allowed (the task's `robots` list, when it has one, names it),
+//! payload-compatible and reachable; a robot with none becomes
 //! inactive for good (pending tasks only ever shrink). Assigning task t to robot r:
 //! `arrive = time_r + d / speed`, `finish = arrive + workload_t / capacity_r[payload_t]`, the
 //! robot moves to the task's cell and its time becomes `finish`.
@@ -249,10 +250,13 @@ impl<'a> SimState<'a> {
         self.finish_time(r, t).is_some_and(|f| f <= self.instance.tasks[t].deadline)
     }
 
-    /// Why task `t` is not valid for robot `r` (pending, payload-compatible, reachable).
+    /// Why task `t` is not valid for robot `r` (pending, allowed, payload-compatible,
+    /// reachable).
     fn invalid_reason(&self, r: usize, t: usize) -> Option<&'static str> {
         if !self.pending[t] {
             Some("it is not pending")
+        } else if !self.instance.allowed(r, t) {
+            Some("the robot is not in the task's `robots` list")
         } else if self.service_time(r, t).is_none() {
             Some("the robot is not equipped for its payload")
         } else if self.distance(r, t).is_none() {
@@ -302,13 +306,14 @@ impl<'a> SimState<'a> {
         best
     }
 
-    /// How the episode has gone so far: the tasks finished on time, and the reward
-    /// ([`crate::sim::reward`]) with every pending task counted as never assigned. Allocates
-    /// nothing, so a rollout can score each simulated ending.
-    pub fn outcome(&self) -> (usize, f64) {
+    /// How the episode has gone so far: the priorities of the tasks finished on time summed
+    /// (their count when every priority is 1), and the reward ([`crate::sim::reward`]) with
+    /// every pending task counted as never assigned. Allocates nothing, so a rollout can score
+    /// each simulated ending.
+    pub fn outcome(&self) -> (f64, f64) {
         let tasks = &self.instance.tasks;
         let visits = self.visits.iter().flatten();
-        let on_time = visits.clone().filter(|v| v.on_time).count();
+        let on_time = visits.clone().filter(|v| v.on_time).map(|v| tasks[v.task].priority).sum();
         let late = visits.filter(|v| !v.on_time).map(|v| v.finish / tasks[v.task].deadline);
         let never = std::iter::repeat_n(1.0, self.n_pending);
         let end: f64 = self.robots.iter().map(|r| r.time).sum();

@@ -140,7 +140,7 @@ fn eval_summarises_and_writes_one_csv_row_per_instance() {
     let text = std::fs::read_to_string(&csv).unwrap();
     let lines: Vec<&str> = text.lines().collect();
     assert_eq!(lines.len(), 5);
-    assert_eq!(lines[0], "instance,tasks,success,success_rate,reward,unassigned,ms");
+    assert_eq!(lines[0], "instance,tasks,success,success_rate,weighted_success_rate,reward,unassigned,ms");
     assert!(lines[1].starts_with("instance-0000.json,20,"), "{}", lines[1]);
     // one schedule per instance, in file order, each valid
     let schedules = std::fs::read_to_string(&jsonl).unwrap();

@@ -100,7 +100,7 @@ fn an_event(rng: &mut ChaCha8Rng, t: &Target) -> Value {
     let robot = t.robots[rng.random_range(0..t.robots.len())].clone();
     let time = rng.random_range(0.0..500.0);
     let cell = json!([rng.random_range(0..100), rng.random_range(0..100)]);
-    match rng.random_range(0..7) {
+    match rng.random_range(0..8) {
         0 => json!({"type": "idle", "robot": robot, "time": time}),
         1 => {
             json!({"type": "idle", "robot": robot, "time": time, "cell": cell, "event_id": format!("e{}", rng.random_range(0..20))})
@@ -112,6 +112,15 @@ fn an_event(rng: &mut ChaCha8Rng, t: &Target) -> Value {
         4 => json!({"type": "robot_left", "time": time, "robot": robot}),
         5 => {
             json!({"type": "capacity_changed", "time": time, "robot": robot, "capacity": [rng.random_range(0.0..3.0)]})
+        }
+        6 => {
+            let robots = if rng.random_bool(0.3) {
+                Value::Null
+            } else {
+                json!([robot.as_str(), "ghost"][..rng.random_range(0..3)])
+            };
+            let priority = [1.0, 5.0, 0.0, -1.0, 1e9][rng.random_range(0..5)];
+            json!({"type": "task_constraints_changed", "time": time, "task": format!("t{}", rng.random_range(0..10)), "robots": robots, "priority": priority})
         }
         _ => json!({"type": "cells_changed", "time": time, "blocked": [cell], "freed": []}),
     }

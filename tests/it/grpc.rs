@@ -217,8 +217,25 @@ async fn every_fleet_event_travels_on_the_stream() {
         workload: 5.0,
         payload: 0,
         deadline: 900.0,
+        robots: vec![local.robots[1].id.clone()],
+        priority: Some(2.0),
     };
     let r = send(E::TaskAdded(pb::TaskAdded { time: 1.0, task: Some(task) })).await;
+    assert!(r.error.is_none(), "{:?}", r.error);
+    let pinned = &s.get(&format!("/v1/sessions/{}", created.id)).body["schedule"];
+    assert!(pinned["weighted_success_rate"].is_number(), "{pinned}");
+    let change = |robots: Vec<String>| {
+        E::TaskConstraintsChanged(pb::TaskConstraintsChanged {
+            time: 1.0,
+            task: "new".into(),
+            robots,
+            priority: Some(5.0),
+        })
+    };
+    let r = send(change(vec!["ghost".into()])).await;
+    let err = r.error.unwrap();
+    assert_eq!((err.code.as_str(), err.field.as_str()), ("invalid_argument", "robots[0]"), "{err:?}");
+    let r = send(change(vec![])).await;
     assert!(r.error.is_none(), "{:?}", r.error);
     let r = send(E::TaskAdded(pb::TaskAdded { time: 1.0, task: None })).await;
     let err = r.error.unwrap();

@@ -6,6 +6,7 @@ mod batching;
 mod browser;
 mod budget;
 mod cli;
+mod constraints;
 mod deploy;
 mod distance;
 mod fleet;

@@ -158,6 +158,7 @@ fn every_response_has_the_documented_shape() {
     let free = [body["tasks"][0]["cell"].clone(), body["tasks"][1]["cell"].clone()];
     let kinds = [
         json!({"type": "task_added", "time": 1.0, "task": {"id": "new", "cell": free[0], "workload": 5.0, "payload": 0, "deadline": 900.0}}),
+        json!({"type": "task_constraints_changed", "time": 1.0, "task": "new", "robots": [body["robots"][0]["id"]], "priority": 2.0}),
         json!({"type": "task_cancelled", "time": 1.0, "task": "new"}),
         json!({"type": "robot_joined", "time": 1.0, "robot": {"id": "r-new", "cell": free[1], "capacity": [1.0]}}),
         json!({"type": "capacity_changed", "time": 2.0, "robot": "r-new", "capacity": [2.0]}),

@@ -33,7 +33,7 @@ fn edf_episode_matches_hand_computed_times() {
                 {"id": "r1", "visits": [{"task": "t1", "arrive": 0.5, "start": 0.5, "finish": 2.5, "on_time": true},
                                         {"task": "t2", "arrive": 4.0, "start": 4.0, "finish": 5.0, "on_time": true}]}
             ],
-            "unassigned": [], "success": 3, "tasks": 3, "success_rate": 1.0,
+            "unassigned": [], "success": 3, "tasks": 3, "success_rate": 1.0, "weighted_success_rate": 1.0,
             "reward": (-(3.0f64 + 5.0) / 100.0).exp()
         })
     );
