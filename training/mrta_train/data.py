@@ -32,6 +32,8 @@ class Batch:
     workload: torch.Tensor  # [B, T]
     payload: torch.Tensor  # [B, T] long
     deadline: torch.Tensor  # [B, T]
+    allowed: torch.Tensor  # [B, R, T] bool: the task's `robots` list lets the robot take it
+    priority: torch.Tensor  # [B, T]
     robot_task: torch.Tensor  # [B, R, T]
     task_task: torch.Tensor  # [B, T, T]
     speed: torch.Tensor  # [B]
@@ -94,6 +96,8 @@ def sample_basic(table: DistanceTable, batch: int, robots: int, tasks: int, rng:
         workload=torch.from_numpy(work),
         payload=torch.zeros(batch, tasks, dtype=torch.long),
         deadline=torch.from_numpy(dead),
+        allowed=torch.ones(batch, robots, tasks, dtype=torch.bool),
+        priority=torch.ones(batch, tasks, dtype=torch.float64),
         robot_task=torch.from_numpy(table.gather(r_idx, t_idx)),
         task_task=torch.from_numpy(table.gather(t_idx, t_idx)),
         speed=torch.full((batch,), p.speed, dtype=torch.float64),
@@ -169,6 +173,8 @@ def load_instances(paths, table: DistanceTable | None = None) -> Batch:
         workload=stack("workload"),
         payload=stack("payload"),
         deadline=stack("deadline"),
+        allowed=stack("allowed"),
+        priority=stack("priority"),
         robot_task=torch.from_numpy(np.stack(rt)),
         task_task=torch.from_numpy(np.stack(tt)),
         speed=torch.tensor([i.speed for i in items], dtype=torch.float64),

@@ -2,7 +2,8 @@
 (src/sim/state.rs is the reference):
 
 - the decision robot is the active robot with the smallest time, ties to the lowest index;
-- valid tasks are pending, payload-compatible and reachable; a robot with none retires;
+- valid tasks are pending, allowed (the task's `robots` list), payload-compatible and
+  reachable; a robot with none retires;
 - assigning task t to robot r: arrive = time_r + d / speed, finish = arrive + workload_t /
   capacity_r[payload_t]; the robot moves to the task and its time becomes finish;
 - the episode ends when no task is pending or no robot is active.
@@ -33,7 +34,7 @@ class Env:
         self.steps = 0
         # capacity of each robot for each task's payload: [B, R, T]
         self.cap = torch.gather(batch.capacity, 2, batch.payload[:, None, :].expand(B, R, T))
-        self.compatible = self.cap > 0
+        self.compatible = (self.cap > 0) & batch.allowed
         self.service = torch.where(self.compatible, batch.workload[:, None, :] / self.cap, torch.inf)
 
     def dist_from_loc(self) -> torch.Tensor:
@@ -85,6 +86,11 @@ class Env:
     def success_rate(self) -> torch.Tensor:
         return self.success().double().mean(-1)
 
+    def weighted_success_rate(self) -> torch.Tensor:
+        """The priorities of the tasks done on time over all the tasks' priorities."""
+        p = self.b.priority.double()
+        return (self.success().double() * p).sum(-1) / p.sum(-1)
+
     def reward(self) -> torch.Tensor:
         """Eq. 12-14 as in src/sim/schedule.rs: exp(-sum_r C_r / D_max) when every task is on
         time, else -sum over failed tasks of C_i / D_i, a never-assigned task counting -1."""
@@ -98,13 +104,17 @@ class Env:
 
 def edf_choice(env: Env, robot: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     """EDF as in src/policy: earliest deadline among the valid tasks the robot can still finish
-    on time, else the earliest deadline among the valid ones; ties to the lowest index."""
+    on time, else the earliest deadline among the valid ones; equal deadlines to the higher
+    priority, then to the lowest index."""
     b = env.b
     ar = torch.arange(len(robot), device=robot.device)
     finish = env.time[ar, robot][:, None] + env.dist_from_loc()[ar, robot] / b.speed[:, None] + env.service[ar, robot]
     on_time = mask & (finish <= b.deadline)
     pool = torch.where(on_time.any(-1, keepdim=True), on_time, mask)
-    return torch.argmin(torch.where(pool, b.deadline, torch.inf), dim=-1)
+    deadline = torch.where(pool, b.deadline, torch.inf)
+    earliest = pool & (deadline == deadline.min(-1, keepdim=True).values)
+    # argmax gives the first of equal maxima: the lowest index
+    return torch.argmax(torch.where(earliest, b.priority, -torch.inf), dim=-1)
 
 
 def rollout(env: Env, choose) -> Env:

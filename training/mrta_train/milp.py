@@ -1,9 +1,10 @@
 """CLIP-MRTA: the paper's mixed-integer program (eq. 1-10), solved with HiGHS under a time limit.
 
 Variables: y[r,s,i] = 1 when robot r does task i as its s-th task (only for robots equipped for
-i's payload that can reach it: the payload constraint, eq. 9, by elimination); x_i = 1 when task
-i succeeds; c[r,s] >= 0 the completion time of r's s-th task (its start is c[r,s] minus the
-service time). Maximise sum x_i subject to
+i's payload that can reach it: the payload constraint, eq. 9, by elimination; a task's `robots`
+list fixes the others' y to 0 the same way); x_i = 1 when task i succeeds; c[r,s] >= 0 the
+completion time of r's s-th task (its start is c[r,s] minus the service time). Maximise
+sum p_i x_i (p_i the task's priority, 1 unless the instance says otherwise) subject to
 
     sum_{r,s} y[r,s,i] = x_i                      a task is done at most once, and only to succeed
     sum_i y[r,s,i] <= 1                           one task per slot
@@ -30,9 +31,10 @@ from .problem import Problem
 @dataclass
 class Solution:
     plans: dict[str, list[str]]
-    on_time: int  # the incumbent's objective, re-derived from its plans
-    bound: float  # HiGHS's dual bound on the number of on-time tasks
-    gap: float  # (bound - on_time) / max(bound, 1)
+    on_time: int  # the incumbent's on-time tasks, re-derived from its plans
+    on_time_weight: float  # their priorities summed: the objective (on_time when every priority is 1)
+    bound: float  # HiGHS's dual bound on the objective
+    gap: float  # (bound - on_time_weight) / max(bound, 1)
     status: str
     rows: int
     wall_s: float
@@ -137,7 +139,7 @@ def solve(problem: Problem, time_limit_s: float, threads: int = 1) -> Solution:
     lp.num_col_ = n_cols
     lp.num_row_ = len(rows_lo)
     cost = np.zeros(n_cols)
-    cost[x0 : x0 + n_tasks] = 1.0
+    cost[x0 : x0 + n_tasks] = problem.priority
     lp.col_cost_ = cost
     lower = np.zeros(n_cols)
     upper = np.ones(n_cols)
@@ -171,9 +173,8 @@ def solve(problem: Problem, time_limit_s: float, threads: int = 1) -> Solution:
                 chosen = [i for i in np.flatnonzero(ok[r]) if values[y[r, s, int(i)]] > 0.5]
                 if chosen:
                     plans[robot].append(problem.tasks[int(chosen[0])])
-    on_time = problem.on_time_count(plans)
-    bound = float(info.mip_dual_bound) if np.isfinite(info.mip_dual_bound) else float(n_tasks)
-    bound = min(bound, float(n_tasks))
-    return Solution(
-        plans, on_time, bound, (bound - on_time) / max(bound, 1.0), status, len(rows_lo), time.perf_counter() - started
-    )
+    on_time, weight = problem.on_time_count(plans), problem.on_time_weight(plans)
+    total = float(problem.priority.sum())
+    bound = min(float(info.mip_dual_bound) if np.isfinite(info.mip_dual_bound) else total, total)
+    gap = (bound - weight) / max(bound, 1.0)
+    return Solution(plans, on_time, weight, bound, gap, status, len(rows_lo), time.perf_counter() - started)

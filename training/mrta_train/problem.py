@@ -2,7 +2,8 @@
 
 The simulator's rules (src/sim/state.rs): a robot starts at its cell at time 0; going to task t
 takes distance / speed, doing it takes workload / capacity[payload]; the task succeeds when it
-finishes by its deadline. Robots may wait, tasks have no earliest start.
+finishes by its deadline. Robots may wait, tasks have no earliest start. A task with a `robots`
+list may only be done by those robots; its priority is its weight in the weighted success rate.
 """
 
 from __future__ import annotations
@@ -26,6 +27,8 @@ class Problem:
     workload: np.ndarray  # [T]
     payload: np.ndarray  # [T]
     deadline: np.ndarray  # [T]
+    allowed: np.ndarray  # [R, T] bool: the task's `robots` list lets the robot take it
+    priority: np.ndarray  # [T]
     robot_task: np.ndarray  # [R, T] grid distance, inf = unreachable
     task_task: np.ndarray  # [T, T]
 
@@ -44,6 +47,8 @@ class Problem:
             workload=inst.workload,
             payload=inst.payload,
             deadline=inst.deadline,
+            allowed=inst.allowed,
+            priority=inst.priority,
             robot_task=inst.robot_task,
             task_task=inst.task_task,
         )
@@ -59,21 +64,31 @@ class Problem:
             return np.where(cap > 0, self.workload[None, :] / np.where(cap > 0, cap, 1.0), np.inf)
 
     def compatible(self) -> np.ndarray:
-        """[R, T] robot r is equipped for task t and can reach it."""
-        return np.isfinite(self.service()) & np.isfinite(self.robot_task)
+        """[R, T] robot r may take task t, is equipped for it and can reach it."""
+        return self.allowed & np.isfinite(self.service()) & np.isfinite(self.robot_task)
+
+    def on_time_weight(self, plans: dict[str, list[str]]) -> float:
+        """The priorities of the tasks the plans finish by their deadlines, summed."""
+        ti = {t: i for i, t in enumerate(self.tasks)}
+        return float(sum(self.priority[ti[t]] for t in self.on_time_tasks(plans)))
 
     def on_time_count(self, plans: dict[str, list[str]]) -> int:
         """Tasks the plans finish by their deadlines, by the simulator's rules."""
+        return len(self.on_time_tasks(plans))
+
+    def on_time_tasks(self, plans: dict[str, list[str]]) -> list[str]:
+        """The tasks (ids) the plans finish by their deadlines, by the simulator's rules."""
         ti = {t: i for i, t in enumerate(self.tasks)}
         svc = self.service()
-        done = 0
+        done = []
         for r, robot in enumerate(self.robots):
             time, prev = 0.0, None
             for tid in plans.get(robot, []):
                 t = ti[tid]
                 d = self.robot_task[r, t] if prev is None else self.task_task[prev, t]
                 time += d / self.speed + svc[r, t]
-                done += int(time <= self.deadline[t])
+                if time <= self.deadline[t]:
+                    done.append(tid)
                 prev = t
         return done
 

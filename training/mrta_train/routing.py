@@ -2,8 +2,12 @@
 problem with hard deadlines.
 
 One vehicle per robot, starting at its cell, with open routes (a shared dummy end). One
-disjunction per task with the same penalty, so dropping a task costs one success and nothing
-else competes with it (travel time is only the tie-break). A per-vehicle transit callback
+disjunction per task whose penalty is the task's priority (its prize) times a unit larger than
+any route's total time, so dropping a task costs its weight and nothing else competes with it
+(travel time is only the tie-break); each task may only go to the robots allowed to take it and
+equipped for it. That is SetAllowedVehiclesForIndex's restriction, set on the node's vehicle
+variable directly: the Python binding of OR-Tools 9.15 takes no list for that call's
+absl::Span argument. A per-vehicle transit callback
 charges travel plus the *destination's* service time for that robot, so the time dimension's
 cumul at a task is its finish time, and the deadline is that node's upper bound. Times are in
 integer milli-units rounded up, so a plan that meets a rounded deadline meets the real one.
@@ -26,6 +30,7 @@ SCALE = 1000  # time units -> integer milli-units
 class Solution:
     plans: dict[str, list[str]]
     on_time: int  # tasks the solver schedules by their deadline
+    on_time_weight: float  # their priorities summed
     status: str
     wall_s: float
 
@@ -42,7 +47,7 @@ def solve(problem: Problem, time_limit_s: float) -> Solution:
     alone = np.where(ok, problem.robot_task / problem.speed + svc, np.inf)
     served = [t for t in range(n_tasks) if (alone[:, t] <= problem.deadline[t]).any()]
     if not served:
-        return Solution({r: [] for r in problem.robots}, 0, "nothing schedulable", time.perf_counter() - started)
+        return Solution({r: [] for r in problem.robots}, 0, 0.0, "nothing schedulable", time.perf_counter() - started)
     # nodes: served tasks 0..k-1, robot starts k..k+R-1, the shared end k+R
     k = len(served)
     starts = [k + r for r in range(n_robots)]
@@ -69,12 +74,13 @@ def solve(problem: Problem, time_limit_s: float) -> Solution:
         routing.SetArcCostEvaluatorOfVehicle(cb, r)
     routing.AddDimensionWithVehicleTransits(callbacks, 0, horizon, True, "time")
     clock = routing.GetDimensionOrDie("time")
-    penalty = 1000 * horizon * (k + 1)  # more than any route's total time
+    unit = 1000 * horizon * (k + 1)  # more than any route's total time
+    weight = problem.priority / problem.priority[served].min()  # the lightest served task: 1
     for b, t in enumerate(served):
         index = manager.NodeToIndex(b)
-        routing.AddDisjunction([index], penalty)
+        routing.AddDisjunction([index], min(round(unit * weight[t]), 2**62))
         clock.CumulVar(index).SetMax(math.floor(problem.deadline[t] * SCALE))
-        # the robots equipped for it, or none (-1: dropped)
+        # the robots that may take it and are equipped for it, or none (-1: dropped)
         routing.VehicleVar(index).SetValues([-1] + [r for r in range(n_robots) if ok[r, t]])
 
     params = pywrapcp.DefaultRoutingSearchParameters()
@@ -84,7 +90,7 @@ def solve(problem: Problem, time_limit_s: float) -> Solution:
     found = routing.SolveWithParameters(params)
     plans: dict[str, list[str]] = {r: [] for r in problem.robots}
     if found is None:
-        return Solution(plans, 0, "no solution", time.perf_counter() - started)
+        return Solution(plans, 0, 0.0, "no solution", time.perf_counter() - started)
     for r, robot in enumerate(problem.robots):
         index = routing.Start(r)
         while not routing.IsEnd(index):
@@ -92,4 +98,5 @@ def solve(problem: Problem, time_limit_s: float) -> Solution:
             if node < k:
                 plans[robot].append(problem.tasks[served[node]])
             index = found.Value(routing.NextVar(index))
-    return Solution(plans, problem.on_time_count(plans), "solved", time.perf_counter() - started)
+    wall = time.perf_counter() - started
+    return Solution(plans, problem.on_time_count(plans), problem.on_time_weight(plans), "solved", wall)

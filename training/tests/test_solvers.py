@@ -23,8 +23,19 @@ def tiny(run, tmp_path_factory):
     return root
 
 
-def best_possible(p: Problem) -> int:
-    """Most tasks done on time, by trying every sequence per robot and every disjoint pair."""
+@pytest.fixture(scope="module")
+def tiny_constrained(run, tmp_path_factory):
+    """The same instances with half the tasks pinned to one robot and priorities 1, 2 or 5."""
+    root = tmp_path_factory.mktemp("tiny-constrained")
+    run("scenario", "gen", "--preset", "basic", "--map", REPO / "maps" / "maze-100-c10.map", "--fit", "30x30",
+        "--robots", "2", "--tasks", "6", "--count", "5", "--seed", "11", "--with-distances", "--out", root,
+        "--allowed-share", "0.5", "--allowed-max", "1", "--priorities", "1,2,5")  # fmt: skip
+    return root
+
+
+def best_possible(p: Problem) -> float:
+    """The most priority done on time (the most tasks when every priority is 1), by trying every
+    sequence per robot and every disjoint pair."""
     svc = p.service()
     ok = p.compatible()
     n_robots, n_tasks = p.shape
@@ -45,7 +56,11 @@ def best_possible(p: Problem) -> int:
                     sets.add(frozenset(seq))
         feasible.append(sets)
     assert n_robots == 2
-    return max(len(a) + len(b) for a in feasible[0] for b in feasible[1] if not a & b)
+
+    def weight(tasks: frozenset) -> float:
+        return sum(p.priority[t] for t in tasks)
+
+    return max(weight(a) + weight(b) for a in feasible[0] for b in feasible[1] if not a & b)
 
 
 def tight(p: Problem) -> Problem:
@@ -69,6 +84,20 @@ def test_or_tools_never_beats_the_optimum_and_reaches_it_here(tiny):
         p = tight(Problem.load(f))
         s = routing.solve(p, time_limit_s=1.0)
         assert s.on_time == best_possible(p), f.name
+
+
+def test_both_solvers_honour_robots_lists_and_maximise_the_priority_done(tiny_constrained):
+    pinned = 0
+    for f in instance_files(tiny_constrained):
+        p = tight(Problem.load(f))
+        pinned += int((~p.allowed).any(0).sum())
+        best = best_possible(p)
+        for s in (milp.solve(p, time_limit_s=30), routing.solve(p, time_limit_s=1.0)):
+            assert s.on_time_weight == pytest.approx(best), (f.name, type(s).__module__)
+            for r, robot in enumerate(p.robots):
+                for t in s.plans[robot]:
+                    assert p.allowed[r, p.tasks.index(t)], (f.name, robot, t)
+    assert pinned >= 5, pinned
 
 
 def test_plans_are_scored_by_the_simulator(tiny, run, tmp_path):

@@ -198,3 +198,23 @@ def test_the_papers_claims_are_judged_by_the_numbers():
     assert "partly" in lines["CapAM above BiG-MRTA"]  # equal: not significant
     assert "E2AN above BiG-MRTA" in lines and "BiG-MRTA above random (RD)" not in lines  # no random run
     assert "0.9850 to 0.9850" in lines["EDF, which the paper never ran"]
+
+
+def test_a_constrained_cell_writes_its_constraints_and_ranks_by_the_weighted_rate(settings):
+    s, _ = settings
+    cell = Cell(
+        "tiny-constrained", "basic", catalogue.MAZE, 2, 8, constraints=("--allowed-share", "0.5", "--priorities", "1,5")
+    )
+    assert cell.metric == "weighted_success_rate" and CELL.metric == "success_rate"
+    folder = runner.instances(cell, s)
+    tasks = [t for f in instance_files(folder) for t in json.loads(f.read_text())["tasks"]]
+    assert any("robots" in t for t in tasks) and any(t.get("priority") == 5 for t in tasks)
+    res = runner.rust_method(cell, "edf", folder, s)
+    assert len(res["weighted_success_rate"]) == len(res["success_rate"]) == 4
+    ref = {"success_rate": [0.5, 0.6, 0.7, 0.8], "weighted_success_rate": [0.9, 0.95, 0.92, 0.97], "ms": [1.0] * 4}
+    worse = {"success_rate": [0.9, 0.95, 0.92, 0.97], "weighted_success_rate": [0.5, 0.6, 0.55, 0.65], "ms": [1.0] * 4}
+    lines = report.cell_table(cell, {"e2an-basic": ref, "edf": worse}, ["nearest"])
+    assert lines[0].startswith("| method | weighted median |") and "| unweighted mean |" in lines[0]
+    assert all(line.count("|") == lines[0].count("|") for line in lines), lines
+    edf = next(line.split(" | ") for line in lines if line.startswith("| edf "))
+    assert edf[3] == "0.5750" and "**" in edf[5] and edf[6] == "0.9350"

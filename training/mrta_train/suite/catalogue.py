@@ -23,6 +23,13 @@ class Cell:
     scarcest: int | None = None
     # OR-Tools budgets (seconds) run on this cell besides the suite's (not with --quick)
     long_budgets: tuple[float, ...] = ()
+    # task constraints, as `mrta scenario gen` options (--allowed-share, --priorities)
+    constraints: tuple[str, ...] = ()
+
+    @property
+    def metric(self) -> str:
+        """What the cell's table ranks by: the weighted success rate where tasks have priorities."""
+        return "weighted_success_rate" if "--priorities" in self.constraints else "success_rate"
 
     @property
     def reference(self) -> str:
@@ -105,6 +112,26 @@ EXPERIMENTS = [
             Cell("hard3-complex", "basic", COMPLEX, 3, long_budgets=(30.0,)),
             Cell("hard3-room", "basic", "room-64-64-8", 3, long_budgets=(30.0,)),
             Cell("hard4-150", "basic", MAZE, 4, 150, long_budgets=(30.0,)),
+        ],
+        ["ortools"],
+        search=True,
+    ),
+    Experiment(
+        "8",
+        "Task constraints and priorities",
+        "Basic 7/100 on the benchmark maze with 30% of the tasks restricted to 1-3 of the robots (`robots` "
+        "lists) and priorities 1, 2 or 5 drawn uniformly, ranked by the weighted success rate (the "
+        "priorities done on time / all the priorities); OR-Tools' prize for a task is its priority. "
+        "The models were trained without either: the restrictions reach them through the mask and the "
+        "edge set, the priorities not at all.",
+        [
+            Cell(
+                "constrained-maze",
+                "basic",
+                MAZE,
+                7,
+                constraints=("--allowed-share", "0.3", "--allowed-max", "3", "--priorities", "1,2,5"),
+            )
         ],
         ["ortools"],
         search=True,

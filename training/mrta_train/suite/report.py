@@ -20,41 +20,49 @@ from .stats import paired_p
 
 
 def cell_table(cell: Cell, results: dict[str, dict], expected: list[str]) -> list[str]:
+    """One row per method: the cell's metric (the success rate, or the weighted one where tasks
+    have priorities, with the plain mean beside it) and the paired t-test against the reference."""
     ref = results.get(cell.reference)
+    key = cell.metric
+    weighted = key != "success_rate"
+    head = "| method | weighted median" if weighted else "| method | median"
+    extra_head = " | unweighted mean" if weighted else ""
     lines = [
-        "| method | median | IQR | mean | min | p vs " + cell.reference + " | wall per instance |",
-        "| --- | --- | --- | --- | --- | --- | --- |",
+        f"{head} | IQR | mean | min | p vs {cell.reference}{extra_head} | wall per instance |",
+        "| --- | --- | --- | --- | --- | --- | --- |" + (" --- |" if weighted else ""),
     ]
     for m in order(list(results)):
         r = results[m]
         if "skipped" in r:
-            lines.append(f"| {m} | not run: {r['skipped']} | | | | | |")
+            lines.append(f"| {m} | not run: {r['skipped']} | | | | |{' |' if weighted else ''} |")
             continue
-        x = np.asarray(r["success_rate"])
+        x = np.asarray(r[key])
         q1, med, q3 = np.quantile(x, [0.25, 0.5, 0.75])
         if ref is None or m == cell.reference:
             p = "" if m == cell.reference else "n/a"
         else:
-            pv = paired_p(ref["success_rate"], r["success_rate"])
+            pv = paired_p(ref[key], r[key])
             p = "n/a" if pv is None else (f"**{pv:.2g}**" if pv < 0.05 else f"{pv:.2g}")
         wall = np.mean(r.get("solver_wall_s") or np.asarray(r["ms"]) / 1e3)
         name = f"**{m}**" if m == cell.reference else m
         extra = ""
         if "gap" in r:
             extra = f" (gap mean {np.mean(r['gap']):.3f})"
+        plain = f" {np.mean(r['success_rate']):.4f} |" if weighted else ""
         lines.append(
-            f"| {name}{extra} | {med:.3f} | {q1:.3f}-{q3:.3f} | {x.mean():.4f} | {x.min():.3f} | {p} | {wall:.3g} s |"
+            f"| {name}{extra} | {med:.3f} | {q1:.3f}-{q3:.3f} | {x.mean():.4f} | {x.min():.3f} | {p} |{plain}"
+            f" {wall:.3g} s |"
         )
     for m in expected:
         if m not in results:
-            lines.append(f"| {m} | pending: not run yet | | | | | |")
+            lines.append(f"| {m} | pending: not run yet | | | | |{' |' if weighted else ''} |")
     return lines
 
 
 def search_table(exps: list[Experiment], data: dict[str, dict[str, dict]]) -> list[str]:
     """The searches (the rollout policy, the anytime solve) against BiG-MRTA, the cell's E2AN
-    model and OR-Tools at its longest budgets: mean success and the difference in points, with
-    the paired t-test's p."""
+    model and OR-Tools at its longest budgets: the mean of the cell's metric and the difference
+    in points, with the paired t-test's p."""
     rivals = ["bigmrta", "reference", "ortools-10s", "ortools-30s"]
     lines = [
         "| cell | method | mean | " + " | ".join(f"vs {r}" for r in rivals) + " |",
@@ -63,16 +71,17 @@ def search_table(exps: list[Experiment], data: dict[str, dict[str, dict]]) -> li
     for exp in (e for e in exps if e.search):
         for cell in exp.cells:
             r = data.get(cell.name, {})
+            key = cell.metric
             for m in order([m for m in r if m == ROLLOUT or anytime_seconds(m) is not None]):
-                x = r[m]["success_rate"]
+                x = r[m][key]
                 cells = []
                 for rival in rivals:
                     y = r.get(cell.reference if rival == "reference" else rival)
-                    if y is None or len(y.get("success_rate", [])) != len(x):
+                    if y is None or len(y.get(key, [])) != len(x):
                         cells.append("")
                         continue
-                    diff = 100 * (np.mean(x) - np.mean(y["success_rate"]))
-                    p = paired_p(x, y["success_rate"])
+                    diff = 100 * (np.mean(x) - np.mean(y[key]))
+                    p = paired_p(x, y[key])
                     p_text = "" if p is None else (f", **p {p:.2g}**" if p < 0.05 else f", p {p:.2g}")
                     cells.append(f"{diff:+.2f}{p_text}")
                 lines.append(f"| {cell.name} | {m} | {np.mean(x):.4f} | " + " | ".join(cells) + " |")
@@ -180,8 +189,9 @@ def report(exps: list[Experiment], s: Settings, md: Path, figures: Path) -> None
             "candidates per decision, each played out by BiG-MRTA); `anytime-Ts` is `mrta eval --budget-ms` "
             "guided by the cell's E2AN model: its greedy schedule, rollouts with more candidates in the first "
             "half of the budget, then local search on the task sequences. Each column is the mean difference "
-            "in points of success rate against that method on the same instances (positive: the search is "
-            "ahead), with the paired t-test's p (bold when < 0.05); reference = the cell's E2AN model."
+            "in points of success rate (weighted, in experiment 8) against that method on the same instances "
+            "(positive: the search is ahead), with the paired t-test's p (bold when < 0.05); reference = the "
+            "cell's E2AN model."
         ),
         "",
         *search_table(exps, data),

@@ -99,7 +99,7 @@ def instances(cell: Cell, s: Settings) -> Path:
     count = s.count * (8 if cell.scarcest else 1)
     run([s.mrta, "scenario", "gen", "--preset", cell.preset, "--map", s.map_file(cell.map), "--fit", "100x100",
          "--robots", cell.robots, "--tasks", cell.tasks, "--count", count, "--seed", SEED, "--with-distances",
-         "--out", tmp])  # fmt: skip
+         *cell.constraints, "--out", tmp])  # fmt: skip
     if cell.scarcest:
         files = instance_files(tmp)
         kept = [f for f in files if scarcest(read(f).capacity) == cell.scarcest][: s.count]
@@ -120,6 +120,7 @@ def result_from(summary: str, csv: Path, **extra) -> dict:
         summary=json.loads(summary),
         instances=[r["instance"] for r in rows],
         success_rate=[float(r["success_rate"]) for r in rows],
+        weighted_success_rate=[float(r["weighted_success_rate"]) for r in rows],
         ms=[float(r["ms"]) for r in rows],
         **extra,
     )
@@ -139,7 +140,13 @@ def solve_one(method: str, path: Path, milp_s: float, milp_rows: int) -> str:
     p = Problem.load(path)
     if method.startswith("ortools"):
         sol = routing.solve(p, method_seconds(method))
-        info = {"on_time": sol.on_time, "status": sol.status, "wall_s": sol.wall_s, "rss_mb": peak_rss_mb()}
+        info = {
+            "on_time": sol.on_time,
+            "on_time_weight": sol.on_time_weight,
+            "status": sol.status,
+            "wall_s": sol.wall_s,
+            "rss_mb": peak_rss_mb(),
+        }
     else:
         rows = milp.size(p)
         if rows > milp_rows:
@@ -147,6 +154,7 @@ def solve_one(method: str, path: Path, milp_s: float, milp_rows: int) -> str:
         sol = milp.solve(p, milp_s)
         info = {
             "on_time": sol.on_time,
+            "on_time_weight": sol.on_time_weight,
             "bound": sol.bound,
             "gap": sol.gap,
             "status": sol.status,
