@@ -563,10 +563,11 @@ components:
               type: array
               items:
                 type: object
-                required: [method, success, reward, at_ms]
+                required: [method, success, weighted_success_rate, reward, at_ms]
                 properties:
                   method: {type: string, description: "greedy, rollout k=K, or local search: N moves, M better"}
                   success: {type: integer}
+                  weighted_success_rate: {type: number, description: The search keeps the attempt with the most priority on time, then the best reward}
                   reward: {type: number}
                   at_ms: {type: number}
     Assignment:

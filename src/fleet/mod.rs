@@ -225,7 +225,14 @@ impl Fleet {
     }
 
     pub fn pending_count(&self) -> usize {
-        self.state().pending_count()
+        self.progress.pending_count()
+    }
+
+    /// The tasks handed out so far that finish on time and late, by their predicted finish.
+    pub fn handed_out(&self) -> (usize, usize) {
+        let on_time = self.progress.visits().iter().flatten().filter(|v| v.on_time).count();
+        let all: usize = self.progress.visits().iter().map(Vec::len).sum();
+        (on_time, all - on_time)
     }
 
     /// The schedule so far, labelled with `policy`.

@@ -10,7 +10,7 @@ use serde::Serialize;
 
 use super::{EpisodeError, Heuristic, Policy, Rollout, RolloutSpec, local_search, run_episode};
 use crate::problem::Instance;
-use crate::sim::Schedule;
+use crate::sim::{Schedule, better_outcome};
 
 /// The most candidates a rollout of the search tries per decision.
 const MAX_K: usize = 64;
@@ -44,6 +44,8 @@ pub struct Attempt {
     /// `greedy`, `rollout k=K` or `local search: N moves, M better`.
     pub method: String,
     pub success: usize,
+    /// The search keeps the schedule with the most priority on time (then reward).
+    pub weighted_success_rate: f64,
     pub reward: f64,
     /// When it was done, from the start of the search.
     pub at_ms: f64,
@@ -52,7 +54,7 @@ pub struct Attempt {
 /// Whether `a` beats `b`: more priority done on time (more tasks, when every priority is 1),
 /// then a higher reward.
 fn better(a: &Schedule, b: &Schedule) -> bool {
-    (a.weighted_success_rate, a.reward) > (b.weighted_success_rate, b.reward)
+    better_outcome((a.weighted_success_rate, a.reward), (b.weighted_success_rate, b.reward))
 }
 
 /// The best schedule found for `instance` within `budget`, starting from the greedy episode
@@ -73,6 +75,7 @@ pub fn anytime_solve<E: From<EpisodeError>>(
     let attempt = |method: String, s: &Schedule| Attempt {
         method,
         success: s.success,
+        weighted_success_rate: s.weighted_success_rate,
         reward: s.reward,
         at_ms: ms(Instant::now()),
     };

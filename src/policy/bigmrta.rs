@@ -12,21 +12,30 @@ use crate::sim::SimState;
 const SCALE: f64 = 1e8;
 /// The largest incentive: far from overflow even summed over a million robots.
 const MAX_INCENTIVE: f64 = 1e12;
+/// How much a task's priority weighs in its incentive: `priority^0.15`. The matching is myopic:
+/// at full weight (exponent 1) it takes a priority-5 task now that could have waited, and the
+/// tight tasks it passes over are lost, so the weighted success rate falls (0.975 where
+/// ignoring priorities gives 0.999); ignored, a scarce fleet spends itself on light tasks.
+/// 0.15 was the best of 0 to 1 on six constrained sets (docs/BENCHMARKS.md).
+const PRIORITY_EXPONENT: f64 = 0.15;
 
 #[derive(Debug, Clone, Copy, Default)]
 pub struct BigMrta;
 
 impl BigMrta {
     /// Incentive of robot `r` doing task `t` now, when it would finish on time (else no edge,
-    /// 0): `priority_t * (D_max / D_t) * exp(-finish / D_max)`. It falls with the finish time,
+    /// 0): `priority_t^0.15 * (D_max / D_t) * exp(-finish / D_max)`. It falls with the finish time,
     /// and the urgency factor makes the matching serve tight deadlines first; without it the
-    /// matching behaves like `nearest` (see docs/RESULTS.md). The priority weighs a task as
-    /// `weighted_success_rate` does.
+    /// matching behaves like `nearest` (see docs/RESULTS.md). The priority weighs a task, damped
+    /// ([`PRIORITY_EXPONENT`]).
     fn incentive(state: &SimState<'_>, r: usize, t: usize, d_max: f64) -> i64 {
         let task = &state.instance().tasks[t];
         match state.finish_time(r, t) {
             Some(f) if state.is_valid(r, t) && f <= task.deadline => {
-                let value = task.priority * (-f / d_max).exp() * (d_max / task.deadline) * SCALE;
+                let value = task.priority.powf(PRIORITY_EXPONENT)
+                    * (-f / d_max).exp()
+                    * (d_max / task.deadline)
+                    * SCALE;
                 value.round().clamp(1.0, MAX_INCENTIVE) as i64
             }
             _ => 0,

@@ -2,7 +2,8 @@
 //! place in its robot's sequence or to another robot's), swap two tasks, or reverse a stretch of
 //! one sequence (2-opt), each candidate scored by replaying the sequences in the simulator.
 //! Late tasks are picked first half of the time, since moving them is what can turn them on
-//! time. A move is kept when the schedule is at least as good (on-time tasks, then reward), so
+//! time. A move is kept when the schedule is at least as good (on-time tasks counted by
+//! priority, then reward), so
 //! the search walks plateaus; the best schedule seen is returned.
 
 use std::time::Instant;
@@ -11,7 +12,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 use crate::problem::Instance;
-use crate::sim::{Schedule, SimState};
+use crate::sim::{Schedule, SimState, better_outcome};
 
 /// What a search did.
 #[derive(Debug, Clone, Copy, Default)]
@@ -47,7 +48,7 @@ impl Sequences {
     }
 
     fn better_than(&self, other: &Self) -> bool {
-        self.score.0 > other.score.0 || (self.score.0 == other.score.0 && self.score.1 > other.score.1)
+        better_outcome(self.score, other.score)
     }
 
     fn position(&self, task: usize) -> (usize, usize) {

@@ -15,7 +15,7 @@
 use std::time::{Duration, Instant};
 
 use super::{Heuristic, Policy, PolicyError, decide};
-use crate::sim::SimState;
+use crate::sim::{SimState, better_outcome};
 
 /// The name of the rollout policy, and the prefix of a name with options.
 pub const ROLLOUT: &str = "rollout";
@@ -173,7 +173,7 @@ impl Policy for Rollout {
                     break;
                 }
                 let outcome = self.simulate(state, robot, task)?;
-                if outcome.0 > best.1.0 || (outcome.0 == best.1.0 && outcome.1 > best.1.1) {
+                if better_outcome(outcome, best.1) {
                     best = (task, outcome);
                 }
             }

@@ -138,6 +138,7 @@ fn search(r: SearchReport) -> pb::SearchReport {
                 success: a.success as u64,
                 reward: a.reward,
                 at_ms: a.at_ms,
+                weighted_success_rate: a.weighted_success_rate,
             })
             .collect(),
         best: r.best as u32,

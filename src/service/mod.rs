@@ -352,9 +352,8 @@ impl App {
             s.check_cells(*time, blocked)?;
             map = self.change_cells(&s.tenant, &map, blocked, freed)?;
         }
-        let logged = (event_id.clone(), event.clone());
         let map_revision = map.revision();
-        let reply = match s.apply(event_id, event, map, &self.cache) {
+        let reply = match s.apply(event_id.as_deref(), &event, map, &self.cache) {
             Ok(reply) => reply,
             Err(e) => {
                 if self.store.is_some() && matches!(e, ServiceError::Internal(_)) {
@@ -364,7 +363,6 @@ impl App {
                 return Err(e);
             }
         };
-        let (event_id, event) = logged;
         let record = EventRecord { seq: s.seq(), event_id, event, map_revision, reply };
         if self.store.is_some() {
             match self.store_event(id, &record) {
@@ -381,7 +379,7 @@ impl App {
             }
         }
         let EventRecord { seq, event, reply, .. } = record;
-        self.watchers.publish(id, Change { seq, event, assignments: reply.clone() });
+        self.watchers.publish(id, || Change { seq, event, assignments: reply.clone() });
         Ok(Some(reply))
     }
 

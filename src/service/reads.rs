@@ -31,24 +31,6 @@ pub struct SessionSummary {
     pub late: usize,
 }
 
-impl SessionSummary {
-    fn of(view: SessionView) -> Self {
-        let visits = || view.schedule.robots.iter().flat_map(|r| &r.visits);
-        Self {
-            on_time: visits().filter(|v| v.on_time).count(),
-            late: visits().filter(|v| !v.on_time).count(),
-            robots: view.robots.len(),
-            tasks: view.tasks.len(),
-            pending: view.pending_tasks,
-            id: view.id,
-            map_id: view.map_id,
-            policy: view.policy,
-            time: view.time,
-            seq: view.seq,
-        }
-    }
-}
-
 impl App {
     /// The sessions of `tenant`, oldest first with a store (blocking: each is read under its
     /// lock, and one this process does not hold is restored).
@@ -63,8 +45,8 @@ impl App {
         };
         let mut out = Vec::with_capacity(ids.len());
         for id in ids {
-            match self.view(tenant, &id) {
-                Ok(view) => out.push(SessionSummary::of(view)),
+            match self.on_current(tenant, &id, |s| Ok(Some(s.summary()))) {
+                Ok(summary) => out.push(summary),
                 // deleted or expired meanwhile
                 Err(ServiceError::NotFound { .. }) => {}
                 Err(e) => return Err(e),

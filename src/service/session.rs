@@ -7,6 +7,7 @@ use std::sync::Arc;
 use serde::Serialize;
 
 use super::maps::MapEntry;
+use super::reads::SessionSummary;
 use super::{Limits, ServiceError, Tenant, metrics};
 use crate::fleet::{Assignment, Event, Fleet, FleetLimits, Forecast, RobotRoute, RobotView};
 use crate::map::{Cell, DistanceCache};
@@ -191,20 +192,19 @@ impl Session {
     /// an `event_id` (checked by [`Session::admit`] first) the reply is recorded for retries.
     pub fn apply(
         &mut self,
-        event_id: Option<String>,
-        event: Event,
+        event_id: Option<&str>,
+        event: &Event,
         map: Arc<MapEntry>,
         cache: &DistanceCache,
     ) -> Result<Vec<Assignment>, ServiceError> {
         let routing = map.routing(self.fleet.instance().connectivity).clone();
         self.map = map;
-        let seen = event_id.map(|id| (id, event.clone()));
-        let observed = event.clone();
-        let reply = self.fleet.apply(event, routing, cache, &mut self.policy)?;
-        self.observe(&observed);
+        // the fleet keeps what the event brings (a task, a robot): the log keeps the event
+        let reply = self.fleet.apply(event.clone(), routing, cache, &mut self.policy)?;
+        self.observe(event);
         self.seq += 1;
-        if let Some((id, event)) = seen {
-            self.replies.insert(id, (event, reply.clone()));
+        if let Some(id) = event_id {
+            self.replies.insert(id.to_string(), (event.clone(), reply.clone()));
         }
         Ok(reply)
     }
@@ -238,6 +238,23 @@ impl Session {
             robots: self.fleet.robots(),
             tasks: self.fleet.instance().tasks.clone(),
             schedule: self.fleet.schedule(self.policy.name()),
+        }
+    }
+
+    /// The session in a list: what it runs and how it goes, without copying its state.
+    pub fn summary(&self) -> SessionSummary {
+        let (on_time, late) = self.fleet.handed_out();
+        SessionSummary {
+            id: self.id.clone(),
+            map_id: self.map.public_id().to_string(),
+            policy: self.policy_name.clone(),
+            time: self.clock,
+            seq: self.seq,
+            robots: self.fleet.instance().robots.len(),
+            tasks: self.fleet.instance().tasks.len(),
+            pending: self.fleet.pending_count(),
+            on_time,
+            late,
         }
     }
 

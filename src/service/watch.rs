@@ -76,14 +76,16 @@ impl Watchers {
         Ok(Viewer { changes: sender.subscribe(), seen: 0, _permit: permit })
     }
 
-    /// Sends `change` to session `id`'s viewers, if it has any; never waits.
-    pub fn publish(&self, id: &str, change: Change) {
-        let mut channels = self.channels.lock().unwrap_or_else(|e| e.into_inner());
-        if let Some(sender) = channels.get(id)
-            && sender.send(Arc::new(change)).is_err()
+    /// Sends the change `change()` makes to session `id`'s viewers, made only if it has any;
+    /// never waits.
+    pub fn publish(&self, id: &str, change: impl FnOnce() -> Change) {
+        let sender = self.channels.lock().unwrap_or_else(|e| e.into_inner()).get(id).cloned();
+        // the change is made outside the lock every session's events share
+        if let Some(sender) = sender
+            && sender.send(Arc::new(change())).is_err()
         {
             // every viewer left
-            channels.remove(id);
+            self.unwatched(id);
         }
     }
 
@@ -156,7 +158,7 @@ mod tests {
         let mut viewer = watchers.subscribe("s").unwrap();
         viewer.seen = 1;
         for seq in 1..=3 {
-            watchers.publish("s", change(seq));
+            watchers.publish("s", || change(seq));
         }
         // change 1 came before the viewer read the session: skipped
         assert_eq!(viewer.next().await, Message::Change(Arc::new(change(2))));
@@ -170,10 +172,10 @@ mod tests {
         let watchers = Watchers::new(4, 2);
         let mut slow = watchers.subscribe("s").unwrap();
         let mut fast = watchers.subscribe("s").unwrap();
-        watchers.publish("s", change(1));
+        watchers.publish("s", || change(1));
         assert_eq!(fast.next().await, Message::Change(Arc::new(change(1))));
         for seq in 2..=10 {
-            watchers.publish("s", change(seq));
+            watchers.publish("s", || change(seq));
         }
         assert!(matches!(slow.next().await, Message::Resync { .. }));
         // after the resync it goes on from the oldest change still buffered
@@ -188,7 +190,7 @@ mod tests {
         assert!(matches!(watchers.subscribe("t"), Err(ServiceError::Exhausted { .. })));
         assert_eq!(watchers.count(), 1);
         drop(viewer);
-        watchers.publish("s", change(1));
+        watchers.publish("s", || change(1));
         assert!(watchers.channels.lock().unwrap().is_empty());
         assert!(watchers.subscribe("t").is_ok());
     }

@@ -79,6 +79,15 @@ impl Progress {
         self.pending[t]
     }
 
+    pub fn pending_count(&self) -> usize {
+        self.n_pending
+    }
+
+    /// Tasks each robot has done (or is doing) so far, in order.
+    pub fn visits(&self) -> &[Vec<Visit>] {
+        &self.visits
+    }
+
     /// A new pending task at the end; the caller appends it to the instance too.
     pub fn push_task(&mut self) {
         self.pending.push(true);
@@ -140,6 +149,14 @@ impl Progress {
         self.robots[r] = RobotState { time, at, active };
         unfinished
     }
+}
+
+/// Whether outcome `a` ([`SimState::outcome`], or a schedule's weighted success rate and
+/// reward) beats `b`: more priority done on time, then a higher reward. Sums within rounding of
+/// each other are equal: the same tasks on time add the same priorities in another order.
+pub fn better_outcome(a: (f64, f64), b: (f64, f64)) -> bool {
+    let tie = (a.0 - b.0).abs() <= 1e-9 * a.0.abs().max(b.0.abs()).max(1.0);
+    if tie { a.1 > b.1 } else { a.0 > b.0 }
 }
 
 /// The simulation state of one episode.

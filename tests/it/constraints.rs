@@ -110,7 +110,9 @@ fn tie(priority: f64) -> Instance {
 
 #[test]
 fn priorities_break_edf_ties_weigh_bigmrta_and_make_the_weighted_rate() {
-    for (priority, first) in [(1.0, 0), (5.0, 1)] {
+    // b is farther (it finishes at 3, a at 2): BiG-MRTA's damped weight (20^0.15 = 1.57) has to
+    // outweigh the 1.4 of its incentive's fall with the finish time
+    for (priority, first) in [(1.0, 0), (20.0, 1)] {
         let inst = tie(priority);
         let state = SimState::new(&inst);
         assert_eq!(Edf.choose(&state, 0).unwrap(), Some(first), "edf, priority {priority}");
@@ -287,4 +289,56 @@ fn live_sessions_take_constraints_on_added_tasks_and_change_them_on_pending_ones
     assert_eq!((got[0]["robot"].as_str(), got[0]["task"].as_str()), (Some(waiting), Some("mine")));
     let view = s.get(&format!("/v1/sessions/{id}")).body;
     assert!(view["schedule"]["weighted_success_rate"].is_number(), "{view}");
+}
+
+#[test]
+fn constraints_survive_a_restart_and_hold_to_the_end_of_the_session() {
+    let dir = tempfile::tempdir().unwrap();
+    let url = crate::store::sqlite(dir.path());
+    let s = spawn(|c| c.store = url.clone());
+    let local = constrained(Preset::Basic, 4, 24, 7, (0.5, 2));
+    let mut body = serde_json::to_value(local.to_spec(false)).unwrap();
+    let obj = body.as_object_mut().unwrap();
+    obj.remove("map");
+    obj.insert("map_id".into(), json!("warehouse-100-s10"));
+    let created = s.post("/v1/sessions", &with(body, "policy", json!("bigmrta")));
+    assert_eq!(created.status, 201, "{:?}", created.body);
+    let id = created.body["id"].as_str().unwrap().to_string();
+    let mut driver = crate::store::Driver::new(&id, &created.body["assignments"], &local);
+    let events = format!("/v1/sessions/{id}/events");
+    // a pending task re-pinned, before the first idle report
+    let assigned: Vec<&str> =
+        created.body["assignments"].as_array().unwrap().iter().filter_map(|a| a["task"].as_str()).collect();
+    let pending = local.tasks.iter().find(|t| !assigned.contains(&t.id.as_str())).unwrap();
+    let pin = json!({"type": "task_constraints_changed", "time": 0.0, "task": pending.id, "robots": [local.robots[3].id], "priority": 5.0});
+    let r = s.post(&events, &pin);
+    driver.answered(pin, &r);
+    for _ in 0..6 {
+        let e = driver.next().unwrap();
+        let r = s.post(&events, &e);
+        driver.answered(e, &r);
+    }
+    let before = s.get(&format!("/v1/sessions/{id}")).body;
+    s.shutdown();
+
+    let s = spawn(|c| c.store = url.clone());
+    let mut now = s.get(&format!("/v1/sessions/{id}")).body;
+    let mut before = before;
+    for v in [&mut now, &mut before] {
+        v.as_object_mut().unwrap().remove("last_decision_ms");
+    }
+    assert_eq!(now, before, "the session is as it was");
+    while let Some(e) = driver.next() {
+        let r = s.post(&events, &e);
+        driver.answered(e, &r);
+    }
+    let schedule: Schedule =
+        serde_json::from_value(s.get(&format!("/v1/sessions/{id}")).body["schedule"].clone()).unwrap();
+    let mut pinned = local.clone();
+    let t = pinned.tasks.iter().position(|t| t.id == pending.id).unwrap();
+    (pinned.tasks[t].robots, pinned.tasks[t].priority) = (Some(vec![local.robots[3].id.clone()]), 5.0);
+    respects(&pinned, &schedule, "bigmrta, live across a restart");
+    let done_by =
+        schedule.robots.iter().find(|p| p.visits.iter().any(|v| v.task == pending.id)).map(|p| &p.id);
+    assert!(done_by.is_none_or(|r| *r == local.robots[3].id), "{done_by:?}");
 }

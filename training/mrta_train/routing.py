@@ -78,7 +78,8 @@ def solve(problem: Problem, time_limit_s: float) -> Solution:
     weight = problem.priority / problem.priority[served].min()  # the lightest served task: 1
     for b, t in enumerate(served):
         index = manager.NodeToIndex(b)
-        routing.AddDisjunction([index], min(round(unit * weight[t]), 2**62))
+        # capped so that the penalties of every task together stay within int64
+        routing.AddDisjunction([index], min(round(unit * weight[t]), 2**62 // k))
         clock.CumulVar(index).SetMax(math.floor(problem.deadline[t] * SCALE))
         # the robots that may take it and are equipped for it, or none (-1: dropped)
         routing.VehicleVar(index).SetValues([-1] + [r for r in range(n_robots) if ok[r, t]])

@@ -37,6 +37,13 @@ def write_instances(batch: Batch, folder: Path, map_file: Path) -> list[Path]:
                     "workload": float(batch.workload[b, t]),
                     "payload": int(batch.payload[b, t]),
                     "deadline": float(batch.deadline[b, t]),
+                    "priority": float(batch.priority[b, t]),
+                    # only where the task has a list: an absent one lets any robot take it
+                    **(
+                        {"robots": [f"r{r}" for r in range(batch.shape[1]) if batch.allowed[b, r, t]]}
+                        if not batch.allowed[b, :, t].all()
+                        else {}
+                    ),
                 }
                 for t in range(batch.shape[2])
             ],

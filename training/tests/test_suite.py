@@ -175,7 +175,8 @@ def test_each_result_records_its_commit_and_the_report_names_them_and_the_machin
     runner.evaluate([exp], s)
     head = runner.head_commit()
     for method in ["edf", "ortools-0.1s"]:
-        assert json.loads((tmp_path / "cells" / CELL.name / f"{method}.json").read_text())["commit"] == head
+        res = json.loads((tmp_path / "cells" / CELL.name / f"{method}.json").read_text())
+        assert (res["commit"], res["machine"]) == (head, runner.machine())
     # a result from an earlier session's commit is named too
     old = tmp_path / "cells" / CELL.name / "edf.json"
     old.write_text(json.dumps(dict(json.loads(old.read_text()), commit="0000000")))
@@ -183,7 +184,8 @@ def test_each_result_records_its_commit_and_the_report_names_them_and_the_machin
     text = (tmp_path / "RESULTS.md").read_text()
     assert f"at commit `{head}` from results computed at `0000000`, `{head}`" in text
     cores = len(os.sched_getaffinity(0))
-    assert f"on a machine with {cores} core" in text and report.cpu_model() in text
+    assert f"written on a machine with {cores} core" in text and runner.cpu_model() in text
+    assert f"their machine: {runner.machine()})" in text
 
 
 def test_the_papers_claims_are_judged_by_the_numbers():

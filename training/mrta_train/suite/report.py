@@ -5,7 +5,6 @@ as RESULTS.md from the cached results."""
 from __future__ import annotations
 
 import os
-import platform
 import sys
 from pathlib import Path
 
@@ -15,7 +14,7 @@ from .catalogue import EXPERIMENTS, ROLLOUT, SEED, Cell, Experiment, anytime_sec
 from .claims import paper_claims
 from .computation import computation_table
 from .plots import box_plot
-from .runner import Settings, head_commit, load, methods_for
+from .runner import Settings, head_commit, load, machine, methods_for
 from .stats import paired_p
 
 
@@ -109,34 +108,21 @@ def ablation_table(exps: list[Experiment], data: dict[str, dict[str, dict]]) -> 
     return lines
 
 
-def cpu_model() -> str:
-    """The CPU's model name (Linux's /proc/cpuinfo, else what the platform module says)."""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine() or "an unknown CPU"
-
-
-def machine() -> str:
-    """The machine this run is on, for the report's prose: the cores it may use and the CPU."""
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    return f"a machine with {cores} core{'' if cores == 1 else 's'} ({cpu_model()})"
-
-
 def report(exps: list[Experiment], s: Settings, md: Path, figures: Path) -> None:
     data = {c.name: load(c, s) for e in EXPERIMENTS for c in e.cells}
     # a cache fills over several runs (and sessions): say which commits its results came from
     made = sorted({r["commit"] for cell in data.values() for r in cell.values() if r.get("commit")})
+    # and which machines, where a result records it (older ones do not)
+    machines = sorted({r["machine"] for cell in data.values() for r in cell.values() if r.get("machine")})
     rel = os.path.relpath(figures, md.parent)
     out = [
         "# Results",
         "",
         f"Produced by `mrta-eval{' --quick' if s.quick else ''}` (`make eval`) at commit `{head_commit()}` "
         + (f"from results computed at {', '.join(f'`{c}`' for c in made)} " if made else "")
-        + f"(each result records its commit) on {machine()}. Every cell is a folder of "
+        + "(each result records its commit"
+        + (f"; the newer their machine: {'; '.join(machines)}" if machines else "")
+        + f"), written on {machine()}; wall times compare within a cell, not across sessions. Every cell is a folder of "
         "instances written by `mrta scenario gen "
         f"--preset P --map MAP --fit 100x100 --robots R --tasks T --count {s.count} --seed {SEED} "
         "--with-distances`; heuristics and models run in the Rust simulator (`mrta eval`, models through "

@@ -6,6 +6,8 @@ cells/CELL/METHOD.json under the output folder."""
 from __future__ import annotations
 
 import json
+import os
+import platform
 import shutil
 import subprocess
 import sys
@@ -66,6 +68,23 @@ def run(cmd: list, **kw) -> str:
     if out.returncode != 0:
         raise SystemExit(f"error: {' '.join(map(str, cmd))}\n{out.stderr.strip()}")
     return out.stdout
+
+
+def cpu_model() -> str:
+    """The CPU's model name (Linux's /proc/cpuinfo, else what the platform module says)."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine() or "an unknown CPU"
+
+
+def machine() -> str:
+    """The machine this run is on (recorded with each result): the cores it may use and the CPU."""
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return f"a machine with {cores} core{'' if cores == 1 else 's'} ({cpu_model()})"
 
 
 def head_commit() -> str:
@@ -232,6 +251,7 @@ def evaluate(exps: list[Experiment], s: Settings) -> None:
         else:
             res = solver_method(cell, method, folder, s, lambda what: bar.set_postfix_str(what))
         res["commit"] = commit
+        res["machine"] = machine()
         tmp = cached.with_suffix(".tmp")
         tmp.write_text(json.dumps(res))
         tmp.rename(cached)
