@@ -522,7 +522,7 @@ components:
         - {$ref: "#/components/schemas/InstanceRequest"}
         - type: object
           properties:
-            budget_ms: {type: number, exclusiveMinimum: true, minimum: 0, maximum: 60000, description: "Search this long for a better schedule than the policy's greedy one (rollouts guided by it over bigmrta, then local search on the task sequences); the reply is never worse than greedy and says how the time was spent under search. It must end before the request times out (limits.request_timeout_ms, 30 s by default)"}
+            budget_ms: {type: number, exclusiveMinimum: true, minimum: 0, maximum: 60000, description: "Search this long for a better schedule than the policy's greedy one (the episodes of bigmrta and edf, rollouts guided by it over bigmrta, then local search on the task sequences); the reply is never worse than greedy and says how the time was spent under search. It must end before the request times out (limits.request_timeout_ms, 30 s by default)"}
     Visit:
       type: object
       required: [task, arrive, start, finish, on_time]
@@ -565,7 +565,7 @@ components:
                 type: object
                 required: [method, success, weighted_success_rate, reward, at_ms]
                 properties:
-                  method: {type: string, description: "greedy, rollout k=K, or local search: N moves, M better"}
+                  method: {type: string, description: "greedy, bigmrta, edf (those heuristics' episodes), rollout k=K, or local search: N moves, M better"}
                   success: {type: integer}
                   weighted_success_rate: {type: number, description: The search keeps the attempt with the most priority on time, then the best reward}
                   reward: {type: number}

@@ -1,8 +1,11 @@
-//! An anytime solve: the greedy schedule of a policy first, then rollouts guided by it over
-//! BiG-MRTA with more candidates each time (2, 4, 8, ...), then local search on the best
-//! schedule's task sequences, the best schedule kept, until the budget is spent. Never worse than the greedy schedule, since it is the first one found; a
-//! rollout still running when the budget ends finishes as its base policy, so the search
-//! overruns by one base-policy episode at most.
+//! An anytime solve: the greedy schedule of a policy first, then the episodes of the cheap
+//! heuristics, then rollouts guided by the policy over BiG-MRTA with more candidates each time
+//! (2, 4, 8, ...), then local search on the best schedule's task sequences, the best schedule
+//! kept, until the budget is spent. Never worse than the greedy schedule, since it is the first
+//! one found. The heuristics' episodes run whatever the budget (a few milliseconds at 7/100):
+//! on a slow machine the model's greedy pass alone can spend a 100 ms budget, and a search
+//! that then returned it would lose to BiG-MRTA alone. A rollout still running when the budget
+//! ends finishes as its base policy, so the search overruns by one base-policy episode at most.
 
 use std::time::{Duration, Instant};
 
@@ -12,6 +15,9 @@ use super::{EpisodeError, Heuristic, Policy, Rollout, RolloutSpec, local_search,
 use crate::problem::Instance;
 use crate::sim::{Schedule, better_outcome};
 
+/// The heuristics whose whole episodes the search tries after the greedy one: deterministic,
+/// and each ahead on some cells (BiG-MRTA with few robots, EDF in the paper's setting).
+const HEURISTIC_STARTS: [Heuristic; 2] = [Heuristic::Bigmrta, Heuristic::Edf];
 /// The most candidates a rollout of the search tries per decision.
 const MAX_K: usize = 64;
 /// The share of the budget that rollouts may start in.
@@ -41,7 +47,7 @@ pub struct SearchReport {
 /// One schedule the search made.
 #[derive(Debug, Clone, Serialize)]
 pub struct Attempt {
-    /// `greedy`, `rollout k=K` or `local search: N moves, M better`.
+    /// `greedy`, a heuristic's name (its episode), `rollout k=K` or `local search: N moves, M better`.
     pub method: String,
     pub success: usize,
     /// The search keeps the schedule with the most priority on time (then reward).
@@ -85,6 +91,14 @@ pub fn anytime_solve<E: From<EpisodeError>>(
         attempts: vec![attempt("greedy".into(), &best)],
         best: 0,
     };
+    for heuristic in HEURISTIC_STARTS.into_iter().filter(|h| h.as_str() != policy.name()) {
+        let found = run_episode(instance, heuristic.build(0).as_mut())?;
+        report.attempts.push(attempt(heuristic.to_string(), &found));
+        if better(&found, &best) {
+            best = found;
+            report.best = report.attempts.len() - 1;
+        }
+    }
     let mut k = 2;
     while Instant::now() < rollouts_end && k <= MAX_K {
         let spec = RolloutSpec { guide: None, base: Heuristic::Bigmrta, k, budget_ms: None };

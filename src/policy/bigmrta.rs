@@ -32,10 +32,9 @@ impl BigMrta {
         let task = &state.instance().tasks[t];
         match state.finish_time(r, t) {
             Some(f) if state.is_valid(r, t) && f <= task.deadline => {
-                let value = task.priority.powf(PRIORITY_EXPONENT)
-                    * (-f / d_max).exp()
-                    * (d_max / task.deadline)
-                    * SCALE;
+                // most tasks have priority 1: skip the power (R·T incentives a decision)
+                let weight = if task.priority == 1.0 { 1.0 } else { task.priority.powf(PRIORITY_EXPONENT) };
+                let value = weight * (-f / d_max).exp() * (d_max / task.deadline) * SCALE;
                 value.round().clamp(1.0, MAX_INCENTIVE) as i64
             }
             _ => 0,
@@ -52,17 +51,24 @@ impl Policy for BigMrta {
         let d_max = state.instance().max_deadline();
         let robots: Vec<usize> =
             (0..state.robots().len()).filter(|&r| r == robot || state.robot(r).active).collect();
-        // Only tasks that some robot could finish on time can be matched.
-        let tasks: Vec<usize> = (0..state.instance().tasks.len())
-            .filter(|&t| {
-                state.is_pending(t) && robots.iter().any(|&r| Self::incentive(state, r, t, d_max) > 0)
-            })
-            .collect();
-        if !tasks.iter().any(|&t| Self::incentive(state, robot, t, d_max) > 0) {
+        let Some(me) = robots.iter().position(|&r| r == robot) else { return Ok(None) };
+        // Only tasks that some robot could finish on time can be matched. Each incentive is
+        // computed once, in `weights` (task-major), since the matching reads it several times.
+        let mut tasks = Vec::new();
+        let mut weights = Vec::new();
+        for t in (0..state.instance().tasks.len()).filter(|&t| state.is_pending(t)) {
+            let row = weights.len();
+            weights.extend(robots.iter().map(|&r| Self::incentive(state, r, t, d_max)));
+            if weights[row..].iter().any(|&w| w > 0) {
+                tasks.push(t);
+            } else {
+                weights.truncate(row);
+            }
+        }
+        let w = |i: usize, j: usize| weights[j * robots.len() + i];
+        if !(0..tasks.len()).any(|j| w(me, j) > 0) {
             return Edf.choose(state, robot);
         }
-        let w = |i: usize, j: usize| Self::incentive(state, robots[i], tasks[j], d_max);
-        let Some(me) = robots.iter().position(|&r| r == robot) else { return Ok(None) };
         // kuhn_munkres needs rows <= columns: put the smaller side on the rows.
         let matched = if robots.len() <= tasks.len() {
             let m = Matrix::from_fn(robots.len(), tasks.len(), |(i, j)| w(i, j));

@@ -174,3 +174,36 @@ fn mrta_solve_and_eval_with_a_budget_search() {
     let o = crate::helpers::mrta(&["eval", "--policy", "edf", out, "--budget-ms", "soon"]);
     assert_eq!(o.status.code(), Some(2), "{}", crate::helpers::stderr(&o));
 }
+
+#[test]
+fn a_budget_the_greedy_pass_spends_alone_still_tries_the_heuristics() {
+    // On a slow machine the model's greedy pass can take the whole budget; the search then
+    // still plays BiG-MRTA and EDF (milliseconds) and returns the best of the three.
+    use mrta::policy::{BigMrta, Edf, EpisodeError, Policy, RandomPolicy, anytime_solve};
+    let budget = std::time::Duration::from_nanos(1);
+    for seed in 0..3 {
+        let inst = basic_instance("maze-100-c10.map", 3, 60, 500 + seed);
+        let guide = || Ok::<_, EpisodeError>(Box::new(Edf) as Box<dyn Policy>);
+        let (got, report) = anytime_solve(&inst, &mut RandomPolicy::new(seed), guide, budget).unwrap();
+        got.validate(&inst).unwrap();
+        assert_eq!(got.policy, "random");
+        let methods: Vec<&str> = report.attempts.iter().map(|a| a.method.as_str()).collect();
+        assert_eq!(methods, ["greedy", "bigmrta", "edf"], "seed {seed}");
+        for mut alone in [Box::new(BigMrta) as Box<dyn Policy>, Box::new(Edf)] {
+            let want = run_episode(&inst, alone.as_mut()).unwrap();
+            assert!(
+                got.success >= want.success,
+                "seed {seed}: {} on time, {} {}",
+                got.success,
+                alone.name(),
+                want.success
+            );
+        }
+    }
+    // a heuristic's own search does not play it twice
+    let inst = basic_instance("maze-100-c10.map", 3, 60, 500);
+    let guide = || Ok::<_, EpisodeError>(Box::new(Edf) as Box<dyn Policy>);
+    let (_, report) = anytime_solve(&inst, &mut Edf, guide, budget).unwrap();
+    let methods: Vec<&str> = report.attempts.iter().map(|a| a.method.as_str()).collect();
+    assert_eq!(methods, ["greedy", "bigmrta"]);
+}

@@ -166,6 +166,25 @@ def test_the_search_table_compares_each_search_with_its_rivals():
     assert cols[5].strip(" |") == ""  # no OR-Tools 10 s in this cell
 
 
+def test_the_targets_are_judged_from_the_numbers():
+    from mrta_train.suite.targets import at_least, rollout_verdict
+
+    low = {"success_rate": [0.80, 0.82, 0.81, 0.83, 0.80, 0.84]}
+    ahead = {"success_rate": [0.82, 0.84, 0.83, 0.85, 0.82, 0.86]}  # +2 points, every instance
+    level = {"success_rate": list(low["success_rate"])}
+    cell = {"bigmrta": low, "e2an-basic": low, "ortools-10s": low, "rollout": ahead}
+    assert rollout_verdict(cell, "success_rate", "e2an-basic").startswith("met: +2.00 vs")
+    # below 0.97, matching the best is not enough: a point above it is the target
+    assert rollout_verdict({**cell, "rollout": level}, "success_rate", "e2an-basic").startswith("**not met**: +0.00")
+    high = {"success_rate": [0.99, 1.0, 0.99, 1.0, 0.99, 1.0]}
+    assert rollout_verdict({**cell, "ortools-10s": high, "rollout": high}, "success_rate", "e2an-basic").startswith(
+        "met: +0.00 vs ortools-10s"
+    )
+    assert rollout_verdict({"rollout": ahead}, "success_rate", "e2an-basic") == "pending"
+    assert at_least(cell, "success_rate", "rollout", "bigmrta") == "met: +2.00"
+    assert at_least(cell, "success_rate", "bigmrta", "rollout") == "**not met**: -2.00"
+
+
 def test_each_result_records_its_commit_and_the_report_names_them_and_the_machine(settings, monkeypatch, tmp_path):
     s, _ = settings
     exp = Experiment("9", "tiny", "A tiny cell.", [CELL], ["ortools"])

@@ -157,6 +157,10 @@ STAND_INS = {
 
 
 ROLLOUT = "rollout"  # the rollout policy with its defaults
+# the rollout policy with 6 candidates ranked by travel (`nearest`) rather than by the model:
+# ahead of the defaults on every hard cell, and its p99 at 7/100 under 25 ms (docs/BENCHMARKS.md)
+ROLLOUT_NEAREST = "rollout-nearest"
+ROLLOUTS = {ROLLOUT: "rollout", ROLLOUT_NEAREST: "rollout:guide=nearest,k=6"}  # label: `--policy`
 
 
 def budget_label(s: float) -> str:
@@ -195,8 +199,10 @@ def models_for(preset_name: str) -> list[str]:
 def policy_args(method: str, reference: str = "e2an-basic") -> list:
     """The `--policy` arguments of `mrta eval` and `mrta bench decision` for a heuristic, a model,
     the rollout policy or (`mrta eval` only) the anytime solve guided by `reference`."""
-    if method in HEURISTICS or method == ROLLOUT:
+    if method in HEURISTICS:
         return ["--policy", method]
+    if method in ROLLOUTS:
+        return ["--policy", ROLLOUTS[method]]
     seconds = anytime_seconds(method)
     if seconds is not None:
         return ["--policy", reference, "--budget-ms", f"{seconds * 1e3:g}"]
@@ -205,10 +211,10 @@ def policy_args(method: str, reference: str = "e2an-basic") -> list:
 
 def order(methods: list[str]) -> list[str]:
     """Heuristics first, then by name, a solver's budgets in increasing order (1 s before 10 s),
-    and last the searches: the rollout policy, then the anytime solve by budget."""
+    and last the searches: the rollout policies, then the anytime solve by budget."""
 
     def key(m: str):
-        if m == ROLLOUT or anytime_seconds(m) is not None:
+        if m in ROLLOUTS or anytime_seconds(m) is not None:
             return (1, "", anytime_seconds(m) or 0.0)
         seconds = method_seconds(m)
         return (0, m, 0.0) if seconds is None else (0, m.rpartition("-")[0], seconds)

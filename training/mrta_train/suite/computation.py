@@ -11,7 +11,7 @@ import sys
 import numpy as np
 
 from ..presets import HEURISTICS
-from .catalogue import MAZE, ROLLOUT, SCALE_CELLS, SCALES, models_for, order, policy_args
+from .catalogue import MAZE, ROLLOUTS, SCALE_CELLS, SCALES, models_for, order, policy_args
 from .runner import Settings, run
 
 
@@ -20,7 +20,7 @@ def computation(s: Settings) -> None:
     folder = s.out / "computation"
     folder.mkdir(parents=True, exist_ok=True)
     for robots, tasks in SCALES:
-        for m in [*HEURISTICS, *models_for("basic"), ROLLOUT]:
+        for m in [*HEURISTICS, *models_for("basic"), *ROLLOUTS]:
             out = folder / f"{m}-{robots}x{tasks}.json"
             if out.exists():
                 continue

@@ -10,12 +10,13 @@ from pathlib import Path
 
 import numpy as np
 
-from .catalogue import EXPERIMENTS, ROLLOUT, SEED, Cell, Experiment, anytime_seconds, order
+from .catalogue import EXPERIMENTS, ROLLOUTS, SEED, Cell, Experiment, anytime_seconds, order
 from .claims import paper_claims
 from .computation import computation_table
 from .plots import box_plot
 from .runner import Settings, head_commit, load, machine, methods_for
 from .stats import paired_p
+from .targets import search_targets
 
 
 def cell_table(cell: Cell, results: dict[str, dict], expected: list[str]) -> list[str]:
@@ -71,7 +72,7 @@ def search_table(exps: list[Experiment], data: dict[str, dict[str, dict]]) -> li
         for cell in exp.cells:
             r = data.get(cell.name, {})
             key = cell.metric
-            for m in order([m for m in r if m == ROLLOUT or anytime_seconds(m) is not None]):
+            for m in order([m for m in r if m in ROLLOUTS or anytime_seconds(m) is not None]):
                 x = r[m][key]
                 cells = []
                 for rival in rivals:
@@ -172,15 +173,21 @@ def report(exps: list[Experiment], s: Settings, md: Path, figures: Path) -> None
         "",
         (
             "`rollout` is the rollout policy with its defaults (the cell's E2AN model as the guide, 4 "
-            "candidates per decision, each played out by BiG-MRTA); `anytime-Ts` is `mrta eval --budget-ms` "
-            "guided by the cell's E2AN model: its greedy schedule, rollouts with more candidates in the first "
-            "half of the budget, then local search on the task sequences. Each column is the mean difference "
+            "candidates per decision, each played out by BiG-MRTA); `rollout-nearest` is "
+            "`rollout:guide=nearest,k=6`, the nearest tasks as the candidates, 6 of them; `anytime-Ts` is "
+            "`mrta eval --budget-ms` guided by the cell's E2AN model: its greedy schedule, BiG-MRTA's and EDF's "
+            "episodes, rollouts with more candidates in the first half of the budget, then local search on the "
+            "task sequences. Each column is the mean difference "
             "in points of success rate (weighted, in experiment 8) against that method on the same instances "
             "(positive: the search is ahead), with the paired t-test's p (bold when < 0.05); reference = the "
             "cell's E2AN model."
         ),
         "",
         *search_table(exps, data),
+        "",
+        "Issue 18's targets on these results (gaps in points; pending: a row not run yet):",
+        "",
+        *search_targets(exps, data),
         "",
         "## The paper's claims, measured here",
         "",

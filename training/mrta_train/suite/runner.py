@@ -18,7 +18,7 @@ from ..instances import PATTERN, instance_files, read
 from ..paths import REPO
 from ..presets import BASIC_TYPES, HEURISTICS
 from .catalogue import (
-    ROLLOUT,
+    ROLLOUTS,
     SEED,
     STAND_INS,
     Cell,
@@ -94,7 +94,7 @@ def head_commit() -> str:
 def methods_for(exp: Experiment, cell: Cell, s: Settings) -> list[str]:
     out = [*HEURISTICS, *models_for(cell.preset)]
     if exp.search:
-        out += [ROLLOUT, *(anytime_label(b) for b in s.anytime)]
+        out += [*ROLLOUTS, *(anytime_label(b) for b in s.anytime)]
     if "milp" in exp.solvers:
         out.append(f"milp-{s.milp_s:g}s")
     if "ortools" in exp.solvers:

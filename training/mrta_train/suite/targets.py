@@ -1,0 +1,62 @@
+"""Issue 18's targets, judged from the cached results: on every hard cell (experiment 6) the
+rollout policy at least the best of BiG-MRTA, the cell's E2AN model and OR-Tools 10 s, and a
+point above it with p < 0.05 where that best is below 0.97; on every cell with searches the
+anytime solve at 1 s at least OR-Tools 10 s, and at 100 ms at least the E2AN model."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .catalogue import ROLLOUTS, Experiment
+from .stats import paired_p
+
+HARD = "6"  # the experiment whose cells the rollout target covers
+CLOSE_TO_ALL = 0.97  # at or above this best, matching it is enough
+
+
+def _mean(r: dict, metric: str) -> float:
+    return float(np.mean(r[metric]))
+
+
+def rollout_verdict(results: dict, metric: str, reference: str, rollout: str = "rollout") -> str:
+    """Whether a rollout policy meets its target on one cell, with the numbers."""
+    rivals = {m: results[m] for m in ("bigmrta", reference, "ortools-10s") if m in results}
+    if rollout not in results or "ortools-10s" not in rivals:
+        return "pending"
+    best, r = max(rivals.items(), key=lambda kv: _mean(kv[1], metric))
+    x, y = results[rollout][metric], r[metric]
+    gap = 100 * (np.mean(x) - np.mean(y))
+    p = paired_p(x, y)
+    met = gap >= 0 if _mean(r, metric) >= CLOSE_TO_ALL else gap >= 1 and p is not None and p < 0.05
+    p_text = "" if p is None else f", p {p:.2g}"
+    return f"{'met' if met else '**not met**'}: {gap:+.2f} vs {best} {_mean(r, metric):.4f}{p_text}"
+
+
+def at_least(results: dict, metric: str, method: str, rival: str) -> str:
+    """Whether `method`'s mean is at least `rival`'s on one cell."""
+    if method not in results or rival not in results:
+        return "pending"
+    gap = 100 * (_mean(results[method], metric) - _mean(results[rival], metric))
+    return f"{'met' if gap >= -1e-9 else '**not met**'}: {gap:+.2f}"
+
+
+def search_targets(exps: list[Experiment], data: dict[str, dict[str, dict]]) -> list[str]:
+    """A row per cell with searches: each target met or not, with the gap in points."""
+    rollouts = " | ".join(f"{m} vs the best of BiG-MRTA, E2AN, OR-Tools 10 s" for m in ROLLOUTS)
+    lines = [
+        f"| cell | {rollouts} | anytime 1 s vs OR-Tools 10 s | anytime 0.1 s vs E2AN |",
+        "| --- |" + " --- |" * (len(ROLLOUTS) + 2),
+    ]
+    for exp in (e for e in exps if e.search):
+        for cell in exp.cells:
+            r = data.get(cell.name, {})
+            if not r:
+                continue
+            hard = exp.key == HARD
+            rollout = " | ".join(
+                rollout_verdict(r, cell.metric, cell.reference, m) if hard else "(not a hard cell)" for m in ROLLOUTS
+            )
+            slow = at_least(r, cell.metric, "anytime-1s", "ortools-10s")
+            fast = at_least(r, cell.metric, "anytime-0.1s", cell.reference)
+            lines.append(f"| {cell.name} | {rollout} | {slow} | {fast} |")
+    return lines
