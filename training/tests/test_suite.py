@@ -180,7 +180,9 @@ def test_the_targets_are_judged_from_the_numbers():
     assert rollout_verdict({**cell, "ortools-10s": high, "rollout": high}, "success_rate", "e2an-basic").startswith(
         "met: +0.00 vs ortools-10s"
     )
-    assert rollout_verdict({"rollout": ahead}, "success_rate", "e2an-basic") == "pending"
+    assert rollout_verdict({"rollout": ahead}, "success_rate", "e2an-basic") == "(no ortools-10s on this cell)"
+    assert rollout_verdict({**cell, "rollout-nearest": ahead}, "success_rate", "e2an-basic", "rollout-x") == "pending"
+    assert at_least(cell, "success_rate", "anytime-1s", "ortools-10s") == "pending"
     assert at_least(cell, "success_rate", "rollout", "bigmrta") == "met: +2.00"
     assert at_least(cell, "success_rate", "bigmrta", "rollout") == "**not met**: -2.00"
 

@@ -189,6 +189,17 @@ def report(exps: list[Experiment], s: Settings, md: Path, figures: Path) -> None
         "",
         *search_targets(exps, data),
         "",
+        (
+            "Where a rollout policy falls short, the fleet is scarcest (3 robots per 100 tasks, 4 per 150): "
+            "a fifth or more of the tasks cannot be done, and which ones to give up is a choice about the "
+            "whole schedule. A rollout looks one decision ahead and plays the rest greedily (BiG-MRTA), so it "
+            "cannot make that choice as well as 10 s of OR-Tools' guided local search over whole routes. "
+            "Better candidates narrow the gap (rollout-nearest: the nearest tasks rank better than the model, "
+            "trained on 4 to 7 robots, ranks them; more than 8 candidates gain nothing: docs/BENCHMARKS.md, "
+            "'The guide on scarce fleets'); the anytime solve, which adds local search on whole sequences, "
+            "is at or above OR-Tools 10 s on these cells."
+        ),
+        "",
         "## The paper's claims, measured here",
         "",
         (

@@ -21,7 +21,9 @@ def _mean(r: dict, metric: str) -> float:
 def rollout_verdict(results: dict, metric: str, reference: str, rollout: str = "rollout") -> str:
     """Whether a rollout policy meets its target on one cell, with the numbers."""
     rivals = {m: results[m] for m in ("bigmrta", reference, "ortools-10s") if m in results}
-    if rollout not in results or "ortools-10s" not in rivals:
+    if "ortools-10s" not in rivals:
+        return "(no ortools-10s on this cell)"
+    if rollout not in results:
         return "pending"
     best, r = max(rivals.items(), key=lambda kv: _mean(kv[1], metric))
     x, y = results[rollout][metric], r[metric]
@@ -34,7 +36,9 @@ def rollout_verdict(results: dict, metric: str, reference: str, rollout: str = "
 
 def at_least(results: dict, metric: str, method: str, rival: str) -> str:
     """Whether `method`'s mean is at least `rival`'s on one cell."""
-    if method not in results or rival not in results:
+    if rival not in results:
+        return f"(no {rival} on this cell)"
+    if method not in results:
         return "pending"
     gap = 100 * (_mean(results[method], metric) - _mean(results[rival], metric))
     return f"{'met' if gap >= -1e-9 else '**not met**'}: {gap:+.2f}"
