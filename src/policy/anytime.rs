@@ -2,16 +2,19 @@
 //! heuristics, then rollouts guided by the policy over BiG-MRTA with more candidates each time
 //! (2, 4, 8, ...), then local search on the best schedule's task sequences, the best schedule
 //! kept, until the budget is spent. Never worse than the greedy schedule, since it is the first
-//! one found. The heuristics' episodes run whatever the budget (a few milliseconds at 7/100):
-//! on a slow machine the model's greedy pass alone can spend a 100 ms budget, and a search
-//! that then returned it would lose to BiG-MRTA alone. A rollout still running when the budget
+//! one found. The heuristics' episodes (a few milliseconds each at 7/100) may run past the
+//! budget, for at most one budget after the greedy pass: on a slow machine the model's greedy
+//! pass alone can spend a 100 ms budget, and a search that then returned it would lose to
+//! BiG-MRTA alone; on a huge instance they are given up there. A rollout still running when the budget
 //! ends finishes as its base policy, so the search overruns by one base-policy episode at most.
 
 use std::time::{Duration, Instant};
 
 use serde::Serialize;
 
-use super::{EpisodeError, Heuristic, Policy, Rollout, RolloutSpec, local_search, run_episode};
+use super::{
+    EpisodeError, Heuristic, Policy, Rollout, RolloutSpec, local_search, run_episode, run_episode_until,
+};
 use crate::problem::Instance;
 use crate::sim::{Schedule, better_outcome};
 
@@ -91,8 +94,12 @@ pub fn anytime_solve<E: From<EpisodeError>>(
         attempts: vec![attempt("greedy".into(), &best)],
         best: 0,
     };
+    // past the budget, but for at most one budget after the greedy pass: given up there
+    let floors_end = Instant::now().max(deadline) + budget;
     for heuristic in HEURISTIC_STARTS.into_iter().filter(|h| h.as_str() != policy.name()) {
-        let found = run_episode(instance, heuristic.build(0).as_mut())?;
+        let Some(found) = run_episode_until(instance, heuristic.build(0).as_mut(), Some(floors_end))? else {
+            break;
+        };
         report.attempts.push(attempt(heuristic.to_string(), &found));
         if better(&found, &best) {
             best = found;

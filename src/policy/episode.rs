@@ -1,6 +1,8 @@
 //! The decision step every caller shares, and whole episodes built from it: offline runs
 //! (`run_episode`) and live fleets (`crate::fleet`) decide through the same function.
 
+use std::time::Instant;
+
 use super::{Policy, PolicyError};
 use crate::problem::Instance;
 use crate::sim::{Schedule, SimError, SimState, Visit};
@@ -39,10 +41,22 @@ pub fn decide(
 /// Runs one episode to the end: the decision robot asks `policy` for its next task until no
 /// task is pending or no robot is active.
 pub fn run_episode(instance: &Instance, policy: &mut dyn Policy) -> Result<Schedule, EpisodeError> {
+    Ok(run_episode_until(instance, policy, None)?.expect("an episode without a deadline ends"))
+}
+
+/// [`run_episode`], given up (`None`) when `deadline` passes before the episode ends.
+pub fn run_episode_until(
+    instance: &Instance,
+    policy: &mut dyn Policy,
+    deadline: Option<Instant>,
+) -> Result<Option<Schedule>, EpisodeError> {
     let mut state = SimState::new(instance);
     // `decision_robot` only returns robots with a valid task, so each step assigns one
     while let Some(r) = state.decision_robot() {
+        if deadline.is_some_and(|d| Instant::now() >= d) {
+            return Ok(None);
+        }
         decide(&mut state, policy, r)?;
     }
-    Ok(Schedule::from_state(&state, policy.name()))
+    Ok(Some(Schedule::from_state(&state, policy.name())))
 }

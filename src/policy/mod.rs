@@ -16,7 +16,7 @@ mod rollout;
 pub use anytime::{Attempt, MAX_SEARCH_MS, SearchReport, anytime_solve, search_time};
 pub use bigmrta::BigMrta;
 pub use catalog::{Catalog, CatalogError, PolicyInfo};
-pub use episode::{EpisodeError, decide, run_episode};
+pub use episode::{EpisodeError, decide, run_episode, run_episode_until};
 pub use heuristics::{Edf, Nearest, RandomPolicy};
 pub use onnx::{Batching, Device, ModelError, OnnxModel, OnnxPolicy};
 pub use rollout::{ROLLOUT, Rollout, RolloutSpec};

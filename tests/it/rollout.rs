@@ -175,18 +175,36 @@ fn mrta_solve_and_eval_with_a_budget_search() {
     assert_eq!(o.status.code(), Some(2), "{}", crate::helpers::stderr(&o));
 }
 
+/// A policy as slow as a model on a slow machine: EDF, a millisecond a decision.
+struct SlowEdf;
+
+impl mrta::policy::Policy for SlowEdf {
+    fn name(&self) -> &str {
+        "slow-edf"
+    }
+
+    fn choose(
+        &mut self,
+        state: &mrta::sim::SimState<'_>,
+        robot: usize,
+    ) -> Result<Option<usize>, mrta::policy::PolicyError> {
+        std::thread::sleep(std::time::Duration::from_millis(1));
+        mrta::policy::Edf.choose(state, robot)
+    }
+}
+
 #[test]
 fn a_budget_the_greedy_pass_spends_alone_still_tries_the_heuristics() {
     // On a slow machine the model's greedy pass can take the whole budget; the search then
     // still plays BiG-MRTA and EDF (milliseconds) and returns the best of the three.
     use mrta::policy::{BigMrta, Edf, EpisodeError, Policy, RandomPolicy, anytime_solve};
-    let budget = std::time::Duration::from_nanos(1);
+    let guide = || Ok::<_, EpisodeError>(Box::new(Edf) as Box<dyn Policy>);
+    let budget = std::time::Duration::from_millis(20); // the greedy pass takes 60 ms or more
     for seed in 0..3 {
         let inst = basic_instance("maze-100-c10.map", 3, 60, 500 + seed);
-        let guide = || Ok::<_, EpisodeError>(Box::new(Edf) as Box<dyn Policy>);
-        let (got, report) = anytime_solve(&inst, &mut RandomPolicy::new(seed), guide, budget).unwrap();
+        let (got, report) = anytime_solve(&inst, &mut SlowEdf, guide, budget).unwrap();
         got.validate(&inst).unwrap();
-        assert_eq!(got.policy, "random");
+        assert_eq!(got.policy, "slow-edf");
         let methods: Vec<&str> = report.attempts.iter().map(|a| a.method.as_str()).collect();
         assert_eq!(methods, ["greedy", "bigmrta", "edf"], "seed {seed}");
         for mut alone in [Box::new(BigMrta) as Box<dyn Policy>, Box::new(Edf)] {
@@ -202,8 +220,15 @@ fn a_budget_the_greedy_pass_spends_alone_still_tries_the_heuristics() {
     }
     // a heuristic's own search does not play it twice
     let inst = basic_instance("maze-100-c10.map", 3, 60, 500);
-    let guide = || Ok::<_, EpisodeError>(Box::new(Edf) as Box<dyn Policy>);
-    let (_, report) = anytime_solve(&inst, &mut Edf, guide, budget).unwrap();
-    let methods: Vec<&str> = report.attempts.iter().map(|a| a.method.as_str()).collect();
+    let tiny = std::time::Duration::from_nanos(1);
+    let (_, report) = anytime_solve(&inst, &mut Edf, guide, std::time::Duration::from_millis(20)).unwrap();
+    let methods: Vec<&str> = report.attempts.iter().take(2).map(|a| a.method.as_str()).collect();
     assert_eq!(methods, ["greedy", "bigmrta"]);
+    // on an instance whose BiG-MRTA episode takes far longer than the budget, it is given up
+    // one budget after the greedy pass: the search returns the greedy schedule
+    let big = basic_instance("maze-100-c10.map", 12, 600, 9);
+    let (got, report) = anytime_solve(&big, &mut RandomPolicy::new(1), guide, tiny).unwrap();
+    let methods: Vec<&str> = report.attempts.iter().map(|a| a.method.as_str()).collect();
+    assert_eq!(methods, ["greedy"]);
+    assert_eq!(got.success, report.attempts[0].success);
 }
