@@ -653,11 +653,17 @@ components:
           type: array
           items:
             type: object
-            required: [id, cell, time, active, status, task]
+            required: [id, cell, from, since, time, active, status, task]
             properties:
               id: {type: string}
-              cell: {$ref: "#/components/schemas/Cell"}
-              time: {type: number}
+              cell:
+                allOf: [{$ref: "#/components/schemas/Cell"}]
+                description: Where the robot waits, or the cell of the task it is heading to or doing
+              from:
+                allOf: [{$ref: "#/components/schemas/Cell"}]
+                description: "Where it set out from for its current task: the cell it last reported (idle with a cell, robot_joined), else the cell of the task it did before. Its route, the check of which robots a cells_changed cuts off and its forecast start here. Where it waits, when waiting"
+              since: {type: number, description: "When it set out (was told its current task), or was told there is nothing for it"}
+              time: {type: number, description: "When it is next idle: its current task's expected finish (or when it became idle, when waiting)"}
               active: {type: boolean}
               status:
                 type: string

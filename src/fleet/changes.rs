@@ -82,6 +82,13 @@ impl Fleet {
             Some(r) if self.members[r].status != RobotStatus::Left => {
                 return Err(FleetError::Duplicate { what: "robot", id: robot.id });
             }
+            Some(r) if time < self.members[r].told.time => {
+                let left = self.members[r].told.time;
+                return Err(FleetError::conflict(
+                    "time",
+                    format!("robot {:?} comes back at {time}, before it left at {left}", robot.id),
+                ));
+            }
             Some(r) => {
                 // back again: where it is now, with what it carries now
                 self.instance.robots[r] = robot;
@@ -108,8 +115,16 @@ impl Fleet {
         policy: &mut dyn Policy,
     ) -> Result<Vec<Assignment>> {
         let r = self.member(robot, time)?;
-        let released = self.progress.retire(r, time);
-        self.members[r].status = RobotStatus::Left;
+        // only a robot on a task has one to give back: a waiting one's last task is done
+        let released = match self.members[r].status {
+            RobotStatus::Assigned => self.progress.retire(r, time),
+            _ => {
+                self.progress.retire_idle(r);
+                None
+            }
+        };
+        // a robot that comes back later reports a time after this
+        self.members[r] = Member { told: Assignment::nothing(robot, time), status: RobotStatus::Left };
         if released.is_some() {
             // the task it will not finish is pending again: a waiting robot may take it
             self.wake(time, policy)
@@ -143,16 +158,19 @@ impl Fleet {
     }
 
     /// Robots on their way to a task the current map makes unreachable (its cell blocked, or
-    /// walled off from where the robot set out): the task is pending again and the robot
-    /// waits at `time` where it set out from (the service knows cells, not positions between
-    /// them), told that it has nothing, until the wake that follows gives it work it can reach.
+    /// walled off from where the robot set out: its reported cell, or the task it did before):
+    /// the task is pending again and the robot waits at `time` (or when it set out, if later)
+    /// where it set out from (the service knows cells, not positions between them), told that
+    /// it has nothing, until the wake that follows gives it work it can reach. A robot waiting
+    /// after reporting its task done is not on its way anywhere.
     pub(super) fn release_stranded(&mut self, time: f64) -> Vec<usize> {
         let mut released = Vec::new();
         for r in 0..self.instance.robots.len() {
-            let Some(t) = self.progress.heading_to(r, time) else { continue };
-            if self.members[r].status == RobotStatus::Left {
+            if self.members[r].status != RobotStatus::Assigned {
                 continue;
             }
+            let time = time.max(self.members[r].told.time);
+            let Some(t) = self.progress.heading_to(r, time) else { continue };
             let d = &self.instance.distances;
             let reachable = match self.progress.origin(r) {
                 Location::Start => d.robot_task.get(r, t),

@@ -120,7 +120,13 @@ pub enum RobotStatus {
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct RobotView {
     pub id: String,
+    /// Where it is (waiting) or is heading (the cell of its current task).
     pub cell: Cell,
+    /// Where it set out from for its current task: the cell it reported, or the task it did
+    /// before (where it waits, when waiting). Its route starts here.
+    pub from: Cell,
+    /// When it set out (was told its current task), or was told there is nothing for it.
+    pub since: f64,
     /// When it is next idle (its current task's expected finish).
     pub time: f64,
     pub active: bool,

@@ -215,6 +215,8 @@ impl Fleet {
                 RobotView {
                     id: self.instance.robots[r].id.clone(),
                     cell: self.cell_of(rs.at, r),
+                    from: self.cell_of(rs.from, r),
+                    since: self.members[r].told.time,
                     time: rs.time,
                     active: rs.active,
                     status: self.members[r].status,
@@ -337,7 +339,13 @@ impl Fleet {
         if let Some(c) = moved {
             self.checked_cell(c)?;
         }
-        // Checked: from here on the event is applied.
+        // Checked: from here on the event is applied. The task it was on is done, now.
+        if self.members[r].status == RobotStatus::Assigned
+            && let Some(v) = self.progress.visits()[r].last()
+        {
+            let deadline = self.instance.tasks[v.task].deadline;
+            self.progress.finish_visit(r, time, deadline);
+        }
         let at = match moved {
             Some(c) => {
                 // the robot is somewhere new: its row comes from the task fields there

@@ -26,8 +26,18 @@ pub struct RobotState {
     /// When the robot is next idle.
     pub time: f64,
     pub at: Location,
+    /// Where it set out from for the task it is on (where it was idle when it took it); where
+    /// it is when idle.
+    pub from: Location,
     /// False once the robot has no valid task left.
     pub active: bool,
+}
+
+impl RobotState {
+    /// Idle at `time` and `at`.
+    pub fn idle(time: f64, at: Location) -> Self {
+        Self { time, at, from: at, active: true }
+    }
 }
 
 /// One task done by one robot.
@@ -107,8 +117,10 @@ impl Progress {
         };
         self.visits.iter_mut().flatten().for_each(|v| shift(&mut v.task));
         for robot in &mut self.robots {
-            if let Location::Task(i) = &mut robot.at {
-                shift(i);
+            for at in [&mut robot.at, &mut robot.from] {
+                if let Location::Task(i) = at {
+                    shift(i);
+                }
             }
         }
     }
@@ -116,7 +128,7 @@ impl Progress {
     /// A new robot at the end, idle at its start cell at `time`; the caller appends it to the
     /// instance too.
     pub fn push_robot(&mut self, time: f64) {
-        self.robots.push(RobotState { time, at: Location::Start, active: true });
+        self.robots.push(RobotState::idle(time, Location::Start));
         self.visits.push(Vec::new());
     }
 
@@ -126,28 +138,45 @@ impl Progress {
         self.release(r, time, false)
     }
 
+    /// Robot `r`, idle with nothing to give back, stops for good (until reported idle again).
+    pub fn retire_idle(&mut self, r: usize) {
+        self.robots[r].active = false;
+    }
+
     /// The task robot `r` is on its way to at `time` (given to it, not yet reached).
     pub fn heading_to(&self, r: usize, time: f64) -> Option<usize> {
         self.visits[r].last().filter(|v| v.arrive > time).map(|v| v.task)
     }
 
-    /// Where robot `r` set out from for its last task (its start when it has done none before).
+    /// Where robot `r` set out from for its current task: where it was idle when it took it
+    /// (a reported cell is its start, [`Location::Start`]).
     pub fn origin(&self, r: usize) -> Location {
-        let done = self.visits[r].len().saturating_sub(1);
-        self.visits[r][..done].last().map_or(Location::Start, |v| Location::Task(v.task))
+        self.robots[r].from
     }
 
     /// [`Progress::retire`], except that the robot stays `active`: it may take work again.
+    /// A robot that gives up its task is back where it set out from.
     pub fn release(&mut self, r: usize, time: f64, active: bool) -> Option<usize> {
         let unfinished = self.visits[r].last().filter(|v| v.finish > time).map(|v| v.task);
+        let mut at = self.robots[r].at;
         if let Some(t) = unfinished {
             self.visits[r].pop();
             self.pending[t] = true;
             self.n_pending += 1;
+            at = self.robots[r].from;
         }
-        let at = self.visits[r].last().map_or(Location::Start, |v| Location::Task(v.task));
-        self.robots[r] = RobotState { time, at, active };
+        self.robots[r] = RobotState { time, at, from: at, active };
         unfinished
+    }
+
+    /// Robot `r` reports its current task (its last visit) done at `time`: a fact, early or
+    /// late, so the visit ends then (and was reached by then) and is never released again.
+    /// `deadline` is the task's.
+    pub fn finish_visit(&mut self, r: usize, time: f64, deadline: f64) {
+        if let Some(v) = self.visits[r].last_mut() {
+            (v.arrive, v.start, v.finish) = (v.arrive.min(time), v.start.min(time), time);
+            v.on_time = time <= deadline;
+        }
     }
 }
 
@@ -173,7 +202,7 @@ pub struct SimState<'a> {
 impl<'a> SimState<'a> {
     /// Every robot at its start cell at time 0, every task pending.
     pub fn new(instance: &'a Instance) -> Self {
-        let robots = vec![RobotState { time: 0.0, at: Location::Start, active: true }; instance.robots.len()];
+        let robots = vec![RobotState::idle(0.0, Location::Start); instance.robots.len()];
         Self {
             instance,
             episode: EPISODES.fetch_add(1, Ordering::Relaxed),
@@ -206,7 +235,7 @@ impl<'a> SimState<'a> {
     /// simulator expected (a live fleet is late or early, or moved elsewhere). It becomes
     /// active again; the caller checks that the report is plausible.
     pub fn report_idle(&mut self, r: usize, time: f64, at: Location) {
-        self.robots[r] = RobotState { time, at, active: true };
+        self.robots[r] = RobotState::idle(time, at);
     }
 
     /// A process-unique id of this episode (clones share it): lets a policy keep per-episode
@@ -360,8 +389,8 @@ impl<'a> SimState<'a> {
             finish,
             on_time: finish <= self.instance.tasks[t].deadline,
         };
-        self.robots[r].time = finish;
-        self.robots[r].at = Location::Task(t);
+        let robot = &mut self.robots[r];
+        (robot.time, robot.from, robot.at) = (finish, robot.at, Location::Task(t));
         self.pending[t] = false;
         self.n_pending -= 1;
         self.visits[r].push(visit);

@@ -318,3 +318,130 @@ fn the_learned_policy_follows_a_changing_fleet() {
         "20 + 2 added - 1 cancelled, each done once"
     );
 }
+
+/// A session of two robots and two tasks (workload 12, deadline 500) from the report.
+fn report_session(s: &Server, map: &str, robots: [[u32; 2]; 2], tasks: [[u32; 2]; 2]) -> (String, Value) {
+    let body = json!({
+        "map_id": map, "policy": "edf", "speed": 1.0, "payload_types": 1,
+        "robots": [
+            {"id": "r0", "cell": robots[0], "capacity": [1.0]},
+            {"id": "r1", "cell": robots[1], "capacity": [1.0]}
+        ],
+        "tasks": [
+            {"id": "tA", "cell": tasks[0], "workload": 12.0, "payload": 0, "deadline": 500.0},
+            {"id": "tB", "cell": tasks[1], "workload": 12.0, "payload": 0, "deadline": 500.0}
+        ]
+    });
+    create(s, &body)
+}
+
+fn assignment_of<'a>(assignments: &'a Value, robot: &str) -> &'a Value {
+    assignments.as_array().unwrap().iter().find(|a| a["robot"] == robot).unwrap()
+}
+
+fn robot_view(v: &Value, robot: &str) -> Value {
+    v["robots"].as_array().unwrap().iter().find(|r| r["id"] == robot).unwrap().clone()
+}
+
+#[test]
+fn a_task_reported_finished_early_is_never_released_when_its_robot_leaves() {
+    let s = spawn(|_| {});
+    let (id, first) = report_session(&s, "maze-100-c10", [[73, 47], [65, 87]], [[64, 45], [62, 68]]);
+    let r0 = assignment_of(&first, "r0");
+    assert_eq!(r0["task"], "tA", "{first}");
+    let early = r0["finish"].as_f64().unwrap() - 2.0;
+    let r = event(&s, &id, json!({"type": "idle", "robot": "r0", "time": early, "finished": "tA"}));
+    assert_eq!((r.status, &r.body["assignments"][0]["task"]), (200, &Value::Null), "{:?}", r.body);
+    let v = view(&s, &id);
+    assert_eq!((v["pending_tasks"].as_u64(), v["schedule"]["success"].as_u64()), (Some(0), Some(2)), "{v}");
+    // r0 leaves a second later: what it reported done stays done
+    let r = event(&s, &id, json!({"type": "robot_left", "robot": "r0", "time": early + 1.0}));
+    assert_eq!((r.status, &r.body["assignments"]), (200, &json!([])), "{:?}", r.body);
+    let v = view(&s, &id);
+    assert_eq!((v["pending_tasks"].as_u64(), v["schedule"]["success"].as_u64()), (Some(0), Some(2)), "{v}");
+    let visits = &v["schedule"]["robots"][0]["visits"];
+    assert_eq!((&visits[0]["task"], visits[0]["finish"].as_f64()), (&json!("tA"), Some(early)), "{v}");
+    // r1 finishes tB: nothing is left for it, tA least of all
+    let r1_finish = assignment_of(&first, "r1")["finish"].as_f64().unwrap();
+    let r = event(&s, &id, json!({"type": "idle", "robot": "r1", "time": r1_finish, "finished": "tB"}));
+    assert_eq!(r.body["assignments"][0]["task"], Value::Null, "{:?}", r.body);
+}
+
+/// A 21x11 map with a wall at x = 10 and one door at (10, 5), uploaded as `door`.
+fn upload_door(s: &Server) {
+    let rows: Vec<String> =
+        (0..11).map(|y| (0..21).map(|x| if x == 10 && y != 5 { '@' } else { '.' }).collect()).collect();
+    let map = format!("type octile\nheight 11\nwidth 21\nmap\n{}\n", rows.join("\n"));
+    let r = s.post_text("/v1/maps?id=door", &map);
+    assert!(r.status == 201 || r.status == 200, "{:?}", r.body);
+}
+
+fn close_door(s: &Server, id: &str, time: f64) -> Reply {
+    let r = event(s, id, json!({"type": "cells_changed", "time": time, "blocked": [[10, 5]]}));
+    assert_eq!(r.status, 200, "{:?}", r.body);
+    r
+}
+
+#[test]
+fn a_task_reported_finished_before_its_arrival_stays_done_when_the_door_closes() {
+    let s = spawn(|_| {});
+    upload_door(&s);
+    // r0 west of the door, tA beyond it; r1 and tB on the east side
+    let (id, first) = report_session(&s, "door", [[2, 5], [20, 10]], [[14, 5], [19, 9]]);
+    let r0 = assignment_of(&first, "r0");
+    assert_eq!(r0["task"], "tA", "{first}");
+    let done = r0["arrive"].as_f64().unwrap() - 1.0;
+    let r = event(&s, &id, json!({"type": "idle", "robot": "r0", "time": done, "finished": "tA"}));
+    assert_eq!(r.body["assignments"][0]["task"], Value::Null, "{:?}", r.body);
+    let success = view(&s, &id)["schedule"]["success"].clone();
+    let r = close_door(&s, &id, done + 0.5);
+    assert!(r.body["assignments"].as_array().unwrap().iter().all(|a| a["robot"] != "r0"), "{:?}", r.body);
+    let v = view(&s, &id);
+    assert_eq!(v["schedule"]["success"], success, "{v}");
+    assert_eq!(v["schedule"]["robots"][0]["visits"][0]["task"], "tA", "{v}");
+    assert_eq!(robot_view(&v, "r0")["cell"], json!([14, 5]), "r0 stands where it did tA: {v}");
+}
+
+/// On the door map: r0 has done tA and reports itself idle at `cell`; r1 left, so tB (at
+/// (16, 5), beyond the door) is r0's next task. Returns the server, the session and the reply.
+fn r0_reports_from(tasks: [[u32; 2]; 2], cell: [u32; 2]) -> (Server, String, Reply) {
+    let s = spawn(|_| {});
+    upload_door(&s);
+    let (id, first) = report_session(&s, "door", [[2, 5], [20, 10]], tasks);
+    assert_eq!(assignment_of(&first, "r0")["task"], "tA", "{first}");
+    let r = event(&s, &id, json!({"type": "robot_left", "robot": "r1", "time": 0.5}));
+    assert_eq!(r.status, 200, "{:?}", r.body);
+    let idle = json!({"type": "idle", "robot": "r0", "time": 30.0, "cell": cell, "finished": "tA"});
+    let r = event(&s, &id, idle);
+    assert_eq!(r.body["assignments"][0]["task"], "tB", "{:?}", r.body);
+    (s, id, r)
+}
+
+#[test]
+fn routes_and_map_changes_start_where_a_robot_said_it_is() {
+    // beyond the door, beside tB
+    let (s, id, r) = r0_reports_from([[5, 5], [16, 5]], [15, 5]);
+    assert_eq!(r.body["assignments"][0]["arrive"].as_f64(), Some(31.0), "{:?}", r.body);
+    let routes = s.get(&format!("/v1/sessions/{id}/routes")).body;
+    let r0 = routes["robots"].as_array().unwrap().iter().find(|r| r["robot"] == "r0").unwrap();
+    assert_eq!(r0["route"], json!([[15, 5], [16, 5]]), "{routes}");
+    let v = robot_view(&view(&s, &id), "r0");
+    assert_eq!((&v["from"], v["since"].as_f64()), (&json!([15, 5]), Some(30.0)), "{v}");
+    // the door closes behind it: r0 keeps tB
+    let r = close_door(&s, &id, 30.5);
+    assert!(r.body["assignments"].as_array().unwrap().iter().all(|a| a["robot"] != "r0"), "{:?}", r.body);
+    assert_eq!(robot_view(&view(&s, &id), "r0")["task"], "tB");
+}
+
+#[test]
+fn a_robot_that_reports_itself_across_the_wall_is_re_planned_when_the_door_closes() {
+    // back west: tB is through the door
+    let (s, id, _) = r0_reports_from([[14, 5], [16, 5]], [3, 5]);
+    let r = close_door(&s, &id, 31.0);
+    let a = r.body["assignments"].as_array().unwrap();
+    assert_eq!(a.len(), 1, "{a:?}");
+    assert_eq!((&a[0]["robot"], &a[0]["task"]), (&json!("r0"), &Value::Null), "{a:?}");
+    let v = view(&s, &id);
+    assert_eq!(v["pending_tasks"].as_u64(), Some(1), "{v}");
+    assert_eq!(robot_view(&v, "r0")["cell"], json!([3, 5]), "r0 waits where it said it is: {v}");
+}

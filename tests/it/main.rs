@@ -10,6 +10,7 @@ mod constraints;
 mod deploy;
 mod distance;
 mod fleet;
+mod fleet_model;
 mod forecast;
 mod fuzz;
 mod grpc;
