@@ -522,7 +522,7 @@ components:
         - {$ref: "#/components/schemas/InstanceRequest"}
         - type: object
           properties:
-            budget_ms: {type: number, exclusiveMinimum: true, minimum: 0, maximum: 60000, description: "Search this long for a better schedule than the policy's greedy one (the episodes of bigmrta and edf, rollouts guided by it over bigmrta, then local search on the task sequences); the reply is never worse than greedy and says how the time was spent under search. It must end before the request times out (limits.request_timeout_ms, 30 s by default)"}
+            budget_ms: {type: number, exclusiveMinimum: true, minimum: 0, maximum: 60000, description: "Answer within this many milliseconds, counted from the request's arrival (distances included), with the best schedule found by then: the episodes of edf (always played to its end: the floor) and bigmrta first, then the policy's greedy episode when it fits what is left (given up at the end of the budget otherwise), then rollouts guided by the policy over bigmrta, then local search on the task sequences. The answer comes within the budget plus one decision of the step under way; search says how the time was spent and what was given up. It must end before the request times out (limits.request_timeout_ms, 30 s by default)"}
     Visit:
       type: object
       required: [task, arrive, start, finish, on_time]
@@ -554,22 +554,32 @@ components:
         search:
           type: object
           description: Only with budget_ms
-          required: [budget_ms, spent_ms, attempts, best]
+          required: [budget_ms, spent_ms, attempts, best, cancelled]
           properties:
             budget_ms: {type: number}
-            spent_ms: {type: number}
+            spent_ms: {type: number, description: From the request's arrival to the answer}
             best: {type: integer, description: The index in attempts of the schedule returned}
             attempts:
               type: array
               items:
                 type: object
-                required: [method, success, weighted_success_rate, reward, at_ms]
+                required: [method, success, weighted_success_rate, reward, at_ms, ms]
                 properties:
-                  method: {type: string, description: "greedy, bigmrta, edf (those heuristics' episodes), rollout k=K, or local search: N moves, M better"}
+                  method: {type: string, description: "edf, bigmrta (those heuristics' episodes, first), greedy (the policy's own episode; a heuristic's is its greedy one), rollout k=K, or local search: N moves, M better"}
                   success: {type: integer}
                   weighted_success_rate: {type: number, description: The search keeps the attempt with the most priority on time, then the best reward}
                   reward: {type: number}
-                  at_ms: {type: number}
+                  at_ms: {type: number, description: When it was done, from the request's arrival}
+                  ms: {type: number, description: How long it took}
+            cancelled:
+              type: array
+              description: Episodes given up when the budget ran out
+              items:
+                type: object
+                required: [method, ms]
+                properties:
+                  method: {type: string}
+                  ms: {type: number, description: How long it ran before it was given up}
     Assignment:
       type: object
       required: [robot, task, time]

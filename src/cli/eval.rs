@@ -7,7 +7,7 @@ use std::time::Duration;
 
 use clap::Args;
 use mrta::eval::{EvalError, EvalSummary, SetOutputs, evaluate_set};
-use mrta::policy::{Policy, RolloutSpec, anytime_solve, run_episode, search_time};
+use mrta::policy::{Budget, Policy, RolloutSpec, anytime_solve, run_episode, search_time};
 use mrta::problem::instance_seed;
 use mrta::sim::{Plans, schedule_from_plans};
 
@@ -82,7 +82,7 @@ pub fn eval(a: &EvalArgs) -> Result {
             None => run_episode(instance, current).map_err(internal),
             Some(budget) => {
                 let guide = || a.model.build_in(&catalog, &a.policy, seed, types);
-                Ok(anytime_solve(instance, current, guide, budget)?.0)
+                Ok(anytime_solve(instance, current, guide, Budget::from_now(budget))?.0)
             }
         }
     })

@@ -5,7 +5,7 @@ use std::time::Duration;
 
 use clap::Args;
 use mrta::map::DistanceCache;
-use mrta::policy::{anytime_solve, run_episode, search_time};
+use mrta::policy::{Budget, anytime_solve, run_episode, search_time};
 use mrta::problem::load_instance;
 
 use super::{ModelArgs, POLICY_HELP, Result, bad, internal, print_json};
@@ -45,7 +45,7 @@ pub fn run(a: &SolveArgs) -> Result {
     };
     // every guide from the same catalog, so a model is loaded once for the whole search
     let guide = || a.model.build_in(&catalog, &a.policy, a.seed, types);
-    let (schedule, search) = anytime_solve(&instance, policy.as_mut(), guide, budget)?;
+    let (schedule, search) = anytime_solve(&instance, policy.as_mut(), guide, Budget::from_now(budget))?;
     schedule.validate(&instance).map_err(|e| internal(format!("schedule failed validation: {e}")))?;
     let mut out = serde_json::to_value(&schedule).map_err(internal)?;
     out["search"] = serde_json::to_value(&search).map_err(internal)?;

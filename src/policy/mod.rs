@@ -13,7 +13,7 @@ pub mod local_search;
 pub mod onnx;
 mod rollout;
 
-pub use anytime::{Attempt, MAX_SEARCH_MS, SearchReport, anytime_solve, search_time};
+pub use anytime::{Attempt, Budget, Cancelled, MAX_SEARCH_MS, SearchReport, anytime_solve, search_time};
 pub use bigmrta::BigMrta;
 pub use catalog::{Catalog, CatalogError, PolicyInfo};
 pub use episode::{EpisodeError, decide, run_episode, run_episode_until};

@@ -11,6 +11,7 @@ use super::ServiceError;
 use super::budget::{MemoryBytes, MemoryConfig, footprint, machine_bytes};
 use super::maps::map_bytes;
 use super::quota::QuotaConfig;
+use crate::policy::Budget;
 use crate::policy::{Batching, Device, search_time};
 
 /// The store `mrta serve` keeps its sessions in unless told otherwise.
@@ -163,9 +164,10 @@ impl Limits {
         Duration::from_millis(self.request_timeout_ms)
     }
 
-    /// A solve's `budget_ms` as a duration, checked; it must end before the request times
-    /// out, or the client would get the timeout instead of the best schedule found.
-    pub fn search_budget(&self, budget_ms: Option<f64>) -> Result<Option<Duration>, ServiceError> {
+    /// A solve's `budget_ms`, checked, counting from now (the request's arrival: the client
+    /// measures from there); it must end before the request times out, or the client would
+    /// get the timeout instead of the best schedule found.
+    pub fn search_budget(&self, budget_ms: Option<f64>) -> Result<Option<Budget>, ServiceError> {
         let invalid = |m: String| ServiceError::invalid("budget_ms", m);
         let Some(budget) = budget_ms.map(search_time).transpose().map_err(invalid)? else { return Ok(None) };
         if budget >= self.request_timeout() {
@@ -174,7 +176,7 @@ impl Limits {
                 "must end before the request times out (limits.request_timeout_ms = {ms})"
             )));
         }
-        Ok(Some(budget))
+        Ok(Some(Budget::from_now(budget)))
     }
 
     pub fn body_timeout(&self) -> Duration {

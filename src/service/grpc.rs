@@ -139,9 +139,11 @@ fn search(r: SearchReport) -> pb::SearchReport {
                 reward: a.reward,
                 at_ms: a.at_ms,
                 weighted_success_rate: a.weighted_success_rate,
+                ms: a.ms,
             })
             .collect(),
         best: r.best as u32,
+        cancelled: (r.cancelled.into_iter()).map(|c| pb::Cancelled { method: c.method, ms: c.ms }).collect(),
     }
 }
 

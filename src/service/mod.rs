@@ -108,8 +108,9 @@ pub struct Weighed {
     /// What it takes, reserved from the budget until the request ends.
     pub footprint: budget::Footprint,
     pub memory: budget::Hold,
-    /// A solve's search time (`budget_ms`): `None` runs the policy once.
-    pub search: Option<std::time::Duration>,
+    /// A solve's search budget (`budget_ms`, counting from the request's arrival): `None`
+    /// runs the policy once.
+    pub search: Option<crate::policy::Budget>,
 }
 
 /// A weighed request with its instance built (its distances computed).

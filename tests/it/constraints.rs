@@ -61,7 +61,7 @@ fn no_policy_ever_gives_a_task_to_a_robot_outside_its_list() {
                     .filter(|v| inst.tasks.iter().any(|t| t.id == v.task && t.robots.is_some()))
                     .count();
             }
-            let budget = std::time::Duration::from_millis(60);
+            let budget = mrta::policy::Budget::from_now(std::time::Duration::from_millis(60));
             let guide = || Ok::<_, mrta::policy::EpisodeError>(Box::new(Edf) as Box<dyn Policy>);
             let (s, _) = anytime_solve(&inst, &mut Edf, guide, budget).unwrap();
             respects(&inst, &s, &format!("anytime, {preset:?} seed {seed}"));

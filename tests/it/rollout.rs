@@ -194,19 +194,23 @@ impl mrta::policy::Policy for SlowEdf {
 }
 
 #[test]
-fn a_budget_the_greedy_pass_spends_alone_still_tries_the_heuristics() {
-    // On a slow machine the model's greedy pass can take the whole budget; the search then
-    // still plays BiG-MRTA and EDF (milliseconds) and returns the best of the three.
-    use mrta::policy::{BigMrta, Edf, EpisodeError, Policy, RandomPolicy, anytime_solve};
+fn a_budget_the_greedy_pass_cannot_fit_answers_with_the_heuristics_and_cancels_it() {
+    // On a slow machine the model's greedy pass can take longer than the whole budget: the
+    // search plays EDF and BiG-MRTA first (milliseconds), gives the greedy pass up when the
+    // budget ends and answers with the better of the two.
+    use mrta::policy::{BigMrta, Budget, Edf, EpisodeError, Policy, RandomPolicy, anytime_solve};
     let guide = || Ok::<_, EpisodeError>(Box::new(Edf) as Box<dyn Policy>);
-    let budget = std::time::Duration::from_millis(20); // the greedy pass takes 60 ms or more
+    let budget = || Budget::from_now(std::time::Duration::from_millis(20)); // greedy: 60 ms or more
     for seed in 0..3 {
         let inst = basic_instance("maze-100-c10.map", 3, 60, 500 + seed);
-        let (got, report) = anytime_solve(&inst, &mut SlowEdf, guide, budget).unwrap();
+        let (got, report) = anytime_solve(&inst, &mut SlowEdf, guide, budget()).unwrap();
         got.validate(&inst).unwrap();
         assert_eq!(got.policy, "slow-edf");
         let methods: Vec<&str> = report.attempts.iter().map(|a| a.method.as_str()).collect();
-        assert_eq!(methods, ["greedy", "bigmrta", "edf"], "seed {seed}");
+        assert_eq!(methods, ["edf", "bigmrta"], "seed {seed}");
+        let cancelled: Vec<&str> = report.cancelled.iter().map(|c| c.method.as_str()).collect();
+        assert_eq!(cancelled, ["greedy"], "seed {seed}");
+        assert!(report.attempts.iter().all(|a| a.ms >= 0.0 && a.at_ms >= a.ms), "{report:?}");
         for mut alone in [Box::new(BigMrta) as Box<dyn Policy>, Box::new(Edf)] {
             let want = run_episode(&inst, alone.as_mut()).unwrap();
             assert!(
@@ -218,17 +222,19 @@ fn a_budget_the_greedy_pass_spends_alone_still_tries_the_heuristics() {
             );
         }
     }
-    // a heuristic's own search does not play it twice
+    // a heuristic's own search does not play it twice: its episode is the greedy one
     let inst = basic_instance("maze-100-c10.map", 3, 60, 500);
-    let tiny = std::time::Duration::from_nanos(1);
-    let (_, report) = anytime_solve(&inst, &mut Edf, guide, std::time::Duration::from_millis(20)).unwrap();
+    let (_, report) = anytime_solve(&inst, &mut Edf, guide, budget()).unwrap();
     let methods: Vec<&str> = report.attempts.iter().take(2).map(|a| a.method.as_str()).collect();
     assert_eq!(methods, ["greedy", "bigmrta"]);
-    // on an instance whose BiG-MRTA episode takes far longer than the budget, it is given up
-    // one budget after the greedy pass: the search returns the greedy schedule
+    // on an instance whose BiG-MRTA and greedy episodes take far longer than the budget, both
+    // are given up at its end: the search answers with EDF's episode, the floor
     let big = basic_instance("maze-100-c10.map", 12, 600, 9);
+    let tiny = Budget::from_now(std::time::Duration::from_nanos(1));
     let (got, report) = anytime_solve(&big, &mut RandomPolicy::new(1), guide, tiny).unwrap();
     let methods: Vec<&str> = report.attempts.iter().map(|a| a.method.as_str()).collect();
-    assert_eq!(methods, ["greedy"]);
-    assert_eq!(got.success, report.attempts[0].success);
+    assert_eq!(methods, ["edf"]);
+    let cancelled: Vec<&str> = report.cancelled.iter().map(|c| c.method.as_str()).collect();
+    assert_eq!(cancelled, ["bigmrta", "greedy"]);
+    assert_eq!((got.success, got.policy.as_str()), (report.attempts[0].success, "random"));
 }
