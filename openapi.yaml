@@ -480,16 +480,16 @@ components:
       properties:
         id: {type: string, minLength: 1}
         cell: {$ref: "#/components/schemas/Cell"}
-        capacity: {type: array, items: {type: number, minimum: 0, maximum: 1.0e9}, description: "Work per time unit per payload type: 0 (not equipped) or in [1e-3, 1e9]"}
+        capacity: {type: array, items: {type: number, minimum: 0, maximum: 1.0e+9}, description: "Work per time unit per payload type: 0 (not equipped) or in [1e-3, 1e+9]"}
     Task:
       type: object
       required: [id, cell, workload, payload, deadline]
       properties:
         id: {type: string, minLength: 1}
         cell: {$ref: "#/components/schemas/Cell"}
-        workload: {type: number, minimum: 1.0e-6, maximum: 1.0e9}
+        workload: {type: number, minimum: 1.0e-6, maximum: 1.0e+9}
         payload: {type: integer, minimum: 0}
-        deadline: {type: number, minimum: 1.0e-6, maximum: 1.0e12}
+        deadline: {type: number, minimum: 1.0e-6, maximum: 1.0e+12}
         robots: {$ref: "#/components/schemas/AllowedRobots"}
         priority: {$ref: "#/components/schemas/Priority"}
     AllowedRobots:
@@ -502,7 +502,7 @@ components:
     Priority:
       type: number
       minimum: 1.0e-6
-      maximum: 1.0e6
+      maximum: 1.0e+6
       default: 1
       description: "The task's weight in weighted_success_rate. The heuristics use it (EDF breaks deadline ties by it, BiG-MRTA's incentive scales with it, the rollout and the anytime search count on-time tasks by it); the learned models ignore it."
     InstanceRequest:
@@ -513,7 +513,7 @@ components:
         policy: {type: string, minLength: 1, nullable: true, description: "A name from /v1/policies (absent or null: the bundled model that fits the payload types, else edf); rollout takes options after a colon, e.g. rollout:guide=e2an-basic,base=bigmrta,k=4,budget_ms=20"}
         seed: {type: integer, minimum: 0, description: For policies that sample (default 0)}
         connectivity: {type: integer, enum: [4, 8]}
-        speed: {type: number, minimum: 1.0e-3, maximum: 1.0e6, description: Cells per time unit}
+        speed: {type: number, minimum: 1.0e-3, maximum: 1.0e+6, description: Cells per time unit}
         payload_types: {type: integer, minimum: 1, description: "Robots' capacity lists have one entry per payload type, and tasks' payloads are below it"}
         robots: {type: array, minItems: 1, items: {$ref: "#/components/schemas/Robot"}}
         tasks: {type: array, minItems: 1, items: {$ref: "#/components/schemas/Task"}}
@@ -739,7 +739,7 @@ components:
         type: {type: string, enum: [idle]}
         event_id: {$ref: "#/components/schemas/EventId"}
         robot: {type: string}
-        time: {type: number, minimum: 0, maximum: 1.0e12, description: "When the robot became idle: later than it was given its current task, or the report is stale (409 stale_event)"}
+        time: {type: number, minimum: 0, maximum: 1.0e+12, description: "When the robot became idle: later than it was given its current task, or the report is stale (409 stale_event)"}
         cell: {$ref: "#/components/schemas/Cell"}
         finished: {type: string, description: "The task the robot finished; another than its current task makes the report stale (409 stale_event)"}
     TaskAddedEvent:
@@ -749,7 +749,7 @@ components:
       properties:
         type: {type: string, enum: [task_added]}
         event_id: {$ref: "#/components/schemas/EventId"}
-        time: {type: number, minimum: 0, maximum: 1.0e12}
+        time: {type: number, minimum: 0, maximum: 1.0e+12}
         task: {$ref: "#/components/schemas/Task"}
     TaskCancelledEvent:
       type: object
@@ -758,7 +758,7 @@ components:
       properties:
         type: {type: string, enum: [task_cancelled]}
         event_id: {$ref: "#/components/schemas/EventId"}
-        time: {type: number, minimum: 0, maximum: 1.0e12}
+        time: {type: number, minimum: 0, maximum: 1.0e+12}
         task: {type: string, description: The task id}
     RobotJoinedEvent:
       type: object
@@ -767,7 +767,7 @@ components:
       properties:
         type: {type: string, enum: [robot_joined]}
         event_id: {$ref: "#/components/schemas/EventId"}
-        time: {type: number, minimum: 0, maximum: 1.0e12}
+        time: {type: number, minimum: 0, maximum: 1.0e+12}
         robot: {$ref: "#/components/schemas/Robot"}
     RobotLeftEvent:
       type: object
@@ -776,7 +776,7 @@ components:
       properties:
         type: {type: string, enum: [robot_left]}
         event_id: {$ref: "#/components/schemas/EventId"}
-        time: {type: number, minimum: 0, maximum: 1.0e12}
+        time: {type: number, minimum: 0, maximum: 1.0e+12}
         robot: {type: string}
     CapacityChangedEvent:
       type: object
@@ -785,9 +785,9 @@ components:
       properties:
         type: {type: string, enum: [capacity_changed]}
         event_id: {$ref: "#/components/schemas/EventId"}
-        time: {type: number, minimum: 0, maximum: 1.0e12}
+        time: {type: number, minimum: 0, maximum: 1.0e+12}
         robot: {type: string}
-        capacity: {type: array, items: {type: number, minimum: 0, maximum: 1.0e9}}
+        capacity: {type: array, items: {type: number, minimum: 0, maximum: 1.0e+9}}
     TaskConstraintsChangedEvent:
       type: object
       description: "A pending task's constraints are set anew (409 when it is already assigned): robots (absent or null: any robot equipped for it) and priority (absent: 1) replace what the task had. Robots waiting with nothing to do may take it at once."
@@ -795,7 +795,7 @@ components:
       properties:
         type: {type: string, enum: [task_constraints_changed]}
         event_id: {$ref: "#/components/schemas/EventId"}
-        time: {type: number, minimum: 0, maximum: 1.0e12}
+        time: {type: number, minimum: 0, maximum: 1.0e+12}
         task: {type: string, description: The task id}
         robots: {$ref: "#/components/schemas/AllowedRobots"}
         priority: {$ref: "#/components/schemas/Priority"}
@@ -810,6 +810,6 @@ components:
       properties:
         type: {type: string, enum: [cells_changed]}
         event_id: {$ref: "#/components/schemas/EventId"}
-        time: {type: number, minimum: 0, maximum: 1.0e12}
+        time: {type: number, minimum: 0, maximum: 1.0e+12}
         blocked: {type: array, items: {$ref: "#/components/schemas/Cell"}}
         freed: {type: array, items: {$ref: "#/components/schemas/Cell"}}

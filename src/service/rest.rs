@@ -290,6 +290,12 @@ struct InstanceBody {
     instance: serde_json::Map<String, serde_json::Value>,
 }
 
+/// The instance's own fields an instance body takes (the instance file's, but `map` and
+/// `distances`), and every field it takes.
+const INSTANCE_FIELDS: [&str; 5] = ["connectivity", "speed", "payload_types", "robots", "tasks"];
+const BODY_FIELDS: [&str; 9] =
+    ["map_id", "policy", "seed", "budget_ms", "connectivity", "speed", "payload_types", "robots", "tasks"];
+
 /// Parses an instance request body and weighs it against its map, the limits, the memory
 /// budget and (for a new session) the tenant's sessions quota, on a decision core (cheap),
 /// before it queues for a bulk one.
@@ -315,8 +321,13 @@ fn instance_request(app: &App, tenant: &Tenant, body: &[u8], session: bool) -> R
     };
     let map_id =
         map_id.ok_or_else(|| ServiceError::invalid("map_id", "missing: the id of a registered map"))?;
-    if instance.contains_key("map") {
-        return Err(ServiceError::invalid("map", "not used here: name the map by `map_id`"));
+    if let Some(key) = instance.keys().find(|k| !INSTANCE_FIELDS.contains(&k.as_str())) {
+        let why = match key.as_str() {
+            "map" => "not used here: name the map by `map_id`".to_string(),
+            "distances" => "not used here: the service computes exact distances on the map".to_string(),
+            _ => format!("unknown field, expected one of {}", BODY_FIELDS.join(", ")),
+        };
+        return Err(ServiceError::invalid(key.clone(), why));
     }
     app.map(tenant, &map_id)?;
     instance.insert("map".into(), serde_json::Value::String(map_id.clone()));

@@ -228,3 +228,29 @@ async fn undecodable_protobuf_is_invalid_argument_in_calls_and_streams() {
     };
     assert_eq!(outcome.code(), tonic::Code::InvalidArgument, "{}", outcome.message());
 }
+
+#[test]
+fn an_unknown_field_of_an_instance_body_is_named_with_the_fields_the_body_takes() {
+    let s = spawn(|_| {});
+    let (body, _) = instance("maze-100-c10", 2, 6, 1);
+    for route in ["/v1/solve", "/v1/sessions"] {
+        let r = s.post(route, &with(body.clone(), "robot_count", json!(2)));
+        assert_eq!(
+            (r.status, error_of(&r)),
+            (400, ("invalid_argument", Some("robot_count"))),
+            "{:?}",
+            r.body
+        );
+        let message = r.body["error"]["message"].as_str().unwrap();
+        for field in ["map_id", "policy", "seed", "budget_ms", "speed", "robots", "tasks"] {
+            assert!(message.contains(field), "{route}: {message}");
+        }
+        assert!(
+            !message.contains("distances"),
+            "{route}: the CLI file's fields are not the body's: {message}"
+        );
+        // precomputed distances are the CLI file's: the service computes its own
+        let r = s.post(route, &with(body.clone(), "distances", json!({"robot_task": [], "task_task": []})));
+        assert_eq!((r.status, error_of(&r).1), (400, Some("distances")), "{:?}", r.body);
+    }
+}

@@ -30,6 +30,9 @@ fn check(spec: &Value, schema: &Value, v: &Value, path: &str) -> Result<(), Stri
     if v.is_null() && schema["nullable"] == true {
         return Ok(());
     }
+    for part in schema["allOf"].as_array().into_iter().flatten() {
+        check(spec, part, v, path)?;
+    }
     if let Some(options) = schema["oneOf"].as_array() {
         let fits = options.iter().filter(|o| check(spec, o, v, path).is_ok()).count();
         return if fits == 1 { Ok(()) } else { Err(format!("{path}: {v} fits {fits} of the oneOf options")) };
@@ -139,6 +142,9 @@ fn every_response_has_the_documented_shape() {
     check(&spec, documented_response(&spec, "POST", "/v1/maps", up.status), &up.body, "$").unwrap();
     let (body, _) = instance("maze-100-c10", 3, 12, 1);
     conforms(&spec, &s, "POST", "/v1/solve", "/v1/solve", Some(&with(body.clone(), "policy", json!("edf"))));
+    let searched = with(with(body.clone(), "policy", json!("edf")), "budget_ms", json!(50));
+    let reply = conforms(&spec, &s, "POST", "/v1/solve", "/v1/solve", Some(&searched));
+    assert!(reply["search"]["attempts"].as_array().is_some_and(|a| !a.is_empty()), "{reply}");
     conforms(&spec, &s, "POST", "/v1/solve", "/v1/solve", Some(&json!({"map_id": 3})));
     let created = conforms(&spec, &s, "POST", "/v1/sessions", "/v1/sessions", Some(&body));
     let id = created["id"].as_str().unwrap();
@@ -250,4 +256,20 @@ fn the_links_from_session_creation_reach_its_get_delete_and_events() {
     }
     followed.sort();
     assert_eq!(followed, ["deleteSession", "getSession", "postEvent"]);
+}
+
+#[test]
+fn numbers_in_the_spec_read_as_numbers_to_a_yaml_1_1_reader() {
+    // PyYAML (YAML 1.1) reads `1.0e9` as a string: an exponent needs its sign, `1.0e+9`
+    let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/openapi.yaml")).unwrap();
+    let unsigned: Vec<(usize, &str)> = (text.lines().enumerate())
+        .filter(|(_, line)| {
+            let b = line.as_bytes();
+            (1..b.len().saturating_sub(1)).any(|i| {
+                (b[i] == b'e' || b[i] == b'E') && b[i - 1].is_ascii_digit() && b[i + 1].is_ascii_digit()
+            })
+        })
+        .map(|(i, line)| (i + 1, line.trim()))
+        .collect();
+    assert!(unsigned.is_empty(), "exponents without a sign: {unsigned:?}");
 }
