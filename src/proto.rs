@@ -16,6 +16,22 @@ fn cell(c: GridCell) -> Option<Cell> {
     Some(Cell { x: c.x, y: c.y })
 }
 
+fn robot(r: &crate::problem::Robot) -> Robot {
+    Robot { id: r.id.clone(), cell: cell(r.cell), capacity: r.capacity.clone() }
+}
+
+fn task(t: &crate::problem::Task) -> Task {
+    Task {
+        id: t.id.clone(),
+        cell: cell(t.cell),
+        workload: t.workload,
+        payload: t.payload as u32,
+        deadline: t.deadline,
+        robots: t.robots.clone().unwrap_or_default(),
+        priority: (t.priority != 1.0).then_some(t.priority),
+    }
+}
+
 /// The gRPC request for an instance (its `map` field names the map id).
 pub fn solve_request(spec: &InstanceSpec, policy: Option<&str>) -> SolveRequest {
     SolveRequest {
@@ -26,26 +42,57 @@ pub fn solve_request(spec: &InstanceSpec, policy: Option<&str>) -> SolveRequest 
         speed: spec.speed,
         payload_types: spec.payload_types as u32,
         budget_ms: None,
-        robots: (spec.robots.iter())
-            .map(|r| Robot { id: r.id.clone(), cell: cell(r.cell), capacity: r.capacity.clone() })
-            .collect(),
-        tasks: (spec.tasks.iter())
-            .map(|t| Task {
-                id: t.id.clone(),
-                cell: cell(t.cell),
-                workload: t.workload,
-                payload: t.payload as u32,
-                deadline: t.deadline,
-                robots: t.robots.clone().unwrap_or_default(),
-                priority: (t.priority != 1.0).then_some(t.priority),
+        robots: spec.robots.iter().map(robot).collect(),
+        tasks: spec.tasks.iter().map(task).collect(),
+    }
+}
+
+/// `event` for session `session_id` as the stream carries it, with the client's `event_id`.
+/// A `task_constraints_changed` whose `robots` is an empty list says "any robot", as absent.
+pub fn fleet_event(session_id: &str, event_id: Option<&str>, event: &crate::fleet::Event) -> FleetEvent {
+    use crate::fleet::Event as E;
+    use fleet_event::Event as P;
+    let cells = |cs: &[GridCell]| cs.iter().filter_map(|&c| cell(c)).collect();
+    let event = match event {
+        E::Idle { robot, time, cell: at, finished } => P::Idle(Idle {
+            robot: robot.clone(),
+            time: *time,
+            cell: at.and_then(cell),
+            finished: finished.clone(),
+        }),
+        E::TaskAdded { time, task: t } => P::TaskAdded(TaskAdded { time: *time, task: Some(task(t)) }),
+        E::TaskCancelled { time, task } => {
+            P::TaskCancelled(TaskCancelled { time: *time, task: task.clone() })
+        }
+        E::RobotJoined { time, robot: r } => {
+            P::RobotJoined(RobotJoined { time: *time, robot: Some(robot(r)) })
+        }
+        E::RobotLeft { time, robot } => P::RobotLeft(RobotLeft { time: *time, robot: robot.clone() }),
+        E::CapacityChanged { time, robot, capacity } => P::CapacityChanged(CapacityChanged {
+            time: *time,
+            robot: robot.clone(),
+            capacity: capacity.clone(),
+        }),
+        E::TaskConstraintsChanged { time, task, robots, priority } => {
+            P::TaskConstraintsChanged(TaskConstraintsChanged {
+                time: *time,
+                task: task.clone(),
+                robots: robots.clone().unwrap_or_default(),
+                priority: Some(*priority),
             })
-            .collect(),
+        }
+        E::CellsChanged { time, blocked, freed } => {
+            P::CellsChanged(CellsChanged { time: *time, blocked: cells(blocked), freed: cells(freed) })
+        }
+    };
+    FleetEvent {
+        session_id: session_id.to_string(),
+        event_id: event_id.map(String::from),
+        event: Some(event),
     }
 }
 
 /// `robot` of session `session_id` is idle at `time`, where the session expects it.
 pub fn idle_event(session_id: &str, robot: &str, time: f64) -> FleetEvent {
-    let idle = Idle { robot: robot.to_string(), time, cell: None, finished: None };
-    let event = Some(fleet_event::Event::Idle(idle));
-    FleetEvent { session_id: session_id.to_string(), event_id: None, event }
+    fleet_event(session_id, None, &crate::fleet::Event::idle(robot, time))
 }

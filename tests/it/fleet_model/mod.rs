@@ -11,6 +11,7 @@
 
 mod generate;
 mod model;
+mod service;
 
 use std::collections::{HashMap, HashSet};
 use std::path::PathBuf;
@@ -79,6 +80,8 @@ struct Run {
     clock: f64,
     /// Events by type and verdict, to show what a run exercised.
     stats: std::collections::BTreeMap<String, usize>,
+    /// Each event's reply, or that it was refused.
+    outcomes: Vec<Option<Vec<Assignment>>>,
 }
 
 impl Run {
@@ -130,6 +133,7 @@ impl Run {
             cache,
             clock: 0.0,
             stats: Default::default(),
+            outcomes: Vec::new(),
         };
         Ok((run, rng))
     }
@@ -161,6 +165,7 @@ impl Run {
         *self.stats.entry(format!("{} {kind}", json!(event)["type"])).or_default() += 1;
         match (expected, result) {
             (Err(want), Err(got)) => {
+                self.outcomes.push(None);
                 self.model = saved;
                 if refusal(&got) != Some(want) {
                     return Err(format!("refused as {got:?}, the model says {want:?}"));
@@ -176,6 +181,7 @@ impl Run {
                 self.model.reply(&expect, &reply)?;
                 self.clock = self.clock.max(event.time());
                 let revision = self.routing.revision();
+                self.outcomes.push(Some(reply.clone()));
                 self.log.push(Logged { event: event.clone(), revision, reply });
                 self.agree()
             }
@@ -331,9 +337,20 @@ impl Run {
 /// Plays `events` (or, with none given, `count` generated ones) for `policy` from `seed`: the
 /// events played, and the first disagreement with the event it came at.
 fn play(policy: &str, seed: u64, events: Option<&[Event]>, count: usize) -> (Vec<Event>, Option<String>) {
+    let (played, failed, _) = play_run(policy, seed, events, count);
+    (played, failed)
+}
+
+/// [`play`], with the run itself when it started.
+fn play_run(
+    policy: &str,
+    seed: u64,
+    events: Option<&[Event]>,
+    count: usize,
+) -> (Vec<Event>, Option<String>, Option<Run>) {
     let (mut run, mut rng) = match Run::start(policy, seed) {
         Ok(started) => started,
-        Err(e) => return (Vec::new(), Some(format!("at the start: {e}"))),
+        Err(e) => return (Vec::new(), Some(format!("at the start: {e}")), None),
     };
     let mut played = Vec::new();
     for i in 0..events.map_or(count, <[Event]>::len) {
@@ -343,14 +360,14 @@ fn play(policy: &str, seed: u64, events: Option<&[Event]>, count: usize) -> (Vec
         };
         played.push(event.clone());
         if let Err(e) = run.step(&event) {
-            return (played, Some(format!("event {i} ({}): {e}", json!(event))));
+            return (played, Some(format!("event {i} ({}): {e}", json!(event))), Some(run));
         }
     }
     let failed = run.restores().err();
     if std::env::var_os("MRTA_FLEET_MODEL_STATS").is_some() {
         eprintln!("{policy} seed {seed}: {:?}", run.stats);
     }
-    (played, failed)
+    (played, failed, Some(run))
 }
 
 /// The shortest sequence found that still fails: events dropped, half the sequence first,
