@@ -166,9 +166,14 @@ pub fn anytime_solve<E: From<EpisodeError>>(
     } else {
         run_episode(instance, floor.build(0).as_mut())?
     };
+    let floor_took = began.elapsed();
     let mut search = Search::new(budget, (method(floor), began), found);
+    // BiG-MRTA's decisions each cost more than EDF's whole episode on large instances: it
+    // starts only with twice the floor's time left, or its first decision alone would overrun
     let began = Instant::now();
-    let found = if is_policy(next) {
+    let found = if began + floor_took * 2 > deadline {
+        None
+    } else if is_policy(next) {
         run_episode_until(instance, policy, Some(deadline))?
     } else {
         run_episode_until(instance, next.build(0).as_mut(), Some(deadline))?
@@ -176,7 +181,7 @@ pub fn anytime_solve<E: From<EpisodeError>>(
     search.tried(method(next), began, found);
     if !HEURISTIC_STARTS.into_iter().any(is_policy) {
         let began = Instant::now();
-        let found = run_episode_until(instance, policy, Some(deadline))?;
+        let found = greedy_until(instance, guide()?, deadline)?;
         search.tried("greedy".into(), began, found);
     }
     let mut k = 2;
@@ -200,4 +205,26 @@ pub fn anytime_solve<E: From<EpisodeError>>(
     best.policy = name;
     report.spent_ms = budget.started.elapsed().as_secs_f64() * 1e3;
     Ok((best, report))
+}
+
+/// The greedy episode of `policy` on a thread of its own, waited for until `deadline` (`None`
+/// past it). A model's decision cannot stop halfway, and its first one builds the whole graph
+/// (a third of a second at 100 robots and 1,000 tasks here), so the search answers at the
+/// deadline and the thread ends by itself after the decision it is in.
+fn greedy_until(
+    instance: &Instance,
+    mut policy: Box<dyn Policy>,
+    deadline: Instant,
+) -> Result<Option<Schedule>, EpisodeError> {
+    let instance = instance.clone();
+    let flag = crate::cancel::current();
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        let mut run = || run_episode_until(&instance, policy.as_mut(), Some(deadline));
+        let _ = tx.send(match flag {
+            Some(flag) => crate::cancel::scope(flag, run),
+            None => run(),
+        });
+    });
+    rx.recv_timeout(deadline.saturating_duration_since(Instant::now())).unwrap_or(Ok(None))
 }

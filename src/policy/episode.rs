@@ -1,7 +1,7 @@
 //! The decision step every caller shares, and whole episodes built from it: offline runs
 //! (`run_episode`) and live fleets (`crate::fleet`) decide through the same function.
 
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use super::{Policy, PolicyError};
 use crate::problem::Instance;
@@ -44,19 +44,23 @@ pub fn run_episode(instance: &Instance, policy: &mut dyn Policy) -> Result<Sched
     Ok(run_episode_until(instance, policy, None)?.expect("an episode without a deadline ends"))
 }
 
-/// [`run_episode`], given up (`None`) when `deadline` passes before the episode ends.
+/// [`run_episode`], given up (`None`) when `deadline` passes before the episode ends, or
+/// when the next decision, as slow as the slowest one so far, would end past it.
 pub fn run_episode_until(
     instance: &Instance,
     policy: &mut dyn Policy,
     deadline: Option<Instant>,
 ) -> Result<Option<Schedule>, EpisodeError> {
     let mut state = SimState::new(instance);
+    let mut slowest = Duration::ZERO;
     // `decision_robot` only returns robots with a valid task, so each step assigns one
     while let Some(r) = state.decision_robot() {
-        if deadline.is_some_and(|d| Instant::now() >= d) {
+        let now = Instant::now();
+        if deadline.is_some_and(|d| now + slowest >= d) {
             return Ok(None);
         }
         decide(&mut state, policy, r)?;
+        slowest = slowest.max(now.elapsed());
     }
     Ok(Some(Schedule::from_state(&state, policy.name())))
 }

@@ -164,10 +164,14 @@ impl Limits {
         Duration::from_millis(self.request_timeout_ms)
     }
 
-    /// A solve's `budget_ms`, checked, counting from now (the request's arrival: the client
-    /// measures from there); it must end before the request times out, or the client would
-    /// get the timeout instead of the best schedule found.
-    pub fn search_budget(&self, budget_ms: Option<f64>) -> Result<Option<Budget>, ServiceError> {
+    /// A solve's `budget_ms`, checked, counting from `arrived` (the request's arrival: the
+    /// client measures from there); it must end before the request times out, or the client
+    /// would get the timeout instead of the best schedule found.
+    pub fn search_budget(
+        &self,
+        budget_ms: Option<f64>,
+        arrived: std::time::Instant,
+    ) -> Result<Option<Budget>, ServiceError> {
         let invalid = |m: String| ServiceError::invalid("budget_ms", m);
         let Some(budget) = budget_ms.map(search_time).transpose().map_err(invalid)? else { return Ok(None) };
         if budget >= self.request_timeout() {
@@ -176,7 +180,7 @@ impl Limits {
                 "must end before the request times out (limits.request_timeout_ms = {ms})"
             )));
         }
-        Ok(Some(Budget::from_now(budget)))
+        Ok(Some(Budget { started: arrived, budget }))
     }
 
     pub fn body_timeout(&self) -> Duration {

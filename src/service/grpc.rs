@@ -3,6 +3,7 @@
 
 use std::pin::Pin;
 use std::sync::Arc;
+use std::time::Instant;
 
 use tokio_stream::{Stream, StreamExt};
 use tonic::{Request, Response, Status, Streaming};
@@ -256,7 +257,7 @@ type ReplyStream = Pin<Box<dyn Stream<Item = Result<pb::EventReply, Status>> + S
 impl Allocator for Grpc {
     async fn solve(&self, request: Request<pb::SolveRequest>) -> Result<Response<pb::Schedule>, Status> {
         let tenant = tenant_of(&request)?;
-        let budget = self.app.config.limits.search_budget(request.get_ref().budget_ms);
+        let budget = self.app.config.limits.search_budget(request.get_ref().budget_ms, Instant::now());
         let weigh = budget.and_then(|budget| Ok((budget, spec(request.into_inner())?))).map(
             |(search, (map_id, policy, seed, spec))| {
                 move |app: &App| Ok(Weighed { search, ..app.weigh(&tenant, &map_id, policy, seed, spec)? })

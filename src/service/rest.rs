@@ -300,24 +300,31 @@ const BODY_FIELDS: [&str; 9] =
 /// budget and (for a new session) the tenant's sessions quota, on a decision core (cheap),
 /// before it queues for a bulk one.
 async fn weighed(app: &Arc<App>, tenant: Tenant, body: Bytes, session: bool) -> Result<Weighed> {
+    // a search budget counts from here: the body is in, and the client is waiting
+    let arrived = std::time::Instant::now();
     let worker = app.clone();
     (app.exec)
         .blocking(Work::Decision, move || {
             if session {
                 worker.admit_session(&tenant)?;
             }
-            instance_request(&worker, &tenant, &body, session)
+            instance_request(&worker, &tenant, &body, (session, arrived))
         })
         .await
 }
 
-fn instance_request(app: &App, tenant: &Tenant, body: &[u8], session: bool) -> Result<Weighed> {
+fn instance_request(
+    app: &App,
+    tenant: &Tenant,
+    body: &[u8],
+    (session, arrived): (bool, std::time::Instant),
+) -> Result<Weighed> {
     let InstanceBody { map_id, policy, seed, budget_ms, mut instance } = parse_json(body)?;
     let search = match budget_ms {
         Some(_) if session => {
             return Err(ServiceError::invalid("budget_ms", "only POST /v1/solve takes a search budget"));
         }
-        budget => app.config.limits.search_budget(budget)?,
+        budget => app.config.limits.search_budget(budget, arrived)?,
     };
     let map_id =
         map_id.ok_or_else(|| ServiceError::invalid("map_id", "missing: the id of a registered map"))?;

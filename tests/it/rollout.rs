@@ -199,15 +199,19 @@ fn a_budget_the_greedy_pass_cannot_fit_answers_with_the_heuristics_and_cancels_i
     // search plays EDF and BiG-MRTA first (milliseconds), gives the greedy pass up when the
     // budget ends and answers with the better of the two.
     use mrta::policy::{BigMrta, Budget, Edf, EpisodeError, Policy, RandomPolicy, anytime_solve};
+    // the guide is a fresh copy of the policy: the greedy pass runs on one
+    let slow = || Ok::<_, EpisodeError>(Box::new(SlowEdf) as Box<dyn Policy>);
     let guide = || Ok::<_, EpisodeError>(Box::new(Edf) as Box<dyn Policy>);
     let budget = || Budget::from_now(std::time::Duration::from_millis(20)); // greedy: 60 ms or more
     for seed in 0..3 {
         let inst = basic_instance("maze-100-c10.map", 3, 60, 500 + seed);
-        let (got, report) = anytime_solve(&inst, &mut SlowEdf, guide, budget()).unwrap();
+        let (got, report) = anytime_solve(&inst, &mut SlowEdf, slow, budget()).unwrap();
         got.validate(&inst).unwrap();
         assert_eq!(got.policy, "slow-edf");
         let methods: Vec<&str> = report.attempts.iter().map(|a| a.method.as_str()).collect();
-        assert_eq!(methods, ["edf", "bigmrta"], "seed {seed}");
+        // local search may have the moment the greedy pass gave back
+        assert_eq!(methods[..2], ["edf", "bigmrta"], "seed {seed}");
+        assert!(methods[2..].iter().all(|m| m.starts_with("local search")), "seed {seed}: {methods:?}");
         let cancelled: Vec<&str> = report.cancelled.iter().map(|c| c.method.as_str()).collect();
         assert_eq!(cancelled, ["greedy"], "seed {seed}");
         assert!(report.attempts.iter().all(|a| a.ms >= 0.0 && a.at_ms >= a.ms), "{report:?}");
