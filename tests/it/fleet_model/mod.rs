@@ -460,7 +460,7 @@ fn fleet_model_long() {
             .into_iter()
             .enumerate()
     {
-        let played = check(policy, 1_000_000 * (k as u64 + 1), events / 6);
+        let played = check(policy, 1_000_000 * (k as u64 + 1), events.div_ceil(6));
         eprintln!("fleet_model_long: {policy}: {played} events, 0 disagreements");
     }
 }
