@@ -134,15 +134,15 @@ function drawOverlay() {
     return svg("circle", { cx: x + 0.5, cy: y + 0.5, r, class: cls, "data-task": t.id, "data-state": phase },
       svg("title", {}, tip));
   });
-  // the robot's current visit, with when it left for it
+  // the robot's current visit; it left for it at `since`, from `from`, where its route starts
   const current = new Map();
   for (const plan of view.schedule.robots) {
     const n = plan.visits.length;
-    if (n) current.set(plan.id, { ...plan.visits[n - 1], left: n > 1 ? plan.visits[n - 2].finish : 0 });
+    if (n) current.set(plan.id, plan.visits[n - 1]);
   }
   const robots = view.robots.map((robot) => {
     const route = routeOf.get(robot.id);
-    const visit = robot.task ? current.get(robot.id) : null;
+    const visit = robot.task && robot.status === "assigned" ? { ...current.get(robot.id), left: robot.since } : null;
     const [x, y] = position(robot, route, visit, view.time);
     const side = Math.max(1.2, r * 2);
     const g = svg("g", { class: `robot ${robot.status}`, "data-robot": robot.id, "data-status": robot.status });
