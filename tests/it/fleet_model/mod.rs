@@ -87,7 +87,10 @@ struct Run {
 impl Run {
     fn start(policy_name: &str, seed: u64) -> Result<(Self, ChaCha8Rng), String> {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        let payload_types = if policy_name.starts_with("e2an") { 1 } else { 2 };
+        let catalog = catalog();
+        // a model plays the payload types it was trained for; the rest two
+        let info = catalog.list().into_iter().find(|p| p.name == policy_name);
+        let payload_types = info.and_then(|p| p.payload_types).unwrap_or(2);
         let world = generate::world(&mut rng, payload_types);
         let routing = routing(&world.grid);
         let cache = DistanceCache::default();
@@ -97,7 +100,6 @@ impl Run {
         }))
         .map_err(|e| e.to_string())?;
         let instance = Instance::new(spec, &routing, &cache).map_err(|e| e.to_string())?;
-        let catalog = catalog();
         let (_, mut policy) = catalog.build(Some(policy_name), seed).map_err(|e| e.to_string())?;
         let (fleet, first) = Fleet::start(instance.clone(), routing.clone(), LIMITS, policy.as_mut())
             .map_err(|e| e.to_string())?;
@@ -449,11 +451,21 @@ fn fleet_model_e2an() {
     check("e2an-basic", 6_000, PER_POLICY);
 }
 
+#[test]
+fn fleet_model_every_bundled_model() {
+    let models: Vec<String> =
+        catalog().list().into_iter().filter(|p| p.kind == "model").map(|p| p.name).collect();
+    assert!(models.len() >= 9, "the bundled models: {models:?}");
+    for (k, model) in models.iter().enumerate() {
+        check(model, 8_000 + 100 * k as u64, 600);
+    }
+}
+
 /// The long run: `MRTA_FLEET_MODEL_EVENTS` events (1,000,000 unless set) per policy.
 #[test]
 #[ignore]
 fn fleet_model_long() {
-    let events =
+    let events: usize =
         std::env::var("MRTA_FLEET_MODEL_EVENTS").ok().and_then(|v| v.parse().ok()).unwrap_or(1_000_000);
     for (k, policy) in
         ["edf", "nearest", "bigmrta", "random", "rollout:guide=edf,base=bigmrta,k=3", "e2an-basic"]
