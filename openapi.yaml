@@ -733,15 +733,17 @@ components:
       description: The client's id of the event, which makes it safe to retry
     IdleEvent:
       type: object
-      description: The robot is idle and asks for its next task
+      description: "The robot is idle and asks for its next task. A report is a fact: the task it was on is done at `time`, early or late (its visit ends then, on time when by the deadline), and is never released, re-planned or handed out again, whatever happens after (robot_left, cells_changed); the robot stands at that task's cell, or at `cell` when it names another, from then on. Its next decision, its route, its forecast and the check of which robots a cells_changed cuts off all start from there (the session's robots[].from)"
       required: [type, robot, time]
       properties:
         type: {type: string, enum: [idle]}
         event_id: {$ref: "#/components/schemas/EventId"}
         robot: {type: string}
         time: {type: number, minimum: 0, maximum: 1.0e+12, description: "When the robot became idle: later than it was given its current task, or the report is stale (409 stale_event)"}
-        cell: {$ref: "#/components/schemas/Cell"}
-        finished: {type: string, description: "The task the robot finished; another than its current task makes the report stale (409 stale_event)"}
+        cell:
+          allOf: [{$ref: "#/components/schemas/Cell"}]
+          description: "Where the robot is, when not where the session expects it (its task's cell, or where it waits): it is routed from here"
+        finished: {type: string, description: "The task the robot finished (it is done at `time` either way); another than its current task makes the report stale (409 stale_event)"}
     TaskAddedEvent:
       type: object
       description: A new task joins the pending ones
@@ -762,7 +764,7 @@ components:
         task: {type: string, description: The task id}
     RobotJoinedEvent:
       type: object
-      description: A robot joins idle at its cell, or one that left comes back; it gets a task at once
+      description: "A robot joins idle at its cell, or one that left comes back (at a time not before it left, else 409), where it says; it gets a task at once, and is routed from that cell"
       required: [type, time, robot]
       properties:
         type: {type: string, enum: [robot_joined]}
