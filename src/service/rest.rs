@@ -291,10 +291,9 @@ struct InstanceBody {
 }
 
 /// The instance's own fields an instance body takes (the instance file's, but `map` and
-/// `distances`), and every field it takes.
+/// `distances`), beside the request's own ([`InstanceBody`]).
 const INSTANCE_FIELDS: [&str; 5] = ["connectivity", "speed", "payload_types", "robots", "tasks"];
-const BODY_FIELDS: [&str; 9] =
-    ["map_id", "policy", "seed", "budget_ms", "connectivity", "speed", "payload_types", "robots", "tasks"];
+const REQUEST_FIELDS: [&str; 4] = ["map_id", "policy", "seed", "budget_ms"];
 
 /// Parses an instance request body and weighs it against its map, the limits, the memory
 /// budget and (for a new session) the tenant's sessions quota, on a decision core (cheap),
@@ -332,7 +331,10 @@ fn instance_request(
         let why = match key.as_str() {
             "map" => "not used here: name the map by `map_id`".to_string(),
             "distances" => "not used here: the service computes exact distances on the map".to_string(),
-            _ => format!("unknown field, expected one of {}", BODY_FIELDS.join(", ")),
+            _ => {
+                let fields = [REQUEST_FIELDS.as_slice(), INSTANCE_FIELDS.as_slice()].concat();
+                format!("unknown field, expected one of {}", fields.join(", "))
+            }
         };
         return Err(ServiceError::invalid(key.clone(), why));
     }
