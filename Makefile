@@ -6,6 +6,10 @@ export MRTA_BENCH_MAPS
 PY := training/.venv/bin/python
 VENV_STAMP := training/.venv/.installed
 
+# The debug binary the sidecar's tests and the contract test drive is the one `cargo test` builds
+# for the integration tests (`cargo test --no-run`): `cargo build` would compile the workspace
+# and a third of its dependencies again, with the features the dev-dependencies leave out.
+
 .PHONY: run demo loadtest test test-rust test-python test-contract bench maps eval eval-quick data train-cpu train-payload train-ablations train-baselines train-pure export check-toolchain
 
 # ONNX Runtime for the e2an policy when the sidecar's environment is absent: just the
@@ -34,13 +38,17 @@ loadtest: check-toolchain $(ORT_STAMP)
 	kill $$pid
 
 ## test: formatting, lints and the whole test suite, Rust, the Python sidecar and the API contract (what CI runs)
-test: test-rust test-python test-contract
+test:
+	@# the sidecar's environment (torch: mostly download and unpacking) installs while Rust compiles
+	$(MAKE) -j2 test-rust $(VENV_STAMP)
+	$(MAKE) test-python test-contract
 
-test-rust: check-toolchain $(VENV_STAMP)
-	$(CARGO) fmt --check
-	$(CARGO) clippy --all-targets -- -D warnings
+# the Rust tests need only the ONNX Runtime library, not the sidecar's torch environment
+test-rust: check-toolchain $(ORT_STAMP)
+	$(CARGO) fmt --all --check
+	$(CARGO) clippy --workspace --all-targets -- -D warnings
 	@rm -f target/tmp/skipped-tests.txt
-	$(CARGO) test
+	$(CARGO) test --workspace
 	@if [ -s target/tmp/skipped-tests.txt ]; then \
 		echo "skipped: $$(wc -l < target/tmp/skipped-tests.txt) test(s) skipped part of their work:"; \
 		cat target/tmp/skipped-tests.txt; \
@@ -49,14 +57,14 @@ test-rust: check-toolchain $(VENV_STAMP)
 test-python: $(VENV_STAMP)
 	$(PY) -m ruff check training
 	$(PY) -m ruff format --check training
-	$(CARGO) build
+	$(CARGO) test --workspace --no-run -q
 	MRTA_BIN=target/debug/mrta $(PY) -m pytest -q training/tests
 	rm -rf target/eval-ci
 	MRTA_BIN=target/debug/mrta $(PY) -m mrta_train.suite --quick --jobs 2 --out target/eval-ci
 
 ## test-contract: Schemathesis runs openapi.yaml against a live server with an API key (seeded, bounded)
 test-contract:
-	$(CARGO) build
+	$(CARGO) test --workspace --no-run -q
 	tests/contract/run.sh target/debug/mrta
 
 $(ORT_STAMP):

@@ -7,8 +7,8 @@ use std::path::PathBuf;
 use std::sync::Arc;
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use mrta::map::{Cell, Connectivity, DistanceCache, RoutingMap, astar_distance, read_map};
-use mrta::problem::{Preset, generate_instance};
+use mrta_core::map::{Cell, Connectivity, DistanceCache, RoutingMap, astar_distance, read_map};
+use mrta_core::problem::{Preset, generate_instance};
 
 fn setup() -> Option<(RoutingMap, Vec<Cell>, Vec<Cell>)> {
     let dir = PathBuf::from(std::env::var("MRTA_BENCH_MAPS").unwrap_or_else(|_| "../shared/maps".into()));

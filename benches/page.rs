@@ -10,9 +10,9 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use chromiumoxide::{Browser, BrowserConfig, Page};
-use mrta::map::{MapLimits, parse_map};
-use mrta::problem::{Preset, generate_instance};
-use mrta::service::{App, ServiceConfig};
+use mrta_core::map::{MapLimits, parse_map};
+use mrta_core::problem::{Preset, generate_instance};
+use mrta_service::{App, ServiceConfig};
 use serde_json::{Value, json};
 use tokio_stream::StreamExt;
 
@@ -33,7 +33,7 @@ fn main() {
         let app = App::open(config).await.expect("the app starts");
         let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
         let base = format!("http://{}", listener.local_addr().unwrap());
-        tokio::spawn(mrta::service::serve(listener, None, app, std::future::pending()));
+        tokio::spawn(mrta_service::serve(listener, None, app, std::future::pending()));
 
         let profile = tempfile::tempdir().unwrap();
         let config = BrowserConfig::builder()

@@ -5,7 +5,11 @@
 FROM rust:1-bookworm AS build
 WORKDIR /src
 COPY Cargo.toml Cargo.lock ./
+# the workspace: the binary (src/), its crates, the two contracts and the page it embeds
 COPY src src
+COPY crates crates
+COPY proto proto
+COPY ui ui
 COPY benches benches
 RUN cargo build --release --locked --bin mrta
 

@@ -54,7 +54,7 @@ enum Command {
 fn main() -> ExitCode {
     let command = Cli::parse().command;
     if !matches!(command, Command::Serve(_)) {
-        mrta::telemetry::init("warn", false, false);
+        mrta_service::telemetry::init("warn", false, false);
     }
     let result = match command {
         Command::Maps { command } => cli::maps::run(command),

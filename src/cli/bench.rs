@@ -6,9 +6,9 @@ use std::path::PathBuf;
 use std::sync::Arc;
 
 use clap::Subcommand;
-use mrta::bench::{bench_decisions, bench_distances, bench_recovery, compare_with_torch};
-use mrta::map::{Connectivity, DistanceCache, RoutingMap, parse_size, read_map};
-use mrta::problem::{Instance, Preset, generate_instance};
+use mrta_core::map::{Connectivity, DistanceCache, RoutingMap, parse_size, read_map};
+use mrta_core::problem::{Instance, Preset, generate_instance};
+use mrta_tools::bench::{bench_decisions, bench_distances, bench_recovery, compare_with_torch};
 
 use super::scenario::PresetArg;
 use super::{InstanceSize, ModelArgs, POLICY_HELP, Result, bad, internal, print_json};
@@ -105,7 +105,7 @@ pub fn run(command: BenchCommand) -> Result {
             return recovery(sessions, events, &policy, store, &map, (maps_dir, models_dir), json);
         }
         BenchCommand::Distances { map, fit, size, connectivity, cache_mb, threads, json } => {
-            let threads = threads.map_or_else(mrta::cores::count, |t| t as usize);
+            let threads = threads.map_or_else(mrta_core::cores::count, |t| t as usize);
             return distances(&map, fit, size, (connectivity, cache_mb, threads), json);
         }
     };
@@ -169,7 +169,7 @@ fn recovery(
     }
     let scratch = tempfile::tempdir().map_err(internal)?;
     let store = store.unwrap_or_else(|| format!("sqlite://{}", scratch.path().join("mrta.db").display()));
-    let config = mrta::service::ServiceConfig { maps_dir, models_dir, store, ..Default::default() };
+    let config = mrta_service::ServiceConfig { maps_dir, models_dir, store, ..Default::default() };
     let bar = indicatif::ProgressBar::new(sessions as u64).with_message("sessions stored");
     bar.set_style(
         indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} {msg} ({eta} left)")

@@ -1,15 +1,15 @@
 //! `mrta eval` (a policy over an instance folder) and `mrta replay` (a reference solver's plans
-//! over one), both summarised by [`mrta::eval::evaluate_set`].
+//! over one), both summarised by [`mrta_tools::eval::evaluate_set`].
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use clap::Args;
-use mrta::eval::{EvalError, EvalSummary, SetOutputs, evaluate_set};
-use mrta::policy::{Budget, Policy, RolloutSpec, anytime_solve, run_episode, search_time};
-use mrta::problem::instance_seed;
-use mrta::sim::{Plans, schedule_from_plans};
+use mrta_core::policy::{Budget, Policy, RolloutSpec, anytime_solve, run_episode, search_time};
+use mrta_core::problem::instance_seed;
+use mrta_core::sim::{Plans, schedule_from_plans};
+use mrta_tools::eval::{EvalError, EvalSummary, SetOutputs, evaluate_set};
 
 use super::{ModelArgs, POLICY_HELP, Result, bad, internal, print_json, progress};
 
@@ -120,9 +120,9 @@ fn summarise(
     dir: &Path,
     label: &str,
     out: SetOutputs<'_>,
-    solve: impl FnMut(usize, &Path, &mrta::problem::Instance) -> Result<mrta::sim::Schedule>,
+    solve: impl FnMut(usize, &Path, &mrta_core::problem::Instance) -> Result<mrta_core::sim::Schedule>,
 ) -> Result {
-    let files = mrta::eval::instance_files(dir).map(|f| f.len()).unwrap_or(0);
+    let files = mrta_tools::eval::instance_files(dir).map(|f| f.len()).unwrap_or(0);
     let bar = progress(files as u64, "instances");
     let summary = evaluate_set(dir, label, out, &|| bar.inc(1), solve);
     bar.finish_and_clear();

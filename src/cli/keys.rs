@@ -5,7 +5,7 @@ use std::io::Write;
 use std::path::PathBuf;
 
 use clap::Subcommand;
-use mrta::service::auth::{KeyEntry, Keys, KeysFile, check_tenant_name, key_digest, new_key};
+use mrta_service::auth::{KeyEntry, Keys, KeysFile, check_tenant_name, key_digest, new_key};
 
 use super::{Result, bad, internal};
 

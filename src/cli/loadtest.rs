@@ -5,7 +5,7 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use clap::Args;
-use mrta::loadtest::{LoadReport, LoadSpec, Probe, Search, Workload};
+use mrta_tools::loadtest::{LoadReport, LoadSpec, Probe, Search, Workload};
 
 use super::{InstanceSize, Result, bad, internal, print_json};
 
@@ -91,7 +91,7 @@ pub fn run(a: &LoadtestArgs) -> Result {
     }
     let text =
         std::fs::read_to_string(&a.map).map_err(|e| bad(format!("{}: cannot read: {e}", a.map.display())))?;
-    let grid = mrta::map::parse_map(&text, &a.map, mrta::map::MapLimits::default()).map_err(bad)?;
+    let grid = mrta_core::map::parse_map(&text, &a.map, mrta_core::map::MapLimits::default()).map_err(bad)?;
     let map_id = a.map.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
     let spec = LoadSpec {
         http: a.http.clone(),
@@ -108,22 +108,23 @@ pub fn run(a: &LoadtestArgs) -> Result {
         api_key: a.api_key.clone(),
         create_rate: a.create_rate,
     };
-    let instances = mrta::loadtest::instances(&spec, &grid, 4 * a.sessions).map_err(bad)?;
+    let instances = mrta_tools::loadtest::instances(&spec, &grid, 4 * a.sessions).map_err(bad)?;
     let load = Workload {
-        bodies: Arc::new(mrta::loadtest::bodies(&spec, &instances).map_err(bad)?),
+        bodies: Arc::new(mrta_tools::loadtest::bodies(&spec, &instances).map_err(bad)?),
         grpc: a.grpc.as_ref().map(|url| {
-            let requests = instances.iter().map(|i| mrta::proto::solve_request(i, a.policy.as_deref()));
+            let requests =
+                instances.iter().map(|i| mrta_service::proto::solve_request(i, a.policy.as_deref()));
             (url.clone(), Arc::new(requests.collect()))
         }),
     };
     let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build().map_err(internal)?;
     runtime
-        .block_on(mrta::loadtest::upload_map(&spec.http, spec.api_key.as_deref(), (&map_id, &text)))
+        .block_on(mrta_tools::loadtest::upload_map(&spec.http, spec.api_key.as_deref(), (&map_id, &text)))
         .map_err(bad)?;
     if a.find_max {
         return find_max(a, &runtime, &spec, &load);
     }
-    let report = runtime.block_on(mrta::loadtest::run(&spec, &load));
+    let report = runtime.block_on(mrta_tools::loadtest::run(&spec, &load));
     if a.json {
         return print_json(&report);
     }
@@ -168,7 +169,7 @@ fn find_max(a: &LoadtestArgs, runtime: &tokio::runtime::Runtime, spec: &LoadSpec
     };
     let probe = |rate: f64| {
         let spec = LoadSpec { rate, ..spec.clone() };
-        async move { mrta::loadtest::run(&spec, load).await }
+        async move { mrta_tools::loadtest::run(&spec, load).await }
     };
     let seen = |p: &Probe| {
         let r = &p.report;
@@ -182,7 +183,7 @@ fn find_max(a: &LoadtestArgs, runtime: &tokio::runtime::Runtime, spec: &LoadSpec
             p.why.as_deref().unwrap_or("pass")
         );
     };
-    let c = runtime.block_on(mrta::loadtest::find_max(search, probe, seen));
+    let c = runtime.block_on(mrta_tools::loadtest::find_max(search, probe, seen));
     if a.json {
         return print_json(&c);
     }

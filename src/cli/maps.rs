@@ -5,8 +5,8 @@ use std::path::PathBuf;
 use std::sync::Arc;
 
 use clap::{Args, Subcommand};
-use mrta::map::npy::write_npy;
-use mrta::map::{
+use mrta_core::map::npy::write_npy;
+use mrta_core::map::{
     Components, Connectivity, MapKind, RoutingMap, all_pairs, generate, parse_size, read_map, write_map,
 };
 

@@ -15,7 +15,7 @@ use std::path::{Path, PathBuf};
 
 use clap::{Args, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
-use mrta::policy::{Catalog, DEFAULT_MODEL, Device, Heuristic, OnnxPolicy, Policy, RolloutSpec};
+use mrta_core::policy::{Catalog, DEFAULT_MODEL, Device, Heuristic, OnnxPolicy, Policy, RolloutSpec};
 
 /// A failed command: bad input exits with 2, anything else with 1.
 pub enum Failure {
@@ -42,8 +42,8 @@ pub fn internal(e: impl std::fmt::Display) -> Failure {
 pub type Result<T = ()> = std::result::Result<T, Failure>;
 
 /// A policy that broke an episode is this program's fault, not the input's.
-impl From<mrta::policy::EpisodeError> for Failure {
-    fn from(e: mrta::policy::EpisodeError) -> Self {
+impl From<mrta_core::policy::EpisodeError> for Failure {
+    fn from(e: mrta_core::policy::EpisodeError) -> Self {
         internal(e)
     }
 }

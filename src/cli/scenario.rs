@@ -5,9 +5,9 @@ use std::path::PathBuf;
 use std::sync::Arc;
 
 use clap::{Subcommand, ValueEnum};
-use mrta::map::{Connectivity, DistanceCache, RoutingMap, parse_size, read_map, write_map};
-use mrta::policy::Heuristic;
-use mrta::problem::{
+use mrta_core::map::{Connectivity, DistanceCache, RoutingMap, parse_size, read_map, write_map};
+use mrta_core::policy::Heuristic;
+use mrta_core::problem::{
     BASIC_TYPES, Constraints, Instance, Preset, SPECIFIC_TYPES, bounds, constrain, generate_instance,
     instance_seed,
 };

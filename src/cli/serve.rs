@@ -5,7 +5,7 @@
 use std::path::PathBuf;
 
 use clap::Args;
-use mrta::service::{App, MAX_BATCH, MAX_BATCH_DELAY_US, MetricsAccess, ServiceConfig};
+use mrta_service::{App, MAX_BATCH, MAX_BATCH_DELAY_US, MetricsAccess, ServiceConfig};
 
 use super::{DeviceArg, Result, bad, internal};
 
@@ -155,7 +155,7 @@ impl ServeArgs {
 /// Serves until Ctrl-C or SIGTERM, logging at `info` (RUST_LOG overrides it).
 pub fn run(args: &ServeArgs) -> Result {
     let config = args.config()?;
-    let telemetry = mrta::telemetry::init("info", config.json_logs, true);
+    let telemetry = mrta_service::telemetry::init("info", config.json_logs, true);
     let served = serve(config);
     telemetry.shutdown();
     served
@@ -181,7 +181,7 @@ fn serve(config: ServiceConfig) -> Result {
         let bound = |l: &tokio::net::TcpListener| l.local_addr().map(|a| a.to_string()).unwrap_or_default();
         let grpc_bound = grpc.as_ref().map(bound).unwrap_or_else(|| "off".into());
         tracing::info!(http = %bound(&listener), grpc = %grpc_bound, "listening");
-        mrta::service::serve(listener, grpc, app, shutdown_signal()).await.map_err(internal)?;
+        mrta_service::serve(listener, grpc, app, shutdown_signal()).await.map_err(internal)?;
         tracing::info!("shut down");
         Ok(())
     })

@@ -4,9 +4,9 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use clap::Args;
-use mrta::map::DistanceCache;
-use mrta::policy::{Budget, anytime_solve, run_episode, search_time};
-use mrta::problem::load_instance;
+use mrta_core::map::DistanceCache;
+use mrta_core::policy::{Budget, anytime_solve, run_episode, search_time};
+use mrta_core::problem::load_instance;
 
 use super::{ModelArgs, POLICY_HELP, Result, bad, internal, print_json};
 
@@ -31,7 +31,7 @@ pub struct SolveArgs {
 
 pub fn run(a: &SolveArgs) -> Result {
     // one instance: its fields on every core
-    let cache = DistanceCache::default().with_threads(mrta::cores::count());
+    let cache = DistanceCache::default().with_threads(mrta_core::cores::count());
     let instance = load_instance(&a.instance, &cache).map_err(bad)?;
     for w in instance.warnings() {
         eprintln!("warning: {w}");

@@ -6,7 +6,7 @@ use std::time::Duration;
 
 use serde_json::{Value, json};
 
-use mrta::proto as pb;
+use mrta_service::proto as pb;
 
 use crate::helpers::{Reply, agent, error_of, instance, mrta, reply, stderr, with};
 use crate::process::{Serve, Served};
@@ -296,7 +296,7 @@ fn a_tenants_maps_and_map_changes_are_its_own() {
     let robots = call(&s, "GET", &format!("/v1/sessions/{a1}"), Some(&acme), None).body["robots"].clone();
     let heading: Vec<Value> = robots.as_array().unwrap().iter().map(|r| r["cell"].clone()).collect();
     let blocked: Vec<Value> = (0..grid.height())
-        .flat_map(|y| (0..grid.width()).map(move |x| mrta::map::Cell::new(x, y)))
+        .flat_map(|y| (0..grid.width()).map(move |x| mrta_core::map::Cell::new(x, y)))
         .filter(|&c| grid.is_free(c) && !keep.contains(&c))
         .map(|c| json!([c.x, c.y]))
         .filter(|c| !heading.contains(c))

@@ -99,7 +99,7 @@ fn extreme_numbers_are_refused_naming_the_field() {
 
 /// A payload-preset instance (6 types) on a bundled map, as the API takes it.
 fn payload_instance(seed: u64) -> serde_json::Value {
-    use mrta::problem::{Preset, generate_instance};
+    use mrta_core::problem::{Preset, generate_instance};
     let map = "maze-100-c10";
     let grid = crate::helpers::shipped(&format!("{map}.map"));
     let mut p = Preset::Payload.params();

@@ -5,9 +5,9 @@ use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use mrta::policy::{Batching, Device, OnnxModel, OnnxPolicy, run_episode};
-use mrta::problem::Instance;
-use mrta::sim::{Schedule, SimState};
+use mrta_core::policy::{Batching, Device, OnnxModel, OnnxPolicy, run_episode};
+use mrta_core::problem::Instance;
+use mrta_core::sim::{Schedule, SimState};
 use serde_json::json;
 
 use crate::helpers::{basic_instance, drive, instance, spawn, with};

@@ -3,7 +3,7 @@
 
 use std::time::{Duration, Instant};
 
-use mrta::proto::allocator_client::AllocatorClient;
+use mrta_service::proto::allocator_client::AllocatorClient;
 use serde_json::{Value, json};
 
 use crate::helpers::{error_of, instance, spawn, wait_until, with};
@@ -176,7 +176,7 @@ async fn past_a_quota_is_429_with_retry_after_naming_it_on_both_transports() {
     let mut client = AllocatorClient::connect(s.grpc.clone()).await.unwrap();
     let mut spec = body.clone();
     spec["map"] = spec.as_object_mut().unwrap().remove("map_id").unwrap();
-    let request = mrta::proto::solve_request(&serde_json::from_value(spec).unwrap(), Some("edf"));
+    let request = mrta_service::proto::solve_request(&serde_json::from_value(spec).unwrap(), Some("edf"));
     let e = client.create_session(request).await.unwrap_err();
     assert_eq!(e.code(), tonic::Code::ResourceExhausted, "{}", e.message());
     assert!(e.message().contains("quotas.sessions"), "{}", e.message());
@@ -231,13 +231,13 @@ fn maps_past_the_maps_memory_budget_are_503_and_a_maps_folder_past_it_is_refused
     for name in ["a", "b"] {
         std::fs::write(dir.path().join(format!("{name}.map")), open_map(1024)).unwrap();
     }
-    let config = mrta::service::ServiceConfig {
+    let config = mrta_service::ServiceConfig {
         maps_dir: dir.path().to_path_buf(),
         store: "memory".into(),
-        memory: mrta::service::MemoryConfig { maps_mb: Some(5), ..Default::default() },
+        memory: mrta_service::MemoryConfig { maps_mb: Some(5), ..Default::default() },
         ..Default::default()
     };
     let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();
-    let e = rt.block_on(mrta::service::App::open(config)).err().expect("refused");
+    let e = rt.block_on(mrta_service::App::open(config)).err().expect("refused");
     assert!(e.contains("6 MiB, more than memory.maps_mb 5"), "{e}");
 }

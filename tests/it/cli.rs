@@ -1,9 +1,9 @@
 use std::path::{Path, PathBuf};
 use std::process::Output;
 
-use mrta::map::DistanceCache;
-use mrta::problem::{Instance, load_instance, read_spec};
-use mrta::sim::Schedule;
+use mrta_core::map::DistanceCache;
+use mrta_core::problem::{Instance, load_instance, read_spec};
+use mrta_core::sim::Schedule;
 
 use crate::helpers::{gen_set, maps_dir, mrta, stderr};
 
@@ -170,7 +170,7 @@ fn maps_fit_writes_a_resampled_map() {
         out.to_str().unwrap(),
     ]);
     assert!(o.status.success(), "{}", stderr(&o));
-    let g = mrta::map::read_map(&out).unwrap();
+    let g = mrta_core::map::read_map(&out).unwrap();
     assert_eq!((g.width(), g.height()), (50, 40));
 }
 
@@ -196,8 +196,8 @@ fn maps_distances_exports_the_all_pairs_table() {
     let o =
         mrta(&["maps", "distances", map.to_str().unwrap(), "--fit", "30x30", "--out", out.to_str().unwrap()]);
     assert!(o.status.success(), "{}", stderr(&o));
-    let grid = mrta::map::read_map(&out.join("map.map")).unwrap();
-    let cells = mrta::map::Components::of(&grid).largest_cells(&grid);
+    let grid = mrta_core::map::read_map(&out.join("map.map")).unwrap();
+    let cells = mrta_core::map::Components::of(&grid).largest_cells(&grid);
     let (shape, xy) = read_npy(&out.join("cells.npy"));
     assert_eq!(shape, vec![cells.len(), 2]);
     let (shape, dist) = read_npy(&out.join("distances.npy"));
@@ -284,7 +284,7 @@ fn every_policy_the_service_offers_is_a_cli_policy() {
     assert!(o.status.success(), "{}", stderr(&o));
     let file = dir.path().join("instance-0000.json");
     let models = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("models");
-    let catalog = mrta::policy::Catalog::open(&models, mrta::policy::Device::Cpu, false);
+    let catalog = mrta_core::policy::Catalog::open(&models, mrta_core::policy::Device::Cpu, false);
     let payload: Vec<String> = (catalog.list().into_iter())
         .filter(|p| p.payload_types.is_none_or(|n| n == 6))
         .map(|p| p.name)

@@ -1,10 +1,10 @@
 //! Task constraints: a task's `robots` list (only these may take it; one pins it) and its
 //! `priority` (its weight in `weighted_success_rate`), offline, in every policy, and live.
 
-use mrta::map::DistanceCache;
-use mrta::policy::{BigMrta, Catalog, Device, Edf, Policy, anytime_solve, run_episode};
-use mrta::problem::{Constraints, Instance, Preset, constrain, generate_instance};
-use mrta::sim::{Schedule, SimState};
+use mrta_core::map::DistanceCache;
+use mrta_core::policy::{BigMrta, Catalog, Device, Edf, Policy, anytime_solve, run_episode};
+use mrta_core::problem::{Constraints, Instance, Preset, constrain, generate_instance};
+use mrta_core::sim::{Schedule, SimState};
 use serde_json::{Value, json};
 
 use crate::helpers::{error_of, instance, mrta, open_instance, routing, shipped, spawn, stderr, with};
@@ -61,8 +61,8 @@ fn no_policy_ever_gives_a_task_to_a_robot_outside_its_list() {
                     .filter(|v| inst.tasks.iter().any(|t| t.id == v.task && t.robots.is_some()))
                     .count();
             }
-            let budget = mrta::policy::Budget::from_now(std::time::Duration::from_millis(60));
-            let guide = || Ok::<_, mrta::policy::EpisodeError>(Box::new(Edf) as Box<dyn Policy>);
+            let budget = mrta_core::policy::Budget::from_now(std::time::Duration::from_millis(60));
+            let guide = || Ok::<_, mrta_core::policy::EpisodeError>(Box::new(Edf) as Box<dyn Policy>);
             let (s, _) = anytime_solve(&inst, &mut Edf, guide, budget).unwrap();
             respects(&inst, &s, &format!("anytime, {preset:?} seed {seed}"));
         }
@@ -134,15 +134,18 @@ fn priorities_break_edf_ties_weigh_bigmrta_and_make_the_weighted_rate() {
 fn a_schedule_that_breaks_a_robots_list_fails_validation() {
     let inst = tie(1.0);
     let mut spec = inst.to_spec(false);
-    spec.robots.push(mrta::problem::Robot {
+    spec.robots.push(mrta_core::problem::Robot {
         id: "s".into(),
-        cell: mrta::map::Cell::new(0, 0),
+        cell: mrta_core::map::Cell::new(0, 0),
         capacity: vec![1.0],
     });
     spec.tasks[1].robots = Some(vec!["s".into()]);
-    let other =
-        Instance::new(spec, &routing(mrta::map::Grid::from_fn(30, 1, |_| true)), &DistanceCache::default())
-            .unwrap();
+    let other = Instance::new(
+        spec,
+        &routing(mrta_core::map::Grid::from_fn(30, 1, |_| true)),
+        &DistanceCache::default(),
+    )
+    .unwrap();
     let mut s = run_episode(&other, &mut Edf).unwrap();
     respects(&other, &s, "edf");
     // hand robot s's task to r
@@ -159,13 +162,13 @@ fn bad_robots_lists_and_priorities_are_named() {
         "robots": [{"id": "r0", "cell": [0, 0], "capacity": [1.0]}, {"id": "r1", "cell": [1, 0], "capacity": [0.0]}],
         "tasks": [{"id": "t0", "cell": [2, 0], "workload": 1.0, "payload": 0, "deadline": 9.0}]
     });
-    let map = routing(mrta::map::Grid::from_fn(5, 1, |_| true));
+    let map = routing(mrta_core::map::Grid::from_fn(5, 1, |_| true));
     let check = |edit: Value| {
         let mut spec = base.clone();
         for (k, v) in edit.as_object().unwrap() {
             spec["tasks"][0][k] = v.clone();
         }
-        let spec: mrta::problem::InstanceSpec = serde_json::from_value(spec).unwrap();
+        let spec: mrta_core::problem::InstanceSpec = serde_json::from_value(spec).unwrap();
         Instance::new(spec, &map, &DistanceCache::default()).map(|i| i.warnings()).map_err(|e| e.to_string())
     };
     let cases = [

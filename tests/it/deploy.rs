@@ -28,7 +28,7 @@ fn kubernetes_manifests_parse_and_agree_with_the_service() {
         let path = c[probe]["httpGet"]["path"].as_str().unwrap();
         assert_eq!(server.get(path).status, 200, "{probe} {path}");
     }
-    let default_port = mrta::service::ServiceConfig::default().http.port();
+    let default_port = mrta_service::ServiceConfig::default().http.port();
     assert_eq!(c["ports"][0]["containerPort"].as_u64(), Some(u64::from(default_port)));
     let s = yaml("k8s/service.yaml");
     assert_eq!(s["spec"]["ports"][0]["targetPort"].as_str(), c["ports"][0]["name"].as_str());
@@ -52,7 +52,7 @@ fn kubernetes_manifests_parse_and_agree_with_the_service() {
         c["volumeMounts"].as_sequence().unwrap().iter().find(|m| m["name"] == volume["name"]).unwrap();
     assert_eq!(keys_file.parent().unwrap().to_str(), mount["mountPath"].as_str());
     let file_name = keys_file.file_name().unwrap().to_str().unwrap();
-    mrta::service::auth::Keys::parse(keys["stringData"][file_name].as_str().unwrap()).unwrap();
+    mrta_service::auth::Keys::parse(keys["stringData"][file_name].as_str().unwrap()).unwrap();
     let hpa = yaml("k8s/hpa.yaml");
     assert_eq!(hpa["spec"]["scaleTargetRef"]["name"], d["metadata"]["name"]);
     let pvc = yaml("k8s/models-pvc.yaml");

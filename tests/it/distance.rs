@@ -1,6 +1,6 @@
 use std::sync::Arc;
 
-use mrta::map::{
+use mrta_core::map::{
     Cell, Connectivity, DistanceCache, Grid, MapKind, RoutingMap, astar_distance, generate, read_map,
 };
 use proptest::prelude::*;
@@ -132,8 +132,9 @@ fn fields_on_several_threads_give_the_same_matrices_and_stop_when_told() {
     assert!(cache.stats().misses < 2 * tasks.len() as u64 - 10, "it stopped early");
     // the helper threads see the caller's cancellation (a request past its deadline)
     let cancelled = Arc::new(std::sync::atomic::AtomicBool::new(true));
-    let got =
-        mrta::cancel::scope(cancelled, || cache.matrices_until(&map, robots, tasks, mrta::cancel::requested));
+    let got = mrta_core::cancel::scope(cancelled, || {
+        cache.matrices_until(&map, robots, tasks, mrta_core::cancel::requested)
+    });
     assert!(got.is_none(), "a cancelled scope stops every thread");
 }
 

@@ -1,7 +1,7 @@
 //! Fleet events beyond `idle` against the real server: tasks added and cancelled, robots
 //! joining and leaving, capacities changing, and map cells blocked and freed mid-session.
 
-use mrta::map::{Cell, DistanceCache, Grid};
+use mrta_core::map::{Cell, DistanceCache, Grid};
 use serde_json::{Value, json};
 
 use crate::helpers::{Reply, Server, drive, error_of, instance, spawn, with};

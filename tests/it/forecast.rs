@@ -105,7 +105,7 @@ fn each_robot_on_a_task_has_a_shortest_route_to_it() {
         let cells: Vec<(i64, i64)> = (r["route"].as_array().unwrap().iter())
             .map(|c| (c[0].as_i64().unwrap(), c[1].as_i64().unwrap()))
             .collect();
-        let at = |c: mrta::map::Cell| (c.x as i64, c.y as i64);
+        let at = |c: mrta_core::map::Cell| (c.x as i64, c.y as i64);
         assert_eq!(cells.first(), Some(&at(local.robots[robot].cell)), "{r}");
         assert_eq!(cells.last(), Some(&at(local.tasks[task].cell)), "{r}");
         // one step at a time, and as long as the exact distance

@@ -252,7 +252,7 @@ fn two_thousand_mutated_rest_requests_get_no_5xx_and_refused_events_change_nothi
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn three_hundred_mutated_grpc_messages_get_no_internal_errors() {
-    use mrta::proto as pb;
+    use mrta_service::proto as pb;
     use prost::Message;
     let seed = seed();
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x6770_6363);
@@ -349,8 +349,8 @@ async fn three_hundred_mutated_grpc_messages_get_no_internal_errors() {
 mod properties {
     use std::path::Path;
 
-    use mrta::map::{DistanceCache, MapLimits, parse_map};
-    use mrta::problem::{Instance, InstanceSpec};
+    use mrta_core::map::{DistanceCache, MapLimits, parse_map};
+    use mrta_core::problem::{Instance, InstanceSpec};
     use proptest::prelude::*;
     use proptest::test_runner::{Config, RngSeed};
     use rand::SeedableRng;

@@ -1,12 +1,12 @@
 //! The gRPC API against the real server: the same core as REST, one long-lived stream for a
 //! live fleet, health checking and reflection.
 
-use mrta::fleet::IdleReplay;
-use mrta::policy::Edf;
-use mrta::policy::run_episode;
-use mrta::proto as pb;
-use mrta::proto::allocator_client::AllocatorClient;
-use mrta::sim::Schedule;
+use mrta_core::fleet::IdleReplay;
+use mrta_core::policy::Edf;
+use mrta_core::policy::run_episode;
+use mrta_core::sim::Schedule;
+use mrta_service::proto as pb;
+use mrta_service::proto::allocator_client::AllocatorClient;
 use serde_json::Value;
 
 use crate::helpers::{instance, spawn};
@@ -210,7 +210,7 @@ async fn every_fleet_event_travels_on_the_stream() {
         tx.send(pb::FleetEvent { session_id: id.clone(), event_id: None, event: Some(e) }).await.unwrap();
         replies.message().await.unwrap().unwrap()
     };
-    let cell = |c: mrta::map::Cell| Some(pb::Cell { x: c.x, y: c.y });
+    let cell = |c: mrta_core::map::Cell| Some(pb::Cell { x: c.x, y: c.y });
     let task = pb::Task {
         id: "new".into(),
         cell: cell(local.tasks[0].cell),

@@ -4,10 +4,10 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 use std::sync::Arc;
 
-use mrta::fleet::IdleReplay;
-use mrta::map::{Connectivity, DistanceCache, Grid, RoutingMap, read_map};
-use mrta::problem::{Instance, InstanceSpec, Preset, generate_instance};
-use mrta::service::{App, ServiceConfig};
+use mrta_core::fleet::IdleReplay;
+use mrta_core::map::{Connectivity, DistanceCache, Grid, RoutingMap, read_map};
+use mrta_core::problem::{Instance, InstanceSpec, Preset, generate_instance};
+use mrta_service::{App, ServiceConfig};
 use serde_json::{Value, json};
 
 /// The project's own maps folder.
@@ -152,7 +152,7 @@ pub fn spawn(tweak: impl FnOnce(&mut ServiceConfig)) -> Server {
             let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
             let grpc = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
             addr_tx.send((listener.local_addr().unwrap(), grpc.local_addr().unwrap())).unwrap();
-            mrta::service::serve(listener, Some(grpc), app, async {
+            mrta_service::serve(listener, Some(grpc), app, async {
                 let _ = stopped.await;
             })
             .await

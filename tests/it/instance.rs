@@ -1,7 +1,7 @@
 use std::collections::HashSet;
 
-use mrta::map::{Components, DistanceCache, Grid};
-use mrta::problem::{
+use mrta_core::map::{Components, DistanceCache, Grid};
+use mrta_core::problem::{
     Instance, InstanceError, InstanceSpec, Preset, generate_instance, instance_seed, load_instance,
 };
 use serde_json::json;

@@ -1,6 +1,6 @@
 use std::path::Path;
 
-use mrta::map::{Cell, Components, Grid, MapKind, MapLimits, generate, parse_map, to_movingai};
+use mrta_core::map::{Cell, Components, Grid, MapKind, MapLimits, generate, parse_map, to_movingai};
 
 use crate::helpers::{bench_maps, maps_dir};
 
@@ -54,7 +54,7 @@ fn size_over_the_limit_is_refused_before_reading_rows() {
 
 #[test]
 fn missing_file_is_an_error_naming_it() {
-    let err = mrta::map::read_map(Path::new("/nonexistent/nope.map")).unwrap_err();
+    let err = mrta_core::map::read_map(Path::new("/nonexistent/nope.map")).unwrap_err();
     assert!(err.to_string().starts_with("/nonexistent/nope.map: cannot read"), "{err}");
 }
 
@@ -68,7 +68,7 @@ fn writer_round_trips() {
 fn real_benchmark_maps_parse() {
     let Some(dir) = bench_maps() else { return };
     for name in ["maze-128-128-10.map", "den520d.map", "Berlin_1_256.map", "lak202d.map"] {
-        let g = mrta::map::read_map(&dir.join(name)).unwrap();
+        let g = mrta_core::map::read_map(&dir.join(name)).unwrap();
         assert!(g.free_count() > 0, "{name}");
     }
 }
@@ -89,7 +89,7 @@ fn fit_is_nearest_neighbour() {
 #[test]
 fn fitting_the_benchmark_maze_keeps_it_one_component() {
     let Some(dir) = bench_maps() else { return };
-    let g = mrta::map::read_map(&dir.join("maze-128-128-10.map")).unwrap().fit(100, 100);
+    let g = mrta_core::map::read_map(&dir.join("maze-128-128-10.map")).unwrap().fit(100, 100);
     assert_eq!((g.width(), g.height()), (100, 100));
     let comps = Components::of(&g);
     let largest = comps.sizes()[comps.largest().unwrap() as usize];

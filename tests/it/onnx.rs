@@ -2,11 +2,11 @@
 
 use std::path::PathBuf;
 
-use mrta::graph::{GraphFeatures, SPEC_VERSION};
-use mrta::map::DistanceCache;
-use mrta::policy::{Device, ModelError, OnnxPolicy};
-use mrta::problem::load_instance;
-use mrta::sim::SimState;
+use mrta_core::graph::{GraphFeatures, SPEC_VERSION};
+use mrta_core::map::DistanceCache;
+use mrta_core::policy::{Device, ModelError, OnnxPolicy};
+use mrta_core::problem::load_instance;
+use mrta_core::sim::SimState;
 
 use crate::helpers::{gen_set, mrta};
 
@@ -169,12 +169,12 @@ fn a_model_with_malformed_outputs_is_an_error_not_a_panic() {
     let mut policy = OnnxPolicy::load(&file, Device::Cpu, false).unwrap();
     let inst = crate::helpers::basic_instance("maze-100-c10.map", 3, 10, 1);
     let state = SimState::new(&inst);
-    let err = mrta::policy::Policy::choose(&mut policy, &state, 0).unwrap_err();
+    let err = mrta_core::policy::Policy::choose(&mut policy, &state, 0).unwrap_err();
     assert!(
         err.to_string()
             .contains("malformed model output: the node graph gave 2 logits for 1 decision(s) of 10 tasks"),
         "{err}"
     );
-    let err = mrta::policy::run_episode(&inst, &mut policy).unwrap_err();
-    assert!(matches!(err, mrta::policy::EpisodeError::Failed { .. }), "{err}");
+    let err = mrta_core::policy::run_episode(&inst, &mut policy).unwrap_err();
+    assert!(matches!(err, mrta_core::policy::EpisodeError::Failed { .. }), "{err}");
 }

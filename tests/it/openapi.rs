@@ -3,7 +3,7 @@
 
 use std::collections::BTreeSet;
 
-use mrta::service::ROUTES;
+use mrta_service::ROUTES;
 use serde_json::{Value, json};
 
 use crate::helpers::{Server, instance, spawn, with};

@@ -1,11 +1,11 @@
-use mrta::policy::{BigMrta, Edf, Heuristic, Nearest, Policy, run_episode};
-use mrta::sim::SimState;
+use mrta_core::policy::{BigMrta, Edf, Heuristic, Nearest, Policy, run_episode};
+use mrta_core::sim::SimState;
 use serde_json::json;
 
 use crate::helpers::{basic_instance, open_instance};
 
 /// r0 can do tA (finish 2) or tB (finish 3) on time; r1 can only do tA on time.
-fn contested() -> mrta::problem::Instance {
+fn contested() -> mrta_core::problem::Instance {
     open_instance(
         30,
         1,

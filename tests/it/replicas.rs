@@ -6,9 +6,9 @@ use std::sync::{Arc, Barrier};
 
 use serde_json::{Value, json};
 
-use mrta::fleet::IdleReplay;
-use mrta::proto as pb;
-use mrta::sim::Schedule;
+use mrta_core::fleet::IdleReplay;
+use mrta_core::sim::Schedule;
+use mrta_service::proto as pb;
 
 use crate::helpers::{Reply, agent, error_of, instance, reply, skipped, with};
 use crate::process::{Serve, Served};

@@ -5,9 +5,9 @@
 use rand::{Rng, SeedableRng};
 use serde_json::{Value, json};
 
-use mrta::fleet::IdleReplay;
-use mrta::policy::{Edf, run_episode};
-use mrta::sim::Schedule;
+use mrta_core::fleet::IdleReplay;
+use mrta_core::policy::{Edf, run_episode};
+use mrta_core::sim::Schedule;
 
 use crate::helpers::{Reply, Server, error_of, instance, spawn, with};
 
@@ -188,7 +188,7 @@ fn session_ids_are_128_random_bits() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_stream_replays_a_resent_event_and_refuses_a_stale_one() {
-    use mrta::proto as pb;
+    use mrta_service::proto as pb;
     let s = spawn(|_| {});
     let (body, _) = instance("maze-100-c10", 3, 15, 65);
     let mut spec = body.clone();

@@ -1,7 +1,7 @@
 //! The rollout policy: never worse than its base policy, the same live as offline, and named
 //! with its options in the catalog and the API.
 
-use mrta::policy::{Catalog, Device, run_episode};
+use mrta_core::policy::{Catalog, Device, run_episode};
 use serde_json::json;
 
 use crate::helpers::{basic_instance, drive, error_of, instance, spawn, with};
@@ -59,7 +59,7 @@ fn a_live_rollout_session_decides_as_the_offline_episode() {
     assert_eq!(view.body["policy"], name, "{:?}", view.body);
     drive(&s, id, &created.body["assignments"], &local);
     let view = s.get(&format!("/v1/sessions/{id}"));
-    let live: mrta::sim::Schedule = serde_json::from_value(view.body["schedule"].clone()).unwrap();
+    let live: mrta_core::sim::Schedule = serde_json::from_value(view.body["schedule"].clone()).unwrap();
     let (_, mut offline) = catalog().build(Some(name), 0).unwrap();
     assert_eq!(live.robots, run_episode(&local, offline.as_mut()).unwrap().robots);
 }
@@ -99,7 +99,7 @@ fn a_solve_with_a_budget_is_never_worse_than_greedy_and_says_how_it_spent_it() {
     assert!(greedy.body.get("search").is_none(), "no budget, no search");
     let searched = s.post("/v1/solve", &with(body.clone(), "budget_ms", json!(300)));
     assert_eq!(searched.status, 200, "{:?}", searched.body);
-    let schedule: mrta::sim::Schedule = serde_json::from_value(searched.body.clone()).unwrap();
+    let schedule: mrta_core::sim::Schedule = serde_json::from_value(searched.body.clone()).unwrap();
     schedule.validate(&local).unwrap();
     assert_eq!(schedule.policy, "edf");
     let search = &searched.body["search"];
@@ -125,7 +125,7 @@ fn a_solve_with_a_budget_is_never_worse_than_greedy_and_says_how_it_spent_it() {
 
 #[test]
 fn local_search_improves_a_poor_schedule_and_keeps_it_valid() {
-    use mrta::policy::local_search::improve;
+    use mrta_core::policy::local_search::improve;
     let inst = basic_instance("maze-100-c10.map", 3, 40, 77);
     let (_, mut random) = catalog().build(Some("random"), 3).unwrap();
     let start = run_episode(&inst, random.as_mut()).unwrap();
@@ -137,7 +137,7 @@ fn local_search_improves_a_poor_schedule_and_keeps_it_valid() {
     assert!(found.success > start.success, "{} on time, from {}", found.success, start.success);
     assert!(stats.improved > 0 && stats.tried >= stats.improved, "{stats:?}");
     // every task the start scheduled is still scheduled, once
-    let tasks = |s: &mrta::sim::Schedule| {
+    let tasks = |s: &mrta_core::sim::Schedule| {
         let mut t: Vec<String> =
             s.robots.iter().flat_map(|r| r.visits.iter().map(|v| v.task.clone())).collect();
         t.sort();
@@ -178,18 +178,18 @@ fn mrta_solve_and_eval_with_a_budget_search() {
 /// A policy as slow as a model on a slow machine: EDF, a millisecond a decision.
 struct SlowEdf;
 
-impl mrta::policy::Policy for SlowEdf {
+impl mrta_core::policy::Policy for SlowEdf {
     fn name(&self) -> &str {
         "slow-edf"
     }
 
     fn choose(
         &mut self,
-        state: &mrta::sim::SimState<'_>,
+        state: &mrta_core::sim::SimState<'_>,
         robot: usize,
-    ) -> Result<Option<usize>, mrta::policy::PolicyError> {
+    ) -> Result<Option<usize>, mrta_core::policy::PolicyError> {
         std::thread::sleep(std::time::Duration::from_millis(1));
-        mrta::policy::Edf.choose(state, robot)
+        mrta_core::policy::Edf.choose(state, robot)
     }
 }
 
@@ -198,7 +198,7 @@ fn a_budget_the_greedy_pass_cannot_fit_answers_with_the_heuristics_and_cancels_i
     // On a slow machine the model's greedy pass can take longer than the whole budget: the
     // search plays EDF and BiG-MRTA first (milliseconds), gives the greedy pass up when the
     // budget ends and answers with the better of the two.
-    use mrta::policy::{BigMrta, Budget, Edf, EpisodeError, Policy, RandomPolicy, anytime_solve};
+    use mrta_core::policy::{BigMrta, Budget, Edf, EpisodeError, Policy, RandomPolicy, anytime_solve};
     // the guide is a fresh copy of the policy: the greedy pass runs on one
     let slow = || Ok::<_, EpisodeError>(Box::new(SlowEdf) as Box<dyn Policy>);
     let guide = || Ok::<_, EpisodeError>(Box::new(Edf) as Box<dyn Policy>);

@@ -3,10 +3,10 @@
 use std::path::PathBuf;
 use std::time::Duration;
 
-use mrta::map::{Cell, DistanceCache};
-use mrta::policy::Edf;
-use mrta::policy::run_episode;
-use mrta::sim::Schedule;
+use mrta_core::map::{Cell, DistanceCache};
+use mrta_core::policy::Edf;
+use mrta_core::policy::run_episode;
+use mrta_core::sim::Schedule;
 use serde_json::{Value, json};
 
 use crate::helpers::{Server, drive, error_of, instance, reply, routing, shipped, spawn, wait_until, with};

@@ -1,11 +1,11 @@
-use mrta::policy::{Edf, Heuristic, Policy, run_episode};
-use mrta::sim::{Location, Schedule, SimError, SimState};
+use mrta_core::policy::{Edf, Heuristic, Policy, run_episode};
+use mrta_core::sim::{Location, Schedule, SimError, SimState};
 use serde_json::json;
 
 use crate::helpers::open_instance;
 
 /// A 10 x 1 corridor: r0 at x=0 (capacity 2), r1 at x=9 (capacity 1), speed 2.
-fn corridor(t2_deadline: f64) -> mrta::problem::Instance {
+fn corridor(t2_deadline: f64) -> mrta_core::problem::Instance {
     open_instance(
         10,
         1,
@@ -96,9 +96,10 @@ fn unservable_and_unreachable_tasks_stay_unassigned() {
                   {"id": "t_far", "cell": [5, 0], "workload": 1.0, "payload": 0, "deadline": 10.0},
                   {"id": "t_heavy", "cell": [2, 0], "workload": 1.0, "payload": 1, "deadline": 10.0}]
     });
-    let spec: mrta::problem::InstanceSpec = serde_json::from_value(spec).unwrap();
-    let map = crate::helpers::routing(mrta::map::Grid::from_fn(6, 1, |c| c.x != 3));
-    let inst = mrta::problem::Instance::new(spec, &map, &mrta::map::DistanceCache::default()).unwrap();
+    let spec: mrta_core::problem::InstanceSpec = serde_json::from_value(spec).unwrap();
+    let map = crate::helpers::routing(mrta_core::map::Grid::from_fn(6, 1, |c| c.x != 3));
+    let inst =
+        mrta_core::problem::Instance::new(spec, &map, &mrta_core::map::DistanceCache::default()).unwrap();
     assert_eq!(inst.warnings().len(), 2);
     let s = run_episode(&inst, &mut Edf).unwrap();
     assert_eq!(s.unassigned, vec!["t_far", "t_heavy"]);
@@ -145,7 +146,11 @@ impl Policy for Cheater {
     fn name(&self) -> &str {
         "cheater"
     }
-    fn choose(&mut self, _: &SimState<'_>, _: usize) -> Result<Option<usize>, mrta::policy::PolicyError> {
+    fn choose(
+        &mut self,
+        _: &SimState<'_>,
+        _: usize,
+    ) -> Result<Option<usize>, mrta_core::policy::PolicyError> {
         Ok(Some(99))
     }
 }
@@ -169,7 +174,7 @@ fn every_policy_finishes_every_servable_task() {
 
 #[test]
 fn a_plan_is_scored_by_the_simulator_and_leftovers_go_to_the_robot_free_first() {
-    use mrta::sim::{Plans, schedule_from_plans};
+    use mrta_core::sim::{Plans, schedule_from_plans};
     let inst = corridor(100.0);
     let plans: Plans = [("r0".to_string(), vec!["t1".to_string()])].into();
     let s = schedule_from_plans(&inst, &plans, "plan").unwrap();

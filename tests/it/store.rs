@@ -8,10 +8,10 @@ use std::time::{Duration, Instant};
 
 use serde_json::{Value, json};
 
-use mrta::fleet::IdleReplay;
-use mrta::policy::{Catalog, Device, run_episode};
-use mrta::problem::Instance;
-use mrta::sim::Schedule;
+use mrta_core::fleet::IdleReplay;
+use mrta_core::policy::{Catalog, Device, run_episode};
+use mrta_core::problem::Instance;
+use mrta_core::sim::Schedule;
 
 use crate::helpers::{Reply, maps_dir, reply, spawn, with};
 use crate::process::Serve;
@@ -240,11 +240,11 @@ fn kill_9_under_load_loses_no_acknowledged_session_or_event() {
 }
 
 /// A session's start as the store keeps it, on maze-100-c10.
-fn start_record(id: &str) -> mrta::store::SessionRecord {
+fn start_record(id: &str) -> mrta_store::SessionRecord {
     let (body, _) = crate::helpers::instance("maze-100-c10", 2, 4, 1);
     let mut spec = body.clone();
     spec["map"] = spec.as_object_mut().unwrap().remove("map_id").unwrap();
-    mrta::store::SessionRecord {
+    mrta_store::SessionRecord {
         id: id.into(),
         tenant: "acme".into(),
         map_id: "maze-100-c10".into(),
@@ -258,11 +258,11 @@ fn start_record(id: &str) -> mrta::store::SessionRecord {
     }
 }
 
-fn event_record(seq: u64, id: Option<&str>) -> mrta::store::EventRecord {
-    mrta::store::EventRecord {
+fn event_record(seq: u64, id: Option<&str>) -> mrta_store::EventRecord {
+    mrta_store::EventRecord {
         seq,
         event_id: id.map(str::to_string),
-        event: mrta::fleet::Event::idle("r0", seq as f64),
+        event: mrta_core::fleet::Event::idle("r0", seq as f64),
         map_revision: u64::MAX,
         reply: Vec::new(),
     }
@@ -270,7 +270,7 @@ fn event_record(seq: u64, id: Option<&str>) -> mrta::store::EventRecord {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_log_takes_each_sequence_number_and_event_id_once() {
-    use mrta::store::{Appended, Store};
+    use mrta_store::{Appended, Store};
     let dir = tempfile::tempdir().unwrap();
     let store = Store::open(&sqlite(dir.path())).await.unwrap();
     store.create_session(&start_record("s-1")).await.unwrap();
@@ -304,7 +304,7 @@ async fn the_log_takes_each_sequence_number_and_event_id_once() {
 /// only, each to a sequence number of its own (one statement): a new one is Done, a taken one
 /// Conflict, one to the deleted session Gone.
 pub async fn concurrent_writes_keep_their_own_outcomes(url: &str) {
-    use mrta::store::{Appended, Store};
+    use mrta_store::{Appended, Store};
     let store = std::sync::Arc::new(Store::open(url).await.unwrap());
     let ids: Vec<String> = (0..24).map(|i| format!("s-{i}")).collect();
     let mut creations = tokio::task::JoinSet::new();

@@ -86,10 +86,10 @@ async fn rest_and_grpc_speak_tls_with_the_given_certificate_and_nothing_else() {
 fn a_certificate_without_its_key_or_an_unreadable_one_is_refused_at_start() {
     let dir = tempfile::tempdir().unwrap();
     let (cert, key, _) = certificate(dir.path());
-    let half = mrta::service::ServiceConfig { tls_cert: Some(cert.clone()), ..Default::default() };
+    let half = mrta_service::ServiceConfig { tls_cert: Some(cert.clone()), ..Default::default() };
     assert!(half.tls().err().unwrap().contains("--tls-key"));
     let swapped =
-        mrta::service::ServiceConfig { tls_cert: Some(key), tls_key: Some(cert), ..Default::default() };
+        mrta_service::ServiceConfig { tls_cert: Some(key), tls_key: Some(cert), ..Default::default() };
     let e = swapped.tls().err().unwrap();
     assert!(e.contains("cert.pem") || e.contains("key.pem"), "{e}");
 }

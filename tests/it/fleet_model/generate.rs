@@ -4,9 +4,9 @@
 //! coming back elsewhere; capacities, constraints and tasks changing in every state; cells
 //! blocked and freed on and off routes; and now and then something plainly wrong.
 
-use mrta::fleet::Event;
-use mrta::map::Cell;
-use mrta::problem::{Robot, Task};
+use mrta_core::fleet::Event;
+use mrta_core::map::Cell;
+use mrta_core::problem::{Robot, Task};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 

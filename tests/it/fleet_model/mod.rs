@@ -17,10 +17,10 @@ use std::collections::{HashMap, HashSet};
 use std::path::PathBuf;
 use std::sync::Arc;
 
-use mrta::fleet::{Assignment, Event, Fleet, FleetError, FleetLimits, Logged, RobotStatus};
-use mrta::map::{Connectivity, DistanceCache, Grid, RoutingMap};
-use mrta::policy::{Catalog, Device, Policy};
-use mrta::problem::{Instance, InstanceSpec};
+use mrta_core::fleet::{Assignment, Event, Fleet, FleetError, FleetLimits, Logged, RobotStatus};
+use mrta_core::map::{Connectivity, DistanceCache, Grid, RoutingMap};
+use mrta_core::policy::{Catalog, Device, Policy};
+use mrta_core::problem::{Instance, InstanceSpec};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde_json::json;

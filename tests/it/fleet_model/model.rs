@@ -3,9 +3,9 @@
 //! `pathfinding`'s A* on its own copy of the grid, and never decides: it checks the decisions
 //! the fleet makes (valid, timed right, the right robots, none missed) and then follows them.
 
-use mrta::fleet::{Assignment, Event};
-use mrta::map::Cell;
-use mrta::problem::{Robot, Task};
+use mrta_core::fleet::{Assignment, Event};
+use mrta_core::map::Cell;
+use mrta_core::problem::{Robot, Task};
 
 /// The cost of a diagonal step.
 const SQRT2: f64 = std::f64::consts::SQRT_2;

@@ -4,10 +4,10 @@
 //! reply must equal the fleet's, both sessions must end in the fleet's state, and so must
 //! both after the server restarts and restores them from the store.
 
-use mrta::fleet::Assignment;
-use mrta::map::{Grid, to_movingai};
-use mrta::proto as pb;
-use mrta::proto::allocator_client::AllocatorClient;
+use mrta_core::fleet::Assignment;
+use mrta_core::map::{Grid, to_movingai};
+use mrta_service::proto as pb;
+use mrta_service::proto::allocator_client::AllocatorClient;
 use serde_json::{Value, json};
 
 use super::{Run, play_run};

@@ -1,0 +1,214 @@
+//! Where every request's work runs, for both transports: admission (limits.concurrency, shed
+//! at once past it), the request timeout, and the blocking pool for CPU work (one job per core,
+//! bulk work on at most half of them).
+
+use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
+use std::time::Duration;
+
+use tokio::sync::{OwnedSemaphorePermit, Semaphore};
+
+use super::{Limits, ServiceError, metrics};
+use mrta_core::{cancel, cores};
+
+/// How long a job may hold a core.
+#[derive(Clone, Copy, PartialEq, Eq)]
+pub enum Work {
+    /// One decision (an event), or reading a session: milliseconds.
+    Decision,
+    /// A whole instance (a solve, a new session's distances): up to seconds.
+    Bulk,
+}
+
+/// The cores' semaphore, as the library's pool a waiting job lends its core to.
+struct CpuPool(Arc<Semaphore>);
+
+impl cores::CorePool for CpuPool {
+    fn try_take(&self) -> Option<Box<dyn Send>> {
+        Some(Box::new(self.0.clone().try_acquire_owned().ok()?))
+    }
+}
+
+/// The admission slots and the worker permits.
+pub struct Exec {
+    /// Requests in flight over both protocols (limits.concurrency).
+    inflight: Arc<Semaphore>,
+    concurrency: usize,
+    /// One permit per core for CPU work (solves, session creation, decisions).
+    cpu: Arc<Semaphore>,
+    /// The same permits, as the pool a job lends its core back to while it waits.
+    pool: Arc<dyn cores::CorePool>,
+    /// Half the cores (at least one) for bulk work: solves and session creation.
+    bulk: Arc<Semaphore>,
+    timeout: Duration,
+}
+
+impl Exec {
+    pub fn new(limits: &Limits) -> Self {
+        let cores = cores::count();
+        let concurrency = limits.concurrency.max(1);
+        let cpu = Arc::new(Semaphore::new(cores));
+        Self {
+            inflight: Arc::new(Semaphore::new(concurrency)),
+            concurrency,
+            pool: Arc::new(CpuPool(cpu.clone())),
+            cpu,
+            bulk: Arc::new(Semaphore::new((cores / 2).max(1))),
+            timeout: limits.request_timeout(),
+        }
+    }
+
+    /// A slot for one request (or one streamed event), or `Exhausted` at once when every slot
+    /// is taken: shedding instead of queueing without bound. The slot is held until dropped.
+    pub fn admit(&self) -> Result<OwnedSemaphorePermit, ServiceError> {
+        self.inflight.clone().try_acquire_owned().map_err(|_| {
+            metrics::observe_shed();
+            ServiceError::Exhausted {
+                message: "too many requests in flight (limits.concurrency)".into(),
+                retry_after_s: 1,
+            }
+        })
+    }
+
+    /// `request` within limits.request_timeout_ms, `Timeout` past it (the future is dropped;
+    /// blocking work it started is cancelled: it stops at its next check, holding its core
+    /// until then).
+    pub async fn deadline<T>(
+        &self,
+        request: impl Future<Output = Result<T, ServiceError>>,
+    ) -> Result<T, ServiceError> {
+        tokio::time::timeout(self.timeout, request).await.map_err(|_| ServiceError::request_timeout())?
+    }
+
+    /// Runs CPU work off the async executor, at most one job per core at a time; the rest wait
+    /// their turn in arrival order (fair semaphores). Bulk work may take only half the cores, so
+    /// a burst of new sessions or solves cannot hold up the decisions of running fleets. The
+    /// permits belong to the job, not to the waiting future: a request that times out does not
+    /// free a core its job still uses.
+    pub async fn blocking<T: Send + 'static>(
+        &self,
+        work: Work,
+        f: impl FnOnce() -> Result<T, ServiceError> + Send + 'static,
+    ) -> Result<T, ServiceError> {
+        let closed =
+            |e: tokio::sync::AcquireError| ServiceError::Internal(format!("worker pool closed: {e}"));
+        let bulk = match work {
+            Work::Bulk => Some(self.bulk.clone().acquire_owned().await.map_err(closed)?),
+            Work::Decision => None,
+        };
+        let core = self.cpu.clone().acquire_owned().await.map_err(closed)?;
+        let pool = self.pool.clone();
+        // the work's spans stay children of the request's
+        let span = tracing::Span::current();
+        let flag = Arc::new(AtomicBool::new(false));
+        // dropped with this future (a timeout): the job stops at its next check
+        let armed = cancel::Armed::new(flag.clone());
+        let done = tokio::task::spawn_blocking(move || {
+            let _held = (bulk, cores::Held::new(pool, Box::new(core)));
+            cancel::scope(flag, || span.in_scope(f))
+        })
+        .await;
+        armed.disarm();
+        done.map_err(|e| ServiceError::Internal(format!("worker failed: {e}")))?
+    }
+
+    /// One whole unit of work: admitted, then run on the pool within the deadline.
+    pub async fn call<T: Send + 'static>(
+        &self,
+        work: Work,
+        f: impl FnOnce() -> Result<T, ServiceError> + Send + 'static,
+    ) -> Result<T, ServiceError> {
+        let _slot = self.admit()?;
+        self.deadline(self.blocking(work, f)).await
+    }
+
+    /// Requests (and streamed events) admitted and not yet answered.
+    pub fn in_flight(&self) -> usize {
+        self.concurrency - self.inflight.available_permits()
+    }
+
+    /// Cores free for CPU work now.
+    pub fn idle_cores(&self) -> usize {
+        self.cpu.available_permits()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn exec(timeout_ms: u64, concurrency: usize) -> Exec {
+        Exec::new(&Limits { request_timeout_ms: timeout_ms, concurrency, ..Limits::default() })
+    }
+
+    #[tokio::test]
+    async fn a_timed_out_job_keeps_its_core_until_it_finishes() {
+        let exec = exec(20, 8);
+        let cores = exec.idle_cores();
+        let (tx, rx) = std::sync::mpsc::channel::<()>();
+        let slow = exec.call(Work::Decision, move || {
+            let _ = rx.recv_timeout(Duration::from_secs(10));
+            Ok(())
+        });
+        assert!(matches!(slow.await, Err(ServiceError::Timeout { .. })));
+        // the request is gone, its job is not: the core stays taken
+        assert_eq!(exec.idle_cores(), cores - 1);
+        tx.send(()).unwrap();
+        for _ in 0..1000 {
+            if exec.idle_cores() == cores {
+                return;
+            }
+            tokio::time::sleep(Duration::from_millis(5)).await;
+        }
+        panic!("the finished job never gave its core back");
+    }
+
+    #[tokio::test]
+    async fn past_the_concurrency_limit_requests_are_shed_at_once() {
+        let exec = exec(1000, 1);
+        let slot = exec.admit().unwrap();
+        assert!(matches!(exec.admit(), Err(ServiceError::Exhausted { retry_after_s: 1, .. })));
+        assert!(matches!(exec.call(Work::Decision, || Ok(())).await, Err(ServiceError::Exhausted { .. })));
+        drop(slot);
+        assert_eq!(exec.call(Work::Decision, || Ok(7)).await.unwrap(), 7);
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_job_waiting_on_io_lends_its_core_and_takes_one_back_only_when_free() {
+        let exec = Arc::new(exec(5000, 8));
+        let cores = exec.idle_cores();
+        let (inside, outside) = (exec.clone(), exec.clone());
+        let during = exec
+            .call(Work::Decision, move || {
+                let held = inside.idle_cores();
+                let lent = cores::lend_while(|| inside.idle_cores());
+                Ok((held, lent, inside.idle_cores()))
+            })
+            .await
+            .unwrap();
+        assert_eq!(during, (cores - 1, cores, cores - 1), "held, lent during the wait, taken back");
+        assert_eq!(exec.idle_cores(), cores, "given back at the end");
+        // every core taken while the job waits: it goes on without one, and the count stays true
+        let taken: Vec<_> = (1..cores).map(|_| exec.cpu.clone().try_acquire_owned().ok()).collect();
+        let (tx, rx) = std::sync::mpsc::channel::<Vec<Option<OwnedSemaphorePermit>>>();
+        let inner = outside.clone();
+        let job = tokio::spawn(async move {
+            outside
+                .call(Work::Decision, move || {
+                    let after = cores::lend_while(|| rx.recv().unwrap());
+                    Ok((after, inner.idle_cores()))
+                })
+                .await
+        });
+        tokio::time::sleep(Duration::from_millis(50)).await;
+        // the first `cores - 1` permits, then the one the waiting job lent
+        let mut taken = taken;
+        taken.push(exec.cpu.clone().try_acquire_owned().ok());
+        assert!(taken.iter().all(Option::is_some), "all {cores} cores were free to take");
+        tx.send(taken).unwrap();
+        let (taken, free_after) = job.await.unwrap().unwrap();
+        assert_eq!(free_after, 0, "no core was free, and none was made up");
+        drop(taken);
+        assert_eq!(exec.idle_cores(), cores, "the count is whole again");
+    }
+}

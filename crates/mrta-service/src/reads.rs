@@ -1,0 +1,120 @@
+//! Reading a session without changing it: its state, its forecast and its robots' routes.
+
+use std::sync::Arc;
+
+use serde::Serialize;
+
+use super::session::SessionMap;
+use super::{App, ServiceError, SessionView, Tenant, Viewer};
+use mrta_core::fleet::{Forecast, RobotRoute};
+
+/// Every robot's current route (`GET /v1/sessions/{id}/routes`): robots on a task only.
+#[derive(Debug, Clone, Serialize)]
+pub struct Routes {
+    pub robots: Vec<RobotRoute>,
+}
+
+/// One session in a list (`GET /v1/sessions`): what it runs and how it goes so far. On time
+/// and late count the tasks handed out, by their predicted finish; pending, the rest (the
+/// forecast tells which of those no robot can serve).
+#[derive(Debug, Clone, Serialize)]
+pub struct SessionSummary {
+    pub id: String,
+    pub map_id: String,
+    pub policy: String,
+    pub time: f64,
+    pub seq: u64,
+    pub robots: usize,
+    pub tasks: usize,
+    pub pending: usize,
+    pub on_time: usize,
+    pub late: usize,
+}
+
+impl App {
+    /// The sessions of `tenant`, oldest first with a store (blocking: each is read under its
+    /// lock, and one this process does not hold is restored).
+    pub fn sessions_of(&self, tenant: &Tenant) -> Result<Vec<SessionSummary>, ServiceError> {
+        let ids = match &self.store {
+            Some(store) => self.wait(store.session_ids(tenant.name()))?,
+            None => {
+                let mut ids = self.sessions.ids_of(tenant.name());
+                ids.sort();
+                ids
+            }
+        };
+        let mut out = Vec::with_capacity(ids.len());
+        for id in ids {
+            match self.on_current(tenant, &id, |s| Ok(Some(s.summary()))) {
+                Ok(summary) => out.push(summary),
+                // deleted or expired meanwhile
+                Err(ServiceError::NotFound { .. }) => {}
+                Err(e) => return Err(e),
+            }
+        }
+        Ok(out)
+    }
+
+    /// The grid session `id` runs on now (blocking).
+    pub fn session_map(&self, tenant: &Tenant, id: &str) -> Result<SessionMap, ServiceError> {
+        self.on_current(tenant, id, |s| Ok(Some(s.grid())))
+    }
+
+    /// The state of session `id` (blocking: it waits for the session's lock).
+    pub fn view(&self, tenant: &Tenant, id: &str) -> Result<SessionView, ServiceError> {
+        self.on_current(tenant, id, |s| Ok(Some(s.view())))
+    }
+
+    /// The forecast of session `id` (blocking): its own policy, a fresh copy from the catalog,
+    /// plays the rest of the episode on a copy of its fleet, made under the session's lock and
+    /// played after it, so that events to the session need not wait for a forecast. It is kept
+    /// until the session's next event: every viewer of a state shares one rollout.
+    pub fn forecast(&self, tenant: &Tenant, id: &str) -> Result<Arc<Forecast>, ServiceError> {
+        let (seq, work) = self.on_current(tenant, id, |s| {
+            let kept = s.forecast.as_ref().filter(|(seq, _)| *seq == s.seq()).map(|(_, f)| f.clone());
+            Ok(Some((s.seq(), kept.ok_or_else(|| (s.fleet_copy(), s.policy_name.clone())))))
+        })?;
+        let (fleet, policy) = match work {
+            Ok(kept) => return Ok(kept),
+            Err(work) => work,
+        };
+        let (_, mut policy) = self.catalog.build(Some(&policy), 0)?;
+        let forecast = Arc::new(fleet.forecast(policy.as_mut())?);
+        self.on_current(tenant, id, |s| {
+            if s.seq() == seq {
+                s.forecast = Some((seq, forecast.clone()));
+            }
+            Ok(Some(()))
+        })?;
+        Ok(forecast)
+    }
+
+    /// Every robot's current route in session `id` (blocking; the fields are cached).
+    pub fn routes(&self, tenant: &Tenant, id: &str) -> Result<Routes, ServiceError> {
+        self.on_current(tenant, id, |s| Ok(Some(Routes { robots: s.routes(&self.cache) })))
+    }
+}
+
+impl App {
+    /// A new viewer of session `id` (blocking): it gets every change this process accepts after
+    /// the state it starts from (`viewer.seen`, read after subscribing, so none falls between).
+    pub fn watch(&self, tenant: &Tenant, id: &str) -> Result<Viewer, ServiceError> {
+        let mut viewer = self.watchers.subscribe(id)?;
+        match self.seq_of(tenant, id) {
+            Ok(seq) => {
+                viewer.seen = seq;
+                Ok(viewer)
+            }
+            Err(e) => {
+                drop(viewer);
+                self.watchers.unwatched(id);
+                Err(e)
+            }
+        }
+    }
+
+    /// How many events session `id` accepted, on whichever replica (blocking).
+    pub fn seq_of(&self, tenant: &Tenant, id: &str) -> Result<u64, ServiceError> {
+        self.on_current(tenant, id, |s| Ok(Some(s.seq())))
+    }
+}
