@@ -258,8 +258,8 @@ fn start_record(id: &str) -> mrta_store::SessionRecord {
     }
 }
 
-fn event_record(seq: u64, id: Option<&str>) -> mrta_store::EventRecord {
-    mrta_store::EventRecord {
+fn event_record(seq: u64, id: Option<&str>) -> mrta_core::session::LogEntry {
+    mrta_core::session::LogEntry {
         seq,
         event_id: id.map(str::to_string),
         event: mrta_core::fleet::Event::idle("r0", seq as f64),

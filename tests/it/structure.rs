@@ -5,7 +5,7 @@
 use std::path::{Path, PathBuf};
 
 /// mrta-core's data flow: a module may use those before it, never one after it.
-const FLOW: [&str; 7] = ["cancel", "map", "problem", "sim", "graph", "policy", "fleet"];
+const FLOW: [&str; 8] = ["cancel", "map", "problem", "sim", "graph", "policy", "fleet", "session"];
 
 fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))

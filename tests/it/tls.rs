@@ -14,7 +14,7 @@ fn certificate(dir: &std::path::Path) -> (std::path::PathBuf, std::path::PathBuf
     (cert, key, made.cert.pem())
 }
 
-#[allow(deprecated)] // the provider the server uses too (src/service/tls.rs)
+#[allow(deprecated)] // the provider the server uses too (mrta-service's tls.rs)
 fn ring() -> rustls::crypto::CryptoProvider {
     rustls::crypto::ring::default_provider()
 }

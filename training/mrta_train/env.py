@@ -1,5 +1,5 @@
 """The allocation MDP as a batched torch environment, step for step the Rust simulator
-(src/sim/state.rs is the reference):
+(crates/mrta-core/src/sim/state.rs is the reference):
 
 - the decision robot is the active robot with the smallest time, ties to the lowest index;
 - valid tasks are pending, allowed (the task's `robots` list), payload-compatible and
@@ -92,7 +92,7 @@ class Env:
         return (self.success().double() * p).sum(-1) / p.sum(-1)
 
     def reward(self) -> torch.Tensor:
-        """Eq. 12-14 as in src/sim/schedule.rs: exp(-sum_r C_r / D_max) when every task is on
+        """Eq. 12-14 as in crates/mrta-core/src/sim/schedule.rs: exp(-sum_r C_r / D_max) when every task is on
         time, else -sum over failed tasks of C_i / D_i, a never-assigned task counting -1."""
         ok = self.success()
         ratio = torch.where(torch.isnan(self.finish), torch.ones_like(self.finish), self.finish / self.b.deadline)
@@ -103,7 +103,7 @@ class Env:
 
 
 def edf_choice(env: Env, robot: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-    """EDF as in src/policy: earliest deadline among the valid tasks the robot can still finish
+    """EDF as in crates/mrta-core/src/policy: earliest deadline among the valid tasks the robot can still finish
     on time, else the earliest deadline among the valid ones; equal deadlines to the higher
     priority, then to the lowest index."""
     b = env.b

@@ -1,6 +1,6 @@
 """One instance file as plain arrays, for the reference solvers.
 
-The simulator's rules (src/sim/state.rs): a robot starts at its cell at time 0; going to task t
+The simulator's rules (crates/mrta-core/src/sim/state.rs): a robot starts at its cell at time 0; going to task t
 takes distance / speed, doing it takes workload / capacity[payload]; the task succeeds when it
 finishes by its deadline. Robots may wait, tasks have no earliest start. A task with a `robots`
 list may only be done by those robots; its priority is its weight in the weighted success rate.

@@ -7,8 +7,9 @@
 //! (metrics any layer records) -> [`map`] (grids and exact distances) -> [`problem`]
 //! (validated instances) -> [`sim`] (the asynchronous allocation MDP) -> [`graph`] (the
 //! model's features) -> [`policy`] (who does what next) -> [`fleet`] (a live fleet driven by
-//! events). The crates above this one (`mrta-store`, `mrta-service`, `mrta-tools`) use it;
-//! Cargo keeps it from using them.
+//! events) -> [`session`] (a fleet with its log position, event ids and clock). The crates
+//! above this one (`mrta-store`, `mrta-service`, `mrta-tools`) use it; Cargo keeps it from
+//! using them.
 
 pub mod cancel;
 pub mod cores;
@@ -18,4 +19,5 @@ pub mod histogram;
 pub mod map;
 pub mod policy;
 pub mod problem;
+pub mod session;
 pub mod sim;

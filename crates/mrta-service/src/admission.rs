@@ -6,7 +6,7 @@ use std::sync::Arc;
 use super::budget::{Footprint, Hold, footprint};
 use super::held::Held;
 use super::maps::map_bytes;
-use super::{App, MapEntry, ServiceError, Session, Tenant};
+use super::{App, MapEntry, Served, ServiceError, Tenant};
 use mrta_core::map::Grid;
 use mrta_core::problem::InstanceSpec;
 use mrta_store::SessionRecord;
@@ -54,7 +54,7 @@ impl App {
     /// unless the sessions limit is reached, or, without a store, the memory for sessions.
     pub fn add_session(
         &self,
-        session: Session,
+        session: Served,
         record: SessionRecord,
         bytes: u64,
     ) -> Result<(), ServiceError> {

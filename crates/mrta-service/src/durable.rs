@@ -7,11 +7,11 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use super::maps::{public_id, tenant_key};
-use super::{App, MapEntry, ServiceError, Session, Tenant};
-use mrta_core::fleet::{Fleet, FleetLimits, Logged};
+use super::{App, Identity, MapEntry, Served, ServiceError, Tenant};
 use mrta_core::map::Cell;
 use mrta_core::problem::Instance;
-use mrta_store::{Backend, EventRecord, MapRecord, SessionRecord, Store, StoreError, now_ms};
+use mrta_core::session::{LogEntry, Session};
+use mrta_store::{Backend, MapRecord, SessionRecord, Store, StoreError, now_ms};
 
 impl App {
     /// Runs a store call to its end. Only from a blocking job, never on the async executor.
@@ -149,7 +149,7 @@ impl App {
 
     /// Appends an accepted event to its session's log. `Ok(false)`: another replica appended
     /// first, and the caller's copy of the session is out of date.
-    pub(super) fn store_event(&self, id: &str, record: &EventRecord) -> Result<bool, ServiceError> {
+    pub(super) fn store_event(&self, id: &str, record: &LogEntry) -> Result<bool, ServiceError> {
         let Some(store) = &self.store else { return Ok(true) };
         match self.wait(store.append(id, record))? {
             mrta_store::Appended::Done => Ok(true),
@@ -161,7 +161,7 @@ impl App {
     /// Whether this copy of a session is the stored one, for replicas on PostgreSQL (a single
     /// server on SQLite is the store's only writer, so its copy always is). A map head that
     /// moved on another replica is registered here on the way.
-    pub(super) fn is_current(&self, session: &Session) -> Result<bool, ServiceError> {
+    pub(super) fn is_current(&self, session: &Served) -> Result<bool, ServiceError> {
         let Some(store) = self.store.as_ref().filter(|s| s.backend() == Backend::Postgres) else {
             return Ok(true);
         };
@@ -183,7 +183,7 @@ impl App {
     /// Session `id` rebuilt from the store: its recorded decisions replayed, then decided by a
     /// fresh policy of the same name.
     /// Answers the session and what it keeps, in bytes.
-    pub(super) fn restore(&self, id: &str) -> Result<(Session, u64), ServiceError> {
+    pub(super) fn restore(&self, id: &str) -> Result<(Served, u64), ServiceError> {
         let not_found = || ServiceError::NotFound { what: "session", id: id.to_string() };
         let store = self.store.as_ref().ok_or_else(not_found)?;
         let (start, log) = self.wait(store.session(id))?.ok_or_else(not_found)?;
@@ -202,15 +202,11 @@ impl App {
         let first_map = &revisions[&start.map_revision];
         let (footprint, _memory) = self.reserve(&start.spec, first_map, &start.policy)?;
         let instance = Instance::new(start.spec.clone(), first_map.routing(connectivity), &self.cache)?;
-        let logged: Vec<Logged> = (log.iter())
-            .map(|e| Logged { event: e.event.clone(), revision: e.map_revision, reply: e.reply.clone() })
-            .collect();
-        let limits = FleetLimits { robots: self.config.limits.robots, tasks: self.config.limits.tasks };
-        let fleet = Fleet::restore(
+        let session = Session::restore(
             instance,
-            limits,
+            self.config.limits.session(),
             (start.map_revision, &start.first),
-            &logged,
+            &log,
             &routing_at,
             &self.cache,
         )
@@ -230,9 +226,8 @@ impl App {
             ms = started.elapsed().as_millis() as u64,
             "session restored"
         );
-        let session =
-            Session::restored((id.to_string(), tenant, map, name), fleet, policy, &log, &self.config.limits);
-        Ok((session, footprint.resident))
+        let who = Identity { id: id.to_string(), tenant, map, policy_name: name };
+        Ok((Served::restored(who, session, policy), footprint.resident))
     }
 
     /// Forgets session `id` in the store; false when it was not there.

@@ -256,6 +256,18 @@ impl From<mrta_core::fleet::FleetError> for ServiceError {
     }
 }
 
+impl From<mrta_core::session::SessionError> for ServiceError {
+    fn from(e: mrta_core::session::SessionError) -> Self {
+        use mrta_core::session::{MAX_EVENT_ID, SessionError as S};
+        match e {
+            S::Fleet(e) => e.into(),
+            S::EventIdLength => Self::invalid("event_id", format!("must be 1 to {MAX_EVENT_ID} bytes")),
+            e @ S::TooManyEventIds { .. } => Self::TooLarge { message: e.to_string() },
+            e @ S::EventIdReused(_) => Self::IdempotencyKeyReused { message: e.to_string() },
+        }
+    }
+}
+
 impl From<mrta_store::StoreError> for ServiceError {
     fn from(e: mrta_store::StoreError) -> Self {
         use mrta_store::StoreError as S;

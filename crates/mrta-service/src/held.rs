@@ -6,7 +6,7 @@
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
-use super::Session;
+use super::Served;
 use super::budget::kib;
 
 /// One held session, with its owner and weight outside its lock (counting and weighing never
@@ -14,11 +14,11 @@ use super::budget::kib;
 pub struct Held {
     pub tenant: String,
     kib: u32,
-    pub session: Mutex<Session>,
+    pub session: Mutex<Served>,
 }
 
 impl Held {
-    pub fn new(session: Session, bytes: u64) -> Arc<Self> {
+    pub fn new(session: Served, bytes: u64) -> Arc<Self> {
         let tenant = session.tenant.name().to_string();
         Arc::new(Self { tenant, kib: kib(bytes), session: Mutex::new(session) })
     }

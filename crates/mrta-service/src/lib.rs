@@ -10,6 +10,7 @@ mod budget;
 mod config;
 mod durable;
 mod error;
+mod events;
 mod exec;
 mod grpc;
 mod held;
@@ -21,8 +22,8 @@ pub mod proto;
 mod quota;
 mod reads;
 mod rest;
+mod served;
 mod server;
-mod session;
 mod sse;
 pub mod telemetry;
 mod tls;
@@ -39,12 +40,13 @@ pub use config::{DEFAULT_STORE, Limits, MAX_BATCH, MAX_BATCH_DELAY_US, MetricsAc
 pub use error::ServiceError;
 pub use exec::{Exec, Work};
 pub use maps::{MapEntry, MapInfo, MapRegistry};
-use mrta_core::fleet::{Assignment, Event};
+use mrta_core::fleet::Assignment;
 pub use quota::{QuotaConfig, Quotas, TenantQuota};
 pub use reads::Routes;
 pub use rest::{ROUTES, router};
+use served::Identity;
+pub use served::{Served, SessionView};
 pub use server::serve;
-pub use session::{Session, SessionView};
 pub use ui::UI_ROUTES;
 pub use watch::{Change, Message, Viewer, Watchers};
 
@@ -53,7 +55,7 @@ use mrta_core::map::{DistanceCache, MapLimits};
 use mrta_core::policy::{Catalog, SearchReport, anytime_solve, run_episode};
 use mrta_core::problem::{Instance, InstanceSpec};
 use mrta_core::sim::Schedule;
-use mrta_store::{EventRecord, SessionRecord, Store, now_ms, redact};
+use mrta_store::{SessionRecord, Store, now_ms, redact};
 
 /// The bundled model the service decides with when a request names no policy.
 pub const DEFAULT_POLICY: &str = "e2an-basic";
@@ -268,17 +270,16 @@ impl App {
     pub fn create_session(&self, req: InstanceRequest) -> Result<SessionCreated, ServiceError> {
         let InstanceRequest { weighed: w, instance } = req;
         let (name, policy) = self.catalog.build(Some(&w.policy), w.seed)?;
-        let id = session::new_id()?;
+        let id = served::new_id()?;
         let span = tracing::info_span!("session", session = %id, policy = %name);
         let _enter = span.enter();
-        let (session, assignments) = Session::start(
-            (id.clone(), w.tenant.clone()),
-            w.map.clone(),
-            name.clone(),
-            instance,
-            policy,
-            &self.config.limits,
-        )?;
+        let who = Identity {
+            id: id.clone(),
+            tenant: w.tenant.clone(),
+            map: w.map.clone(),
+            policy_name: name.clone(),
+        };
+        let (session, assignments) = Served::start(who, instance, policy, &self.config.limits)?;
         let record = SessionRecord {
             id: id.clone(),
             tenant: w.tenant.name().to_string(),
@@ -297,95 +298,6 @@ impl App {
         Ok(SessionCreated { id, map_id, policy: name, assignments })
     }
 
-    /// Applies `event` to session `id` (blocking). An event carrying an `event_id` the session
-    /// has seen gets the recorded reply and changes nothing, the shared map included. With a
-    /// store the event is in the session's log before the reply goes out.
-    pub fn event(
-        &self,
-        tenant: &Tenant,
-        id: &str,
-        event_id: Option<String>,
-        event: Event,
-    ) -> Result<Vec<Assignment>, ServiceError> {
-        self.quotas.admit_event(tenant)?;
-        self.on_current(tenant, id, |s| self.try_event((id, s), event_id.clone(), event.clone()))
-    }
-
-    /// Runs `f` on session `id` of `tenant` as this process holds it, once that copy is
-    /// current: a copy that another replica (or a failed write) left behind is dropped and the
-    /// stored one loaded. `f` answers `None` when it found its copy stale after all (and
-    /// dropped it): it runs again on the reloaded one.
-    fn on_current<T>(
-        &self,
-        tenant: &Tenant,
-        id: &str,
-        mut f: impl FnMut(&mut Session) -> Result<Option<T>, ServiceError>,
-    ) -> Result<T, ServiceError> {
-        for _ in 0..4 {
-            let session = self.session(id)?;
-            let mut s = self.lock(id, &session.session)?;
-            s.owned_by(tenant)?;
-            if !self.holds(id, &session) || !self.is_current(&s)? {
-                self.sessions.invalidate(id);
-            } else if let Some(done) = f(&mut s)? {
-                return Ok(done);
-            }
-        }
-        Err(ServiceError::Unavailable(format!("session {id} kept changing on other replicas")))
-    }
-
-    /// One try of [`App::event`] on the current copy `s` of session `id`; `None` when the
-    /// store says another replica went first (the copy is dropped, and the next try loads the
-    /// stored one).
-    fn try_event(
-        &self,
-        (id, s): (&str, &mut Session),
-        event_id: Option<String>,
-        event: Event,
-    ) -> Result<Option<Vec<Assignment>>, ServiceError> {
-        let span = tracing::info_span!("event", session = %s.id, policy = %s.policy_name);
-        let _enter = span.enter();
-        if let Some(reply) = s.admit(event_id.as_deref(), &event)? {
-            tracing::debug!("a retried event: the recorded reply");
-            return Ok(Some(reply));
-        }
-        let mut map = self.map(&s.tenant, s.map.public_id())?;
-        if let Event::CellsChanged { blocked, freed, time } = &event {
-            // every check before the shared map changes, so a refused event changes nothing
-            s.check_cells(*time, blocked)?;
-            map = self.change_cells(&s.tenant, &map, blocked, freed)?;
-        }
-        let map_revision = map.revision();
-        let reply = match s.apply(event_id.as_deref(), &event, map, &self.cache) {
-            Ok(reply) => reply,
-            Err(e) => {
-                if self.store.is_some() && matches!(e, ServiceError::Internal(_)) {
-                    // a decision that failed half-way: the stored session is the one to serve
-                    self.sessions.invalidate(id);
-                }
-                return Err(e);
-            }
-        };
-        let record = EventRecord { seq: s.seq(), event_id, event, map_revision, reply };
-        if self.store.is_some() {
-            match self.store_event(id, &record) {
-                Ok(true) => {}
-                // another replica went first: this copy is stale
-                Ok(false) => {
-                    self.sessions.invalidate(id);
-                    return Ok(None);
-                }
-                Err(e) => {
-                    self.sessions.invalidate(id);
-                    return Err(e);
-                }
-            }
-        }
-        let EventRecord { seq, event, reply, .. } = record;
-        self.watchers.publish(id, || Change { seq, event, assignments: reply.clone() });
-        Ok(Some(reply))
-    }
-
     /// Whether `session` is still the copy this process serves (it is dropped, under its
     /// lock, when it went stale).
     fn holds(&self, id: &str, session: &Arc<Held>) -> bool {
@@ -397,8 +309,8 @@ impl App {
     fn lock<'a>(
         &self,
         id: &str,
-        session: &'a Mutex<Session>,
-    ) -> Result<std::sync::MutexGuard<'a, Session>, ServiceError> {
+        session: &'a Mutex<Served>,
+    ) -> Result<std::sync::MutexGuard<'a, Served>, ServiceError> {
         session.lock().map_err(|_| {
             self.sessions.invalidate(id);
             ServiceError::Internal(format!("session {id} was dropped after a failed decision"))

@@ -4,7 +4,7 @@ use std::sync::Arc;
 
 use serde::Serialize;
 
-use super::session::SessionMap;
+use super::served::SessionMap;
 use super::{App, ServiceError, SessionView, Tenant, Viewer};
 use mrta_core::fleet::{Forecast, RobotRoute};
 

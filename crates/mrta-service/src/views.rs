@@ -49,6 +49,6 @@ pub async fn get_session_map(
     State(app): State<Arc<App>>,
     Extension(tenant): Extension<Tenant>,
     Path(id): Path<String>,
-) -> Result<Json<super::session::SessionMap>> {
+) -> Result<Json<super::served::SessionMap>> {
     Ok(Json(app.clone().exec.blocking(Work::Decision, move || app.session_map(&tenant, &id)).await?))
 }

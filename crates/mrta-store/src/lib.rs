@@ -14,7 +14,8 @@ use sqlx::any::{AnyPoolOptions, AnyRow};
 use sqlx::migrate::{Migration, MigrationType, Migrator};
 use sqlx::{AnyPool, SqlSafeStr};
 
-pub use records::{EventRecord, MapRecord, SessionRecord, now_ms, parse_revision, revision_text};
+use mrta_core::session::LogEntry;
+pub use records::{MapRecord, SessionRecord, now_ms, parse_revision, revision_text};
 
 /// The schema's versions, oldest first, built into the binary.
 const MIGRATIONS: [(i64, &str, &str); 2] = [
@@ -221,7 +222,7 @@ impl Store {
     }
 
     /// Session `id`'s start and its whole log, in order.
-    pub async fn session(&self, id: &str) -> Result<Option<(SessionRecord, Vec<EventRecord>)>, StoreError> {
+    pub async fn session(&self, id: &str) -> Result<Option<(SessionRecord, Vec<LogEntry>)>, StoreError> {
         let Some(row) = sqlx::query(
             "SELECT id, map_id, map_revision, policy, model_sha256, seed, instance, first_reply, \
              created_ms, tenant FROM sessions WHERE id = $1",
@@ -259,7 +260,7 @@ impl Store {
                     i + 1
                 )));
             }
-            log.push(EventRecord {
+            log.push(LogEntry {
                 seq,
                 event_id: row.try_get(1)?,
                 event: parse(&row.try_get::<String, _>(2)?, "event")?,
@@ -272,7 +273,7 @@ impl Store {
 
     /// Appends `e` to session `id`'s log, if `e.seq` and its event id are still free; on disk
     /// when this returns. Concurrent writes share a commit ([`writer`]).
-    pub async fn append(&self, id: &str, e: &EventRecord) -> Result<Appended, StoreError> {
+    pub async fn append(&self, id: &str, e: &LogEntry) -> Result<Appended, StoreError> {
         self.writer.append(id, e).await
     }
 

@@ -1,6 +1,6 @@
 //! What the store keeps, as Rust values: the rows of `migrations/`, decoded and checked.
 
-use mrta_core::fleet::{Assignment, Event};
+use mrta_core::fleet::Assignment;
 use mrta_core::problem::InstanceSpec;
 
 /// One revision of a map.
@@ -32,18 +32,6 @@ pub struct SessionRecord {
     /// What creating the session answered.
     pub first: Vec<Assignment>,
     pub created_ms: i64,
-}
-
-/// One accepted event of a session's log.
-#[derive(Debug, Clone, PartialEq)]
-pub struct EventRecord {
-    /// 1 for the session's first event, then one more each.
-    pub seq: u64,
-    pub event_id: Option<String>,
-    pub event: Event,
-    /// The map revision the event was applied on.
-    pub map_revision: u64,
-    pub reply: Vec<Assignment>,
 }
 
 /// A revision as the store writes it: 16 hex digits.

@@ -11,7 +11,7 @@ use std::collections::HashSet;
 use sqlx::{Any, AnyConnection, AnyPool, AssertSqlSafe, Connection, Row};
 use tokio::sync::{mpsc, oneshot};
 
-use super::{Appended, EventRecord, SessionRecord, StoreError, json, now_ms, revision_text};
+use super::{Appended, LogEntry, SessionRecord, StoreError, json, now_ms, revision_text};
 
 /// The most writes one commit takes.
 const BATCH: usize = 256;
@@ -106,7 +106,7 @@ impl Writer {
         self.send(Write::Create(row)).await.map(|_| ())
     }
 
-    pub(super) async fn append(&self, session: &str, e: &EventRecord) -> Result<Appended, StoreError> {
+    pub(super) async fn append(&self, session: &str, e: &LogEntry) -> Result<Appended, StoreError> {
         let row = EventRow {
             session: session.to_string(),
             seq: e.seq as i64,

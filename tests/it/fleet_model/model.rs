@@ -1,4 +1,4 @@
-//! The reference model of a live fleet: the README's rules, written apart from `src/fleet` and
+//! The reference model of a live fleet: the README's rules, written apart from `mrta-core`'s `fleet` and
 //! deliberately simple. It keeps ids, not indices, recomputes every distance from scratch with
 //! `pathfinding`'s A* on its own copy of the grid, and never decides: it checks the decisions
 //! the fleet makes (valid, timed right, the right robots, none missed) and then follows them.

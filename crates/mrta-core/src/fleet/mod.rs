@@ -446,4 +446,4 @@ fn assign(state: &mut SimState<'_>, policy: &mut dyn Policy, r: usize) -> Result
 }
 
 #[cfg(test)]
-mod tests;
+pub(crate) mod tests;

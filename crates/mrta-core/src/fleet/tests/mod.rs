@@ -10,14 +10,14 @@ use crate::map::{Connectivity, Grid, read_map};
 use crate::policy::{Edf, Heuristic, run_episode};
 use crate::problem::{InstanceSpec, Preset, Robot, Task, generate_instance};
 
-const LIMITS: FleetLimits = FleetLimits { robots: 10, tasks: 50 };
+pub(crate) const LIMITS: FleetLimits = FleetLimits { robots: 10, tasks: 50 };
 
-fn open_map(side: u32) -> Arc<RoutingMap> {
+pub(crate) fn open_map(side: u32) -> Arc<RoutingMap> {
     Arc::new(RoutingMap::new("open", Arc::new(Grid::from_fn(side, side, |_| true)), Connectivity::Eight))
 }
 
 /// Two robots on a 20x20 open grid: `r0` does payload 0, `r1` payload 1.
-fn small(routing: &RoutingMap, cache: &DistanceCache) -> Instance {
+pub(crate) fn small(routing: &RoutingMap, cache: &DistanceCache) -> Instance {
     let spec: InstanceSpec = serde_json::from_value(json!({
         "map": "open", "speed": 1.0, "payload_types": 2,
         "robots": [
