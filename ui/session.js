@@ -239,17 +239,24 @@ function render() {
 }
 
 // ---- live ----
+// What each event kind reads as in the log: the one table of event labels (a test keeps its
+// keys equal to the domain's event kinds, the proto's and openapi.yaml's).
+const EVENT_LABELS = {
+  idle: (e) => `${e.robot} idle`,
+  task_added: (e) => `task ${e.task.id} added`,
+  task_cancelled: (e) => `task ${e.task} cancelled`,
+  task_constraints_changed: (e) =>
+    `task ${e.task} for ${e.robots ? e.robots.join(", ") : "any robot"}, priority ${e.priority ?? 1}`,
+  robot_joined: (e) => `${e.robot.id} joined`,
+  robot_left: (e) => `${e.robot} left`,
+  capacity_changed: (e) => `${e.robot} capacity changed`,
+  cells_changed: (e) => `${e.blocked?.length ?? 0} cells blocked, ${e.freed?.length ?? 0} freed`,
+};
+
 function describe(change) {
   const e = change.event;
-  const what = e.type === "idle" ? `${e.robot} idle`
-    : e.type === "task_added" ? `task ${e.task.id} added`
-    : e.type === "task_cancelled" ? `task ${e.task} cancelled`
-    : e.type === "robot_joined" ? `${e.robot.id} joined`
-    : e.type === "robot_left" ? `${e.robot} left`
-    : e.type === "capacity_changed" ? `${e.robot} capacity changed`
-    : e.type === "task_constraints_changed"
-      ? `task ${e.task} for ${e.robots ? e.robots.join(", ") : "any robot"}, priority ${e.priority ?? 1}`
-    : `${e.blocked?.length ?? 0} cells blocked, ${e.freed?.length ?? 0} freed`;
+  // a kind this page does not know yet (a newer server) is named, not mislabelled
+  const what = (EVENT_LABELS[e.type] ?? ((e) => e.type))(e);
   const given = change.assignments.filter((a) => a.task).map((a) => `${a.robot} → ${a.task}`);
   return `#${change.seq} t=${fmt(e.time)} ${what}${given.length ? `: ${given.join(", ")}` : ""}`;
 }

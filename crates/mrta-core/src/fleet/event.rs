@@ -86,6 +86,33 @@ impl Event {
         Event::Idle { robot: robot.into(), time, cell: None, finished: None }
     }
 
+    /// Every kind of event, by the name the wire contracts and the page use for it.
+    pub const KINDS: [&'static str; 8] = [
+        "idle",
+        "task_added",
+        "task_cancelled",
+        "robot_joined",
+        "robot_left",
+        "capacity_changed",
+        "task_constraints_changed",
+        "cells_changed",
+    ];
+
+    /// This event's kind, one of [`Event::KINDS`].
+    pub fn kind(&self) -> &'static str {
+        let i = match self {
+            Event::Idle { .. } => 0,
+            Event::TaskAdded { .. } => 1,
+            Event::TaskCancelled { .. } => 2,
+            Event::RobotJoined { .. } => 3,
+            Event::RobotLeft { .. } => 4,
+            Event::CapacityChanged { .. } => 5,
+            Event::TaskConstraintsChanged { .. } => 6,
+            Event::CellsChanged { .. } => 7,
+        };
+        Self::KINDS[i]
+    }
+
     pub fn time(&self) -> f64 {
         match *self {
             Event::Idle { time, .. }

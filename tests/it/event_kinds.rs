@@ -1,0 +1,88 @@
+//! One list of event kinds, and every place that names them agrees with it: the domain's
+//! `Event` (its serde tag), the gRPC contract's `FleetEvent` oneof, openapi.yaml's `Event`
+//! schema and the operator page's label table. A kind missing from one of them fails here.
+
+use std::collections::BTreeSet;
+use std::path::PathBuf;
+
+use mrta_core::fleet::Event;
+use mrta_core::map::Cell;
+use mrta_core::problem::{Robot, Task};
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+fn kinds() -> BTreeSet<String> {
+    Event::KINDS.iter().map(|k| k.to_string()).collect()
+}
+
+/// One event of every kind (a kind added to `Event` without a sample here fails below).
+fn samples() -> Vec<Event> {
+    let (time, robot, task) = (1.0, "r0".to_string(), "t0".to_string());
+    vec![
+        Event::idle("r0", time),
+        Event::TaskAdded { time, task: Task::new("t9", Cell::new(1, 1), 1.0, 0, 9.0) },
+        Event::TaskCancelled { time, task: task.clone() },
+        Event::RobotJoined {
+            time,
+            robot: Robot { id: "r9".into(), cell: Cell::new(0, 0), capacity: vec![1.0] },
+        },
+        Event::RobotLeft { time, robot: robot.clone() },
+        Event::CapacityChanged { time, robot, capacity: vec![1.0] },
+        Event::TaskConstraintsChanged { time, task, robots: None, priority: 1.0 },
+        Event::CellsChanged { time, blocked: vec![], freed: vec![] },
+    ]
+}
+
+#[test]
+fn the_domain_names_each_event_by_its_kind() {
+    let samples = samples();
+    let tagged: BTreeSet<String> = (samples.iter())
+        .map(|e| {
+            let tag = serde_json::to_value(e).unwrap()["type"].as_str().unwrap().to_string();
+            assert_eq!(tag, e.kind(), "{e:?}");
+            tag
+        })
+        .collect();
+    assert_eq!(tagged, kinds(), "one sample of every kind");
+}
+
+#[test]
+fn the_proto_has_a_field_for_every_event_kind() {
+    let proto = std::fs::read_to_string(root().join("proto/mrta/v1/mrta.proto")).unwrap();
+    let message = &proto[proto.find("message FleetEvent {").unwrap()..];
+    let oneof = &message[message.find("oneof event {").unwrap()..];
+    let body = &oneof[..oneof.find('}').unwrap()];
+    // `Idle idle = 2;`: the field's name is the kind
+    let fields: BTreeSet<String> =
+        (body.lines().skip(1)).filter_map(|l| l.split_whitespace().nth(1).map(str::to_string)).collect();
+    assert_eq!(fields, kinds());
+}
+
+#[test]
+fn openapi_has_a_schema_for_every_event_kind() {
+    let text = std::fs::read_to_string(root().join("openapi.yaml")).unwrap();
+    let spec: serde_yaml::Value = serde_yaml::from_str(&text).unwrap();
+    let schemas = &spec["components"]["schemas"];
+    let listed: BTreeSet<String> = (schemas["Event"]["oneOf"].as_sequence().unwrap().iter())
+        .map(|r| {
+            let name = r["$ref"].as_str().unwrap().rsplit('/').next().unwrap();
+            let kind = &schemas[name]["properties"]["type"]["enum"][0];
+            kind.as_str().unwrap_or_else(|| panic!("{name} names its type")).to_string()
+        })
+        .collect();
+    assert_eq!(listed, kinds());
+}
+
+#[test]
+fn the_page_labels_every_event_kind() {
+    let js = std::fs::read_to_string(root().join("ui/session.js")).unwrap();
+    let table = &js[js.find("const EVENT_LABELS = {").unwrap()..];
+    let body = &table[..table.find("\n};").unwrap()];
+    let keys: BTreeSet<String> = (body.lines().skip(1))
+        .filter(|l| l.starts_with("  ") && !l.starts_with("   "))
+        .filter_map(|l| l.trim().split(':').next().map(str::to_string))
+        .collect();
+    assert_eq!(keys, kinds());
+}
