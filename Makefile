@@ -60,7 +60,7 @@ test-python: $(VENV_STAMP)
 	$(CARGO) test --workspace --no-run -q
 	MRTA_BIN=target/debug/mrta $(PY) -m pytest -q training/tests
 	rm -rf target/eval-ci
-	MRTA_BIN=target/debug/mrta $(PY) -m mrta_train.suite --quick --jobs 2 --out target/eval-ci
+	MRTA_BIN=target/debug/mrta $(PY) -m mrta_train.suite --check --jobs 2 --out target/eval-ci
 
 ## test-contract: Schemathesis runs openapi.yaml against a live server with an API key (seeded, bounded)
 test-contract:

@@ -241,3 +241,29 @@ def test_a_constrained_cell_writes_its_constraints_and_ranks_by_the_weighted_rat
     assert all(line.count("|") == lines[0].count("|") for line in lines), lines
     edf = next(line.split(" | ") for line in lines if line.startswith("| edf "))
     assert edf[3] == "0.5750" and "**" in edf[5] and edf[6] == "0.9350"
+
+
+def test_the_check_run_fails_where_a_figure_moved_from_the_recorded_one(tmp_path):
+    from mrta_train.suite import check
+
+    s = check.settings(tmp_path / "ran", tmp_path / "mrta", tmp_path / "maps", 1)
+    recorded = tmp_path / "recorded"
+
+    def write(root, method, rates):
+        folder = root / "cells" / "basic-maze"
+        folder.mkdir(parents=True, exist_ok=True)
+        names = [f"instance-{i:04}.json" for i in range(len(rates))]
+        (folder / f"{method}.json").write_text(json.dumps({"instances": names, "success_rate": rates}))
+
+    write(s.out, "edf", [1.0, 0.98, 0.97])
+    write(recorded, "edf", [1.0, 0.98, 0.97, 0.5])  # the full run has more instances
+    write(s.out, "ortools-1s", [0.9, 0.9, 0.9])
+    write(recorded, "ortools-1s", [0.92, 0.9, 0.9])  # a clock's difference, within the tolerance
+    assert check.compare(s, recorded) == []
+    write(s.out, "nearest", [0.9, 0.9, 0.9])
+    write(recorded, "nearest", [0.9, 0.9, 0.91])  # a heuristic decides without a clock: exact
+    write(s.out, "bigmrta", [1.0])
+    failures = check.compare(s, recorded)
+    assert len(failures) == 2, failures
+    assert failures[0].startswith("basic-maze nearest: 0.9000, recorded 0.9033")
+    assert "nothing recorded" in failures[1] and "bigmrta" in failures[1]

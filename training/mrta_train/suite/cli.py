@@ -60,6 +60,12 @@ def main(argv=None) -> None:
         help="3 instances per cell, OR-Tools at 0.2 s and 1 s, the MILP at 5 s: a run of minutes "
         "(results under the output folder, docs/ untouched)",
     )
+    ap.add_argument(
+        "--check",
+        action="store_true",
+        help="the bounded run CI asserts on: 3 instances of 4 cells, every method compared with results/ "
+        "(exit status 1 on a disagreement; see suite/check.py)",
+    )
     ap.add_argument("--only", help="comma-separated experiment keys (default: all)")
     ap.add_argument(
         "--out",
@@ -91,6 +97,16 @@ def main(argv=None) -> None:
     args = ap.parse_args(argv)
     if args.jobs < 1:
         raise SystemExit(f"error: --jobs {args.jobs}: need at least 1")
+    if args.check:
+        from .check import check
+
+        s = settings(args)
+        if s.maps is None:
+            raise SystemExit(
+                "error: --check compares with results/, which ran on the benchmark maps: set MRTA_BENCH_MAPS"
+            )
+        check(args.out or REPO / "target" / "eval-check", s.mrta, s.maps, args.jobs)
+        return
     s = settings(args)
     s.skip_slow, s.jobs = args.skip_slow, args.jobs
     keys = args.only.split(",") if args.only else [e.key for e in EXPERIMENTS]
