@@ -161,29 +161,18 @@ fn an_episode_delivered_with_duplicates_and_late_repeats_is_the_offline_episode(
     }
 }
 
+/// The ids' randomness is a unit test of `new_id` (mrta-service's served.rs); here, that a
+/// created session is found by the id it was given, and two sessions never share one.
 #[test]
-fn session_ids_are_128_random_bits() {
+fn a_created_session_is_found_by_its_id() {
     let s = spawn(|_| {});
     let (body, _) = instance("maze-100-c10", 2, 4, 64);
-    let app_ids: Vec<String> = (0..400).map(|_| create(&s, &body).0).collect();
-    let unique: std::collections::HashSet<&String> = app_ids.iter().collect();
-    assert_eq!(unique.len(), app_ids.len());
-    let alphabet = "abcdefghijklmnopqrstuvwxyz234567";
-    let mut ones = [0usize; 128];
-    for id in &app_ids {
-        let code = id.strip_prefix("s-").unwrap_or_else(|| panic!("{id}"));
-        assert_eq!(code.len(), 26, "{id}");
-        let mut v: u128 = 0;
-        for c in code.chars() {
-            v = (v << 5) | alphabet.find(c).unwrap_or_else(|| panic!("{id}")) as u128;
-        }
-        (0..128).for_each(|b| ones[b] += (v >> b & 1) as usize);
+    let ids: Vec<String> = (0..3).map(|_| create(&s, &body).0).collect();
+    assert!(ids[0] != ids[1] && ids[1] != ids[2] && ids[0] != ids[2], "{ids:?}");
+    for id in &ids {
+        assert!(id.starts_with("s-") && id.len() == 28, "{id}");
         assert_eq!(s.get(&format!("/v1/sessions/{id}")).status, 200);
     }
-    // all 128 bits vary: every bit is set in about half of the ids (a 64-bit id, or a clock
-    // or counter in plain sight, would leave some constant)
-    let n = app_ids.len();
-    assert!(ones.iter().all(|&k| k > n * 3 / 10 && k < n * 7 / 10), "{ones:?}");
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

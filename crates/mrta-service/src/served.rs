@@ -215,3 +215,28 @@ fn base32(v: u128) -> String {
     const ALPHABET: &[u8; 32] = b"abcdefghijklmnopqrstuvwxyz234567";
     (0..26).rev().map(|i| ALPHABET[((v >> (5 * i)) & 31) as usize] as char).collect()
 }
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn session_ids_are_128_random_bits() {
+        let ids: Vec<String> = (0..2000).map(|_| super::new_id().unwrap()).collect();
+        let unique: std::collections::HashSet<&String> = ids.iter().collect();
+        assert_eq!(unique.len(), ids.len());
+        let alphabet = "abcdefghijklmnopqrstuvwxyz234567";
+        let mut ones = [0usize; 128];
+        for id in &ids {
+            let code = id.strip_prefix("s-").unwrap_or_else(|| panic!("{id}"));
+            assert_eq!(code.len(), 26, "{id}");
+            let mut v: u128 = 0;
+            for c in code.chars() {
+                v = (v << 5) | alphabet.find(c).unwrap_or_else(|| panic!("{id}")) as u128;
+            }
+            (0..128).for_each(|b| ones[b] += (v >> b & 1) as usize);
+        }
+        // all 128 bits vary: every bit is set in about half of the ids (a 64-bit id, or a clock
+        // or counter in plain sight, would leave some constant)
+        let n = ids.len();
+        assert!(ones.iter().all(|&k| k > n * 4 / 10 && k < n * 6 / 10), "{ones:?}");
+    }
+}
