@@ -190,7 +190,7 @@ impl Fleet {
 
     /// A new episode id for the same progress: the instance changed under it.
     pub(super) fn renew(&mut self) {
-        self.progress = std::mem::take(&mut self.progress).renewed();
+        self.progress.renew();
     }
 
     pub(super) fn check_limit(&self, what: &'static str, count: usize, limit: usize) -> Result<()> {

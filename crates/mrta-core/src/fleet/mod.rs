@@ -87,26 +87,18 @@ impl Fleet {
             limits,
             rewake: false,
         };
-        let mut out = Vec::new();
-        let mut state = SimState::resume(&fleet.instance, std::mem::take(&mut fleet.progress));
-        let mut result = Ok(());
-        while let Some(r) = state.decision_robot() {
-            if state.robot(r).time > 0.0 {
-                break;
-            }
-            match assign(&mut state, policy, r) {
-                Ok(a) => {
-                    fleet.members[r] = Member::new(a.clone());
-                    out.push(a);
-                }
-                Err(e) => {
-                    result = Err(e);
+        let mut out = simulate(&fleet.instance, &mut fleet.progress, |state| {
+            let mut out = Vec::new();
+            while let Some(r) = state.decision_robot() {
+                if state.robot(r).time > 0.0 {
                     break;
                 }
+                let a = assign(state, policy, r)?;
+                fleet.members[r] = Member::new(a.clone());
+                out.push(a);
             }
-        }
-        fleet.progress = state.into_progress();
-        result?;
+            Ok::<_, FleetError>(out)
+        })?;
         // robots with nothing to do from the start are told so
         for m in &fleet.members {
             if m.status == RobotStatus::Waiting {
@@ -370,11 +362,10 @@ impl Fleet {
         at: Location,
         policy: &mut dyn Policy,
     ) -> Result<Assignment> {
-        let mut state = SimState::resume(&self.instance, std::mem::take(&mut self.progress));
-        state.report_idle(r, time, at);
-        let result = assign(&mut state, policy, r);
-        self.progress = state.into_progress();
-        let a = result?;
+        let a = simulate(&self.instance, &mut self.progress, |state| {
+            state.report_idle(r, time, at);
+            assign(state, policy, r)
+        })?;
         self.members[r] = Member::new(a.clone());
         Ok(a)
     }
@@ -382,32 +373,33 @@ impl Fleet {
     /// Waiting robots with work again (earliest first) decide, told at `time` or when they
     /// became idle, whichever is later.
     fn wake(&mut self, time: f64, policy: &mut dyn Policy) -> Result<Vec<Assignment>> {
-        let mut state = SimState::resume(&self.instance, std::mem::take(&mut self.progress));
-        let mut waiting: Vec<usize> =
-            (0..self.members.len()).filter(|&r| self.members[r].status == RobotStatus::Waiting).collect();
-        waiting.sort_by(|&a, &b| state.robot(a).time.total_cmp(&state.robot(b).time).then(a.cmp(&b)));
-        let mut out = Vec::new();
-        let mut result = Ok(());
-        for r in waiting {
-            if state.valid_tasks(r).next().is_none() {
-                continue;
-            }
-            let rs = state.robot(r).clone();
-            state.report_idle(r, time.max(rs.time), rs.at);
-            match assign(&mut state, policy, r) {
-                Ok(a) => {
-                    self.members[r] = Member::new(a.clone());
-                    out.push(a);
+        simulate(&self.instance, &mut self.progress, |state| {
+            let mut waiting: Vec<usize> =
+                (0..self.members.len()).filter(|&r| self.members[r].status == RobotStatus::Waiting).collect();
+            waiting.sort_by(|&a, &b| state.robot(a).time.total_cmp(&state.robot(b).time).then(a.cmp(&b)));
+            let mut out = Vec::new();
+            for r in waiting {
+                if state.valid_tasks(r).next().is_none() {
+                    continue;
                 }
-                Err(e) => {
-                    result = Err(e);
-                    break;
-                }
+                let rs = state.robot(r).clone();
+                state.report_idle(r, time.max(rs.time), rs.at);
+                let a = assign(state, policy, r)?;
+                self.members[r] = Member::new(a.clone());
+                out.push(a);
             }
-        }
-        self.progress = state.into_progress();
-        result.map(|()| out)
+            Ok(out)
+        })
     }
+}
+
+/// Runs `f` on the simulator's state of `progress` over `instance`, and keeps what it did
+/// whatever `f` answers (the state lends the progress it owns only for the call).
+fn simulate<T>(instance: &Instance, progress: &mut Progress, f: impl FnOnce(&mut SimState<'_>) -> T) -> T {
+    let mut state = SimState::resume(instance, std::mem::take(progress));
+    let out = f(&mut state);
+    *progress = state.into_progress();
+    out
 }
 
 fn check_time(time: f64) -> Result<()> {

@@ -74,11 +74,10 @@ pub struct Progress {
 }
 
 impl Progress {
-    /// The same progress under a new episode id: for when the instance itself changed (a
+    /// A new episode id for the same progress: for when the instance itself changed (a
     /// robot's cell, say), so per-episode caches of policies start over.
-    pub fn renewed(mut self) -> Self {
+    pub fn renew(&mut self) {
         self.episode = EPISODES.fetch_add(1, Ordering::Relaxed);
-        self
     }
 
     pub fn robot(&self, r: usize) -> &RobotState {
@@ -192,25 +191,22 @@ pub fn better_outcome(a: (f64, f64), b: (f64, f64)) -> bool {
 #[derive(Debug, Clone)]
 pub struct SimState<'a> {
     instance: &'a Instance,
-    episode: u64,
-    robots: Vec<RobotState>,
-    pending: Vec<bool>,
-    n_pending: usize,
-    visits: Vec<Vec<Visit>>,
+    /// Everything that changes: the state is its progress on a borrowed instance.
+    p: Progress,
 }
 
 impl<'a> SimState<'a> {
     /// Every robot at its start cell at time 0, every task pending.
     pub fn new(instance: &'a Instance) -> Self {
         let robots = vec![RobotState::idle(0.0, Location::Start); instance.robots.len()];
-        Self {
-            instance,
+        let p = Progress {
             episode: EPISODES.fetch_add(1, Ordering::Relaxed),
             robots,
             pending: vec![true; instance.tasks.len()],
             n_pending: instance.tasks.len(),
             visits: vec![Vec::new(); instance.robots.len()],
-        }
+        };
+        Self { instance, p }
     }
 
     pub fn instance(&self) -> &'a Instance {
@@ -219,56 +215,54 @@ impl<'a> SimState<'a> {
 
     /// The progress, to resume later with [`SimState::resume`].
     pub fn into_progress(self) -> Progress {
-        let Self { episode, robots, pending, n_pending, visits, .. } = self;
-        Progress { episode, robots, pending, n_pending, visits }
+        self.p
     }
 
     /// Resumes `progress` on `instance` (the one it was made on, possibly updated in place
     /// with the same robots and tasks).
-    pub fn resume(instance: &'a Instance, progress: Progress) -> Self {
-        let Progress { episode, robots, pending, n_pending, visits } = progress;
-        debug_assert_eq!((robots.len(), pending.len()), (instance.robots.len(), instance.tasks.len()));
-        Self { instance, episode, robots, pending, n_pending, visits }
+    pub fn resume(instance: &'a Instance, p: Progress) -> Self {
+        debug_assert_eq!((p.robots.len(), p.pending.len()), (instance.robots.len(), instance.tasks.len()));
+        Self { instance, p }
     }
 
     /// A robot reports itself idle at `time` and `at`, which may differ from what the
     /// simulator expected (a live fleet is late or early, or moved elsewhere). It becomes
     /// active again; the caller checks that the report is plausible.
     pub fn report_idle(&mut self, r: usize, time: f64, at: Location) {
-        self.robots[r] = RobotState::idle(time, at);
+        self.p.robots[r] = RobotState::idle(time, at);
     }
 
     /// A process-unique id of this episode (clones share it): lets a policy keep per-episode
     /// caches and know when a state belongs to another episode.
     pub fn episode(&self) -> u64 {
-        self.episode
+        self.p.episode
     }
 
     pub fn robots(&self) -> &[RobotState] {
-        &self.robots
+        &self.p.robots
     }
 
     pub fn robot(&self, r: usize) -> &RobotState {
-        &self.robots[r]
+        &self.p.robots[r]
     }
 
     pub fn is_pending(&self, t: usize) -> bool {
-        self.pending[t]
+        self.p.pending[t]
     }
 
     pub fn pending_count(&self) -> usize {
-        self.n_pending
+        self.p.n_pending
     }
 
     /// Tasks each robot has done so far, in order.
     pub fn visits(&self) -> &[Vec<Visit>] {
-        &self.visits
+        &self.p.visits
     }
 
     /// Grid distance from robot `r`'s location to task `t`, `None` when unreachable.
     pub fn distance(&self, r: usize, t: usize) -> Option<f64> {
         let d = &self.instance.distances;
-        match self.robots[r].at {
+        match self.p.robots[r].at {
             Location::Start => d.robot_task.get(r, t),
             Location::Task(from) => d.task_task.get(from, t),
         }
@@ -288,7 +282,7 @@ impl<'a> SimState<'a> {
 
     /// When robot `r` would finish task `t` if it went there now.
     pub fn finish_time(&self, r: usize, t: usize) -> Option<f64> {
-        Some(self.robots[r].time + self.travel_time(r, t)? + self.service_time(r, t)?)
+        Some(self.p.robots[r].time + self.travel_time(r, t)? + self.service_time(r, t)?)
     }
 
     /// Whether robot `r` would finish task `t` by its deadline if it went there now.
@@ -299,7 +293,7 @@ impl<'a> SimState<'a> {
     /// Why task `t` is not valid for robot `r` (pending, allowed, payload-compatible,
     /// reachable).
     fn invalid_reason(&self, r: usize, t: usize) -> Option<&'static str> {
-        if !self.pending[t] {
+        if !self.p.pending[t] {
             Some("it is not pending")
         } else if !self.instance.allowed(r, t) {
             Some("the robot is not in the task's `robots` list")
@@ -318,34 +312,34 @@ impl<'a> SimState<'a> {
 
     /// Valid tasks of robot `r`, in index order.
     pub fn valid_tasks(&self, r: usize) -> impl Iterator<Item = usize> + '_ {
-        (0..self.pending.len()).filter(move |&t| self.is_valid(r, t))
+        (0..self.p.pending.len()).filter(move |&t| self.is_valid(r, t))
     }
 
     /// The mask of robot `r`: `mask[t]` is true when `t` is valid.
     pub fn mask(&self, r: usize) -> Vec<bool> {
-        (0..self.pending.len()).map(|t| self.is_valid(r, t)).collect()
+        (0..self.p.pending.len()).map(|t| self.is_valid(r, t)).collect()
     }
 
     /// The next decision robot, deactivating robots that have no valid task left. `None` ends
     /// the episode: no task is pending or no robot is active.
     pub fn decision_robot(&mut self) -> Option<usize> {
         loop {
-            if self.n_pending == 0 {
+            if self.p.n_pending == 0 {
                 return None;
             }
             let r = self.peek_decision_robot()?;
             if self.valid_tasks(r).next().is_some() {
                 return Some(r);
             }
-            self.robots[r].active = false;
+            self.p.robots[r].active = false;
         }
     }
 
     /// The active robot with the smallest time (ties: lowest index), without checking its mask.
     pub fn peek_decision_robot(&self) -> Option<usize> {
         let mut best: Option<usize> = None;
-        for (r, s) in self.robots.iter().enumerate() {
-            if s.active && best.is_none_or(|b| s.time < self.robots[b].time) {
+        for (r, s) in self.p.robots.iter().enumerate() {
+            if s.active && best.is_none_or(|b| s.time < self.p.robots[b].time) {
                 best = Some(r);
             }
         }
@@ -358,21 +352,21 @@ impl<'a> SimState<'a> {
     /// each simulated ending.
     pub fn outcome(&self) -> (f64, f64) {
         let tasks = &self.instance.tasks;
-        let visits = self.visits.iter().flatten();
+        let visits = self.p.visits.iter().flatten();
         let on_time = visits.clone().filter(|v| v.on_time).map(|v| tasks[v.task].priority).sum();
         let late = visits.filter(|v| !v.on_time).map(|v| v.finish / tasks[v.task].deadline);
-        let never = std::iter::repeat_n(1.0, self.n_pending);
-        let end: f64 = self.robots.iter().map(|r| r.time).sum();
+        let never = std::iter::repeat_n(1.0, self.p.n_pending);
+        let end: f64 = self.p.robots.iter().map(|r| r.time).sum();
         (on_time, super::schedule::reward_from(self.instance, late.chain(never), end))
     }
 
     /// Robot `r` goes to task `t` and does it.
     pub fn assign(&mut self, r: usize, t: usize) -> Result<Visit, SimError> {
-        if r >= self.robots.len() {
-            return Err(SimError::NoSuchRobot { robot: r, robots: self.robots.len() });
+        if r >= self.p.robots.len() {
+            return Err(SimError::NoSuchRobot { robot: r, robots: self.p.robots.len() });
         }
-        if t >= self.pending.len() {
-            return Err(SimError::NoSuchTask { task: t, tasks: self.pending.len() });
+        if t >= self.p.pending.len() {
+            return Err(SimError::NoSuchTask { task: t, tasks: self.p.pending.len() });
         }
         if let Some(reason) = self.invalid_reason(r, t) {
             return Err(SimError::InvalidTask { robot: r, task: t, reason });
@@ -380,7 +374,7 @@ impl<'a> SimState<'a> {
         // Both are Some for a valid task, checked above.
         let (travel, service) =
             (self.travel_time(r, t).unwrap_or(f64::NAN), self.service_time(r, t).unwrap_or(f64::NAN));
-        let arrive = self.robots[r].time + travel;
+        let arrive = self.p.robots[r].time + travel;
         let finish = arrive + service;
         let visit = Visit {
             task: t,
@@ -389,11 +383,11 @@ impl<'a> SimState<'a> {
             finish,
             on_time: finish <= self.instance.tasks[t].deadline,
         };
-        let robot = &mut self.robots[r];
+        let robot = &mut self.p.robots[r];
         (robot.time, robot.from, robot.at) = (finish, robot.at, Location::Task(t));
-        self.pending[t] = false;
-        self.n_pending -= 1;
-        self.visits[r].push(visit);
+        self.p.pending[t] = false;
+        self.p.n_pending -= 1;
+        self.p.visits[r].push(visit);
         Ok(visit)
     }
 }
