@@ -6,7 +6,7 @@ use std::collections::HashMap;
 use std::sync::Arc;
 use std::time::Duration;
 
-use super::maps::{public_id, tenant_key};
+use super::maps::{MapKeys, public_id, tenant_key};
 use super::{App, Identity, MapEntry, Served, ServiceError, Tenant};
 use mrta_core::map::Cell;
 use mrta_core::problem::Instance;
@@ -118,7 +118,7 @@ impl App {
         if self.maps.get(&into).is_none() {
             self.admit_map(tenant, &map.grid)?;
         }
-        let changed = self.maps.update_cells((&map.id, &into), blocked, freed)?;
+        let changed = self.maps.update_cells(MapKeys { from: &map.id, into: &into }, blocked, freed)?;
         let Some(store) = &self.store else { return Ok(changed) };
         if changed.revision() != map.revision() || into != map.id {
             self.wait(store.put_map(&changed.record()))?;

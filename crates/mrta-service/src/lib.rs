@@ -41,7 +41,7 @@ pub use error::ServiceError;
 pub use exec::{Exec, Work};
 pub use maps::{MapEntry, MapInfo, MapRegistry};
 use mrta_core::fleet::Assignment;
-pub use quota::{QuotaConfig, Quotas, TenantQuota};
+pub use quota::{MapUsage, QuotaConfig, Quotas, TenantQuota};
 pub use reads::Routes;
 pub use rest::{ROUTES, router};
 use served::Identity;

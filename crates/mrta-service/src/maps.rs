@@ -13,7 +13,7 @@ use std::sync::{Arc, RwLock};
 
 use serde::Serialize;
 
-use super::{ServiceError, Tenant};
+use super::{MapUsage, ServiceError, Tenant};
 use mrta_core::map::{Cell, Connectivity, Grid, MapLimits, RoutingMap, parse_map, to_movingai};
 use mrta_store::MapRecord;
 
@@ -28,6 +28,12 @@ pub fn map_bytes(cells: usize) -> u64 {
 /// The id a tenant knows map `key` by: the key without the tenant.
 pub fn public_id(key: &str) -> &str {
     key.split_once('/').map_or(key, |(_, id)| id)
+}
+
+/// A map change's keys: the map it starts from, and the key the changed map goes under.
+pub struct MapKeys<'a> {
+    pub from: &'a str,
+    pub into: &'a str,
 }
 
 /// The key of tenant `tenant`'s map `id`.
@@ -220,7 +226,7 @@ impl MapRegistry {
     /// next event. Nothing changes when a cell is refused.
     pub fn update_cells(
         &self,
-        (from, into): (&str, &str),
+        MapKeys { from, into }: MapKeys<'_>,
         blocked: &[Cell],
         freed: &[Cell],
     ) -> Result<Arc<MapEntry>, ServiceError> {
@@ -279,10 +285,14 @@ impl MapRegistry {
     }
 
     /// How many maps `tenant` owns (uploads and copies of bundled maps), and their cells.
-    pub fn usage(&self, tenant: &Tenant) -> (u64, u64) {
+    pub fn usage(&self, tenant: &Tenant) -> MapUsage {
         let maps = self.maps.read().unwrap_or_else(|e| e.into_inner());
         let owned = maps.values().filter(|m| m.owned_by(tenant));
-        owned.fold((0, 0), |(n, bytes), m| (n + 1, bytes + map_bytes(m.grid.len())))
+        let bytes = |m: &Arc<MapEntry>| map_bytes(m.grid.len());
+        owned.fold(MapUsage { maps: 0, bytes: 0 }, |u, m| MapUsage {
+            maps: u.maps + 1,
+            bytes: u.bytes + bytes(m),
+        })
     }
 
     /// The memory every map held keeps, bundled and uploaded.

@@ -100,6 +100,13 @@ struct Bucket {
     at: Instant,
 }
 
+/// The maps a tenant owns (uploads and copies of bundled maps): how many, and their bytes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct MapUsage {
+    pub maps: u64,
+    pub bytes: u64,
+}
+
 impl Quotas {
     pub fn new(config: QuotaConfig) -> Self {
         Self { config, buckets: Mutex::default() }
@@ -114,15 +121,11 @@ impl Quotas {
         count(tenant, "sessions", have, self.of(tenant).sessions)
     }
 
-    /// Refuses a map of `adding` bytes when `tenant` has `maps` maps of `have` bytes already,
-    /// at its quota of maps or past its quota of their bytes.
-    pub fn admit_map(
-        &self,
-        tenant: &Tenant,
-        (maps, have): (u64, u64),
-        adding: u64,
-    ) -> Result<(), ServiceError> {
+    /// Refuses a map of `adding` bytes when `tenant`'s maps (`owned`) are at its quota of
+    /// maps already, or would pass its quota of their bytes.
+    pub fn admit_map(&self, tenant: &Tenant, owned: MapUsage, adding: u64) -> Result<(), ServiceError> {
         let q = self.of(tenant);
+        let MapUsage { maps, bytes: have } = owned;
         count(tenant, "maps", maps, q.maps)?;
         let limit = q.map_bytes;
         if have + adding <= limit {
@@ -208,9 +211,21 @@ mod tests {
         assert!(quotas.admit_session(&t, 1).is_ok());
         let e = quotas.admit_session(&t, 2).unwrap_err();
         assert!(e.to_string().contains("quotas.sessions 2"), "{e}");
-        assert!(quotas.admit_map(&t, (0, 0), 1 << 20).is_ok());
-        assert!(quotas.admit_map(&t, (1, 1), 1 << 20).unwrap_err().to_string().contains("quotas.map_mb 1"));
-        assert!(quotas.admit_map(&t, (100, 0), 1).unwrap_err().to_string().contains("quotas.maps 100"));
+        assert!(quotas.admit_map(&t, MapUsage { maps: 0, bytes: 0 }, 1 << 20).is_ok());
+        assert!(
+            quotas
+                .admit_map(&t, MapUsage { maps: 1, bytes: 1 }, 1 << 20)
+                .unwrap_err()
+                .to_string()
+                .contains("quotas.map_mb 1")
+        );
+        assert!(
+            quotas
+                .admit_map(&t, MapUsage { maps: 100, bytes: 0 }, 1)
+                .unwrap_err()
+                .to_string()
+                .contains("quotas.maps 100")
+        );
         let bad = QuotaConfig { events_per_s: 0.0, ..QuotaConfig::default() };
         assert!(bad.check().unwrap_err().contains("quotas.events_per_s"));
     }
