@@ -31,6 +31,8 @@ fn server(dir: &Path) -> Server {
     spawn(move |c| {
         c.store = store;
         c.maps_dir = maps;
+        // the fixture's session was last used when it was written: kept, not expired as idle
+        c.session_ttl_s = 10 * 365 * 24 * 3600;
     })
 }
 
