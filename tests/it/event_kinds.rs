@@ -1,5 +1,5 @@
 //! One list of event kinds, and every place that names them agrees with it: the domain's
-//! `Event` (its serde tag), the gRPC contract's `FleetEvent` oneof, openapi.yaml's `Event`
+//! `Event`, the REST JSON and the stored log (their serde tags), the gRPC contract's `FleetEvent` oneof, openapi.yaml's `Event`
 //! schema and the operator page's label table. A kind missing from one of them fails here.
 
 use std::collections::BTreeSet;
@@ -36,13 +36,15 @@ fn samples() -> Vec<Event> {
 }
 
 #[test]
-fn the_domain_names_each_event_by_its_kind() {
+fn the_wire_and_the_store_name_each_event_by_its_kind() {
     let samples = samples();
     let tagged: BTreeSet<String> = (samples.iter())
         .map(|e| {
-            let tag = serde_json::to_value(e).unwrap()["type"].as_str().unwrap().to_string();
-            assert_eq!(tag, e.kind(), "{e:?}");
-            tag
+            let rest = serde_json::to_value(mrta_service::api::v1::Event::from(e.clone())).unwrap();
+            let stored = serde_json::to_value(mrta_store::stored::StoredEvent::from(e)).unwrap();
+            assert_eq!(rest["type"], e.kind(), "{e:?}");
+            assert_eq!(stored["type"], e.kind(), "{e:?}");
+            e.kind().to_string()
         })
         .collect();
     assert_eq!(tagged, kinds(), "one sample of every kind");

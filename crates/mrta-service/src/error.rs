@@ -185,14 +185,14 @@ struct Detail<'a> {
     field: Option<&'a str>,
     /// With `stale_event`: the robot's current assignment.
     #[serde(skip_serializing_if = "Option::is_none")]
-    current: Option<&'a mrta_core::fleet::Assignment>,
+    current: Option<crate::api::v1::Assignment>,
 }
 
 impl IntoResponse for ServiceError {
     fn into_response(self) -> Response {
         let (status, code) = self.status();
         let current = match &self {
-            Self::Stale { current, .. } => Some(current.as_ref()),
+            Self::Stale { current, .. } => Some(current.as_ref().into()),
             _ => None,
         };
         let detail = Detail { code, message: self.public_message(), field: self.field_name(), current };

@@ -9,11 +9,8 @@ use tokio_stream::{Stream, StreamExt};
 use tonic::{Request, Response, Status, Streaming};
 
 use super::{App, ServiceError, Tenant, Weighed, Work, metrics};
-use mrta_core::fleet::{Assignment, Event, Forecast};
-use mrta_core::map::{Cell, Connectivity};
-use mrta_core::policy::SearchReport;
-use mrta_core::problem::{InstanceSpec, Robot, Task};
-use mrta_core::sim::Schedule;
+use crate::api::v1::Received;
+use crate::api::v1::grpc::{InstanceCall, assignments};
 
 use crate::proto as pb;
 use pb::allocator_server::{Allocator, AllocatorServer};
@@ -50,186 +47,6 @@ fn counted<T>(result: Result<T, ServiceError>) -> Result<T, ServiceError> {
     result
 }
 
-fn cell(c: Option<pb::Cell>, field: String) -> Result<Cell, ServiceError> {
-    c.map(|c| Cell::new(c.x, c.y)).ok_or_else(|| ServiceError::invalid(field, "missing"))
-}
-
-fn robot(r: pb::Robot, field: &str) -> Result<Robot, ServiceError> {
-    Ok(Robot { id: r.id, cell: cell(r.cell, format!("{field}.cell"))?, capacity: r.capacity })
-}
-
-fn task(t: pb::Task, field: &str) -> Result<Task, ServiceError> {
-    Ok(Task {
-        id: t.id,
-        cell: cell(t.cell, format!("{field}.cell"))?,
-        workload: t.workload,
-        payload: t.payload as usize,
-        deadline: t.deadline,
-        robots: allowed(t.robots),
-        priority: t.priority.unwrap_or(1.0),
-    })
-}
-
-/// A task's `robots` list as the JSON says it: proto3 cannot tell an empty list from none, and
-/// an empty list means any robot.
-fn allowed(robots: Vec<String>) -> Option<Vec<String>> {
-    (!robots.is_empty()).then_some(robots)
-}
-
-/// The request as the instance JSON would say it.
-fn spec(r: pb::SolveRequest) -> Result<(String, Option<String>, u64, InstanceSpec), ServiceError> {
-    let connectivity = match r.connectivity {
-        0 | 8 => Connectivity::Eight,
-        4 => Connectivity::Four,
-        other => return Err(ServiceError::invalid("connectivity", format!("must be 4 or 8, got {other}"))),
-    };
-    let robots = (r.robots.into_iter().enumerate())
-        .map(|(i, rb)| robot(rb, &format!("robots[{i}]")))
-        .collect::<Result<Vec<_>, ServiceError>>()?;
-    let tasks = (r.tasks.into_iter().enumerate())
-        .map(|(i, t)| task(t, &format!("tasks[{i}]")))
-        .collect::<Result<Vec<_>, ServiceError>>()?;
-    let spec = InstanceSpec {
-        map: r.map_id.clone(),
-        connectivity,
-        speed: r.speed,
-        payload_types: r.payload_types as usize,
-        robots,
-        tasks,
-        distances: None,
-    };
-    let policy = (!r.policy.is_empty()).then_some(r.policy);
-    Ok((r.map_id, policy, r.seed, spec))
-}
-
-fn schedule(s: Schedule) -> pb::Schedule {
-    pb::Schedule {
-        policy: s.policy,
-        robots: (s.robots.into_iter())
-            .map(|p| pb::RobotPlan {
-                id: p.id,
-                visits: (p.visits.into_iter())
-                    .map(|v| pb::Visit {
-                        task: v.task,
-                        arrive: v.arrive,
-                        start: v.start,
-                        finish: v.finish,
-                        on_time: v.on_time,
-                    })
-                    .collect(),
-            })
-            .collect(),
-        unassigned: s.unassigned,
-        success: s.success as u64,
-        tasks: s.tasks as u64,
-        success_rate: s.success_rate,
-        weighted_success_rate: s.weighted_success_rate,
-        reward: s.reward,
-        search: None,
-    }
-}
-
-fn search(r: SearchReport) -> pb::SearchReport {
-    pb::SearchReport {
-        budget_ms: r.budget_ms,
-        spent_ms: r.spent_ms,
-        attempts: (r.attempts.into_iter())
-            .map(|a| pb::Attempt {
-                method: a.method,
-                success: a.success as u64,
-                reward: a.reward,
-                at_ms: a.at_ms,
-                weighted_success_rate: a.weighted_success_rate,
-                ms: a.ms,
-            })
-            .collect(),
-        best: r.best as u32,
-        cancelled: (r.cancelled.into_iter()).map(|c| pb::Cancelled { method: c.method, ms: c.ms }).collect(),
-    }
-}
-
-fn forecast(f: Forecast) -> pb::SessionForecast {
-    pb::SessionForecast {
-        policy: f.policy,
-        tasks: (f.tasks.into_iter())
-            .map(|t| pb::TaskForecast {
-                task: t.task,
-                robot: t.robot,
-                arrive: t.arrive,
-                finish: t.finish,
-                deadline: t.deadline,
-                on_time: t.on_time,
-                slack: t.slack,
-            })
-            .collect(),
-        robots: (f.robots.into_iter())
-            .map(|r| pb::RobotForecast {
-                robot: r.robot,
-                current: r.current,
-                sequence: r.sequence,
-                free_at: r.free_at,
-            })
-            .collect(),
-        on_time: f.on_time as u64,
-        late: f.late as u64,
-        unassigned: f.unassigned,
-    }
-}
-
-fn assignment(a: Assignment) -> pb::Assignment {
-    pb::Assignment {
-        robot: a.robot,
-        task: a.task,
-        time: a.time,
-        arrive: a.arrive,
-        finish: a.finish,
-        on_time: a.on_time,
-    }
-}
-
-/// The event as the REST body would say it.
-fn event(e: pb::FleetEvent) -> Result<Received, ServiceError> {
-    use pb::fleet_event::Event as E;
-    let cells = |cs: Vec<pb::Cell>| cs.into_iter().map(|c| Cell::new(c.x, c.y)).collect();
-    let event = match e.event {
-        Some(E::Idle(i)) => {
-            let cell = i.cell.map(|c| Cell::new(c.x, c.y));
-            Event::Idle { robot: i.robot, time: i.time, cell, finished: i.finished }
-        }
-        Some(E::TaskAdded(a)) => {
-            let t = a.task.ok_or_else(|| ServiceError::invalid("task", "missing"))?;
-            Event::TaskAdded { time: a.time, task: task(t, "task")? }
-        }
-        Some(E::TaskCancelled(c)) => Event::TaskCancelled { time: c.time, task: c.task },
-        Some(E::RobotJoined(j)) => {
-            let r = j.robot.ok_or_else(|| ServiceError::invalid("robot", "missing"))?;
-            Event::RobotJoined { time: j.time, robot: robot(r, "robot")? }
-        }
-        Some(E::RobotLeft(l)) => Event::RobotLeft { time: l.time, robot: l.robot },
-        Some(E::CapacityChanged(c)) => {
-            Event::CapacityChanged { time: c.time, robot: c.robot, capacity: c.capacity }
-        }
-        Some(E::CellsChanged(c)) => {
-            Event::CellsChanged { time: c.time, blocked: cells(c.blocked), freed: cells(c.freed) }
-        }
-        Some(E::TaskConstraintsChanged(c)) => Event::TaskConstraintsChanged {
-            time: c.time,
-            task: c.task,
-            robots: allowed(c.robots),
-            priority: c.priority.unwrap_or(1.0),
-        },
-        None => return Err(ServiceError::invalid("event", "missing: one of the FleetEvent kinds")),
-    };
-    Ok(Received { session_id: e.session_id, event_id: e.event_id, event })
-}
-
-/// A streamed event as the core takes it.
-struct Received {
-    session_id: String,
-    event_id: Option<String>,
-    event: Event,
-}
-
 /// One unit of gRPC work (a call, or one event of a stream) through [`super::Exec::call`]: a
 /// slot of limits.concurrency shared with REST, or RESOURCE_EXHAUSTED at once; then the work off
 /// the executor within limits.request_timeout_ms (DEADLINE_EXCEEDED past it); counted.
@@ -258,15 +75,17 @@ impl Allocator for Grpc {
     async fn solve(&self, request: Request<pb::SolveRequest>) -> Result<Response<pb::Schedule>, Status> {
         let tenant = tenant_of(&request)?;
         let budget = self.app.config.limits.search_budget(request.get_ref().budget_ms, Instant::now());
-        let weigh = budget.and_then(|budget| Ok((budget, spec(request.into_inner())?))).map(
-            |(search, (map_id, policy, seed, spec))| {
-                move |app: &App| Ok(Weighed { search, ..app.weigh(&tenant, &map_id, policy, seed, spec)? })
-            },
-        );
+        let weigh = budget
+            .and_then(|budget| Ok((budget, InstanceCall::try_from(request.into_inner())?)))
+            .map(|(search, c)| {
+                move |app: &App| {
+                    Ok(Weighed { search, ..app.weigh(&tenant, &c.map_id, c.policy, c.seed, c.spec)? })
+                }
+            });
         let w = guarded(&self.app, weigh, Work::Decision).await?;
         let (s, report) =
             guarded(&self.app, Ok(move |app: &App| app.solve(app.prepare(w)?)), Work::Bulk).await?;
-        Ok(Response::new(pb::Schedule { search: report.map(search), ..schedule(s) }))
+        Ok(Response::new(pb::Schedule { search: report.map(pb::SearchReport::from), ..s.into() }))
     }
 
     async fn create_session(
@@ -278,10 +97,10 @@ impl Allocator for Grpc {
             let why = "only Solve takes a search budget";
             return Err(ServiceError::invalid("budget_ms", why).into());
         }
-        let weigh = spec(request.into_inner()).map(|(map_id, policy, seed, spec)| {
+        let weigh = InstanceCall::try_from(request.into_inner()).map(|c| {
             move |app: &App| {
                 app.admit_session(&tenant)?;
-                app.weigh(&tenant, &map_id, policy, seed, spec)
+                app.weigh(&tenant, &c.map_id, c.policy, c.seed, c.spec)
             }
         });
         let w = guarded(&self.app, weigh, Work::Decision).await?;
@@ -291,7 +110,7 @@ impl Allocator for Grpc {
             id: c.id,
             map_id: c.map_id,
             policy: c.policy,
-            assignments: c.assignments.into_iter().map(assignment).collect(),
+            assignments: assignments(&c.assignments),
         }))
     }
 
@@ -302,7 +121,7 @@ impl Allocator for Grpc {
         let tenant = tenant_of(&request)?;
         let id = request.into_inner().session_id;
         let f = guarded(&self.app, Ok(move |app: &App| app.forecast(&tenant, &id)), Work::Bulk).await?;
-        Ok(Response::new(forecast(std::sync::Arc::unwrap_or_clone(f))))
+        Ok(Response::new(std::sync::Arc::unwrap_or_clone(f).into()))
     }
 
     type StreamStream = ReplyStream;
@@ -333,22 +152,20 @@ impl Allocator for Grpc {
                     Ok(e) => {
                         let id = e.session_id.clone();
                         let tenant = tenant.clone();
-                        let job = event(e)
+                        let job = Received::try_from(e)
                             .map(|r| move |app: &App| app.event(&tenant, &r.session_id, r.event_id, r.event));
                         let result = guarded(&app, job, Work::Decision).await;
                         Ok(match result {
-                            Ok(a) => pb::EventReply {
-                                session_id: id,
-                                assignments: a.into_iter().map(assignment).collect(),
-                                error: None,
-                            },
+                            Ok(a) => {
+                                pb::EventReply { session_id: id, assignments: assignments(&a), error: None }
+                            }
                             Err(err) => {
                                 let (_, code) = err.status();
                                 let field = err.field_name().unwrap_or_default().to_string();
                                 let message = err.public_message();
                                 let retry_after_s = err.retry_after_s();
                                 let current = match err {
-                                    ServiceError::Stale { current, .. } => Some(assignment(*current)),
+                                    ServiceError::Stale { current, .. } => Some(current.as_ref().into()),
                                     _ => None,
                                 };
                                 let code = code.to_string();

@@ -5,6 +5,7 @@
 //! semantics are the library's [`mrta_core::fleet::Fleet`]; this module adds only serving.
 
 mod admission;
+pub mod api;
 pub mod auth;
 mod budget;
 mod config;
@@ -60,8 +61,8 @@ use mrta_store::{SessionRecord, Store, now_ms, redact};
 /// The bundled model the service decides with when a request names no policy.
 pub const DEFAULT_POLICY: &str = "e2an-basic";
 
-/// What creating a session answers.
-#[derive(Debug, Clone, serde::Serialize)]
+/// What creating a session answers (its wire shapes: [`api::v1`]).
+#[derive(Debug, Clone)]
 pub struct SessionCreated {
     pub id: String,
     pub map_id: String,

@@ -21,6 +21,8 @@ use super::json::{is_json, parse_json};
 use super::metrics::{self, Gauges};
 use super::{App, ServiceError, Tenant, Weighed, Work, views};
 use mrta_core::fleet::Event;
+
+use crate::api::v1;
 use mrta_core::problem::InstanceSpec;
 
 type Result<T> = std::result::Result<T, ServiceError>;
@@ -372,7 +374,7 @@ async fn create_session(
     let w = weighed(&app, tenant, b, true).await?;
     let created =
         (app.clone().exec).blocking(Work::Bulk, move || app.create_session(app.prepare(w)?)).await?;
-    Ok((StatusCode::CREATED, Json(created)).into_response())
+    Ok((StatusCode::CREATED, Json(v1::SessionCreated::from(created))).into_response())
 }
 
 /// The body of `POST /v1/sessions/{id}/events`: an event, and the client's id for it that
@@ -412,11 +414,12 @@ async fn post_event(
     let b = json_body(&headers, b)?;
     let EventBody { event_id: in_body, event } = parse_json(&b)?;
     let event_id = event_id(in_body, &headers)?;
-    let event: Event =
+    let event: v1::Event =
         serde_path_to_error::deserialize(serde_json::Value::Object(event)).map_err(path_error)?;
+    let event = Event::from(event);
     let assignments =
         app.clone().exec.blocking(Work::Decision, move || app.event(&tenant, &id, event_id, event)).await?;
-    Ok(Json(json!({"assignments": assignments})))
+    Ok(Json(json!({"assignments": v1::assignments(&assignments)})))
 }
 
 async fn delete_session(

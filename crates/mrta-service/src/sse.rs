@@ -124,7 +124,9 @@ fn resync(reason: &str) -> SseEvent {
 
 fn change_message(change: &super::Change) -> SseEvent {
     let event = SseEvent::default().event("change").id(change.seq.to_string());
-    event.json_data(change).unwrap_or_else(|_| resync("a change could not be written"))
+    event
+        .json_data(crate::api::v1::Change::from(change))
+        .unwrap_or_else(|_| resync("a change could not be written"))
 }
 
 fn gone(id: &str) -> SseEvent {

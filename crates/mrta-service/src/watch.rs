@@ -6,14 +6,13 @@
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
 
-use serde::Serialize;
 use tokio::sync::{OwnedSemaphorePermit, Semaphore, broadcast};
 
 use super::ServiceError;
 use mrta_core::fleet::{Assignment, Event};
 
-/// One accepted event, as viewers see it.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+/// One accepted event, as viewers are sent it (in [`crate::api::v1::Change`]'s shape).
+#[derive(Debug, Clone, PartialEq)]
 pub struct Change {
     /// Its number in the session's log.
     pub seq: u64,

@@ -5,6 +5,7 @@
 //! rebuilt from its log with [`mrta_core::fleet::Fleet::restore`].
 
 mod records;
+pub mod stored;
 mod writer;
 
 use std::borrow::Cow;
@@ -16,6 +17,7 @@ use sqlx::{AnyPool, SqlSafeStr};
 
 use mrta_core::session::LogEntry;
 pub use records::{MapRecord, SessionRecord, now_ms, parse_revision, revision_text};
+use stored::{StoredEvent, reply};
 
 /// The schema's versions, oldest first, built into the binary.
 const MIGRATIONS: [(i64, &str, &str); 2] = [
@@ -241,7 +243,7 @@ impl Store {
             model_sha256: row.try_get(4)?,
             seed: row.try_get::<i64, _>(5)? as u64,
             spec: parse(&row.try_get::<String, _>(6)?, "instance")?,
-            first: parse(&row.try_get::<String, _>(7)?, "first_reply")?,
+            first: reply(parse(&row.try_get::<String, _>(7)?, "first_reply")?),
             created_ms: row.try_get(8)?,
             tenant: row.try_get(9)?,
         };
@@ -251,21 +253,15 @@ impl Store {
         .bind(id)
         .fetch_all(&self.pool)
         .await?;
+        // in order, as written: restoring checks the numbering (`Session::restore`)
         let mut log = Vec::with_capacity(rows.len());
-        for (i, row) in rows.iter().enumerate() {
-            let seq = row.try_get::<i64, _>(0)? as u64;
-            if seq != i as u64 + 1 {
-                return Err(StoreError::Corrupt(format!(
-                    "session {id}: event {seq} where {} belongs",
-                    i + 1
-                )));
-            }
+        for row in &rows {
             log.push(LogEntry {
-                seq,
+                seq: row.try_get::<i64, _>(0)? as u64,
                 event_id: row.try_get(1)?,
-                event: parse(&row.try_get::<String, _>(2)?, "event")?,
+                event: parse::<StoredEvent>(&row.try_get::<String, _>(2)?, "event")?.into(),
                 map_revision: parse_revision(&row.try_get::<String, _>(3)?).map_err(StoreError::Corrupt)?,
-                reply: parse(&row.try_get::<String, _>(4)?, "reply")?,
+                reply: reply(parse(&row.try_get::<String, _>(4)?, "reply")?),
             });
         }
         Ok(Some((start, log)))

@@ -11,6 +11,7 @@ use std::collections::HashSet;
 use sqlx::{Any, AnyConnection, AnyPool, AssertSqlSafe, Connection, Row};
 use tokio::sync::{mpsc, oneshot};
 
+use super::stored::{StoredEvent, stored_reply};
 use super::{Appended, LogEntry, SessionRecord, StoreError, json, now_ms, revision_text};
 
 /// The most writes one commit takes.
@@ -100,7 +101,7 @@ impl Writer {
             model_sha256: s.model_sha256.clone(),
             seed: s.seed as i64,
             instance: json(&s.spec)?,
-            first_reply: json(&s.first)?,
+            first_reply: json(&stored_reply(&s.first))?,
             created_ms: s.created_ms,
         };
         self.send(Write::Create(row)).await.map(|_| ())
@@ -111,9 +112,9 @@ impl Writer {
             session: session.to_string(),
             seq: e.seq as i64,
             event_id: e.event_id.clone(),
-            event: json(&e.event)?,
+            event: json(&StoredEvent::from(&e.event))?,
             map_revision: revision_text(e.map_revision),
-            reply: json(&e.reply)?,
+            reply: json(&stored_reply(&e.reply))?,
             at_ms: now_ms(),
         };
         match self.send(Write::Append(row)).await? {

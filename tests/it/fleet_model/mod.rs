@@ -58,6 +58,11 @@ fn refusal(e: &FleetError) -> Option<Refusal> {
     })
 }
 
+/// `event` as a REST client posts it.
+fn wire(event: &Event) -> serde_json::Value {
+    json!(mrta_service::api::v1::Event::from(event.clone()))
+}
+
 fn near(a: f64, b: f64) -> bool {
     (a - b).abs() <= 1e-6 * a.abs().max(b.abs()).max(1.0)
 }
@@ -164,7 +169,7 @@ impl Run {
             _ => self.fleet.apply(event.clone(), self.routing.clone(), &self.cache, self.policy.as_mut()),
         };
         let kind = format!("{:?}", expected.as_ref().map(|_| ()).map_err(|r| *r));
-        *self.stats.entry(format!("{} {kind}", json!(event)["type"])).or_default() += 1;
+        *self.stats.entry(format!("{} {kind}", event.kind())).or_default() += 1;
         match (expected, result) {
             (Err(want), Err(got)) => {
                 self.outcomes.push(None);
@@ -362,7 +367,7 @@ fn play_run(
         };
         played.push(event.clone());
         if let Err(e) = run.step(&event) {
-            return (played, Some(format!("event {i} ({}): {e}", json!(event))), Some(run));
+            return (played, Some(format!("event {i} ({}): {e}", wire(&event))), Some(run));
         }
     }
     let failed = run.restores().err();
@@ -405,7 +410,7 @@ fn check(policy: &str, seed: u64, events: usize) -> usize {
         let (sequence, failed) = play(policy, s, None, SEQUENCE.min(events - played));
         if let Some(why) = failed {
             let (small, why_small) = shrink(policy, s, sequence);
-            let lines: Vec<String> = small.iter().map(|e| json!(e).to_string()).collect();
+            let lines: Vec<String> = small.iter().map(|e| wire(e).to_string()).collect();
             panic!(
                 "{policy}, seed {s}: {why}\nshrunk to {} events ({why_small}):\n{}",
                 small.len(),

@@ -10,7 +10,9 @@ use mrta_service::proto as pb;
 use mrta_service::proto::allocator_client::AllocatorClient;
 use serde_json::{Value, json};
 
-use super::{Run, play_run};
+use mrta_service::api::v1;
+
+use super::{Run, play_run, wire};
 use crate::helpers::{Server, spawn};
 
 /// Sequences (of the edf policy) and events in each: bounded, seeded.
@@ -73,14 +75,14 @@ async fn fleet_model_sessions_agree_over_rest_grpc_and_a_restart() {
         let grid = run.revisions[&run.start_revision].grid().clone();
         upload(&s, "model-rest", &grid);
         upload(&s, "model-grpc", &grid);
-        let want_first = serde_json::to_value(&run.first).unwrap();
+        let want_first = json!(v1::assignments(&run.first));
 
         // REST, half the events with ids, and every accepted one with an id retried
         let created = s.post("/v1/sessions", &body(&run, "model-rest"));
         assert_eq!((created.status, &created.body["assignments"]), (201, &want_first), "seed {seed}");
         let rest = created.body["id"].as_str().unwrap().to_string();
         for (i, (event, outcome)) in events.iter().zip(&run.outcomes).enumerate() {
-            let mut e = serde_json::to_value(event).unwrap();
+            let mut e = wire(event);
             if i % 2 == 0 {
                 e["event_id"] = json!(format!("e{i}"));
             }
@@ -89,7 +91,11 @@ async fn fleet_model_sessions_agree_over_rest_grpc_and_a_restart() {
             let what = format!("seed {seed}, REST event {i} {e}: {:?}", r.body);
             match outcome {
                 Some(reply) => {
-                    assert_eq!((r.status, &r.body["assignments"]), (200, &json!(reply)), "{what}");
+                    assert_eq!(
+                        (r.status, &r.body["assignments"]),
+                        (200, &json!(v1::assignments(reply))),
+                        "{what}"
+                    );
                     if i % 2 == 0 {
                         let again = s.post(&path, &e);
                         assert_eq!((again.status, &again.body), (200, &r.body), "a retry: {what}");
@@ -115,7 +121,7 @@ async fn fleet_model_sessions_agree_over_rest_grpc_and_a_restart() {
         for (i, (event, outcome)) in events.iter().zip(&run.outcomes).enumerate() {
             tx.send(pb::fleet_event(&created.id, None, event)).await.unwrap();
             let r = replies.message().await.unwrap().expect("a reply per event");
-            let what = format!("seed {seed}, gRPC event {i} {}: {r:?}", json!(event));
+            let what = format!("seed {seed}, gRPC event {i} {}: {r:?}", wire(event));
             match outcome {
                 Some(reply) => {
                     assert!(r.error.is_none(), "{what}");

@@ -1,24 +1,22 @@
 //! What a fleet is told (events), what it answers (assignments), and why it refuses.
 
-use serde::{Deserialize, Serialize};
+use serde::Serialize;
 
 use crate::map::Cell;
 use crate::policy::EpisodeError;
 use crate::problem::{InstanceError, Robot, Task};
 
 /// A decision handed to a robot: `task` is `None` when the robot has nothing left to do.
-#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+/// (Its JSON is the service's `api::v1` and the store's record, not this type's.)
+#[derive(Debug, Clone, PartialEq)]
 pub struct Assignment {
     pub robot: String,
     pub task: Option<String>,
     /// When the robot was told (its idle time).
     pub time: f64,
     /// Expected arrival at the task and finish, from the exact grid distance.
-    #[serde(skip_serializing_if = "Option::is_none")]
     pub arrive: Option<f64>,
-    #[serde(skip_serializing_if = "Option::is_none")]
     pub finish: Option<f64>,
-    #[serde(skip_serializing_if = "Option::is_none")]
     pub on_time: Option<bool>,
 }
 
@@ -30,20 +28,19 @@ impl Assignment {
 }
 
 /// What a fleet reports. Every event carries the fleet's clock (`time`); robots that were
-/// waiting with nothing to do and get work from an event are told at that time.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(tag = "type", rename_all = "snake_case", deny_unknown_fields)]
+/// waiting with nothing to do and get work from an event are told at that time. The wire
+/// shapes (REST JSON, protobuf) are the service's `api::v1`, the stored one the store's
+/// `StoredEvent`: this type can change without breaking a client or a stored log.
+#[derive(Debug, Clone, PartialEq)]
 pub enum Event {
     /// `robot` is idle at `time`, later than it was given its current task, at `cell` when
     /// given (else where the fleet expects it), and asks for its next task.
     Idle {
         robot: String,
         time: f64,
-        #[serde(default)]
         cell: Option<Cell>,
         /// The task the robot finished, when the fleet says: another than its current one
         /// makes the report stale.
-        #[serde(default)]
         finished: Option<String>,
     },
     /// A new task joins the pending ones.
@@ -60,24 +57,11 @@ pub enum Event {
     /// A pending task's constraints are set anew: `robots` (absent: any robot equipped for it)
     /// and `priority` (absent: 1) replace what the task had. A robot already on its way keeps
     /// its task: only a pending task can be changed.
-    TaskConstraintsChanged {
-        time: f64,
-        task: String,
-        #[serde(default)]
-        robots: Option<Vec<String>>,
-        #[serde(default = "one")]
-        priority: f64,
-    },
+    TaskConstraintsChanged { time: f64, task: String, robots: Option<Vec<String>>, priority: f64 },
     /// Cells of the fleet's map become blocked or free: the map gets a new revision (made by
     /// whoever owns the map, after [`crate::fleet::Fleet::check_cells`]) and the fleet
     /// continues on it.
-    CellsChanged {
-        time: f64,
-        #[serde(default)]
-        blocked: Vec<Cell>,
-        #[serde(default)]
-        freed: Vec<Cell>,
-    },
+    CellsChanged { time: f64, blocked: Vec<Cell>, freed: Vec<Cell> },
 }
 
 impl Event {
@@ -125,10 +109,6 @@ impl Event {
             | Event::CellsChanged { time, .. } => time,
         }
     }
-}
-
-fn one() -> f64 {
-    1.0
 }
 
 /// What a robot is doing, as the fleet sees it.

@@ -1,0 +1,222 @@
+//! The protobuf messages of version 1 (`proto/mrta/v1/mrta.proto`) and the domain, both ways:
+//! what the server decodes (naming the field a message lacks) and encodes, and what a client
+//! (`mrta loadtest`, the tests) builds its requests from.
+
+use mrta_core::fleet::{self, Forecast};
+use mrta_core::map::{Cell, Connectivity};
+use mrta_core::policy::SearchReport;
+use mrta_core::problem::{InstanceSpec, Robot, Task};
+use mrta_core::sim::Schedule;
+
+use crate::ServiceError;
+use crate::proto as pb;
+
+fn cell(c: Option<pb::Cell>, field: String) -> Result<Cell, ServiceError> {
+    c.map(Cell::from).ok_or_else(|| ServiceError::invalid(field, "missing"))
+}
+
+impl From<pb::Cell> for Cell {
+    fn from(c: pb::Cell) -> Self {
+        Cell::new(c.x, c.y)
+    }
+}
+
+impl From<Cell> for pb::Cell {
+    fn from(c: Cell) -> Self {
+        pb::Cell { x: c.x, y: c.y }
+    }
+}
+
+pub(super) fn robot(r: pb::Robot, field: &str) -> Result<Robot, ServiceError> {
+    Ok(Robot { id: r.id, cell: cell(r.cell, format!("{field}.cell"))?, capacity: r.capacity })
+}
+
+impl From<&Robot> for pb::Robot {
+    fn from(r: &Robot) -> Self {
+        pb::Robot { id: r.id.clone(), cell: Some(r.cell.into()), capacity: r.capacity.clone() }
+    }
+}
+
+pub(super) fn task(t: pb::Task, field: &str) -> Result<Task, ServiceError> {
+    Ok(Task {
+        id: t.id,
+        cell: cell(t.cell, format!("{field}.cell"))?,
+        workload: t.workload,
+        payload: t.payload as usize,
+        deadline: t.deadline,
+        robots: allowed(t.robots),
+        priority: t.priority.unwrap_or(1.0),
+    })
+}
+
+impl From<&Task> for pb::Task {
+    fn from(t: &Task) -> Self {
+        pb::Task {
+            id: t.id.clone(),
+            cell: Some(t.cell.into()),
+            workload: t.workload,
+            payload: t.payload as u32,
+            deadline: t.deadline,
+            robots: t.robots.clone().unwrap_or_default(),
+            priority: (t.priority != 1.0).then_some(t.priority),
+        }
+    }
+}
+
+/// A task's `robots` list as the JSON says it: proto3 cannot tell an empty list from none, and
+/// an empty list means any robot.
+pub(super) fn allowed(robots: Vec<String>) -> Option<Vec<String>> {
+    (!robots.is_empty()).then_some(robots)
+}
+
+/// A `Solve` or `CreateSession` request, decoded: the instance as its JSON would say it.
+pub struct InstanceCall {
+    pub map_id: String,
+    pub policy: Option<String>,
+    pub seed: u64,
+    pub spec: InstanceSpec,
+}
+
+impl TryFrom<pb::SolveRequest> for InstanceCall {
+    type Error = ServiceError;
+
+    fn try_from(r: pb::SolveRequest) -> Result<Self, ServiceError> {
+        let connectivity = match r.connectivity {
+            0 | 8 => Connectivity::Eight,
+            4 => Connectivity::Four,
+            other => {
+                return Err(ServiceError::invalid("connectivity", format!("must be 4 or 8, got {other}")));
+            }
+        };
+        let robots = (r.robots.into_iter().enumerate())
+            .map(|(i, rb)| robot(rb, &format!("robots[{i}]")))
+            .collect::<Result<Vec<_>, ServiceError>>()?;
+        let tasks = (r.tasks.into_iter().enumerate())
+            .map(|(i, t)| task(t, &format!("tasks[{i}]")))
+            .collect::<Result<Vec<_>, ServiceError>>()?;
+        let spec = InstanceSpec {
+            map: r.map_id.clone(),
+            connectivity,
+            speed: r.speed,
+            payload_types: r.payload_types as usize,
+            robots,
+            tasks,
+            distances: None,
+        };
+        let policy = (!r.policy.is_empty()).then_some(r.policy);
+        Ok(Self { map_id: r.map_id, policy, seed: r.seed, spec })
+    }
+}
+
+/// The gRPC request for an instance (its `map` field names the map id).
+pub fn solve_request(spec: &InstanceSpec, policy: Option<&str>) -> pb::SolveRequest {
+    pb::SolveRequest {
+        map_id: spec.map.clone(),
+        policy: policy.unwrap_or_default().to_string(),
+        seed: 0,
+        connectivity: u32::from(u8::from(spec.connectivity)),
+        speed: spec.speed,
+        payload_types: spec.payload_types as u32,
+        budget_ms: None,
+        robots: spec.robots.iter().map(pb::Robot::from).collect(),
+        tasks: spec.tasks.iter().map(pb::Task::from).collect(),
+    }
+}
+
+impl From<&fleet::Assignment> for pb::Assignment {
+    fn from(a: &fleet::Assignment) -> Self {
+        let a = a.clone();
+        pb::Assignment {
+            robot: a.robot,
+            task: a.task,
+            time: a.time,
+            arrive: a.arrive,
+            finish: a.finish,
+            on_time: a.on_time,
+        }
+    }
+}
+
+/// A reply's assignments as the stream says them.
+pub fn assignments(a: &[fleet::Assignment]) -> Vec<pb::Assignment> {
+    a.iter().map(pb::Assignment::from).collect()
+}
+
+impl From<Schedule> for pb::Schedule {
+    fn from(s: Schedule) -> Self {
+        let visit = |v: mrta_core::sim::ScheduledVisit| pb::Visit {
+            task: v.task,
+            arrive: v.arrive,
+            start: v.start,
+            finish: v.finish,
+            on_time: v.on_time,
+        };
+        let plan = |p: mrta_core::sim::RobotPlan| pb::RobotPlan {
+            id: p.id,
+            visits: p.visits.into_iter().map(visit).collect(),
+        };
+        pb::Schedule {
+            policy: s.policy,
+            robots: s.robots.into_iter().map(plan).collect(),
+            unassigned: s.unassigned,
+            success: s.success as u64,
+            tasks: s.tasks as u64,
+            success_rate: s.success_rate,
+            weighted_success_rate: s.weighted_success_rate,
+            reward: s.reward,
+            search: None,
+        }
+    }
+}
+
+impl From<SearchReport> for pb::SearchReport {
+    fn from(r: SearchReport) -> Self {
+        let attempt = |a: mrta_core::policy::Attempt| pb::Attempt {
+            method: a.method,
+            success: a.success as u64,
+            reward: a.reward,
+            at_ms: a.at_ms,
+            weighted_success_rate: a.weighted_success_rate,
+            ms: a.ms,
+        };
+        pb::SearchReport {
+            budget_ms: r.budget_ms,
+            spent_ms: r.spent_ms,
+            attempts: r.attempts.into_iter().map(attempt).collect(),
+            best: r.best as u32,
+            cancelled: (r.cancelled.into_iter())
+                .map(|c| pb::Cancelled { method: c.method, ms: c.ms })
+                .collect(),
+        }
+    }
+}
+
+impl From<Forecast> for pb::SessionForecast {
+    fn from(f: Forecast) -> Self {
+        pb::SessionForecast {
+            policy: f.policy,
+            tasks: (f.tasks.into_iter())
+                .map(|t| pb::TaskForecast {
+                    task: t.task,
+                    robot: t.robot,
+                    arrive: t.arrive,
+                    finish: t.finish,
+                    deadline: t.deadline,
+                    on_time: t.on_time,
+                    slack: t.slack,
+                })
+                .collect(),
+            robots: (f.robots.into_iter())
+                .map(|r| pb::RobotForecast {
+                    robot: r.robot,
+                    current: r.current,
+                    sequence: r.sequence,
+                    free_at: r.free_at,
+                })
+                .collect(),
+            on_time: f.on_time as u64,
+            late: f.late as u64,
+            unassigned: f.unassigned,
+        }
+    }
+}
