@@ -8,9 +8,9 @@ use std::time::Duration;
 use serde::Deserialize;
 
 use super::ServiceError;
-use super::budget::{MemoryBytes, MemoryConfig, footprint, machine_bytes};
-use super::maps::map_bytes;
-use super::quota::QuotaConfig;
+use crate::core::budget::{MemoryBytes, MemoryConfig, footprint, machine_bytes};
+use crate::core::maps::map_bytes;
+use crate::core::quota::QuotaConfig;
 use mrta_core::policy::Budget;
 use mrta_core::policy::{Batching, Device, search_time};
 

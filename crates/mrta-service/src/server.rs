@@ -3,7 +3,7 @@
 use std::sync::Arc;
 use std::time::Duration;
 
-use super::{App, grpc, listen, rest};
+use crate::{App, grpc, http, listen};
 
 /// Serves `app` over REST on `http` and, when given, over gRPC on `grpc`, until `shutdown`
 /// resolves; then both stop accepting, open gRPC streams end with UNAVAILABLE once the event in
@@ -40,7 +40,7 @@ pub async fn serve(
     let rest_tls = app.tls.as_ref().map(|t| t.acceptor.clone());
     let rest = listen::serve_http(
         http,
-        rest::router(app.clone()),
+        http::router(app.clone()),
         (cap(), header_timeout),
         rest_tls,
         stopped.clone(),
@@ -54,7 +54,7 @@ pub async fn serve(
             builder = builder.tls_config(tls.grpc.clone()).map_err(std::io::Error::other)?;
         }
         let grpc = builder
-            .layer(tower_http::trace::TraceLayer::new_for_grpc().make_span_with(rest::request_span()))
+            .layer(tower_http::trace::TraceLayer::new_for_grpc().make_span_with(http::request_span()))
             .add_routes(routes)
             .serve_with_incoming_shutdown(incoming, wait(stopped));
         let (a, b) = tokio::join!(rest, grpc);

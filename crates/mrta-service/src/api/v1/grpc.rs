@@ -9,6 +9,7 @@ use mrta_core::problem::{InstanceSpec, Robot, Task};
 use mrta_core::sim::Schedule;
 
 use crate::ServiceError;
+use crate::core::calls::InstanceCall;
 use crate::proto as pb;
 
 fn cell(c: Option<pb::Cell>, field: String) -> Result<Cell, ServiceError> {
@@ -69,14 +70,8 @@ pub(super) fn allowed(robots: Vec<String>) -> Option<Vec<String>> {
     (!robots.is_empty()).then_some(robots)
 }
 
-/// A `Solve` or `CreateSession` request, decoded: the instance as its JSON would say it.
-pub struct InstanceCall {
-    pub map_id: String,
-    pub policy: Option<String>,
-    pub seed: u64,
-    pub spec: InstanceSpec,
-}
-
+/// A `Solve` or `CreateSession` request as the instance JSON would say it (no search budget:
+/// the handler knows when the request arrived).
 impl TryFrom<pb::SolveRequest> for InstanceCall {
     type Error = ServiceError;
 
@@ -104,7 +99,7 @@ impl TryFrom<pb::SolveRequest> for InstanceCall {
             distances: None,
         };
         let policy = (!r.policy.is_empty()).then_some(r.policy);
-        Ok(Self { map_id: r.map_id, policy, seed: r.seed, spec })
+        Ok(Self { map_id: r.map_id, policy, seed: r.seed, spec, search: None })
     }
 }
 

@@ -1,11 +1,16 @@
-//! The REST JSON of version 1's replies: the assignments an event or a new session is
-//! answered, and what a watcher is sent.
+//! The REST JSON of version 1 (beside an event's, [`super::event`]): the instance body of a
+//! solve or a new session, the assignments a client is answered, and what a watcher is sent.
 
 use serde::{Deserialize, Serialize};
 
 use mrta_core::fleet;
+use mrta_core::policy::Budget;
+use mrta_core::problem::InstanceSpec;
 
 use super::Event;
+use crate::ServiceError;
+use crate::core::calls::InstanceCall;
+use crate::error::path_error;
 
 /// A decision as a client is told it: `task` null when the robot has nothing to do.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -81,5 +86,54 @@ pub struct Change {
 impl From<&crate::Change> for Change {
     fn from(c: &crate::Change) -> Self {
         Self { seq: c.seq, event: c.event.clone().into(), assignments: assignments(&c.assignments) }
+    }
+}
+
+/// The body of `POST /v1/solve` and `POST /v1/sessions`: the instance JSON with `map_id` in
+/// place of `map`, and optionally the policy and the seed of policies that sample.
+#[derive(Deserialize)]
+pub struct InstanceBody {
+    map_id: Option<String>,
+    pub policy: Option<String>,
+    #[serde(default)]
+    pub seed: u64,
+    /// `POST /v1/solve` only: search this long for a better schedule.
+    pub budget_ms: Option<f64>,
+    /// The instance's own fields, checked as an [`InstanceSpec`] once the map is known.
+    #[serde(flatten)]
+    instance: serde_json::Map<String, serde_json::Value>,
+}
+
+/// The instance's own fields an instance body takes (the instance file's, but `map` and
+/// `distances`), beside the request's own ([`InstanceBody`]).
+const INSTANCE_FIELDS: [&str; 5] = ["connectivity", "speed", "payload_types", "robots", "tasks"];
+const REQUEST_FIELDS: [&str; 4] = ["map_id", "policy", "seed", "budget_ms"];
+
+impl InstanceBody {
+    /// The map the body names; a field it may not carry is refused by name.
+    pub fn map_id(&self) -> Result<String, ServiceError> {
+        let map_id = (self.map_id.clone())
+            .ok_or_else(|| ServiceError::invalid("map_id", "missing: the id of a registered map"))?;
+        if let Some(key) = self.instance.keys().find(|k| !INSTANCE_FIELDS.contains(&k.as_str())) {
+            let why = match key.as_str() {
+                "map" => "not used here: name the map by `map_id`".to_string(),
+                "distances" => "not used here: the service computes exact distances on the map".to_string(),
+                _ => {
+                    let fields = [REQUEST_FIELDS.as_slice(), INSTANCE_FIELDS.as_slice()].concat();
+                    format!("unknown field, expected one of {}", fields.join(", "))
+                }
+            };
+            return Err(ServiceError::invalid(key.clone(), why));
+        }
+        Ok(map_id)
+    }
+
+    /// The request on map `map_id` (from [`InstanceBody::map_id`]), the instance's fields
+    /// checked, naming the path of one that is wrong (`tasks[3].deadline`).
+    pub fn into_call(mut self, map_id: String, search: Option<Budget>) -> Result<InstanceCall, ServiceError> {
+        self.instance.insert("map".into(), serde_json::Value::String(map_id.clone()));
+        let spec: InstanceSpec =
+            serde_path_to_error::deserialize(serde_json::Value::Object(self.instance)).map_err(path_error)?;
+        Ok(InstanceCall { map_id, policy: self.policy, seed: self.seed, spec, search })
     }
 }

@@ -6,4 +6,4 @@ pub mod grpc;
 pub mod json;
 
 pub use event::{Event, Received};
-pub use json::{Assignment, Change, SessionCreated, assignments};
+pub use json::{Assignment, Change, InstanceBody, SessionCreated, assignments};

@@ -20,7 +20,8 @@ use axum::response::{IntoResponse, Response};
 use serde_json::json;
 use tokio::sync::mpsc;
 
-use super::{App, Message, ServiceError, Tenant, Viewer, Work};
+use crate::core::calls;
+use crate::{App, Message, ServiceError, Tenant, Viewer};
 
 /// How often a stream checks its session for changes it was not sent (accepted by another
 /// replica) and for its deletion.
@@ -38,10 +39,7 @@ pub async fn watch(
             ServiceError::invalid("Last-Event-ID", "must be the seq of a change this stream sent")
         })?),
     };
-    let viewer = {
-        let (app, tenant, id) = (app.clone(), tenant.clone(), id.clone());
-        app.clone().exec.blocking(Work::Decision, move || app.watch(&tenant, &id)).await?
-    };
+    let viewer = calls::watch(&app, tenant.clone(), id.clone()).await?;
     let (tx, rx) = mpsc::channel(8);
     tokio::spawn(feed(app, (tenant, id), viewer, resumed, tx));
     let stream = tokio_stream::wrappers::ReceiverStream::new(rx);
@@ -93,8 +91,7 @@ async fn feed(
             Next::Message(Message::Resync { reason }) => (resync(reason), false),
             Next::Message(Message::Gone) => (gone(&id), true),
             Next::Check => {
-                let (a, t, i) = (app.clone(), tenant.clone(), id.clone());
-                match app.exec.blocking(Work::Decision, move || a.seq_of(&t, &i)).await {
+                match calls::seq_of(&app, tenant.clone(), id.clone()).await {
                     Ok(seq) if viewer.missed(seq) => {
                         (resync("the session changed on another replica"), false)
                     }
@@ -122,7 +119,7 @@ fn resync(reason: &str) -> SseEvent {
     message("resync", json!({"reason": reason}))
 }
 
-fn change_message(change: &super::Change) -> SseEvent {
+fn change_message(change: &crate::Change) -> SseEvent {
     let event = SseEvent::default().event("change").id(change.seq.to_string());
     event
         .json_data(crate::api::v1::Change::from(change))

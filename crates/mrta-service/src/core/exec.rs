@@ -112,16 +112,6 @@ impl Exec {
         done.map_err(|e| ServiceError::Internal(format!("worker failed: {e}")))?
     }
 
-    /// One whole unit of work: admitted, then run on the pool within the deadline.
-    pub async fn call<T: Send + 'static>(
-        &self,
-        work: Work,
-        f: impl FnOnce() -> Result<T, ServiceError> + Send + 'static,
-    ) -> Result<T, ServiceError> {
-        let _slot = self.admit()?;
-        self.deadline(self.blocking(work, f)).await
-    }
-
     /// Requests (and streamed events) admitted and not yet answered.
     pub fn in_flight(&self) -> usize {
         self.concurrency - self.inflight.available_permits()
@@ -146,10 +136,10 @@ mod tests {
         let exec = exec(20, 8);
         let cores = exec.idle_cores();
         let (tx, rx) = std::sync::mpsc::channel::<()>();
-        let slow = exec.call(Work::Decision, move || {
+        let slow = exec.answer(exec.blocking(Work::Decision, move || {
             let _ = rx.recv_timeout(Duration::from_secs(10));
             Ok(())
-        });
+        }));
         assert!(matches!(slow.await, Err(ServiceError::Timeout { .. })));
         // the request is gone, its job is not: the core stays taken
         assert_eq!(exec.idle_cores(), cores - 1);
@@ -168,9 +158,12 @@ mod tests {
         let exec = exec(1000, 1);
         let slot = exec.admit().unwrap();
         assert!(matches!(exec.admit(), Err(ServiceError::Exhausted { retry_after_s: 1, .. })));
-        assert!(matches!(exec.call(Work::Decision, || Ok(())).await, Err(ServiceError::Exhausted { .. })));
+        assert!(matches!(
+            exec.answer(exec.blocking(Work::Decision, || Ok(()))).await,
+            Err(ServiceError::Exhausted { .. })
+        ));
         drop(slot);
-        assert_eq!(exec.call(Work::Decision, || Ok(7)).await.unwrap(), 7);
+        assert_eq!(exec.answer(exec.blocking(Work::Decision, || Ok(7))).await.unwrap(), 7);
     }
 
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -179,7 +172,7 @@ mod tests {
         let cores = exec.idle_cores();
         let (inside, outside) = (exec.clone(), exec.clone());
         let during = exec
-            .call(Work::Decision, move || {
+            .blocking(Work::Decision, move || {
                 let held = inside.idle_cores();
                 let lent = cores::lend_while(|| inside.idle_cores());
                 Ok((held, lent, inside.idle_cores()))
@@ -192,15 +185,19 @@ mod tests {
         let taken: Vec<_> = (1..cores).map(|_| exec.cpu.clone().try_acquire_owned().ok()).collect();
         let (tx, rx) = std::sync::mpsc::channel::<Vec<Option<OwnedSemaphorePermit>>>();
         let inner = outside.clone();
+        let (lent_tx, lent) = tokio::sync::oneshot::channel();
         let job = tokio::spawn(async move {
             outside
-                .call(Work::Decision, move || {
-                    let after = cores::lend_while(|| rx.recv().unwrap());
+                .blocking(Work::Decision, move || {
+                    let after = cores::lend_while(|| {
+                        let _ = lent_tx.send(());
+                        rx.recv().unwrap()
+                    });
                     Ok((after, inner.idle_cores()))
                 })
                 .await
         });
-        tokio::time::sleep(Duration::from_millis(50)).await;
+        lent.await.unwrap();
         // the first `cores - 1` permits, then the one the waiting job lent
         let mut taken = taken;
         taken.push(exec.cpu.clone().try_acquire_owned().ok());

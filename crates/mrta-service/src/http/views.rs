@@ -7,7 +7,8 @@ use axum::Json;
 use axum::extract::{Extension, Path, State};
 use serde_json::json;
 
-use super::{App, ServiceError, Tenant, Work};
+use crate::core::calls;
+use crate::{App, ServiceError, Tenant};
 
 type Result<T> = std::result::Result<T, ServiceError>;
 
@@ -15,7 +16,7 @@ pub async fn list_sessions(
     State(app): State<Arc<App>>,
     Extension(tenant): Extension<Tenant>,
 ) -> Result<Json<serde_json::Value>> {
-    let sessions = app.clone().exec.blocking(Work::Bulk, move || app.sessions_of(&tenant)).await?;
+    let sessions = calls::sessions_of(&app, tenant).await?;
     Ok(Json(json!({"sessions": sessions})))
 }
 
@@ -23,9 +24,8 @@ pub async fn get_session(
     State(app): State<Arc<App>>,
     Extension(tenant): Extension<Tenant>,
     Path(id): Path<String>,
-) -> Result<Json<super::SessionView>> {
-    // the session's lock is a blocking one: taken on the pool, never on the executor
-    Ok(Json(app.clone().exec.blocking(Work::Decision, move || app.view(&tenant, &id)).await?))
+) -> Result<Json<crate::SessionView>> {
+    Ok(Json(calls::view(&app, tenant, id).await?))
 }
 
 pub async fn get_forecast(
@@ -33,7 +33,7 @@ pub async fn get_forecast(
     Extension(tenant): Extension<Tenant>,
     Path(id): Path<String>,
 ) -> Result<Json<mrta_core::fleet::Forecast>> {
-    let forecast = app.clone().exec.blocking(Work::Bulk, move || app.forecast(&tenant, &id)).await?;
+    let forecast = calls::forecast(&app, tenant, id).await?;
     Ok(Json(Arc::unwrap_or_clone(forecast)))
 }
 
@@ -41,14 +41,14 @@ pub async fn get_routes(
     State(app): State<Arc<App>>,
     Extension(tenant): Extension<Tenant>,
     Path(id): Path<String>,
-) -> Result<Json<super::Routes>> {
-    Ok(Json(app.clone().exec.blocking(Work::Decision, move || app.routes(&tenant, &id)).await?))
+) -> Result<Json<crate::Routes>> {
+    Ok(Json(calls::routes(&app, tenant, id).await?))
 }
 
 pub async fn get_session_map(
     State(app): State<Arc<App>>,
     Extension(tenant): Extension<Tenant>,
     Path(id): Path<String>,
-) -> Result<Json<super::served::SessionMap>> {
-    Ok(Json(app.clone().exec.blocking(Work::Decision, move || app.session_map(&tenant, &id)).await?))
+) -> Result<Json<crate::SessionMap>> {
+    Ok(Json(calls::session_map(&app, tenant, id).await?))
 }

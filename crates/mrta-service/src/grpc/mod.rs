@@ -8,9 +8,10 @@ use std::time::Instant;
 use tokio_stream::{Stream, StreamExt};
 use tonic::{Request, Response, Status, Streaming};
 
-use super::{App, ServiceError, Tenant, Weighed, Work, metrics};
 use crate::api::v1::Received;
-use crate::api::v1::grpc::{InstanceCall, assignments};
+use crate::api::v1::grpc::assignments;
+use crate::core::calls::{self, InstanceCall};
+use crate::{App, ServiceError, Tenant, metrics};
 
 use crate::proto as pb;
 use pb::allocator_server::{Allocator, AllocatorServer};
@@ -47,20 +48,14 @@ fn counted<T>(result: Result<T, ServiceError>) -> Result<T, ServiceError> {
     result
 }
 
-/// One unit of gRPC work (a call, or one event of a stream) through [`super::Exec::call`]: a
-/// slot of limits.concurrency shared with REST, or RESOURCE_EXHAUSTED at once; then the work off
-/// the executor within limits.request_timeout_ms (DEADLINE_EXCEEDED past it); counted.
-async fn guarded<T: Send + 'static>(
-    app: &Arc<App>,
-    parsed: Result<impl FnOnce(&App) -> Result<T, ServiceError> + Send + 'static, ServiceError>,
-    work: Work,
+/// One unit of gRPC work (a call, or one event of a stream) through [`crate::Exec::answer`]:
+/// a slot of limits.concurrency shared with REST, or RESOURCE_EXHAUSTED at once; then the call
+/// within limits.request_timeout_ms (DEADLINE_EXCEEDED past it); counted.
+async fn answered<T>(
+    app: &App,
+    call: impl Future<Output = Result<T, ServiceError>>,
 ) -> Result<T, ServiceError> {
-    let worker = app.clone();
-    let result = match parsed {
-        Ok(f) => app.exec.call(work, move || f(&worker)).await,
-        Err(e) => Err(e),
-    };
-    counted(result)
+    counted(app.exec.answer(call).await)
 }
 
 /// The tenant the interceptor ([`routes`]) found for the call.
@@ -74,17 +69,13 @@ type ReplyStream = Pin<Box<dyn Stream<Item = Result<pb::EventReply, Status>> + S
 impl Allocator for Grpc {
     async fn solve(&self, request: Request<pb::SolveRequest>) -> Result<Response<pb::Schedule>, Status> {
         let tenant = tenant_of(&request)?;
-        let budget = self.app.config.limits.search_budget(request.get_ref().budget_ms, Instant::now());
-        let weigh = budget
-            .and_then(|budget| Ok((budget, InstanceCall::try_from(request.into_inner())?)))
-            .map(|(search, c)| {
-                move |app: &App| {
-                    Ok(Weighed { search, ..app.weigh(&tenant, &c.map_id, c.policy, c.seed, c.spec)? })
-                }
-            });
-        let w = guarded(&self.app, weigh, Work::Decision).await?;
-        let (s, report) =
-            guarded(&self.app, Ok(move |app: &App| app.solve(app.prepare(w)?)), Work::Bulk).await?;
+        let arrived = Instant::now();
+        let r = request.into_inner();
+        let decode = move |app: &App, _: &Tenant| {
+            let search = app.config.limits.search_budget(r.budget_ms, arrived)?;
+            Ok(InstanceCall { search, ..InstanceCall::try_from(r)? })
+        };
+        let (s, report) = answered(&self.app, calls::solve(&self.app, tenant, decode)).await?;
         Ok(Response::new(pb::Schedule { search: report.map(pb::SearchReport::from), ..s.into() }))
     }
 
@@ -93,19 +84,14 @@ impl Allocator for Grpc {
         request: Request<pb::SolveRequest>,
     ) -> Result<Response<pb::SessionCreated>, Status> {
         let tenant = tenant_of(&request)?;
-        if request.get_ref().budget_ms.is_some() {
-            let why = "only Solve takes a search budget";
-            return Err(ServiceError::invalid("budget_ms", why).into());
-        }
-        let weigh = InstanceCall::try_from(request.into_inner()).map(|c| {
-            move |app: &App| {
-                app.admit_session(&tenant)?;
-                app.weigh(&tenant, &c.map_id, c.policy, c.seed, c.spec)
+        let r = request.into_inner();
+        let decode = move |_: &App, _: &Tenant| {
+            if r.budget_ms.is_some() {
+                return Err(ServiceError::invalid("budget_ms", "only Solve takes a search budget"));
             }
-        });
-        let w = guarded(&self.app, weigh, Work::Decision).await?;
-        let c =
-            guarded(&self.app, Ok(move |app: &App| app.create_session(app.prepare(w)?)), Work::Bulk).await?;
+            InstanceCall::try_from(r)
+        };
+        let c = answered(&self.app, calls::create_session(&self.app, tenant, decode)).await?;
         Ok(Response::new(pb::SessionCreated {
             id: c.id,
             map_id: c.map_id,
@@ -120,8 +106,8 @@ impl Allocator for Grpc {
     ) -> Result<Response<pb::SessionForecast>, Status> {
         let tenant = tenant_of(&request)?;
         let id = request.into_inner().session_id;
-        let f = guarded(&self.app, Ok(move |app: &App| app.forecast(&tenant, &id)), Work::Bulk).await?;
-        Ok(Response::new(std::sync::Arc::unwrap_or_clone(f).into()))
+        let f = answered(&self.app, calls::forecast(&self.app, tenant, id)).await?;
+        Ok(Response::new(Arc::unwrap_or_clone(f).into()))
     }
 
     type StreamStream = ReplyStream;
@@ -152,9 +138,13 @@ impl Allocator for Grpc {
                     Ok(e) => {
                         let id = e.session_id.clone();
                         let tenant = tenant.clone();
-                        let job = Received::try_from(e)
-                            .map(|r| move |app: &App| app.event(&tenant, &r.session_id, r.event_id, r.event));
-                        let result = guarded(&app, job, Work::Decision).await;
+                        let result = match Received::try_from(e) {
+                            Ok(r) => {
+                                let call = calls::event(&app, tenant, r.session_id, r.event_id, r.event);
+                                answered(&app, call).await
+                            }
+                            Err(e) => counted(Err(e)),
+                        };
                         Ok(match result {
                             Ok(a) => {
                                 pb::EventReply { session_id: id, assignments: assignments(&a), error: None }

@@ -9,20 +9,20 @@ use axum::http::{HeaderValue, header};
 use axum::response::{IntoResponse, Redirect, Response};
 use axum::routing::get;
 
-use super::ServiceError;
+use crate::ServiceError;
 
 /// The page's routes (not API routes: no key, no slot; what they serve is static).
 pub const UI_ROUTES: [&str; 4] = ["/ui", "/ui/", "/ui/sessions/{id}", "/ui/assets/{file}"];
 
-const INDEX: &str = include_str!("../../../ui/index.html");
-const SESSION: &str = include_str!("../../../ui/session.html");
+const INDEX: &str = include_str!("../../../../ui/index.html");
+const SESSION: &str = include_str!("../../../../ui/session.html");
 
 /// The assets, by name, with their media types.
 const ASSETS: [(&str, &str, &str); 4] = [
-    ("mrta.css", "text/css; charset=utf-8", include_str!("../../../ui/mrta.css")),
-    ("api.js", "text/javascript; charset=utf-8", include_str!("../../../ui/api.js")),
-    ("list.js", "text/javascript; charset=utf-8", include_str!("../../../ui/list.js")),
-    ("session.js", "text/javascript; charset=utf-8", include_str!("../../../ui/session.js")),
+    ("mrta.css", "text/css; charset=utf-8", include_str!("../../../../ui/mrta.css")),
+    ("api.js", "text/javascript; charset=utf-8", include_str!("../../../../ui/api.js")),
+    ("list.js", "text/javascript; charset=utf-8", include_str!("../../../../ui/list.js")),
+    ("session.js", "text/javascript; charset=utf-8", include_str!("../../../../ui/session.js")),
 ];
 
 pub fn routes<S: Clone + Send + Sync + 'static>() -> Router<S> {

@@ -3,8 +3,8 @@
 
 use serde::de::{Deserialize, Deserializer, MapAccess, SeqAccess, Visitor};
 
-use super::ServiceError;
-use super::error::path_error;
+use crate::ServiceError;
+use crate::error::path_error;
 
 /// Parses a JSON body, naming the path of the offending field (`tasks[3].deadline`).
 pub fn parse_json<T: serde::de::DeserializeOwned>(body: &[u8]) -> Result<T, ServiceError> {

@@ -1,0 +1,345 @@
+//! The service's core, which both transports call: maps, sessions, solves, admission and the
+//! cores. [`App`] owns everything shared: maps, the distance-field cache, the policy catalog,
+//! the sessions, and [`Exec`] (admission, the request timeout and the blocking pool). A
+//! session's semantics are the library's [`mrta_core::session::Session`]; this adds serving.
+
+mod admission;
+pub mod auth;
+pub(crate) mod budget;
+pub mod calls;
+mod durable;
+mod events;
+mod exec;
+mod held;
+pub(crate) mod maps;
+pub(crate) mod quota;
+mod reads;
+mod served;
+mod watch;
+
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+pub use auth::{Auth, KeyRing, Tenant};
+pub use budget::{MemoryBudget, MemoryBytes, MemoryConfig, footprint};
+pub use exec::{Exec, Work};
+pub use maps::{MapEntry, MapInfo, MapRegistry};
+use mrta_core::fleet::Assignment;
+pub use quota::{MapUsage, QuotaConfig, Quotas, TenantQuota};
+pub use reads::Routes;
+use served::Identity;
+pub use served::{Served, SessionMap, SessionView};
+pub use watch::{Change, Message, Viewer, Watchers};
+
+use crate::{Limits, ServiceConfig, ServiceError, metrics, tls};
+
+use held::{Held, HeldSessions};
+use mrta_core::map::{DistanceCache, MapLimits};
+use mrta_core::policy::{Catalog, SearchReport, anytime_solve, run_episode};
+use mrta_core::problem::{Instance, InstanceSpec};
+use mrta_core::sim::Schedule;
+use mrta_store::{SessionRecord, Store, now_ms, redact};
+
+/// The bundled model the service decides with when a request names no policy.
+pub const DEFAULT_POLICY: &str = "e2an-basic";
+
+/// What creating a session answers (its wire shapes: [`api::v1`]).
+#[derive(Debug, Clone)]
+pub struct SessionCreated {
+    pub id: String,
+    pub map_id: String,
+    pub policy: String,
+    pub assignments: Vec<Assignment>,
+}
+
+/// Everything the handlers share.
+pub struct App {
+    pub config: ServiceConfig,
+    pub maps: MapRegistry,
+    pub cache: DistanceCache,
+    pub catalog: Catalog,
+    /// Admission, the request timeout and the blocking pool, for both transports.
+    pub exec: Exec,
+    /// Who each request comes from.
+    pub auth: Auth,
+    /// The certificate both transports serve, when TLS is on.
+    pub tls: Option<tls::Tls>,
+    /// The sessions this process holds: all of them without a store; with one, a cache of
+    /// the stored sessions (a miss restores the session from its log).
+    sessions: HeldSessions,
+    /// What work in flight may take (memory.in_flight_mb, memory.request_mb).
+    pub budget: MemoryBudget,
+    pub quotas: Quotas,
+    /// Where sessions and maps are kept (none: `--store memory`).
+    store: Option<Store>,
+    /// The runtime that store calls run on, from blocking jobs.
+    runtime: tokio::runtime::Handle,
+    /// Map changes one at a time, so the store's head follows the registry's.
+    map_writes: Mutex<()>,
+    /// Whether the service is ready (a map is registered), for gRPC health to follow.
+    ready: tokio::sync::watch::Sender<bool>,
+    /// Who watches which session, for the changes this process accepts.
+    pub watchers: Watchers,
+}
+
+/// A request for an instance, checked and weighed (its memory reserved) but not yet built:
+/// the instance JSON with `map_id` in place of `map`, an optional policy name and seed.
+pub struct Weighed {
+    pub tenant: Tenant,
+    pub map: Arc<MapEntry>,
+    /// The policy that runs: the one asked for, or the default for the instance.
+    pub policy: String,
+    pub seed: u64,
+    /// The instance as asked for, which a store keeps.
+    pub spec: InstanceSpec,
+    /// What it takes, reserved from the budget until the request ends.
+    pub footprint: budget::Footprint,
+    pub memory: budget::Hold,
+    /// A solve's search budget (`budget_ms`, counting from the request's arrival): `None`
+    /// runs the policy once.
+    pub search: Option<mrta_core::policy::Budget>,
+}
+
+/// A weighed request with its instance built (its distances computed).
+pub struct InstanceRequest {
+    pub weighed: Weighed,
+    pub instance: Instance,
+}
+
+impl App {
+    /// Registers the maps folder, opens the models folder and the store (bringing the schema
+    /// up to date and registering the maps kept there), and starts expiring idle sessions.
+    pub async fn open(config: ServiceConfig) -> Result<Arc<Self>, String> {
+        let maps = MapRegistry::default();
+        let n = maps.load_dir(&config.maps_dir, config.map_limits())?;
+        tracing::info!(maps = n, dir = %config.maps_dir.display(), "maps registered");
+        let store = match config.store.as_str() {
+            "memory" => None,
+            url => Some(Store::open(url).await.map_err(|e| e.to_string())?),
+        };
+        let catalog = Catalog::new(&config.models_dir, config.device, config.batch, DEFAULT_POLICY);
+        tracing::info!(
+            default_policy = catalog.default_policy(),
+            provider = catalog.provider(),
+            "policies ready"
+        );
+        let ttl = Duration::from_secs(config.session_ttl_s.max(1));
+        let memory = config.check_fit()?;
+        let bundled = maps.bytes();
+        if bundled > memory.maps {
+            let (dir, mib) = (config.maps_dir.display(), |b: u64| b.div_ceil(1 << 20));
+            return Err(format!(
+                "the maps of {dir} keep {} MiB, more than memory.maps_mb {}",
+                mib(bundled),
+                mib(memory.maps)
+            ));
+        }
+        config.quotas.check()?;
+        let mut app = Self {
+            sessions: HeldSessions::new(ttl, memory.sessions),
+            budget: MemoryBudget::new(memory),
+            quotas: Quotas::new(config.quotas.clone()),
+            cache: DistanceCache::new(config.cache_mb << 20),
+            maps,
+            catalog,
+            exec: Exec::new(&config.limits),
+            auth: Auth::from_config(&config)?,
+            tls: config.tls()?,
+            store: None,
+            runtime: tokio::runtime::Handle::current(),
+            map_writes: Mutex::default(),
+            ready: tokio::sync::watch::Sender::new(false),
+            watchers: Watchers::new(config.limits.viewers, config.limits.watch_buffer),
+            config,
+        };
+        if let Some(store) = store {
+            let uploaded = durable::sync_maps(&app, &store).await.map_err(|e| e.to_string())?;
+            let sessions = store.session_count(None).await.map_err(|e| e.to_string())?;
+            tracing::info!(store = %redact(&app.config.store), uploaded_maps = uploaded, sessions, "store open");
+            app.store = Some(store);
+        }
+        app.ready.send_replace(app.ready());
+        let app = Arc::new(app);
+        if app.store.is_some() {
+            tokio::spawn(durable::expire_sessions(Arc::downgrade(&app), ttl));
+        }
+        if !app.auth.is_open() {
+            KeyRing::watch(Arc::downgrade(&app));
+        }
+        Ok(app)
+    }
+
+    /// Ready to serve: at least one map is registered (`/readyz` 200, gRPC health SERVING).
+    pub fn ready(&self) -> bool {
+        !self.maps.is_empty()
+    }
+
+    /// Readiness as it changes.
+    pub fn watch_ready(&self) -> tokio::sync::watch::Receiver<bool> {
+        self.ready.subscribe()
+    }
+
+    /// Registers an uploaded map (see [`MapRegistry::upload`]); the service may become ready.
+    pub fn upload_map(
+        &self,
+        tenant: &Tenant,
+        id: Option<&str>,
+        text: &str,
+    ) -> Result<(Arc<MapEntry>, bool), ServiceError> {
+        let admit = |grid: &mrta_core::map::Grid| self.admit_map(tenant, grid);
+        let (entry, created) = self.maps.upload(tenant, id, text, self.config.map_limits(), admit)?;
+        self.store_upload(&entry)?;
+        self.ready.send_replace(self.ready());
+        Ok((entry, created))
+    }
+
+    /// Checks `spec` against the map `map_id` and the limits, and reserves its memory: cheap,
+    /// so a request the budget cannot take is refused before it waits for a core.
+    pub fn weigh(
+        &self,
+        tenant: &Tenant,
+        map_id: &str,
+        policy: Option<String>,
+        seed: u64,
+        spec: InstanceSpec,
+    ) -> Result<Weighed, ServiceError> {
+        let map = self.map(tenant, map_id)?;
+        let limits = &self.config.limits;
+        for (what, n, limit) in
+            [("robots", spec.robots.len(), limits.robots), ("tasks", spec.tasks.len(), limits.tasks)]
+        {
+            if n > limit {
+                return Err(ServiceError::TooLarge {
+                    message: format!("{what}: {n} {what}, at most {limit} (limits.{what})"),
+                });
+            }
+        }
+        // a policy that cannot serve the instance is refused at once, and so is an instance
+        // that needs more memory than it may take
+        let policy = self.catalog.choose(policy.as_deref(), spec.payload_types)?;
+        let (footprint, memory) = self.reserve(&spec, &map, &policy)?;
+        Ok(Weighed { tenant: tenant.clone(), map, policy, seed, spec, footprint, memory, search: None })
+    }
+
+    /// Builds a weighed request's instance: its distances (blocking, the bulk of the work).
+    pub fn prepare(&self, weighed: Weighed) -> Result<InstanceRequest, ServiceError> {
+        let routing = weighed.map.routing(weighed.spec.connectivity);
+        let instance = Instance::new(weighed.spec.clone(), routing, &self.cache)?;
+        Ok(InstanceRequest { weighed, instance })
+    }
+
+    /// Runs the simulator to the end (blocking: call it off the async executor); with a
+    /// search budget, the best schedule found in it ([`anytime_solve`]) and how it was found.
+    pub fn solve(&self, req: InstanceRequest) -> Result<(Schedule, Option<SearchReport>), ServiceError> {
+        let w = &req.weighed;
+        let (name, mut policy) = self.catalog.build(Some(&w.policy), w.seed)?;
+        let span = tracing::info_span!("solve", map = %w.map.id, policy = %name);
+        let _enter = span.enter();
+        let (schedule, search) = match w.search {
+            None => (run_episode(&req.instance, policy.as_mut())?, None),
+            Some(budget) => {
+                let guide = || Ok::<_, ServiceError>(self.catalog.build(Some(&w.policy), w.seed)?.1);
+                let (schedule, report) = anytime_solve(&req.instance, policy.as_mut(), guide, budget)?;
+                (schedule, Some(report))
+            }
+        };
+        schedule
+            .validate(&req.instance)
+            .map_err(|e| ServiceError::Internal(format!("schedule invalid: {e}")))?;
+        Ok((schedule, search))
+    }
+
+    /// Creates a session and hands out the first assignments (blocking).
+    pub fn create_session(&self, req: InstanceRequest) -> Result<SessionCreated, ServiceError> {
+        let InstanceRequest { weighed: w, instance } = req;
+        let (name, policy) = self.catalog.build(Some(&w.policy), w.seed)?;
+        let id = served::new_id()?;
+        let span = tracing::info_span!("session", session = %id, policy = %name);
+        let _enter = span.enter();
+        let who = Identity {
+            id: id.clone(),
+            tenant: w.tenant.clone(),
+            map: w.map.clone(),
+            policy_name: name.clone(),
+        };
+        let (session, assignments) = Served::start(who, instance, policy, &self.config.limits)?;
+        let record = SessionRecord {
+            id: id.clone(),
+            tenant: w.tenant.name().to_string(),
+            map_id: w.map.id.clone(),
+            map_revision: w.map.revision(),
+            policy: name.clone(),
+            model_sha256: self.catalog.model_sha256(&name),
+            seed: w.seed,
+            spec: InstanceSpec { map: w.map.id.clone(), ..w.spec },
+            first: assignments.clone(),
+            created_ms: now_ms(),
+        };
+        self.add_session(session, record, w.footprint.resident)?;
+        tracing::info!(assignments = assignments.len(), "session created");
+        let map_id = w.map.public_id().to_string();
+        Ok(SessionCreated { id, map_id, policy: name, assignments })
+    }
+
+    /// Whether `session` is still the copy this process serves (it is dropped, under its
+    /// lock, when it went stale).
+    fn holds(&self, id: &str, session: &Arc<Held>) -> bool {
+        self.sessions.get(id).is_some_and(|held| Arc::ptr_eq(&held, session))
+    }
+
+    /// Session `id`'s lock. A decision that panicked (a bug) left its state half-changed: the
+    /// session is dropped rather than served wrong.
+    fn lock<'a>(
+        &self,
+        id: &str,
+        session: &'a Mutex<Served>,
+    ) -> Result<std::sync::MutexGuard<'a, Served>, ServiceError> {
+        session.lock().map_err(|_| {
+            self.sessions.invalidate(id);
+            ServiceError::Internal(format!("session {id} was dropped after a failed decision"))
+        })
+    }
+
+    /// Session `id`, restored from the store when this process does not hold it (once, however
+    /// many requests ask at the same moment).
+    pub fn session(&self, id: &str) -> Result<Arc<Held>, ServiceError> {
+        if let Some(held) = self.sessions.get(id) {
+            return Ok(held);
+        }
+        if self.store.is_none() {
+            return Err(ServiceError::NotFound { what: "session", id: id.to_string() });
+        }
+        let restore = || self.restore(id).map(|(s, bytes)| Held::new(s, bytes));
+        self.sessions.get_or_load(id, restore).map_err(ServiceError::shared)
+    }
+
+    /// Forgets session `id`, in the store too (blocking).
+    pub fn remove_session(&self, tenant: &Tenant, id: &str) -> Result<(), ServiceError> {
+        let session = self.session(id)?;
+        self.lock(id, &session.session)?.owned_by(tenant)?;
+        // the store first: a request meanwhile finds the held copy, and once that is gone,
+        // nothing to restore it from
+        let stored = self.unstore_session(id)?;
+        self.watchers.close(id);
+        if self.sessions.remove(id) || stored {
+            Ok(())
+        } else {
+            Err(ServiceError::NotFound { what: "session", id: id.to_string() })
+        }
+    }
+
+    pub fn session_count(&self) -> u64 {
+        self.sessions.count()
+    }
+
+    /// Bytes the sessions held in memory keep.
+    pub fn session_bytes(&self) -> u64 {
+        self.sessions.bytes()
+    }
+}
+
+impl ServiceConfig {
+    pub fn map_limits(&self) -> MapLimits {
+        MapLimits { max_width: self.limits.map_side, max_height: self.limits.map_side }
+    }
+}
