@@ -125,6 +125,8 @@ pub struct Server {
     pub base: String,
     pub grpc: String,
     pub agent: ureq::Agent,
+    /// The server's core, to wait on what no request can ask (a transport's open connections).
+    pub app: std::sync::Arc<App>,
     stop: Option<tokio::sync::oneshot::Sender<()>>,
     thread: Option<std::thread::JoinHandle<()>>,
 }
@@ -151,7 +153,7 @@ pub fn spawn(tweak: impl FnOnce(&mut ServiceConfig)) -> Server {
             let app = App::open(config).await.expect("app starts");
             let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
             let grpc = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
-            addr_tx.send((listener.local_addr().unwrap(), grpc.local_addr().unwrap())).unwrap();
+            addr_tx.send((listener.local_addr().unwrap(), grpc.local_addr().unwrap(), app.clone())).unwrap();
             mrta_service::serve(listener, Some(grpc), app, async {
                 let _ = stopped.await;
             })
@@ -159,12 +161,13 @@ pub fn spawn(tweak: impl FnOnce(&mut ServiceConfig)) -> Server {
             .unwrap();
         });
     });
-    let (addr, grpc) = addr_rx.recv().unwrap();
+    let (addr, grpc, app) = addr_rx.recv().unwrap();
     let agent = agent();
     Server {
         base: format!("http://{addr}"),
         grpc: format!("http://{grpc}"),
         agent,
+        app,
         stop: Some(stop),
         thread: Some(thread),
     }

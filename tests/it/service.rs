@@ -334,7 +334,9 @@ fn slow_bodies_hold_no_slot_and_time_out() {
             c
         })
         .collect();
-    std::thread::sleep(std::time::Duration::from_millis(300));
+    crate::helpers::wait_until("the stalled clients are connected", || s.app.connections.open().0 >= 100);
+    let open = s.metric("mrta_connections_open{transport=\"http\"}");
+    assert!(open >= 101.0, "the gauge counts them and the metrics request's own: {open}");
     // everyone else is served: a body route and a read
     let (body, _) = instance("maze-100-c10", 2, 6, 4);
     assert_eq!(s.post("/v1/solve", &with(body, "policy", json!("edf"))).status, 200, "a solve beside them");
@@ -359,6 +361,7 @@ fn headers_that_never_finish_are_cut_off_and_open_connections_are_capped() {
     });
     let addr = s.base.trim_start_matches("http://").to_string();
     // headers begun and never ended: the server closes the connection after the timeout
+    let before = s.app.connections.open().0;
     let mut half = std::net::TcpStream::connect(&addr).unwrap();
     half.write_all(b"GET /v1/policies HTTP/1.1\r\nhost: x\r\n").unwrap();
     half.set_read_timeout(Some(Duration::from_secs(10))).unwrap();
@@ -369,11 +372,11 @@ fn headers_that_never_finish_are_cut_off_and_open_connections_are_capped() {
     assert!(n == 0 || answer.starts_with("HTTP/1.1 408"), "{answer}");
     assert!(started.elapsed() < Duration::from_secs(5), "closed after {:?}", started.elapsed());
     drop(half);
-    std::thread::sleep(Duration::from_millis(100));
+    crate::helpers::wait_until("the cut-off connection is gone", || s.app.connections.open().0 <= before);
 
     // three connections that say nothing take every slot; a fourth client waits
     let idle: Vec<_> = (0..3).map(|_| std::net::TcpStream::connect(&addr).unwrap()).collect();
-    std::thread::sleep(Duration::from_millis(100));
+    crate::helpers::wait_until("the idle connections are accepted", || s.app.connections.open().0 == 3);
     let quick = ureq::Agent::config_builder()
         .http_status_as_error(false)
         .timeout_global(Some(Duration::from_millis(300)))

@@ -7,6 +7,7 @@
 use std::net::SocketAddr;
 use std::pin::Pin;
 use std::sync::Arc;
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::task::{Context, Poll};
 use std::time::Duration;
 
@@ -17,10 +18,51 @@ use tokio::net::{TcpListener, TcpStream};
 use tokio::sync::{OwnedSemaphorePermit, Semaphore, watch};
 use tower::ServiceExt;
 
+/// One transport's cap on open connections, and how many are open (the acceptor takes a
+/// permit before it waits for the next connection, so the permits alone would count one more).
+#[derive(Clone)]
+pub struct Cap {
+    permits: Arc<Semaphore>,
+    open: Arc<AtomicUsize>,
+}
+
+impl Cap {
+    fn new(limit: usize) -> Self {
+        Self { permits: Arc::new(Semaphore::new(limit.max(1))), open: Arc::default() }
+    }
+}
+
+/// The open-connection caps of both transports (limits.connections each).
+pub struct Connections {
+    pub http: Cap,
+    pub grpc: Cap,
+}
+
+impl Connections {
+    pub fn new(limit: usize) -> Self {
+        Self { http: Cap::new(limit), grpc: Cap::new(limit) }
+    }
+
+    /// Connections open now: REST's, gRPC's.
+    pub fn open(&self) -> (usize, usize) {
+        (self.http.open.load(Ordering::Relaxed), self.grpc.open.load(Ordering::Relaxed))
+    }
+}
+
+/// An open connection, counted while it lives.
+struct Counted(Arc<AtomicUsize>);
+
+impl Drop for Counted {
+    fn drop(&mut self) {
+        self.0.fetch_sub(1, Ordering::Relaxed);
+    }
+}
+
 /// A connection that holds one of the open-connection permits while it lives.
 pub struct Capped<T> {
     io: T,
     _permit: OwnedSemaphorePermit,
+    _open: Counted,
 }
 
 impl<T: AsyncRead + Unpin> AsyncRead for Capped<T> {
@@ -57,13 +99,14 @@ impl<T: tonic::transport::server::Connected> tonic::transport::server::Connected
 }
 
 /// The next connection once a permit is free.
-async fn accept(listener: &TcpListener, cap: &Arc<Semaphore>) -> (Capped<TcpStream>, SocketAddr) {
-    let permit = cap.clone().acquire_owned().await.expect("the connection cap is never closed");
+async fn accept(listener: &TcpListener, cap: &Cap) -> (Capped<TcpStream>, SocketAddr) {
+    let permit = cap.permits.clone().acquire_owned().await.expect("the connection cap is never closed");
     loop {
         match listener.accept().await {
             Ok((io, addr)) => {
                 let _ = io.set_nodelay(true);
-                return (Capped { io, _permit: permit }, addr);
+                cap.open.fetch_add(1, Ordering::Relaxed);
+                return (Capped { io, _permit: permit, _open: Counted(cap.open.clone()) }, addr);
             }
             // out of file descriptors, a reset before accept: wait a moment, go on
             Err(e) => {
@@ -77,7 +120,7 @@ async fn accept(listener: &TcpListener, cap: &Arc<Semaphore>) -> (Capped<TcpStre
 /// gRPC's incoming connections, capped like REST's.
 pub fn incoming(
     listener: TcpListener,
-    cap: Arc<Semaphore>,
+    cap: Cap,
 ) -> tokio_stream::wrappers::ReceiverStream<std::io::Result<Capped<TcpStream>>> {
     let (tx, rx) = tokio::sync::mpsc::channel(1);
     tokio::spawn(async move {
@@ -99,7 +142,7 @@ pub fn incoming(
 pub async fn serve_http(
     listener: TcpListener,
     router: axum::Router,
-    (cap, header_timeout): (Arc<Semaphore>, Duration),
+    (cap, header_timeout): (Cap, Duration),
     tls: Option<tokio_rustls::TlsAcceptor>,
     mut stopped: watch::Receiver<bool>,
 ) -> std::io::Result<()> {

@@ -46,6 +46,8 @@ pub struct Gauges {
     pub memory_sessions: u64,
     pub memory_maps: u64,
     pub cache: mrta_core::map::CacheStats,
+    /// Connections open now, REST's and gRPC's (each at most limits.connections).
+    pub connections: (usize, usize),
     pub provider: &'static str,
     pub default_policy: String,
 }
@@ -108,6 +110,14 @@ pub fn render(g: &Gauges) -> String {
     ] {
         let _ = writeln!(out, "# HELP {name} {help}\n# TYPE {name} counter\n{name} {v}");
     }
+    let (http, grpc) = g.connections;
+    let _ = writeln!(
+        out,
+        "# HELP mrta_connections_open Connections open now, per transport (limits.connections each).\n\
+         # TYPE mrta_connections_open gauge\n\
+         mrta_connections_open{{transport=\"http\"}} {http}\n\
+         mrta_connections_open{{transport=\"grpc\"}} {grpc}"
+    );
     let _ = writeln!(
         out,
         "# HELP mrta_inference_info The default policy and the execution provider its model runs on."

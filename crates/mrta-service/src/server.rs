@@ -34,20 +34,18 @@ pub async fn serve(
             tokio::time::sleep(grace).await;
         }
     };
-    let (connections, header_timeout) =
-        (app.config.limits.connections.max(1), app.config.limits.header_timeout());
-    let cap = move || Arc::new(tokio::sync::Semaphore::new(connections));
+    let header_timeout = app.config.limits.header_timeout();
     let rest_tls = app.tls.as_ref().map(|t| t.acceptor.clone());
     let rest = listen::serve_http(
         http,
         http::router(app.clone()),
-        (cap(), header_timeout),
+        (app.connections.http.clone(), header_timeout),
         rest_tls,
         stopped.clone(),
     );
     let servers = async move {
         let Some(grpc) = grpc else { return rest.await };
-        let incoming = listen::incoming(grpc, cap());
+        let incoming = listen::incoming(grpc, app.connections.grpc.clone());
         let routes = grpc::routes(app.clone(), stopped.clone()).await.map_err(std::io::Error::other)?;
         let mut builder = tonic::transport::Server::builder();
         if let Some(tls) = &app.tls {

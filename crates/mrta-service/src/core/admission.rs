@@ -77,7 +77,7 @@ impl App {
                 return Err(ServiceError::Exhausted { message, retry_after_s: 5 });
             }
         }
-        self.sessions.insert(session.id.clone(), Held::new(session, bytes));
+        self.sessions.insert(session.who.id.clone(), Held::new(session, bytes));
         Ok(())
     }
 }

@@ -167,11 +167,11 @@ impl App {
         };
         // the tenant's own map: its upload, or the copy of a bundled map it changed (perhaps
         // on another replica)
-        let key = match session.map.is_shared() {
-            true => tenant_key(&session.tenant, session.map.public_id()),
-            false => session.map.id.clone(),
+        let key = match session.who.map.is_shared() {
+            true => tenant_key(&session.who.tenant, session.who.map.public_id()),
+            false => session.who.map.id.clone(),
         };
-        let (seq, head) = self.wait(store.latest(&session.id, &key))?;
+        let (seq, head) = self.wait(store.latest(&session.who.id, &key))?;
         if let Some(head) = head
             && self.maps.get(&key).is_none_or(|m| m.revision() != head)
         {

@@ -78,10 +78,10 @@ impl App {
         event_id: Option<&str>,
         event: Event,
     ) -> Result<Option<Vec<Assignment>>, ServiceError> {
-        let span = tracing::info_span!("event", session = %s.id, policy = %s.policy_name);
+        let span = tracing::info_span!("event", session = %s.who.id, policy = %s.who.policy_name);
         let _enter = span.enter();
         let connectivity = s.session.fleet().instance().connectivity;
-        let mut map = SharedMap { app: self, tenant: &s.tenant, entry: s.map.clone(), connectivity };
+        let mut map = SharedMap { app: self, tenant: &s.who.tenant, entry: s.who.map.clone(), connectivity };
         let entry = match s.session.handle(event_id, event, &mut map, &self.cache, &mut s.policy) {
             Ok(Handled::Accepted(entry)) => entry,
             Ok(Handled::Repeat(reply)) => {
@@ -91,26 +91,26 @@ impl App {
             Err(e) => {
                 if self.store.is_some() && matches!(e, ServiceError::Internal(_)) {
                     // a decision that failed half-way: the stored session is the one to serve
-                    self.sessions.invalidate(&s.id);
+                    self.sessions.invalidate(&s.who.id);
                 }
                 return Err(e);
             }
         };
-        s.map = map.entry;
-        match self.store_event(&s.id, &entry) {
+        s.who.map = map.entry;
+        match self.store_event(&s.who.id, &entry) {
             Ok(true) => {}
             // another replica went first: this copy is stale
             Ok(false) => {
-                self.sessions.invalidate(&s.id);
+                self.sessions.invalidate(&s.who.id);
                 return Ok(None);
             }
             Err(e) => {
-                self.sessions.invalidate(&s.id);
+                self.sessions.invalidate(&s.who.id);
                 return Err(e);
             }
         }
         let (seq, event, reply) = (entry.seq, entry.event, entry.reply);
-        self.watchers.publish(&s.id, || Change { seq, event, assignments: reply.clone() });
+        self.watchers.publish(&s.who.id, || Change { seq, event, assignments: reply.clone() });
         Ok(Some(reply))
     }
 }

@@ -19,7 +19,7 @@ pub struct Held {
 
 impl Held {
     pub fn new(session: Served, bytes: u64) -> Arc<Self> {
-        let tenant = session.tenant.name().to_string();
+        let tenant = session.who.tenant.name().to_string();
         Arc::new(Self { tenant, kib: kib(bytes), session: Mutex::new(session) })
     }
 }

@@ -80,6 +80,8 @@ pub struct App {
     ready: tokio::sync::watch::Sender<bool>,
     /// Who watches which session, for the changes this process accepts.
     pub watchers: Watchers,
+    /// The open-connection caps of both transports.
+    pub connections: crate::listen::Connections,
 }
 
 /// A request for an instance, checked and weighed (its memory reserved) but not yet built:
@@ -150,6 +152,7 @@ impl App {
             map_writes: Mutex::default(),
             ready: tokio::sync::watch::Sender::new(false),
             watchers: Watchers::new(config.limits.viewers, config.limits.watch_buffer),
+            connections: crate::listen::Connections::new(config.limits.connections),
             config,
         };
         if let Some(store) = store {

@@ -72,7 +72,7 @@ impl App {
     pub fn forecast(&self, tenant: &Tenant, id: &str) -> Result<Arc<Forecast>, ServiceError> {
         let (seq, work) = self.on_current(tenant, id, |s| {
             let kept = s.forecast.as_ref().filter(|(seq, _)| *seq == s.seq()).map(|(_, f)| f.clone());
-            Ok(Some((s.seq(), kept.ok_or_else(|| (s.fleet_copy(), s.policy_name.clone())))))
+            Ok(Some((s.seq(), kept.ok_or_else(|| (s.fleet_copy(), s.who.policy_name.clone())))))
         })?;
         let (fleet, policy) = match work {
             Ok(kept) => return Ok(kept),

@@ -60,11 +60,9 @@ pub struct Identity {
 }
 
 pub struct Served {
-    pub id: String,
-    pub tenant: Tenant,
-    /// The map entry of the session's current revision (it moves with each event).
-    pub map: Arc<MapEntry>,
-    pub policy_name: String,
+    /// Its id, tenant, policy and map (the entry of its current revision: it moves with each
+    /// event).
+    pub who: Identity,
     pub(super) session: Session,
     pub(super) policy: Timed,
     /// The last forecast, with the `seq` it was made at: until the next event it stands.
@@ -102,16 +100,15 @@ impl Served {
     }
 
     fn new(who: Identity, session: Session, policy: Timed) -> Self {
-        let Identity { id, tenant, map, policy_name } = who;
-        Self { id, tenant, map, policy_name, session, policy, forecast: None }
+        Self { who, session, policy, forecast: None }
     }
 
     /// The session, to its tenant; to any other, not found (as if it did not exist).
     pub fn owned_by(&self, tenant: &Tenant) -> Result<(), ServiceError> {
-        if self.tenant == *tenant {
+        if self.who.tenant == *tenant {
             Ok(())
         } else {
-            Err(ServiceError::NotFound { what: "session", id: self.id.clone() })
+            Err(ServiceError::NotFound { what: "session", id: self.who.id.clone() })
         }
     }
 
@@ -137,10 +134,10 @@ impl Served {
     /// The state and the schedule so far.
     pub fn view(&self) -> SessionView {
         SessionView {
-            id: self.id.clone(),
-            map_id: self.map.public_id().to_string(),
+            id: self.who.id.clone(),
+            map_id: self.who.map.public_id().to_string(),
             map_revision: format!("{:016x}", self.fleet().revision()),
-            policy: self.policy_name.clone(),
+            policy: self.who.policy_name.clone(),
             time: self.session.clock(),
             seq: self.seq(),
             last_decision_ms: self.policy.1.map(|d| d.as_secs_f64() * 1e3),
@@ -155,9 +152,9 @@ impl Served {
     pub fn summary(&self) -> SessionSummary {
         let (on_time, late) = self.fleet().handed_out();
         SessionSummary {
-            id: self.id.clone(),
-            map_id: self.map.public_id().to_string(),
-            policy: self.policy_name.clone(),
+            id: self.who.id.clone(),
+            map_id: self.who.map.public_id().to_string(),
+            policy: self.who.policy_name.clone(),
             time: self.session.clock(),
             seq: self.seq(),
             robots: self.fleet().instance().robots.len(),
@@ -174,7 +171,7 @@ impl Served {
         let row =
             |y| (0..grid.width()).map(|x| if grid.is_free(Cell::new(x, y)) { '.' } else { '@' }).collect();
         SessionMap {
-            map_id: self.map.public_id().to_string(),
+            map_id: self.who.map.public_id().to_string(),
             revision: format!("{:016x}", self.fleet().revision()),
             width: grid.width(),
             height: grid.height(),

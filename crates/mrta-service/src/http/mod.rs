@@ -199,6 +199,7 @@ async fn render_metrics(State(app): State<Arc<App>>, req: Request) -> Result<Res
         memory_sessions: app.session_bytes(),
         memory_maps: app.maps.bytes(),
         cache: app.cache.stats(),
+        connections: app.connections.open(),
         provider: app.catalog.provider(),
         default_policy: app.catalog.default_policy().to_string(),
     };
