@@ -35,8 +35,8 @@ impl App {
 
     /// Refuses a new session past `tenant`'s quota of live sessions.
     pub fn admit_session(&self, tenant: &Tenant) -> Result<(), ServiceError> {
-        let have = match &self.store {
-            Some(store) => self.wait(store.session_count(Some(tenant.name())))?,
+        let have = match &self.durable.store {
+            Some(store) => self.durable.wait(store.session_count(Some(tenant.name())))?,
             None => self.sessions.count_of(tenant.name()),
         };
         self.quotas.admit_session(tenant, have)
@@ -46,8 +46,8 @@ impl App {
     /// of maps or of map bytes, or past the memory budget of every map.
     pub(super) fn admit_map(&self, tenant: &Tenant, grid: &Grid) -> Result<(), ServiceError> {
         let adding = map_bytes(grid.len());
-        self.quotas.admit_map(tenant, self.maps.usage(tenant), adding)?;
-        self.budget.admit_map(self.maps.bytes(), adding)
+        self.quotas.admit_map(tenant, self.maps.registry.usage(tenant), adding)?;
+        self.budget.admit_map(self.maps.registry.bytes(), adding)
     }
 
     /// Keeps a new session that keeps `bytes` (in the store first, when there is one),
@@ -60,7 +60,7 @@ impl App {
     ) -> Result<(), ServiceError> {
         self.store_session(&record)?;
         // with a store the held sessions are a cache: one past its budget just leaves memory
-        if self.store.is_none() {
+        if self.durable.store.is_none() {
             let limit = self.config.limits.sessions;
             let full = if self.sessions.count() >= limit {
                 Some(format!("{limit} live sessions, the limit (limits.sessions)"))

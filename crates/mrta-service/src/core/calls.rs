@@ -109,7 +109,7 @@ pub async fn upload_map(
 
 /// Map `id` (one another replica keeps is looked up in the store).
 pub async fn map(app: &Arc<App>, tenant: Tenant, id: String) -> Result<Arc<MapEntry>> {
-    on(app, Work::Decision, move |app| app.map(&tenant, &id)).await
+    on(app, Work::Decision, move |app| app.maps.find(&tenant, &id)).await
 }
 
 pub async fn sessions_of(app: &Arc<App>, tenant: Tenant) -> Result<Vec<SessionSummary>> {

@@ -21,13 +21,14 @@ impl MapHead for SharedMap<'_> {
     type Error = ServiceError;
 
     fn current(&mut self) -> Result<Arc<RoutingMap>, ServiceError> {
-        self.entry = self.app.map(self.tenant, self.entry.public_id())?;
+        self.entry = self.app.maps.find(self.tenant, self.entry.public_id())?;
         Ok(self.entry.routing(self.connectivity).clone())
     }
 
     fn change_cells(&mut self, blocked: &[Cell], freed: &[Cell]) -> Result<Arc<RoutingMap>, ServiceError> {
-        let head = self.app.map(self.tenant, self.entry.public_id())?;
-        self.entry = self.app.change_cells(self.tenant, &head, blocked, freed)?;
+        let head = self.app.maps.find(self.tenant, self.entry.public_id())?;
+        let admit = |grid: &mrta_core::map::Grid| self.app.admit_map(self.tenant, grid);
+        self.entry = self.app.maps.change_cells(self.tenant, &head, blocked, freed, admit)?;
         Ok(self.entry.routing(self.connectivity).clone())
     }
 }
@@ -89,7 +90,7 @@ impl App {
                 return Ok(Some(reply));
             }
             Err(e) => {
-                if self.store.is_some() && matches!(e, ServiceError::Internal(_)) {
+                if self.durable.store.is_some() && matches!(e, ServiceError::Internal(_)) {
                     // a decision that failed half-way: the stored session is the one to serve
                     self.sessions.invalidate(&s.who.id);
                 }

@@ -15,6 +15,7 @@ pub(crate) mod maps;
 pub(crate) mod quota;
 mod reads;
 mod served;
+mod served_maps;
 mod watch;
 
 use std::sync::{Arc, Mutex};
@@ -22,6 +23,7 @@ use std::time::Duration;
 
 pub use auth::{Auth, KeyRing, Tenant};
 pub use budget::{MemoryBudget, MemoryBytes, MemoryConfig, footprint};
+use durable::Durable;
 pub use exec::{Exec, Work};
 pub use maps::{MapEntry, MapInfo, MapRegistry};
 use mrta_core::fleet::Assignment;
@@ -29,6 +31,7 @@ pub use quota::{MapUsage, QuotaConfig, Quotas, TenantQuota};
 pub use reads::Routes;
 use served::Identity;
 pub use served::{Served, SessionMap, SessionView};
+pub use served_maps::Maps;
 pub use watch::{Change, Message, Viewer, Watchers};
 
 use crate::{Limits, ServiceConfig, ServiceError, metrics, tls};
@@ -55,7 +58,8 @@ pub struct SessionCreated {
 /// Everything the handlers share.
 pub struct App {
     pub config: ServiceConfig,
-    pub maps: MapRegistry,
+    /// The maps, kept in line with the store.
+    pub maps: Maps,
     pub cache: DistanceCache,
     pub catalog: Catalog,
     /// Admission, the request timeout and the blocking pool, for both transports.
@@ -71,13 +75,7 @@ pub struct App {
     pub budget: MemoryBudget,
     pub quotas: Quotas,
     /// Where sessions and maps are kept (none: `--store memory`).
-    store: Option<Store>,
-    /// The runtime that store calls run on, from blocking jobs.
-    runtime: tokio::runtime::Handle,
-    /// Map changes one at a time, so the store's head follows the registry's.
-    map_writes: Mutex<()>,
-    /// Whether the service is ready (a map is registered), for gRPC health to follow.
-    ready: tokio::sync::watch::Sender<bool>,
+    durable: Arc<Durable>,
     /// Who watches which session, for the changes this process accepts.
     pub watchers: Watchers,
     /// The open-connection caps of both transports.
@@ -112,8 +110,8 @@ impl App {
     /// Registers the maps folder, opens the models folder and the store (bringing the schema
     /// up to date and registering the maps kept there), and starts expiring idle sessions.
     pub async fn open(config: ServiceConfig) -> Result<Arc<Self>, String> {
-        let maps = MapRegistry::default();
-        let n = maps.load_dir(&config.maps_dir, config.map_limits())?;
+        let registry = MapRegistry::default();
+        let n = registry.load_dir(&config.maps_dir, config.map_limits())?;
         tracing::info!(maps = n, dir = %config.maps_dir.display(), "maps registered");
         let store = match config.store.as_str() {
             "memory" => None,
@@ -127,7 +125,7 @@ impl App {
         );
         let ttl = Duration::from_secs(config.session_ttl_s.max(1));
         let memory = config.check_fit()?;
-        let bundled = maps.bytes();
+        let bundled = registry.bytes();
         if bundled > memory.maps {
             let (dir, mib) = (config.maps_dir.display(), |b: u64| b.div_ceil(1 << 20));
             return Err(format!(
@@ -137,7 +135,14 @@ impl App {
             ));
         }
         config.quotas.check()?;
-        let mut app = Self {
+        let durable = Arc::new(Durable::new(store));
+        let maps = Maps::new(registry, durable.clone(), config.map_limits());
+        if let Some(store) = &durable.store {
+            let uploaded = maps.sync(store).await.map_err(|e| e.to_string())?;
+            let sessions = store.session_count(None).await.map_err(|e| e.to_string())?;
+            tracing::info!(store = %redact(&config.store), uploaded_maps = uploaded, sessions, "store open");
+        }
+        let app = Self {
             sessions: HeldSessions::new(ttl, memory.sessions),
             budget: MemoryBudget::new(memory),
             quotas: Quotas::new(config.quotas.clone()),
@@ -147,23 +152,13 @@ impl App {
             exec: Exec::new(&config.limits),
             auth: Auth::from_config(&config)?,
             tls: config.tls()?,
-            store: None,
-            runtime: tokio::runtime::Handle::current(),
-            map_writes: Mutex::default(),
-            ready: tokio::sync::watch::Sender::new(false),
+            durable,
             watchers: Watchers::new(config.limits.viewers, config.limits.watch_buffer),
             connections: crate::listen::Connections::new(config.limits.connections),
             config,
         };
-        if let Some(store) = store {
-            let uploaded = durable::sync_maps(&app, &store).await.map_err(|e| e.to_string())?;
-            let sessions = store.session_count(None).await.map_err(|e| e.to_string())?;
-            tracing::info!(store = %redact(&app.config.store), uploaded_maps = uploaded, sessions, "store open");
-            app.store = Some(store);
-        }
-        app.ready.send_replace(app.ready());
         let app = Arc::new(app);
-        if app.store.is_some() {
+        if app.durable.store.is_some() {
             tokio::spawn(durable::expire_sessions(Arc::downgrade(&app), ttl));
         }
         if !app.auth.is_open() {
@@ -172,28 +167,14 @@ impl App {
         Ok(app)
     }
 
-    /// Ready to serve: at least one map is registered (`/readyz` 200, gRPC health SERVING).
-    pub fn ready(&self) -> bool {
-        !self.maps.is_empty()
-    }
-
-    /// Readiness as it changes.
-    pub fn watch_ready(&self) -> tokio::sync::watch::Receiver<bool> {
-        self.ready.subscribe()
-    }
-
-    /// Registers an uploaded map (see [`MapRegistry::upload`]); the service may become ready.
+    /// Registers an uploaded map within `tenant`'s quotas and the memory budget.
     pub fn upload_map(
         &self,
         tenant: &Tenant,
         id: Option<&str>,
         text: &str,
     ) -> Result<(Arc<MapEntry>, bool), ServiceError> {
-        let admit = |grid: &mrta_core::map::Grid| self.admit_map(tenant, grid);
-        let (entry, created) = self.maps.upload(tenant, id, text, self.config.map_limits(), admit)?;
-        self.store_upload(&entry)?;
-        self.ready.send_replace(self.ready());
-        Ok((entry, created))
+        self.maps.upload(tenant, id, text, |grid| self.admit_map(tenant, grid))
     }
 
     /// Checks `spec` against the map `map_id` and the limits, and reserves its memory: cheap,
@@ -206,7 +187,7 @@ impl App {
         seed: u64,
         spec: InstanceSpec,
     ) -> Result<Weighed, ServiceError> {
-        let map = self.map(tenant, map_id)?;
+        let map = self.maps.find(tenant, map_id)?;
         let limits = &self.config.limits;
         for (what, n, limit) in
             [("robots", spec.robots.len(), limits.robots), ("tasks", spec.tasks.len(), limits.tasks)]
@@ -309,7 +290,7 @@ impl App {
         if let Some(held) = self.sessions.get(id) {
             return Ok(held);
         }
-        if self.store.is_none() {
+        if self.durable.store.is_none() {
             return Err(ServiceError::NotFound { what: "session", id: id.to_string() });
         }
         let restore = || self.restore(id).map(|(s, bytes)| Held::new(s, bytes));

@@ -35,8 +35,8 @@ impl App {
     /// The sessions of `tenant`, oldest first with a store (blocking: each is read under its
     /// lock, and one this process does not hold is restored).
     pub fn sessions_of(&self, tenant: &Tenant) -> Result<Vec<SessionSummary>, ServiceError> {
-        let ids = match &self.store {
-            Some(store) => self.wait(store.session_ids(tenant.name()))?,
+        let ids = match &self.durable.store {
+            Some(store) => self.durable.wait(store.session_ids(tenant.name()))?,
             None => {
                 let mut ids = self.sessions.ids_of(tenant.name());
                 ids.sort();

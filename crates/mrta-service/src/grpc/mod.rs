@@ -184,7 +184,7 @@ pub async fn routes(
     stopping: tokio::sync::watch::Receiver<bool>,
 ) -> Result<tonic::service::Routes, Box<dyn std::error::Error + Send + Sync>> {
     let (reporter, health) = tonic_health::server::health_reporter();
-    let mut ready = app.watch_ready();
+    let mut ready = app.maps.watch_ready();
     tokio::spawn(async move {
         loop {
             let status = if *ready.borrow_and_update() {

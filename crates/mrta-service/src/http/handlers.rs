@@ -65,7 +65,7 @@ pub async fn list_maps(
     State(app): State<Arc<App>>,
     Extension(tenant): Extension<Tenant>,
 ) -> Json<serde_json::Value> {
-    Json(json!({"maps": app.maps.list(&tenant)}))
+    Json(json!({"maps": app.maps.registry.list(&tenant)}))
 }
 
 pub async fn get_map(
@@ -94,7 +94,7 @@ fn instance(body: Bytes, session: bool) -> impl Decode {
             budget => app.config.limits.search_budget(budget, arrived)?,
         };
         let map_id = body.map_id()?;
-        app.map(tenant, &map_id)?;
+        app.maps.find(tenant, &map_id)?;
         body.into_call(map_id, search)
     }
 }

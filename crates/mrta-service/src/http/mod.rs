@@ -174,8 +174,8 @@ async fn healthz() -> Json<serde_json::Value> {
 
 async fn readyz(State(app): State<Arc<App>>) -> Response {
     let model = app.catalog.model_loaded();
-    let body = json!({"maps": app.maps.len(), "model_loaded": model, "default_policy": app.catalog.default_policy()});
-    let status = if app.ready() { StatusCode::OK } else { StatusCode::SERVICE_UNAVAILABLE };
+    let body = json!({"maps": app.maps.registry.len(), "model_loaded": model, "default_policy": app.catalog.default_policy()});
+    let status = if app.maps.ready() { StatusCode::OK } else { StatusCode::SERVICE_UNAVAILABLE };
     (status, Json(body)).into_response()
 }
 
@@ -194,10 +194,10 @@ async fn render_metrics(State(app): State<Arc<App>>, req: Request) -> Result<Res
     let gauges = Gauges {
         sessions: app.session_count(),
         in_flight: app.exec.in_flight(),
-        maps: app.maps.len(),
+        maps: app.maps.registry.len(),
         memory_in_flight: app.budget.taken(),
         memory_sessions: app.session_bytes(),
-        memory_maps: app.maps.bytes(),
+        memory_maps: app.maps.registry.bytes(),
         cache: app.cache.stats(),
         connections: app.connections.open(),
         provider: app.catalog.provider(),

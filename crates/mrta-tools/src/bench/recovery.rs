@@ -49,7 +49,7 @@ pub fn bench_recovery(
         .map_err(|e| e.to_string())?;
     let tenant = mrta_service::Tenant::anonymous();
     let app = runtime.block_on(App::open(config.clone()))?;
-    let grid = app.map(&tenant, map_id).map_err(|e| e.to_string())?.grid.clone();
+    let grid = app.maps.find(&tenant, map_id).map_err(|e| e.to_string())?.grid.clone();
     let mut params = Preset::Basic.params();
     (params.robots, params.tasks) = (7, 100);
     let started = Instant::now();
