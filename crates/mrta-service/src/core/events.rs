@@ -60,9 +60,9 @@ impl App {
     ) -> Result<T, ServiceError> {
         for _ in 0..4 {
             let session = self.session(id)?;
-            let mut s = self.lock(id, &session.session)?;
+            let mut s = self.sessions.lock(id, &session.session)?;
             s.owned_by(tenant)?;
-            if !self.holds(id, &session) || !self.is_current(&s)? {
+            if !self.sessions.holds(id, &session) || !self.is_current(&s)? {
                 self.sessions.invalidate(id);
             } else if let Some(done) = f(&mut s)? {
                 return Ok(done);

@@ -3,11 +3,11 @@
 //! sessions: past the budget the least used leave memory and are restored from their log when
 //! next used. Without one they are all there is, and a new session past the budget is refused.
 
-use std::sync::{Arc, Mutex};
+use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::Duration;
 
-use super::Served;
 use super::budget::kib;
+use super::{Served, ServiceError};
 
 /// One held session, with its owner and weight outside its lock (counting and weighing never
 /// wait for a decision).
@@ -39,6 +39,25 @@ impl HeldSessions {
             .weigher(|_: &String, held: &Arc<Held>| held.kib)
             .build();
         Self { cache, capacity_kib }
+    }
+
+    /// Whether `session` is still the copy of `id` held (it is dropped, under its lock, when
+    /// it went stale).
+    pub fn holds(&self, id: &str, session: &Arc<Held>) -> bool {
+        self.get(id).is_some_and(|held| Arc::ptr_eq(&held, session))
+    }
+
+    /// Session `id`'s lock. A decision that panicked (a bug) left its state half-changed: the
+    /// session is dropped rather than served wrong.
+    pub fn lock<'a>(
+        &self,
+        id: &str,
+        session: &'a Mutex<Served>,
+    ) -> Result<MutexGuard<'a, Served>, ServiceError> {
+        session.lock().map_err(|_| {
+            self.invalidate(id);
+            ServiceError::Internal(format!("session {id} was dropped after a failed decision"))
+        })
     }
 
     pub fn get(&self, id: &str) -> Option<Arc<Held>> {

@@ -18,7 +18,7 @@ mod served;
 mod served_maps;
 mod watch;
 
-use std::sync::{Arc, Mutex};
+use std::sync::Arc;
 use std::time::Duration;
 
 pub use auth::{Auth, KeyRing, Tenant};
@@ -70,7 +70,7 @@ pub struct App {
     pub tls: Option<tls::Tls>,
     /// The sessions this process holds: all of them without a store; with one, a cache of
     /// the stored sessions (a miss restores the session from its log).
-    sessions: HeldSessions,
+    pub sessions: HeldSessions,
     /// What work in flight may take (memory.in_flight_mb, memory.request_mb).
     pub budget: MemoryBudget,
     pub quotas: Quotas,
@@ -265,25 +265,6 @@ impl App {
         Ok(SessionCreated { id, map_id, policy: name, assignments })
     }
 
-    /// Whether `session` is still the copy this process serves (it is dropped, under its
-    /// lock, when it went stale).
-    fn holds(&self, id: &str, session: &Arc<Held>) -> bool {
-        self.sessions.get(id).is_some_and(|held| Arc::ptr_eq(&held, session))
-    }
-
-    /// Session `id`'s lock. A decision that panicked (a bug) left its state half-changed: the
-    /// session is dropped rather than served wrong.
-    fn lock<'a>(
-        &self,
-        id: &str,
-        session: &'a Mutex<Served>,
-    ) -> Result<std::sync::MutexGuard<'a, Served>, ServiceError> {
-        session.lock().map_err(|_| {
-            self.sessions.invalidate(id);
-            ServiceError::Internal(format!("session {id} was dropped after a failed decision"))
-        })
-    }
-
     /// Session `id`, restored from the store when this process does not hold it (once, however
     /// many requests ask at the same moment).
     pub fn session(&self, id: &str) -> Result<Arc<Held>, ServiceError> {
@@ -300,7 +281,7 @@ impl App {
     /// Forgets session `id`, in the store too (blocking).
     pub fn remove_session(&self, tenant: &Tenant, id: &str) -> Result<(), ServiceError> {
         let session = self.session(id)?;
-        self.lock(id, &session.session)?.owned_by(tenant)?;
+        self.sessions.lock(id, &session.session)?.owned_by(tenant)?;
         // the store first: a request meanwhile finds the held copy, and once that is gone,
         // nothing to restore it from
         let stored = self.unstore_session(id)?;
@@ -310,15 +291,6 @@ impl App {
         } else {
             Err(ServiceError::NotFound { what: "session", id: id.to_string() })
         }
-    }
-
-    pub fn session_count(&self) -> u64 {
-        self.sessions.count()
-    }
-
-    /// Bytes the sessions held in memory keep.
-    pub fn session_bytes(&self) -> u64 {
-        self.sessions.bytes()
     }
 }
 

@@ -192,11 +192,11 @@ async fn render_metrics(State(app): State<Arc<App>>, req: Request) -> Result<Res
         app.auth.authenticate(authorization(&req))?;
     }
     let gauges = Gauges {
-        sessions: app.session_count(),
+        sessions: app.sessions.count(),
         in_flight: app.exec.in_flight(),
         maps: app.maps.registry.len(),
         memory_in_flight: app.budget.taken(),
-        memory_sessions: app.session_bytes(),
+        memory_sessions: app.sessions.bytes(),
         memory_maps: app.maps.registry.bytes(),
         cache: app.cache.stats(),
         connections: app.connections.open(),
