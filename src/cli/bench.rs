@@ -5,10 +5,10 @@
 use std::path::PathBuf;
 use std::sync::Arc;
 
-use clap::Subcommand;
+use clap::{Args, Subcommand};
 use mrta_core::map::{Connectivity, DistanceCache, RoutingMap, parse_size, read_map};
 use mrta_core::problem::{Instance, Preset, generate_instance};
-use mrta_tools::bench::{bench_decisions, bench_distances, bench_recovery, compare_with_torch};
+use mrta_tools::bench::{DistanceCase, bench_decisions, bench_distances, bench_recovery, compare_with_torch};
 
 use super::scenario::PresetArg;
 use super::{InstanceSize, ModelArgs, POLICY_HELP, Result, bad, internal, print_json};
@@ -45,55 +45,61 @@ pub enum BenchCommand {
     /// Restart time with many stored sessions: creates and drives --sessions sessions (7
     /// robots, 100 tasks each) on --store, restarts, and times each session's first answer
     /// (its restore from the event log).
-    Recovery {
-        /// Sessions to store.
-        #[arg(long, default_value_t = 1000)]
-        sessions: usize,
-        /// Idle events in each session's log.
-        #[arg(long, default_value_t = 20)]
-        events: usize,
-        /// A heuristic or a model of --models-dir.
-        #[arg(long, default_value = "edf")]
-        policy: String,
-        /// The store to fill (it should be empty) [default: SQLite in a fresh temporary folder].
-        #[arg(long)]
-        store: Option<String>,
-        /// Bundled map the sessions run on.
-        #[arg(long, default_value = "maze-100-c10")]
-        map: String,
-        #[arg(long, default_value = "maps")]
-        maps_dir: PathBuf,
-        #[arg(long, default_value = "models")]
-        models_dir: PathBuf,
-        /// Print one JSON object instead of text.
-        #[arg(long)]
-        json: bool,
-    },
+    Recovery(RecoveryArgs),
     /// The distance matrices of one fresh `basic` instance (robot-to-task and task-to-task,
     /// built one task's field at a time as the server does), from a cold cache and again from
     /// the warm one, and the process's peak memory.
-    Distances {
-        /// Map to place robots and tasks on.
-        #[arg(long, default_value = "maps/maze-100-c10.map")]
-        map: PathBuf,
-        /// Resample the map to WIDTHxHEIGHT first (nearest neighbour).
-        #[arg(long, value_parser = parse_size)]
-        fit: Option<(u32, u32)>,
-        #[command(flatten)]
-        size: InstanceSize,
-        /// 4- or 8-connected moves.
-        #[arg(long, default_value_t = 8)]
-        connectivity: u8,
-        /// The field cache's budget, in MiB (the server's `cache_mb`).
-        #[arg(long, default_value_t = 256)]
-        cache_mb: u64,
-        /// Threads computing fields at once (each holds one field) [default: every core].
-        #[arg(long, value_parser = clap::value_parser!(u64).range(1..=1024))]
-        threads: Option<u64>,
-        /// Print one JSON object instead of text.
-        #[arg(long)]
-        json: bool,
-    },
+    Distances(DistancesArgs),
+}
+
+#[derive(Args)]
+pub struct RecoveryArgs {
+    /// Sessions to store.
+    #[arg(long, default_value_t = 1000)]
+    pub sessions: usize,
+    /// Idle events in each session's log.
+    #[arg(long, default_value_t = 20)]
+    pub events: usize,
+    /// A heuristic or a model of --models-dir.
+    #[arg(long, default_value = "edf")]
+    pub policy: String,
+    /// The store to fill (it should be empty) [default: SQLite in a fresh temporary folder].
+    #[arg(long)]
+    pub store: Option<String>,
+    /// Bundled map the sessions run on.
+    #[arg(long, default_value = "maze-100-c10")]
+    pub map: String,
+    #[arg(long, default_value = "maps")]
+    pub maps_dir: PathBuf,
+    #[arg(long, default_value = "models")]
+    pub models_dir: PathBuf,
+    /// Print one JSON object instead of text.
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Args)]
+pub struct DistancesArgs {
+    /// Map to place robots and tasks on.
+    #[arg(long, default_value = "maps/maze-100-c10.map")]
+    pub map: PathBuf,
+    /// Resample the map to WIDTHxHEIGHT first (nearest neighbour).
+    #[arg(long, value_parser = parse_size)]
+    pub fit: Option<(u32, u32)>,
+    #[command(flatten)]
+    pub size: InstanceSize,
+    /// 4- or 8-connected moves.
+    #[arg(long, default_value_t = 8)]
+    pub connectivity: u8,
+    /// The field cache's budget, in MiB (the server's `cache_mb`).
+    #[arg(long, default_value_t = 256)]
+    pub cache_mb: u64,
+    /// Threads computing fields at once (each holds one field) [default: every core].
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..=1024))]
+    pub threads: Option<u64>,
+    /// Print one JSON object instead of text.
+    #[arg(long)]
+    pub json: bool,
 }
 
 pub fn run(command: BenchCommand) -> Result {
@@ -101,13 +107,8 @@ pub fn run(command: BenchCommand) -> Result {
         BenchCommand::Decision { preset, robots, tasks, map, policy, episodes, json, model } => {
             (Preset::from(preset), robots, tasks, map, policy, episodes, json, model)
         }
-        BenchCommand::Recovery { sessions, events, policy, store, map, maps_dir, models_dir, json } => {
-            return recovery(sessions, events, &policy, store, &map, (maps_dir, models_dir), json);
-        }
-        BenchCommand::Distances { map, fit, size, connectivity, cache_mb, threads, json } => {
-            let threads = threads.map_or_else(mrta_core::cores::count, |t| t as usize);
-            return distances(&map, fit, size, (connectivity, cache_mb, threads), json);
-        }
+        BenchCommand::Recovery(a) => return recovery(a),
+        BenchCommand::Distances(a) => return distances(a),
     };
     if robots == Some(0) || tasks == Some(0) || episodes == 0 {
         return Err(bad("--robots, --tasks and --episodes must be at least 1"));
@@ -155,15 +156,8 @@ pub fn run(command: BenchCommand) -> Result {
     Ok(())
 }
 
-fn recovery(
-    sessions: usize,
-    events: usize,
-    policy: &str,
-    store: Option<String>,
-    map: &str,
-    (maps_dir, models_dir): (PathBuf, PathBuf),
-    json: bool,
-) -> Result {
+fn recovery(a: RecoveryArgs) -> Result {
+    let RecoveryArgs { sessions, events, policy, store, map, maps_dir, models_dir, json } = a;
     if sessions == 0 {
         return Err(bad("--sessions must be at least 1"));
     }
@@ -175,7 +169,7 @@ fn recovery(
         indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} {msg} ({eta} left)")
             .map_err(internal)?,
     );
-    let b = bench_recovery(config, map, policy, sessions, events, &|n| bar.set_position(n as u64))
+    let b = bench_recovery(config, &map, &policy, sessions, events, &|n| bar.set_position(n as u64))
         .map_err(bad)?;
     bar.finish_and_clear();
     if json {
@@ -194,13 +188,9 @@ fn recovery(
     Ok(())
 }
 
-fn distances(
-    map: &std::path::Path,
-    fit: Option<(u32, u32)>,
-    size: InstanceSize,
-    (connectivity, cache_mb, threads): (u8, u64, usize),
-    json: bool,
-) -> Result {
+fn distances(a: DistancesArgs) -> Result {
+    let DistancesArgs { map, fit, size, connectivity, cache_mb, threads, json } = a;
+    let threads = threads.map_or_else(mrta_core::cores::count, |t| t as usize);
     if size.robots == 0 || size.tasks == 0 {
         return Err(bad("--robots and --tasks must be at least 1"));
     }
@@ -209,15 +199,24 @@ fn distances(
         8 => Connectivity::Eight,
         other => return Err(bad(format!("--connectivity {other}: must be 4 or 8"))),
     };
-    let grid = read_map(map).map_err(bad)?;
+    let grid = read_map(&map).map_err(bad)?;
     let grid = match fit {
         Some((w, h)) => grid.fit(w, h),
         None => grid,
     };
     let name = map.to_string_lossy();
     let routing = RoutingMap::new(name.as_ref(), Arc::new(grid), connectivity);
-    let size = (size.robots, size.tasks, size.seed);
-    let b = bench_distances((&name, &routing), size, (cache_mb << 20, threads)).map_err(bad)?;
+    let (robots, tasks, seed) = (size.robots, size.tasks, size.seed);
+    let case = DistanceCase {
+        name: &name,
+        map: &routing,
+        robots,
+        tasks,
+        seed,
+        cache_bytes: cache_mb << 20,
+        threads,
+    };
+    let b = bench_distances(case).map_err(bad)?;
     if json {
         return print_json(&b);
     }

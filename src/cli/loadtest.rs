@@ -119,7 +119,11 @@ pub fn run(a: &LoadtestArgs) -> Result {
     };
     let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build().map_err(internal)?;
     runtime
-        .block_on(mrta_tools::loadtest::upload_map(&spec.http, spec.api_key.as_deref(), (&map_id, &text)))
+        .block_on(mrta_tools::loadtest::upload_map(
+            &spec.http,
+            spec.api_key.as_deref(),
+            mrta_tools::loadtest::MapUpload { id: &map_id, text: &text },
+        ))
         .map_err(bad)?;
     if a.find_max {
         return find_max(a, &runtime, &spec, &load);

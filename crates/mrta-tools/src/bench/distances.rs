@@ -34,11 +34,22 @@ pub struct DistanceBench {
 
 /// Builds `robots` x `tasks` matrices of a `basic` instance (seeded) on `map` with a cache of
 /// `cache_bytes` computing fields on `threads` threads.
-pub fn bench_distances(
-    (name, map): (&str, &RoutingMap),
-    (robots, tasks, seed): (usize, usize, u64),
-    (cache_bytes, threads): (u64, usize),
-) -> Result<DistanceBench, ScenarioError> {
+/// One run of [`bench_distances`]: a `basic` instance of `robots` and `tasks` (from `seed`) on
+/// `map` (called `name`), its fields computed by `threads` threads into a cache of
+/// `cache_bytes`.
+#[derive(Clone, Copy)]
+pub struct DistanceCase<'a> {
+    pub name: &'a str,
+    pub map: &'a RoutingMap,
+    pub robots: usize,
+    pub tasks: usize,
+    pub seed: u64,
+    pub cache_bytes: u64,
+    pub threads: usize,
+}
+
+pub fn bench_distances(case: DistanceCase) -> Result<DistanceBench, ScenarioError> {
+    let DistanceCase { name, map, robots, tasks, seed, cache_bytes, threads } = case;
     let mut params = Preset::Basic.params();
     (params.robots, params.tasks) = (robots, tasks);
     let spec = generate_instance(Preset::Basic, &params, map.grid(), "map.map", seed)?;

@@ -6,7 +6,7 @@
 mod distances;
 mod recovery;
 
-pub use distances::{DistanceBench, bench_distances};
+pub use distances::{DistanceBench, DistanceCase, bench_distances};
 pub use recovery::{RecoveryBench, bench_recovery};
 
 use std::path::{Path, PathBuf};

@@ -158,7 +158,7 @@ impl Worker {
     /// Session creations at `rate` per second until `deadline`, each deleted at once; one
     /// at a time per creator, so a slow server gets fewer (the report says how many).
     pub(super) async fn creations(&mut self, bodies: &[Value], rate: f64, deadline: Instant) {
-        let mut pacer = Pacer::new(Instant::now(), Duration::from_secs_f64(1.0 / rate), (0, 1));
+        let mut pacer = Pacer::new(Instant::now(), Duration::from_secs_f64(1.0 / rate), 0.0);
         for body in bodies.iter().cycle() {
             pacer.tick().await;
             if Instant::now() >= deadline {
@@ -197,8 +197,15 @@ pub(super) async fn run_http(
     joined(handles).await
 }
 
-/// Registers `map_text` on the server under `id` (the same content already there is fine).
-pub async fn upload_map(base: &str, key: Option<&str>, (id, map_text): (&str, &str)) -> Result<(), String> {
+/// A map to register: its MovingAI text, under `id`.
+pub struct MapUpload<'a> {
+    pub id: &'a str,
+    pub text: &'a str,
+}
+
+/// Registers `map` on the server (the same content already there under its id is fine).
+pub async fn upload_map(base: &str, key: Option<&str>, map: MapUpload<'_>) -> Result<(), String> {
+    let MapUpload { id, text: map_text } = map;
     let client = client(1);
     let url = format!("{}/v1/maps?id={id}", base.trim_end_matches('/'));
     let req = builder("POST", &url, key)

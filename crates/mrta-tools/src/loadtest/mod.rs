@@ -21,7 +21,7 @@ mod grpc;
 mod http;
 mod search;
 
-pub use http::upload_map;
+pub use http::{MapUpload, upload_map};
 pub use search::{Capacity, Probe, Search, find_max};
 
 /// What to run.
@@ -96,17 +96,17 @@ struct Pacer {
 }
 
 impl Pacer {
-    /// Worker `w` of `n` sending every `interval`: the workers' first sends spread over one
-    /// interval from `start`.
-    fn new(start: Instant, interval: Duration, (w, n): (usize, usize)) -> Self {
-        Self { next: start + interval.mul_f64(w as f64 / n.max(1) as f64), interval, started: false }
+    /// A worker sending every `interval`, first at `offset` (a fraction of one interval) after
+    /// `start`: the workers' first sends spread over one interval.
+    fn new(start: Instant, interval: Duration, offset: f64) -> Self {
+        Self { next: start + interval.mul_f64(offset), interval, started: false }
     }
 
     /// Event worker `w` of load test `spec` started at `start`: each of the spec's sessions
     /// sends its share of the rate.
     fn worker(spec: &LoadSpec, start: Instant, w: usize) -> Self {
         let interval = Duration::from_secs_f64(spec.sessions as f64 / spec.rate.max(1e-3));
-        Self::new(start, interval, (w, spec.sessions))
+        Self::new(start, interval, w as f64 / spec.sessions.max(1) as f64)
     }
 
     /// Waits for the next send's moment.
