@@ -48,6 +48,7 @@ pub fn run(a: &SolveArgs) -> Result {
     let (schedule, search) = anytime_solve(&instance, policy.as_mut(), guide, Budget::from_now(budget))?;
     schedule.validate(&instance).map_err(|e| internal(format!("schedule failed validation: {e}")))?;
     let mut out = serde_json::to_value(&schedule).map_err(internal)?;
-    out["search"] = serde_json::to_value(&search).map_err(internal)?;
+    out["search"] =
+        serde_json::to_value(mrta_service::api::v1::views::SearchReport::from(search)).map_err(internal)?;
     print_json(&out)
 }

@@ -134,7 +134,8 @@ async fn fleet_model_sessions_agree_over_rest_grpc_and_a_restart() {
 
         // both end where the fleet did, and again after a restart from the store
         let fleet = json!({
-            "robots": run.fleet.robots(), "pending": run.fleet.pending_count(),
+            "robots": run.fleet.robots().into_iter().map(v1::views::RobotView::from).collect::<Vec<_>>(),
+            "pending": run.fleet.pending_count(),
             "visits": run.fleet.schedule("edf").robots,
         });
         let before = [state(&view(&s, &rest)), state(&view(&s, &created.id))];

@@ -1,7 +1,5 @@
 //! What a fleet is told (events), what it answers (assignments), and why it refuses.
 
-use serde::Serialize;
-
 use crate::map::Cell;
 use crate::policy::EpisodeError;
 use crate::problem::{InstanceError, Robot, Task};
@@ -112,8 +110,7 @@ impl Event {
 }
 
 /// What a robot is doing, as the fleet sees it.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
-#[serde(rename_all = "snake_case")]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum RobotStatus {
     /// On a task, or done with it and not yet reported idle.
     Assigned,
@@ -124,7 +121,7 @@ pub enum RobotStatus {
 }
 
 /// One robot of the fleet now.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct RobotView {
     pub id: String,
     /// Where it is (waiting) or is heading (the cell of its current task).

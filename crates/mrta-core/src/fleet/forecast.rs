@@ -2,14 +2,12 @@
 //! the fleet itself is unchanged. Robots keep their current tasks; every pending task gets the
 //! robot expected to take it and its predicted finish.
 
-use serde::Serialize;
-
 use super::{Fleet, FleetError};
 use crate::policy::{Policy, decide};
 use crate::sim::Location;
 
 /// What the fleet is expected to do from now.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct Forecast {
     pub policy: String,
     /// Every pending task a robot is expected to take, by predicted finish.
@@ -23,7 +21,7 @@ pub struct Forecast {
     pub unassigned: Vec<String>,
 }
 
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct TaskForecast {
     pub task: String,
     pub robot: String,
@@ -35,7 +33,7 @@ pub struct TaskForecast {
     pub slack: f64,
 }
 
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct RobotForecast {
     pub robot: String,
     /// The task it is on now (or last did), if any.

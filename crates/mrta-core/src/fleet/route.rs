@@ -1,13 +1,11 @@
 //! Each robot's current route on the grid: from where it set out to its current task, on the
 //! fleet's map revision, along decreasing distance in the task's field.
 
-use serde::Serialize;
-
 use super::{Fleet, RobotStatus};
 use crate::map::{Cell, DistanceCache};
 use crate::sim::Location;
 
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct RobotRoute {
     pub robot: String,
     pub task: String,

@@ -9,8 +9,6 @@
 
 use std::time::{Duration, Instant};
 
-use serde::Serialize;
-
 use super::{
     EpisodeError, Heuristic, Policy, Rollout, RolloutSpec, local_search, run_episode, run_episode_until,
 };
@@ -56,7 +54,7 @@ impl Budget {
 }
 
 /// How the budget was spent: every schedule tried, in order, and which one won.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone)]
 pub struct SearchReport {
     pub budget_ms: f64,
     /// From when the budget started counting (a request's arrival) to the answer.
@@ -69,7 +67,7 @@ pub struct SearchReport {
 }
 
 /// One schedule the search made.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone)]
 pub struct Attempt {
     /// `greedy` (the policy's own episode), a heuristic's name (its episode), `rollout k=K`
     /// or `local search: N moves, M better`.
@@ -85,7 +83,7 @@ pub struct Attempt {
 }
 
 /// An episode the search started and gave up at the end of the budget.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone)]
 pub struct Cancelled {
     pub method: String,
     pub ms: f64,

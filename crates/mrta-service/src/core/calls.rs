@@ -10,11 +10,9 @@ use mrta_core::policy::{Budget, SearchReport};
 use mrta_core::problem::InstanceSpec;
 use mrta_core::sim::Schedule;
 
-use super::reads::SessionSummary;
-use super::{
-    App, Exec, MapEntry, Routes, SessionCreated, SessionMap, SessionView, Tenant, Viewer, Weighed, Work,
-};
+use super::{App, Exec, MapEntry, SessionCreated, Tenant, Viewer, Weighed, Work};
 use crate::ServiceError;
+use crate::api::v1::views::{Routes, SessionMap, SessionSummary, SessionView};
 
 type Result<T> = std::result::Result<T, ServiceError>;
 

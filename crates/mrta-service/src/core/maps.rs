@@ -11,9 +11,8 @@ use std::collections::BTreeMap;
 use std::path::Path;
 use std::sync::{Arc, RwLock};
 
-use serde::Serialize;
-
 use super::{MapUsage, ServiceError, Tenant};
+use crate::api::v1::views::MapInfo;
 use mrta_core::map::{Cell, Connectivity, Grid, MapLimits, RoutingMap, parse_map, to_movingai};
 use mrta_store::MapRecord;
 
@@ -125,19 +124,6 @@ impl MapEntry {
             source: self.source,
         }
     }
-}
-
-/// What the API says about a map.
-#[derive(Debug, Clone, Serialize)]
-pub struct MapInfo {
-    pub id: String,
-    pub revision: String,
-    pub width: u32,
-    pub height: u32,
-    pub free_cells: usize,
-    /// "bundled" (from the maps folder at start, or a tenant's changed copy of one) or
-    /// "uploaded".
-    pub source: &'static str,
 }
 
 /// Maps by id.

@@ -25,12 +25,11 @@ pub use auth::{Auth, KeyRing, Tenant};
 pub use budget::{MemoryBudget, MemoryBytes, MemoryConfig, footprint};
 use durable::Durable;
 pub use exec::{Exec, Work};
-pub use maps::{MapEntry, MapInfo, MapRegistry};
+pub use maps::{MapEntry, MapRegistry};
 use mrta_core::fleet::Assignment;
 pub use quota::{MapUsage, QuotaConfig, Quotas, TenantQuota};
-pub use reads::Routes;
 use served::Identity;
-pub use served::{Served, SessionMap, SessionView};
+pub use served::Served;
 pub use served_maps::Maps;
 pub use watch::{Change, Message, Viewer, Watchers};
 

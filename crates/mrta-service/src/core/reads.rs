@@ -2,34 +2,9 @@
 
 use std::sync::Arc;
 
-use serde::Serialize;
-
-use super::served::SessionMap;
-use super::{App, ServiceError, SessionView, Tenant, Viewer};
-use mrta_core::fleet::{Forecast, RobotRoute};
-
-/// Every robot's current route (`GET /v1/sessions/{id}/routes`): robots on a task only.
-#[derive(Debug, Clone, Serialize)]
-pub struct Routes {
-    pub robots: Vec<RobotRoute>,
-}
-
-/// One session in a list (`GET /v1/sessions`): what it runs and how it goes so far. On time
-/// and late count the tasks handed out, by their predicted finish; pending, the rest (the
-/// forecast tells which of those no robot can serve).
-#[derive(Debug, Clone, Serialize)]
-pub struct SessionSummary {
-    pub id: String,
-    pub map_id: String,
-    pub policy: String,
-    pub time: f64,
-    pub seq: u64,
-    pub robots: usize,
-    pub tasks: usize,
-    pub pending: usize,
-    pub on_time: usize,
-    pub late: usize,
-}
+use super::{App, ServiceError, Tenant, Viewer};
+use crate::api::v1::views::{Routes, SessionMap, SessionSummary, SessionView};
+use mrta_core::fleet::Forecast;
 
 impl App {
     /// The sessions of `tenant`, oldest first with a store (blocking: each is read under its
@@ -91,7 +66,9 @@ impl App {
 
     /// Every robot's current route in session `id` (blocking; the fields are cached).
     pub fn routes(&self, tenant: &Tenant, id: &str) -> Result<Routes, ServiceError> {
-        self.on_current(tenant, id, |s| Ok(Some(Routes { robots: s.routes(&self.cache) })))
+        self.on_current(tenant, id, |s| {
+            Ok(Some(Routes { robots: s.routes(&self.cache).into_iter().map(Into::into).collect() }))
+        })
     }
 }
 

@@ -4,51 +4,15 @@
 
 use std::sync::Arc;
 
-use serde::Serialize;
-
 use super::maps::MapEntry;
-use super::reads::SessionSummary;
 use super::{Limits, ServiceError, Tenant, metrics};
-use mrta_core::fleet::{Assignment, Fleet, FleetLimits, Forecast, RobotRoute, RobotView};
+use crate::api::v1::views::{SessionMap, SessionSummary, SessionView};
+use mrta_core::fleet::{Assignment, Fleet, FleetLimits, Forecast, RobotRoute};
 use mrta_core::map::{Cell, DistanceCache};
 use mrta_core::policy::{Policy, PolicyError};
-use mrta_core::problem::{Instance, Task};
+use mrta_core::problem::Instance;
 use mrta_core::session::{Session, SessionLimits};
-use mrta_core::sim::{Schedule, SimState};
-
-/// The whole state of a session, as `GET /v1/sessions/{id}` shows it.
-#[derive(Debug, Clone, Serialize)]
-pub struct SessionView {
-    pub id: String,
-    pub map_id: String,
-    /// The map revision the session's distances come from.
-    pub map_revision: String,
-    pub policy: String,
-    /// The latest time an accepted event carried (the fleet's clock; 0 before any).
-    pub time: f64,
-    /// How many events the session accepted.
-    pub seq: u64,
-    /// How long the policy took over its last decision, in this process (none yet: null).
-    pub last_decision_ms: Option<f64>,
-    pub pending_tasks: usize,
-    pub robots: Vec<RobotView>,
-    /// Every task of the session (cancelled ones leave).
-    pub tasks: Vec<Task>,
-    pub schedule: Schedule,
-}
-
-/// The grid a session runs on now (`GET /v1/sessions/{id}/map`), for drawing it.
-#[derive(Debug, Clone, Serialize)]
-pub struct SessionMap {
-    pub map_id: String,
-    pub revision: String,
-    pub width: u32,
-    pub height: u32,
-    /// One string per row, top to bottom: `.` free, `@` blocked.
-    pub rows: Vec<String>,
-    /// Cells this session's `cells_changed` events blocked (and did not free since).
-    pub blocked_by_events: Vec<Cell>,
-}
+use mrta_core::sim::SimState;
 
 /// Who a session is and what it runs, beside the session itself.
 pub struct Identity {
@@ -142,7 +106,7 @@ impl Served {
             seq: self.seq(),
             last_decision_ms: self.policy.1.map(|d| d.as_secs_f64() * 1e3),
             pending_tasks: self.fleet().pending_count(),
-            robots: self.fleet().robots(),
+            robots: self.fleet().robots().into_iter().map(Into::into).collect(),
             tasks: self.fleet().instance().tasks.clone(),
             schedule: self.fleet().schedule(self.policy.name()),
         }

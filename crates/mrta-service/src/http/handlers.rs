@@ -72,7 +72,7 @@ pub async fn get_map(
     State(app): State<Arc<App>>,
     Extension(tenant): Extension<Tenant>,
     Path(id): Path<String>,
-) -> Result<Json<crate::MapInfo>> {
+) -> Result<Json<v1::views::MapInfo>> {
     Ok(Json(calls::map(&app, tenant, id).await?.info()))
 }
 
@@ -109,6 +109,7 @@ pub async fn solve(
     let (schedule, search) = calls::solve(&app, tenant, decode).await?;
     let mut body = serde_json::to_value(schedule).map_err(|e| ServiceError::Internal(e.to_string()))?;
     if let Some(search) = search {
+        let search = v1::views::SearchReport::from(search);
         body["search"] = serde_json::to_value(search).map_err(|e| ServiceError::Internal(e.to_string()))?;
     }
     Ok(Json(body).into_response())

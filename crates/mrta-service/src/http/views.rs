@@ -7,6 +7,7 @@ use axum::Json;
 use axum::extract::{Extension, Path, State};
 use serde_json::json;
 
+use crate::api::v1::views as v1;
 use crate::core::calls;
 use crate::{App, ServiceError, Tenant};
 
@@ -24,7 +25,7 @@ pub async fn get_session(
     State(app): State<Arc<App>>,
     Extension(tenant): Extension<Tenant>,
     Path(id): Path<String>,
-) -> Result<Json<crate::SessionView>> {
+) -> Result<Json<v1::SessionView>> {
     Ok(Json(calls::view(&app, tenant, id).await?))
 }
 
@@ -32,16 +33,16 @@ pub async fn get_forecast(
     State(app): State<Arc<App>>,
     Extension(tenant): Extension<Tenant>,
     Path(id): Path<String>,
-) -> Result<Json<mrta_core::fleet::Forecast>> {
+) -> Result<Json<v1::Forecast>> {
     let forecast = calls::forecast(&app, tenant, id).await?;
-    Ok(Json(Arc::unwrap_or_clone(forecast)))
+    Ok(Json(Arc::unwrap_or_clone(forecast).into()))
 }
 
 pub async fn get_routes(
     State(app): State<Arc<App>>,
     Extension(tenant): Extension<Tenant>,
     Path(id): Path<String>,
-) -> Result<Json<crate::Routes>> {
+) -> Result<Json<v1::Routes>> {
     Ok(Json(calls::routes(&app, tenant, id).await?))
 }
 
@@ -49,6 +50,6 @@ pub async fn get_session_map(
     State(app): State<Arc<App>>,
     Extension(tenant): Extension<Tenant>,
     Path(id): Path<String>,
-) -> Result<Json<crate::SessionMap>> {
+) -> Result<Json<v1::SessionMap>> {
     Ok(Json(calls::session_map(&app, tenant, id).await?))
 }
