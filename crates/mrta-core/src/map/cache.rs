@@ -6,8 +6,6 @@
 use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
 
-use serde::Serialize;
-
 use super::distance::{DistanceField, DistanceMatrices, Matrix, RoutingMap};
 use super::grid::{Cell, Connectivity};
 
@@ -35,7 +33,7 @@ pub struct DistanceCache {
 }
 
 /// What a [`DistanceCache`] has done so far.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct CacheStats {
     pub hits: u64,
     pub misses: u64,

@@ -13,7 +13,7 @@ use super::{
     EpisodeError, Heuristic, Policy, Rollout, RolloutSpec, local_search, run_episode, run_episode_until,
 };
 use crate::problem::Instance;
-use crate::sim::{Schedule, better_outcome};
+use crate::sim::{Outcome, Schedule};
 
 /// The heuristics whose whole episodes the search tries first: deterministic, cheap, and
 /// each ahead on some cells (BiG-MRTA with few robots, EDF in the paper's setting). EDF, the
@@ -98,7 +98,7 @@ struct Search {
 
 impl Search {
     /// A search whose first schedule, `found` by `method` from `began`, is the floor.
-    fn new(budget: Budget, (method, began): (String, Instant), found: Schedule) -> Self {
+    fn new(budget: Budget, method: String, began: Instant, found: Schedule) -> Self {
         let report = SearchReport {
             budget_ms: budget.budget.as_secs_f64() * 1e3,
             spent_ms: 0.0,
@@ -137,7 +137,8 @@ impl Search {
 /// Whether `a` beats `b`: more priority done on time (more tasks, when every priority is 1),
 /// then a higher reward.
 fn better(a: &Schedule, b: &Schedule) -> bool {
-    better_outcome((a.weighted_success_rate, a.reward), (b.weighted_success_rate, b.reward))
+    let outcome = |s: &Schedule| Outcome { on_time: s.weighted_success_rate, reward: s.reward };
+    outcome(a).beats(outcome(b))
 }
 
 /// The best schedule found for `instance` within `budget`: the heuristics' episodes, the
@@ -165,7 +166,7 @@ pub fn anytime_solve<E: From<EpisodeError>>(
         run_episode(instance, floor.build(0).as_mut())?
     };
     let floor_took = began.elapsed();
-    let mut search = Search::new(budget, (method(floor), began), found);
+    let mut search = Search::new(budget, method(floor), began, found);
     // BiG-MRTA's decisions each cost more than EDF's whole episode on large instances: it
     // starts only with twice the floor's time left, or its first decision alone would overrun
     let began = Instant::now();

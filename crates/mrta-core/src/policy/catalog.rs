@@ -10,25 +10,21 @@ use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 use std::time::SystemTime;
 
-use serde::Serialize;
-
 use super::onnx::read_card;
 use super::{
     Batching, Device, Heuristic, ModelError, OnnxModel, OnnxPolicy, Policy, ROLLOUT, Rollout, RolloutSpec,
 };
 
-/// A policy as the API and the CLI list it.
-#[derive(Debug, Clone, Serialize)]
+/// A policy as the catalog lists it.
+#[derive(Debug, Clone)]
 pub struct PolicyInfo {
     pub name: String,
     /// "heuristic", "model" or "rollout".
     pub kind: &'static str,
-    #[serde(skip_serializing_if = "Option::is_none")]
     pub payload_types: Option<usize>,
-    #[serde(skip_serializing_if = "Option::is_none")]
     pub validation_success_rate: Option<f64>,
-    /// The options a name may add after a colon, with their defaults (the rollout policy).
-    #[serde(skip_serializing_if = "Option::is_none")]
+    /// The options a name may add after a colon, with their defaults and what each does (the
+    /// rollout policy).
     pub options: Option<serde_json::Value>,
 }
 

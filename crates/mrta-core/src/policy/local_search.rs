@@ -12,7 +12,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 use crate::problem::Instance;
-use crate::sim::{Schedule, SimState, better_outcome};
+use crate::sim::{Outcome, Schedule, SimState};
 
 /// What a search did.
 #[derive(Debug, Clone, Copy, Default)]
@@ -28,7 +28,7 @@ pub struct LocalSearchStats {
 struct Sequences {
     robots: Vec<Vec<usize>>,
     /// The on-time tasks' priorities summed, then the reward.
-    score: (f64, f64),
+    score: Outcome,
     late: Vec<usize>,
 }
 
@@ -48,7 +48,7 @@ impl Sequences {
     }
 
     fn better_than(&self, other: &Self) -> bool {
-        better_outcome(self.score, other.score)
+        self.score.beats(other.score)
     }
 
     fn position(&self, task: usize) -> (usize, usize) {

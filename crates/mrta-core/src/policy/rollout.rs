@@ -15,7 +15,7 @@
 use std::time::{Duration, Instant};
 
 use super::{Heuristic, Policy, PolicyError, decide};
-use crate::sim::{SimState, better_outcome};
+use crate::sim::{Outcome, SimState};
 
 /// The name of the rollout policy, and the prefix of a name with options.
 pub const ROLLOUT: &str = "rollout";
@@ -136,12 +136,7 @@ impl Rollout {
 
     /// The outcome of `robot` taking `task` now and the base policy deciding every step
     /// after it, on a copy of `state`.
-    fn simulate(
-        &mut self,
-        state: &SimState<'_>,
-        robot: usize,
-        task: usize,
-    ) -> Result<(f64, f64), PolicyError> {
+    fn simulate(&mut self, state: &SimState<'_>, robot: usize, task: usize) -> Result<Outcome, PolicyError> {
         let mut sim = state.clone();
         let broke = |e: &dyn std::fmt::Display| PolicyError::Inference(format!("rollout: {e}"));
         sim.assign(robot, task).map_err(|e| broke(&e))?;
@@ -173,7 +168,7 @@ impl Policy for Rollout {
                     break;
                 }
                 let outcome = self.simulate(state, robot, task)?;
-                if better_outcome(outcome, best.1) {
+                if outcome.beats(best.1) {
                     best = (task, outcome);
                 }
             }

@@ -7,4 +7,4 @@ mod state;
 
 pub use plan::{Plans, schedule_from_plans};
 pub use schedule::{RobotPlan, Schedule, ScheduledVisit, reward};
-pub use state::{Location, Progress, RobotState, SimError, SimState, Visit, better_outcome};
+pub use state::{Location, Outcome, Progress, RobotState, SimError, SimState, Visit};

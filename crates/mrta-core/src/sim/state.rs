@@ -179,12 +179,23 @@ impl Progress {
     }
 }
 
-/// Whether outcome `a` ([`SimState::outcome`], or a schedule's weighted success rate and
-/// reward) beats `b`: more priority done on time, then a higher reward. Sums within rounding of
-/// each other are equal: the same tasks on time add the same priorities in another order.
-pub fn better_outcome(a: (f64, f64), b: (f64, f64)) -> bool {
-    let tie = (a.0 - b.0).abs() <= 1e-9 * a.0.abs().max(b.0.abs()).max(1.0);
-    if tie { a.1 > b.1 } else { a.0 > b.0 }
+/// How an episode went ([`SimState::outcome`]), or a schedule: the priority done on time
+/// (a sum of priorities, or a schedule's weighted success rate), and the reward.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Outcome {
+    pub on_time: f64,
+    pub reward: f64,
+}
+
+impl Outcome {
+    /// Whether this beats `other`: more priority done on time, then a higher reward. Sums
+    /// within rounding of each other are equal: the same tasks on time add the same
+    /// priorities in another order.
+    pub fn beats(self, other: Outcome) -> bool {
+        let tie = (self.on_time - other.on_time).abs()
+            <= 1e-9 * self.on_time.abs().max(other.on_time.abs()).max(1.0);
+        if tie { self.reward > other.reward } else { self.on_time > other.on_time }
+    }
 }
 
 /// The simulation state of one episode.
@@ -350,14 +361,14 @@ impl<'a> SimState<'a> {
     /// (their count when every priority is 1), and the reward ([`crate::sim::reward`]) with
     /// every pending task counted as never assigned. Allocates nothing, so a rollout can score
     /// each simulated ending.
-    pub fn outcome(&self) -> (f64, f64) {
+    pub fn outcome(&self) -> Outcome {
         let tasks = &self.instance.tasks;
         let visits = self.p.visits.iter().flatten();
         let on_time = visits.clone().filter(|v| v.on_time).map(|v| tasks[v.task].priority).sum();
         let late = visits.filter(|v| !v.on_time).map(|v| v.finish / tasks[v.task].deadline);
         let never = std::iter::repeat_n(1.0, self.p.n_pending);
         let end: f64 = self.p.robots.iter().map(|r| r.time).sum();
-        (on_time, super::schedule::reward_from(self.instance, late.chain(never), end))
+        Outcome { on_time, reward: super::schedule::reward_from(self.instance, late.chain(never), end) }
     }
 
     /// Robot `r` goes to task `t` and does it.

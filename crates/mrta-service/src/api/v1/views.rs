@@ -232,3 +232,25 @@ impl From<policy::SearchReport> for SearchReport {
         }
     }
 }
+
+/// A policy as `GET /v1/policies` lists it.
+#[derive(Debug, Clone, Serialize)]
+pub struct PolicyInfo {
+    pub name: String,
+    /// "heuristic", "model" or "rollout".
+    pub kind: &'static str,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub payload_types: Option<usize>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub validation_success_rate: Option<f64>,
+    /// The options a name may add after a colon, with their defaults (the rollout policy).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub options: Option<serde_json::Value>,
+}
+
+impl From<policy::PolicyInfo> for PolicyInfo {
+    fn from(p: policy::PolicyInfo) -> Self {
+        let policy::PolicyInfo { name, kind, payload_types, validation_success_rate, options } = p;
+        Self { name, kind, payload_types, validation_success_rate, options }
+    }
+}
