@@ -21,7 +21,7 @@ impl App {
         policy: &str,
     ) -> Result<(Footprint, Hold), ServiceError> {
         let grid = map.routing(spec.connectivity).grid();
-        let model = self.catalog.model_sha256(policy).is_some();
+        let model = self.solver.catalog.model_sha256(policy).is_some();
         let f = footprint(spec.robots.len(), spec.tasks.len(), grid.len(), model);
         let what = format!(
             "{} robots and {} tasks on a {}x{} map with {policy}",

@@ -65,13 +65,13 @@ pub async fn solve(
     decode: impl Decode,
 ) -> Result<(Schedule, Option<SearchReport>)> {
     let w = weighed(app, tenant, false, decode).await?;
-    on(app, Work::Bulk, move |app| app.solve(app.prepare(w)?)).await
+    on(app, Work::Bulk, move |app| app.solver.solve(app.solver.prepare(w)?)).await
 }
 
 /// A new session, within the tenant's sessions quota, and its first assignments.
 pub async fn create_session(app: &Arc<App>, tenant: Tenant, decode: impl Decode) -> Result<SessionCreated> {
     let w = weighed(app, tenant, true, decode).await?;
-    on(app, Work::Bulk, move |app| app.create_session(app.prepare(w)?)).await
+    on(app, Work::Bulk, move |app| app.create_session(app.solver.prepare(w)?)).await
 }
 
 /// What session `id` answers `event` (the client's `event_id` makes it safe to retry).

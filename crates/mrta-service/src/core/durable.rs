@@ -102,20 +102,21 @@ impl App {
         let routing_at = |revision| revisions.get(&revision).map(|m| m.routing(connectivity).clone());
         let first_map = &revisions[&start.map_revision];
         let (footprint, _memory) = self.reserve(&start.spec, first_map, &start.policy)?;
-        let instance = Instance::new(start.spec.clone(), first_map.routing(connectivity), &self.cache)?;
+        let instance =
+            Instance::new(start.spec.clone(), first_map.routing(connectivity), &self.solver.cache)?;
         let session = Session::restore(
             instance,
             self.config.limits.session(),
             (start.map_revision, &start.first),
             &log,
             &routing_at,
-            &self.cache,
+            &self.solver.cache,
         )
         .map_err(|e| ServiceError::Internal(format!("session {id}: its log does not replay: {e}")))?;
         // a sampling policy goes on with a stream of its own, not the one before the restart
         let seed = start.seed ^ (log.len() as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15);
-        let (name, policy) = self.catalog.build(Some(&start.policy), seed)?;
-        let now = self.catalog.model_sha256(&name);
+        let (name, policy) = self.solver.catalog.build(Some(&start.policy), seed)?;
+        let now = self.solver.catalog.model_sha256(&name);
         if now != start.model_sha256 {
             tracing::warn!(session = id, policy = %name, "the model file changed since the session started; past decisions are kept, new ones use the new file");
         }

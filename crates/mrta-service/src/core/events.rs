@@ -83,7 +83,7 @@ impl App {
         let _enter = span.enter();
         let connectivity = s.session.fleet().instance().connectivity;
         let mut map = SharedMap { app: self, tenant: &s.who.tenant, entry: s.who.map.clone(), connectivity };
-        let entry = match s.session.handle(event_id, event, &mut map, &self.cache, &mut s.policy) {
+        let entry = match s.session.handle(event_id, event, &mut map, &self.solver.cache, &mut s.policy) {
             Ok(Handled::Accepted(entry)) => entry,
             Ok(Handled::Repeat(reply)) => {
                 tracing::debug!("a retried event: the recorded reply");

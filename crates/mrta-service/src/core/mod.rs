@@ -16,6 +16,7 @@ pub(crate) mod quota;
 mod reads;
 mod served;
 mod served_maps;
+mod solver;
 mod watch;
 
 use std::sync::Arc;
@@ -31,15 +32,15 @@ pub use quota::{MapUsage, QuotaConfig, Quotas, TenantQuota};
 use served::Identity;
 pub use served::Served;
 pub use served_maps::Maps;
+pub use solver::Solver;
 pub use watch::{Change, Message, Viewer, Watchers};
 
 use crate::{Limits, ServiceConfig, ServiceError, metrics, tls};
 
 use held::{Held, HeldSessions};
 use mrta_core::map::{DistanceCache, MapLimits};
-use mrta_core::policy::{Catalog, SearchReport, anytime_solve, run_episode};
+use mrta_core::policy::Catalog;
 use mrta_core::problem::{Instance, InstanceSpec};
-use mrta_core::sim::Schedule;
 use mrta_store::{SessionRecord, Store, now_ms, redact};
 
 /// The bundled model the service decides with when a request names no policy.
@@ -59,8 +60,8 @@ pub struct App {
     pub config: ServiceConfig,
     /// The maps, kept in line with the store.
     pub maps: Maps,
-    pub cache: DistanceCache,
-    pub catalog: Catalog,
+    /// The policy catalog and the distance-field cache.
+    pub solver: Solver,
     /// Admission, the request timeout and the blocking pool, for both transports.
     pub exec: Exec,
     /// Who each request comes from.
@@ -145,9 +146,8 @@ impl App {
             sessions: HeldSessions::new(ttl, memory.sessions),
             budget: MemoryBudget::new(memory),
             quotas: Quotas::new(config.quotas.clone()),
-            cache: DistanceCache::new(config.cache_mb << 20),
+            solver: Solver { catalog, cache: DistanceCache::new(config.cache_mb << 20) },
             maps,
-            catalog,
             exec: Exec::new(&config.limits),
             auth: Auth::from_config(&config)?,
             tls: config.tls()?,
@@ -199,43 +199,15 @@ impl App {
         }
         // a policy that cannot serve the instance is refused at once, and so is an instance
         // that needs more memory than it may take
-        let policy = self.catalog.choose(policy.as_deref(), spec.payload_types)?;
+        let policy = self.solver.catalog.choose(policy.as_deref(), spec.payload_types)?;
         let (footprint, memory) = self.reserve(&spec, &map, &policy)?;
         Ok(Weighed { tenant: tenant.clone(), map, policy, seed, spec, footprint, memory, search: None })
-    }
-
-    /// Builds a weighed request's instance: its distances (blocking, the bulk of the work).
-    pub fn prepare(&self, weighed: Weighed) -> Result<InstanceRequest, ServiceError> {
-        let routing = weighed.map.routing(weighed.spec.connectivity);
-        let instance = Instance::new(weighed.spec.clone(), routing, &self.cache)?;
-        Ok(InstanceRequest { weighed, instance })
-    }
-
-    /// Runs the simulator to the end (blocking: call it off the async executor); with a
-    /// search budget, the best schedule found in it ([`anytime_solve`]) and how it was found.
-    pub fn solve(&self, req: InstanceRequest) -> Result<(Schedule, Option<SearchReport>), ServiceError> {
-        let w = &req.weighed;
-        let (name, mut policy) = self.catalog.build(Some(&w.policy), w.seed)?;
-        let span = tracing::info_span!("solve", map = %w.map.id, policy = %name);
-        let _enter = span.enter();
-        let (schedule, search) = match w.search {
-            None => (run_episode(&req.instance, policy.as_mut())?, None),
-            Some(budget) => {
-                let guide = || Ok::<_, ServiceError>(self.catalog.build(Some(&w.policy), w.seed)?.1);
-                let (schedule, report) = anytime_solve(&req.instance, policy.as_mut(), guide, budget)?;
-                (schedule, Some(report))
-            }
-        };
-        schedule
-            .validate(&req.instance)
-            .map_err(|e| ServiceError::Internal(format!("schedule invalid: {e}")))?;
-        Ok((schedule, search))
     }
 
     /// Creates a session and hands out the first assignments (blocking).
     pub fn create_session(&self, req: InstanceRequest) -> Result<SessionCreated, ServiceError> {
         let InstanceRequest { weighed: w, instance } = req;
-        let (name, policy) = self.catalog.build(Some(&w.policy), w.seed)?;
+        let (name, policy) = self.solver.catalog.build(Some(&w.policy), w.seed)?;
         let id = served::new_id()?;
         let span = tracing::info_span!("session", session = %id, policy = %name);
         let _enter = span.enter();
@@ -252,7 +224,7 @@ impl App {
             map_id: w.map.id.clone(),
             map_revision: w.map.revision(),
             policy: name.clone(),
-            model_sha256: self.catalog.model_sha256(&name),
+            model_sha256: self.solver.catalog.model_sha256(&name),
             seed: w.seed,
             spec: InstanceSpec { map: w.map.id.clone(), ..w.spec },
             first: assignments.clone(),

@@ -53,7 +53,7 @@ impl App {
             Ok(kept) => return Ok(kept),
             Err(work) => work,
         };
-        let (_, mut policy) = self.catalog.build(Some(&policy), 0)?;
+        let (_, mut policy) = self.solver.catalog.build(Some(&policy), 0)?;
         let forecast = Arc::new(fleet.forecast(policy.as_mut())?);
         self.on_current(tenant, id, |s| {
             if s.seq() == seq {
@@ -67,7 +67,7 @@ impl App {
     /// Every robot's current route in session `id` (blocking; the fields are cached).
     pub fn routes(&self, tenant: &Tenant, id: &str) -> Result<Routes, ServiceError> {
         self.on_current(tenant, id, |s| {
-            Ok(Some(Routes { robots: s.routes(&self.cache).into_iter().map(Into::into).collect() }))
+            Ok(Some(Routes { robots: s.routes(&self.solver.cache).into_iter().map(Into::into).collect() }))
         })
     }
 }

@@ -77,8 +77,9 @@ pub async fn get_map(
 }
 
 pub async fn list_policies(State(app): State<Arc<App>>) -> Json<serde_json::Value> {
-    let policies: Vec<v1::views::PolicyInfo> = app.catalog.list().into_iter().map(Into::into).collect();
-    Json(json!({"default": app.catalog.default_policy(), "policies": policies}))
+    let policies: Vec<v1::views::PolicyInfo> =
+        app.solver.catalog.list().into_iter().map(Into::into).collect();
+    Json(json!({"default": app.solver.catalog.default_policy(), "policies": policies}))
 }
 
 /// How an instance body ([`v1::InstanceBody`]) is decoded, on a decision core: the map it

@@ -173,8 +173,8 @@ async fn healthz() -> Json<serde_json::Value> {
 }
 
 async fn readyz(State(app): State<Arc<App>>) -> Response {
-    let model = app.catalog.model_loaded();
-    let body = json!({"maps": app.maps.registry.len(), "model_loaded": model, "default_policy": app.catalog.default_policy()});
+    let model = app.solver.catalog.model_loaded();
+    let body = json!({"maps": app.maps.registry.len(), "model_loaded": model, "default_policy": app.solver.catalog.default_policy()});
     let status = if app.maps.ready() { StatusCode::OK } else { StatusCode::SERVICE_UNAVAILABLE };
     (status, Json(body)).into_response()
 }
@@ -198,10 +198,10 @@ async fn render_metrics(State(app): State<Arc<App>>, req: Request) -> Result<Res
         memory_in_flight: app.budget.taken(),
         memory_sessions: app.sessions.bytes(),
         memory_maps: app.maps.registry.bytes(),
-        cache: app.cache.stats(),
+        cache: app.solver.cache.stats(),
         connections: app.connections.open(),
-        provider: app.catalog.provider(),
-        default_policy: app.catalog.default_policy().to_string(),
+        provider: app.solver.catalog.provider(),
+        default_policy: app.solver.catalog.default_policy().to_string(),
     };
     Ok(([(header::CONTENT_TYPE, "text/plain; version=0.0.4")], metrics::render(&gauges)).into_response())
 }

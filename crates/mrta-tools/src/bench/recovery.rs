@@ -61,7 +61,7 @@ pub fn bench_recovery(
         let created = app
             .create_session(
                 app.weigh(&tenant, map_id, Some(policy.into()), seed, spec)
-                    .and_then(|w| app.prepare(w))
+                    .and_then(|w| app.solver.prepare(w))
                     .map_err(fail)?,
             )
             .map_err(fail)?;
