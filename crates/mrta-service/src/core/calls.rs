@@ -1,7 +1,7 @@
 //! What the transports call: one async function per request, which runs each of its steps on
 //! the cores the step needs (checks and decisions on a decision core, distances and whole
 //! episodes on a bulk one). Scheduling happens here, once, for REST and gRPC alike; around a
-//! call, a transport admits the request and bounds its time ([`Exec::answer`]).
+//! call, a transport admits the request and bounds its time ([`super::Exec::answer`]).
 
 use std::sync::Arc;
 
@@ -10,7 +10,7 @@ use mrta_core::policy::{Budget, SearchReport};
 use mrta_core::problem::InstanceSpec;
 use mrta_core::sim::Schedule;
 
-use super::{App, Exec, MapEntry, SessionCreated, Tenant, Viewer, Weighed, Work};
+use super::{App, MapEntry, SessionCreated, Tenant, Viewer, Weighed, Work};
 use crate::ServiceError;
 use crate::api::v1::views::{Routes, SessionMap, SessionSummary, SessionView};
 
@@ -140,13 +140,4 @@ pub async fn watch(app: &Arc<App>, tenant: Tenant, id: String) -> Result<Viewer>
 /// The number of session `id`'s last accepted event.
 pub async fn seq_of(app: &Arc<App>, tenant: Tenant, id: String) -> Result<u64> {
     on(app, Work::Decision, move |app| app.seq_of(&tenant, &id)).await
-}
-
-impl Exec {
-    /// A whole request: a slot of limits.concurrency (shared by both transports; `Exhausted`
-    /// at once when none is free), then `call` within limits.request_timeout_ms.
-    pub async fn answer<T>(&self, call: impl Future<Output = Result<T>>) -> Result<T> {
-        let _slot = self.admit()?;
-        self.deadline(call).await
-    }
 }

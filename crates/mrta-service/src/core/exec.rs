@@ -112,6 +112,16 @@ impl Exec {
         done.map_err(|e| ServiceError::Internal(format!("worker failed: {e}")))?
     }
 
+    /// A whole request: a slot of limits.concurrency (shared by both transports; `Exhausted`
+    /// at once when none is free), then `call` within limits.request_timeout_ms.
+    pub async fn answer<T>(
+        &self,
+        call: impl Future<Output = Result<T, ServiceError>>,
+    ) -> Result<T, ServiceError> {
+        let _slot = self.admit()?;
+        self.deadline(call).await
+    }
+
     /// Requests (and streamed events) admitted and not yet answered.
     pub fn in_flight(&self) -> usize {
         self.concurrency - self.inflight.available_permits()
