@@ -50,6 +50,27 @@ fn the_wire_and_the_store_name_each_event_by_its_kind() {
     assert_eq!(tagged, kinds(), "one sample of every kind");
 }
 
+/// Today the REST JSON and the stored record of an event are the same JSON (they may part at a
+/// later version, on purpose, each with a test of its own), and every wire gives back the
+/// event it was given: JSON on both, and protobuf.
+#[test]
+fn every_kind_reads_back_the_same_from_rest_the_store_and_protobuf() {
+    use mrta_service::api::v1;
+    use mrta_service::proto as pb;
+    use mrta_store::stored::StoredEvent;
+    for e in samples() {
+        let rest = serde_json::to_value(v1::Event::from(e.clone())).unwrap();
+        let stored = serde_json::to_value(StoredEvent::from(&e)).unwrap();
+        assert_eq!(rest, stored, "{}", e.kind());
+        let from_rest: v1::Event = serde_json::from_value(rest).unwrap();
+        assert_eq!(Event::from(from_rest), e, "REST JSON of {}", e.kind());
+        let from_store: StoredEvent = serde_json::from_value(stored).unwrap();
+        assert_eq!(Event::from(from_store), e, "stored record of {}", e.kind());
+        let wire = pb::fleet_event::Event::from(&e);
+        assert_eq!(Event::try_from(wire).unwrap(), e, "protobuf of {}", e.kind());
+    }
+}
+
 #[test]
 fn the_proto_has_a_field_for_every_event_kind() {
     let proto = std::fs::read_to_string(root().join("proto/mrta/v1/mrta.proto")).unwrap();

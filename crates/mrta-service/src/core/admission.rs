@@ -58,7 +58,7 @@ impl App {
         record: SessionRecord,
         bytes: u64,
     ) -> Result<(), ServiceError> {
-        self.store_session(&record)?;
+        self.durable.store_session(&record, self.config.limits.sessions)?;
         // with a store the held sessions are a cache: one past its budget just leaves memory
         if self.durable.store.is_none() {
             let limit = self.config.limits.sessions;

@@ -32,33 +32,39 @@ impl Durable {
     ) -> Result<T, ServiceError> {
         Ok(mrta_core::cores::lend_while(|| self.runtime.block_on(call))?)
     }
-}
 
-impl App {
-    /// Keeps a session's start before its id is given out.
-    pub(super) fn store_session(&self, record: &SessionRecord) -> Result<(), ServiceError> {
-        let Some(store) = &self.durable.store else { return Ok(()) };
-        let limit = self.config.limits.sessions;
-        if self.durable.wait(store.session_count(None))? >= limit {
+    /// Keeps a session's start before its id is given out, unless the store holds `limit`
+    /// sessions already.
+    pub fn store_session(&self, record: &SessionRecord, limit: u64) -> Result<(), ServiceError> {
+        let Some(store) = &self.store else { return Ok(()) };
+        if self.wait(store.session_count(None))? >= limit {
             return Err(ServiceError::Exhausted {
                 message: format!("{limit} stored sessions, the limit (limits.sessions)"),
                 retry_after_s: 5,
             });
         }
-        self.durable.wait(store.create_session(record))
+        self.wait(store.create_session(record))
     }
 
     /// Appends an accepted event to its session's log. `Ok(false)`: another replica appended
     /// first, and the caller's copy of the session is out of date.
-    pub(super) fn store_event(&self, id: &str, record: &LogEntry) -> Result<bool, ServiceError> {
-        let Some(store) = &self.durable.store else { return Ok(true) };
-        match self.durable.wait(store.append(id, record))? {
+    pub fn store_event(&self, id: &str, record: &LogEntry) -> Result<bool, ServiceError> {
+        let Some(store) = &self.store else { return Ok(true) };
+        match self.wait(store.append(id, record))? {
             mrta_store::Appended::Done => Ok(true),
             mrta_store::Appended::Conflict => Ok(false),
             mrta_store::Appended::Gone => Err(ServiceError::NotFound { what: "session", id: id.to_string() }),
         }
     }
 
+    /// Forgets session `id` in the store; false when it was not there.
+    pub fn unstore_session(&self, id: &str) -> Result<bool, ServiceError> {
+        let Some(store) = &self.store else { return Ok(false) };
+        self.wait(store.delete_session(id))
+    }
+}
+
+impl App {
     /// Whether this copy of a session is the stored one, for replicas on PostgreSQL (a single
     /// server on SQLite is the store's only writer, so its copy always is). A map head that
     /// moved on another replica is registered here on the way.
@@ -130,12 +136,6 @@ impl App {
         );
         let who = Identity { id: id.to_string(), tenant, map, policy_name: name };
         Ok((Served::restored(who, session, policy), footprint.resident))
-    }
-
-    /// Forgets session `id` in the store; false when it was not there.
-    pub(super) fn unstore_session(&self, id: &str) -> Result<bool, ServiceError> {
-        let Some(store) = &self.durable.store else { return Ok(false) };
-        self.durable.wait(store.delete_session(id))
     }
 }
 

@@ -98,7 +98,7 @@ impl App {
             }
         };
         s.who.map = map.entry;
-        match self.store_event(&s.who.id, &entry) {
+        match self.durable.store_event(&s.who.id, &entry) {
             Ok(true) => {}
             // another replica went first: this copy is stale
             Ok(false) => {

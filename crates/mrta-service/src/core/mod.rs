@@ -255,7 +255,7 @@ impl App {
         self.sessions.lock(id, &session.session)?.owned_by(tenant)?;
         // the store first: a request meanwhile finds the held copy, and once that is gone,
         // nothing to restore it from
-        let stored = self.unstore_session(id)?;
+        let stored = self.durable.unstore_session(id)?;
         self.watchers.close(id);
         if self.sessions.remove(id) || stored {
             Ok(())
