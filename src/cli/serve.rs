@@ -163,7 +163,7 @@ pub fn run(args: &ServeArgs) -> Result {
 
 fn serve(config: ServiceConfig) -> Result {
     let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build().map_err(internal)?;
-    runtime.block_on(async move {
+    let served = runtime.block_on(async move {
         let (addr, grpc_addr) = (config.http, config.grpc);
         let app = App::open(config).await.map_err(bad)?;
         let listener = tokio::net::TcpListener::bind(addr)
@@ -184,7 +184,10 @@ fn serve(config: ServiceConfig) -> Result {
         mrta_service::serve(listener, grpc, app, shutdown_signal()).await.map_err(internal)?;
         tracing::info!("shut down");
         Ok(())
-    })
+    });
+    // the drain cancelled every job: one still running past a second is not waited for
+    runtime.shutdown_timeout(std::time::Duration::from_secs(1));
+    served
 }
 
 async fn shutdown_signal() {

@@ -1,5 +1,6 @@
 //! Integration tests, one binary: `cargo test --test it`.
 
+mod abuse;
 mod auth;
 mod bad_input;
 mod batching;

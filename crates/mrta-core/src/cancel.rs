@@ -1,6 +1,8 @@
 //! Stopping work nobody waits for any more: a blocking job runs under a flag that its
-//! requester raises when it gives up (a timeout), and long loops (distance fields, one per
-//! task) check it between steps, so the job's CPU and memory are freed at once.
+//! requester raises when it gives up (a timeout, a client gone, shutdown), and long loops check
+//! it between steps (distance fields, one per task; episodes, rollouts' simulated ones and so
+//! forecasts, one per decision; the local search, one per move), so the job's CPU and memory
+//! are freed at once.
 
 use std::cell::RefCell;
 use std::sync::Arc;
@@ -19,6 +21,19 @@ pub fn scope<T>(flag: Arc<AtomicBool>, f: impl FnOnce() -> T) -> T {
         }
     }
     let _restore = Restore(FLAG.replace(Some(flag)));
+    f()
+}
+
+/// Runs `f` on this thread under no flag: work that must finish once begun (applying an
+/// accepted event to a live fleet) is not cut short by its request's deadline.
+pub fn shielded<T>(f: impl FnOnce() -> T) -> T {
+    struct Restore(Option<Arc<AtomicBool>>);
+    impl Drop for Restore {
+        fn drop(&mut self) {
+            FLAG.set(self.0.take());
+        }
+    }
+    let _restore = Restore(FLAG.take());
     f()
 }
 
@@ -68,5 +83,7 @@ mod tests {
         drop(Armed::new(flag.clone()));
         assert!(scope(flag, requested));
         assert!(!requested(), "the flag is the scope's only");
+        let raised = Arc::new(AtomicBool::new(true));
+        assert!(scope(raised, || !shielded(requested) && requested()), "shielded work sees no flag");
     }
 }

@@ -99,10 +99,18 @@ pub struct Limits {
     /// Longest a request's body may take to arrive, in milliseconds (read before the request
     /// counts against `concurrency`).
     pub body_timeout_ms: u64,
-    /// Longest an HTTP/1 request's headers may take to arrive, in milliseconds.
+    /// Longest a new connection may take to begin its first request (its TLS handshake, HTTP/2
+    /// preface and first frame, or HTTP/1 headers), and an HTTP/1 request its headers, in
+    /// milliseconds; past it the connection is closed.
     pub header_timeout_ms: u64,
+    /// Longest a connection may stay open with no request in flight, in milliseconds (an open
+    /// stream is a request in flight).
+    pub idle_timeout_ms: u64,
     /// Connections open at once, per transport; past it, new ones wait to be accepted.
     pub connections: usize,
+    /// Connections open at once from one peer address, per transport; past it, a new one is
+    /// closed at once, so that one client cannot take every connection.
+    pub connections_per_peer: usize,
     /// Viewers of sessions' changes at once (`/watch` streams, over every session).
     pub viewers: usize,
     /// Changes buffered per watched session; a viewer further behind is told to resync.
@@ -151,7 +159,9 @@ impl Default for Limits {
             request_timeout_ms: 30_000,
             body_timeout_ms: 10_000,
             header_timeout_ms: 10_000,
+            idle_timeout_ms: 60_000,
             connections: 1024,
+            connections_per_peer: 128,
             viewers: 256,
             watch_buffer: 64,
             watch_lifetime_s: 3600,
@@ -189,6 +199,10 @@ impl Limits {
 
     pub fn header_timeout(&self) -> Duration {
         Duration::from_millis(self.header_timeout_ms.max(1))
+    }
+
+    pub fn idle_timeout(&self) -> Duration {
+        Duration::from_millis(self.idle_timeout_ms.max(1))
     }
 }
 

@@ -215,10 +215,13 @@ impl IntoResponse for ServiceError {
     }
 }
 
-/// A policy that broke an episode is the server's fault.
+/// A policy that broke an episode is the server's fault; one cancelled ran out of time.
 impl From<mrta_core::policy::EpisodeError> for ServiceError {
     fn from(e: mrta_core::policy::EpisodeError) -> Self {
-        Self::Internal(format!("episode failed: {e}"))
+        match e {
+            mrta_core::policy::EpisodeError::Cancelled => Self::request_timeout(),
+            e => Self::Internal(format!("episode failed: {e}")),
+        }
     }
 }
 
@@ -251,7 +254,7 @@ impl From<mrta_core::fleet::FleetError> for ServiceError {
             F::TooLarge { what, count, limit } => Self::TooLarge {
                 message: format!("{what}: {count} {what}, at most {limit} per session (limits.{what})"),
             },
-            F::Policy(e) => Self::Internal(e.to_string()),
+            F::Policy(e) => e.into(),
         }
     }
 }

@@ -10,6 +10,8 @@ use mrta_core::histogram::Histogram;
 /// Decision latency, in seconds.
 static DECISIONS: Histogram<12> =
     Histogram::new([0.0005, 0.001, 0.002, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5]);
+/// From a job's cancellation (its request due, or shutdown) to its end, in seconds.
+static CANCELLED: Histogram<8> = Histogram::new([0.001, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 1.0]);
 static REQUESTS: AtomicU64 = AtomicU64::new(0);
 static CLIENT_ERRORS: AtomicU64 = AtomicU64::new(0);
 static SERVER_ERRORS: AtomicU64 = AtomicU64::new(0);
@@ -18,6 +20,11 @@ static SHED: AtomicU64 = AtomicU64::new(0);
 /// One policy decision took `d`.
 pub fn observe_decision(d: Duration) {
     DECISIONS.observe(d.as_secs_f64());
+}
+
+/// A job was cancelled, and stopped `d` later.
+pub fn observe_cancelled(d: Duration) {
+    CANCELLED.observe(d.as_secs_f64());
 }
 
 /// A request finished with `status`.
@@ -48,6 +55,8 @@ pub struct Gauges {
     pub cache: mrta_core::map::CacheStats,
     /// Connections open now, REST's and gRPC's (each at most limits.connections).
     pub connections: (usize, usize),
+    /// Connections closed at accept because their peer had its share open, REST's and gRPC's.
+    pub refused: (u64, u64),
     pub provider: &'static str,
     pub default_policy: String,
 }
@@ -65,6 +74,11 @@ pub fn render(g: &Gauges) -> String {
         &mut out,
         "mrta_inference_queue_seconds",
         "Time a decision's inputs waited for a run of the node graph.",
+    );
+    CANCELLED.render(
+        &mut out,
+        "mrta_cancelled_job_stop_seconds",
+        "Time a cancelled job (its request due, or shutdown) took to stop and free its core.",
     );
     let counters = [
         ("mrta_requests_total", "Requests answered.", &REQUESTS),
@@ -117,6 +131,15 @@ pub fn render(g: &Gauges) -> String {
          # TYPE mrta_connections_open gauge\n\
          mrta_connections_open{{transport=\"http\"}} {http}\n\
          mrta_connections_open{{transport=\"grpc\"}} {grpc}"
+    );
+    let (http, grpc) = g.refused;
+    let _ = writeln!(
+        out,
+        "# HELP mrta_connections_refused_total Connections closed at accept because their peer had \
+         limits.connections_per_peer open.\n\
+         # TYPE mrta_connections_refused_total counter\n\
+         mrta_connections_refused_total{{transport=\"http\"}} {http}\n\
+         mrta_connections_refused_total{{transport=\"grpc\"}} {grpc}"
     );
     let _ = writeln!(
         out,

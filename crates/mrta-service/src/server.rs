@@ -5,10 +5,14 @@ use std::time::Duration;
 
 use crate::{App, grpc, http, listen};
 
+/// How long past the drain time cancelled work may take to answer before the server returns.
+const CANCEL_GRACE: Duration = Duration::from_millis(500);
+
 /// Serves `app` over REST on `http` and, when given, over gRPC on `grpc`, until `shutdown`
-/// resolves; then both stop accepting, open gRPC streams end with UNAVAILABLE once the event in
-/// hand is answered, and what is in flight drains, for at most `shutdown_grace_s`: past it the
-/// server returns with whatever connections are still open.
+/// resolves; then both stop accepting, idle connections close, open gRPC streams end with
+/// UNAVAILABLE once the event in hand is answered, and what is in flight drains for at most
+/// `shutdown_grace_s`. Past it, every job still running is cancelled (its request answered
+/// with a timeout), and the server returns within [`CANCEL_GRACE`] more.
 pub async fn serve(
     http: tokio::net::TcpListener,
     grpc: Option<tokio::net::TcpListener>,
@@ -23,46 +27,48 @@ pub async fn serve(
         watched.watchers.stop();
         let _ = stop.send(true);
     });
-    let wait = |mut rx: tokio::sync::watch::Receiver<bool>| async move {
-        let _ = rx.wait_for(|&s| s).await;
-    };
     let grace = Duration::from_secs(app.config.shutdown_grace_s);
-    let deadline = {
-        let stopped = stopped.clone();
+    let drained = {
+        let mut stopped = stopped.clone();
         async move {
-            wait(stopped).await;
+            let _ = stopped.wait_for(|&s| s).await;
             tokio::time::sleep(grace).await;
         }
     };
-    let header_timeout = app.config.limits.header_timeout();
-    let rest_tls = app.tls.as_ref().map(|t| t.acceptor.clone());
-    let rest = listen::serve_http(
+    let timeouts = listen::Timeouts::new(&app.config.limits);
+    let tls = app.tls.as_ref().map(|t| t.acceptor.clone());
+    let rest = listen::serve(
         http,
         http::router(app.clone()),
-        (app.connections.http.clone(), header_timeout),
-        rest_tls,
+        (app.connections.http.clone(), timeouts),
+        tls.clone(),
         stopped.clone(),
     );
-    let servers = async move {
-        let Some(grpc) = grpc else { return rest.await };
-        let incoming = listen::incoming(grpc, app.connections.grpc.clone());
-        let routes = grpc::routes(app.clone(), stopped.clone()).await.map_err(std::io::Error::other)?;
-        let mut builder = tonic::transport::Server::builder();
-        if let Some(tls) = &app.tls {
-            builder = builder.tls_config(tls.grpc.clone()).map_err(std::io::Error::other)?;
+    let servers = {
+        let app = app.clone();
+        async move {
+            let Some(grpc) = grpc else { return rest.await };
+            let routes = grpc::routes(app.clone(), stopped.clone()).await.map_err(std::io::Error::other)?;
+            let router = routes.prepare().into_axum_router().layer(grpc::trace_layer());
+            let grpc = listen::serve(grpc, router, (app.connections.grpc.clone(), timeouts), tls, stopped);
+            let (a, b) = tokio::join!(rest, grpc);
+            a.and(b)
         }
-        let grpc = builder
-            .layer(tower_http::trace::TraceLayer::new_for_grpc().make_span_with(http::request_span()))
-            .add_routes(routes)
-            .serve_with_incoming_shutdown(incoming, wait(stopped));
-        let (a, b) = tokio::join!(rest, grpc);
-        a?;
-        b.map_err(std::io::Error::other)
     };
+    tokio::pin!(servers);
     tokio::select! {
-        done = servers => done,
-        () = deadline => {
-            tracing::warn!(grace_s = grace.as_secs(), "the grace period is over with connections still open; exiting");
+        done = &mut servers => return done,
+        () = drained => {}
+    }
+    tracing::warn!(
+        grace_s = grace.as_secs(),
+        "the drain time is over with requests in flight; cancelling them"
+    );
+    app.exec.cancel_all();
+    match tokio::time::timeout(CANCEL_GRACE, servers).await {
+        Ok(done) => done,
+        Err(_) => {
+            tracing::warn!("connections still open after the cancelled work; exiting");
             Ok(())
         }
     }

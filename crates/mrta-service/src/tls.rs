@@ -1,6 +1,5 @@
 //! TLS for both transports (rustls, ring): `--tls-cert` and `--tls-key`, PEM files read once
-//! at start. REST offers HTTP/2 and HTTP/1.1 by ALPN; gRPC gets the same certificate through
-//! tonic.
+//! at start. Both ports offer HTTP/2 and HTTP/1.1 by ALPN (gRPC clients take HTTP/2).
 
 use std::path::Path;
 use std::sync::Arc;
@@ -8,12 +7,9 @@ use std::sync::Arc;
 use rustls::pki_types::pem::PemObject;
 use rustls::pki_types::{CertificateDer, PrivateKeyDer};
 
-/// A certificate chain and its key, ready for both servers.
+/// A certificate chain and its key, ready for both ports.
 pub struct Tls {
-    /// REST's acceptor.
     pub acceptor: tokio_rustls::TlsAcceptor,
-    /// gRPC's configuration.
-    pub grpc: tonic::transport::ServerTlsConfig,
 }
 
 impl Tls {
@@ -30,7 +26,7 @@ impl Tls {
         let private = PrivateKeyDer::from_pem_slice(&key_pem)
             .map_err(|e| format!("{}: not a PEM private key: {e}", key.display()))?;
         // ring, not aws-lc-rs: it builds with a C compiler alone (aws-lc-rs needs cmake); the
-        // process default too, which tonic's TLS takes
+        // process default too, which clients in the same process take
         #[allow(deprecated)]
         let provider = Arc::new(rustls::crypto::ring::default_provider());
         let _ = provider.as_ref().clone().install_default();
@@ -41,10 +37,6 @@ impl Tls {
             .with_single_cert(chain, private)
             .map_err(|e| format!("{} and {}: {e}", cert.display(), key.display()))?;
         config.alpn_protocols = vec![b"h2".to_vec(), b"http/1.1".to_vec()];
-        let identity = tonic::transport::Identity::from_pem(cert_pem, key_pem);
-        Ok(Self {
-            acceptor: tokio_rustls::TlsAcceptor::from(Arc::new(config)),
-            grpc: tonic::transport::ServerTlsConfig::new().identity(identity),
-        })
+        Ok(Self { acceptor: tokio_rustls::TlsAcceptor::from(Arc::new(config)) })
     }
 }

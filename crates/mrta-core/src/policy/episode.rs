@@ -16,21 +16,30 @@ pub enum EpisodeError {
     Invalid { policy: String, source: SimError },
     #[error("policy {policy}: {source}")]
     Failed { policy: String, source: PolicyError },
+    /// Its requester gave up before the episode ended ([`crate::cancel`]).
+    #[error("cancelled before the episode ended")]
+    Cancelled,
 }
 
 /// Robot `r` decides: the policy's task, assigned. `None` when `r` has no valid task (the
-/// policy is not asked).
+/// policy is not asked). Every episode decides through here, so this is where one stops when
+/// its requester gives up (`Cancelled`).
 pub fn decide(
     state: &mut SimState<'_>,
     policy: &mut dyn Policy,
     r: usize,
 ) -> Result<Option<Visit>, EpisodeError> {
+    if crate::cancel::requested() {
+        return Err(EpisodeError::Cancelled);
+    }
     if state.valid_tasks(r).next().is_none() {
         return Ok(None);
     }
-    let t = policy
-        .choose(state, r)
-        .map_err(|source| EpisodeError::Failed { policy: policy.name().to_string(), source })?
+    let t = (policy.choose(state, r))
+        .map_err(|source| match source {
+            PolicyError::Cancelled => EpisodeError::Cancelled,
+            source => EpisodeError::Failed { policy: policy.name().to_string(), source },
+        })?
         .ok_or_else(|| EpisodeError::NoChoice { policy: policy.name().to_string(), robot: r })?;
     let visit = state
         .assign(r, t)

@@ -44,6 +44,9 @@ pub trait Policy: Send {
 pub enum PolicyError {
     #[error("inference failed: {0}")]
     Inference(String),
+    /// Its requester gave up ([`crate::cancel`]).
+    #[error("cancelled")]
+    Cancelled,
 }
 
 /// The bundled model the service and `--policy e2an` use unless told otherwise.

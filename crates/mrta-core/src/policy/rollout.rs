@@ -141,7 +141,10 @@ impl Rollout {
         let broke = |e: &dyn std::fmt::Display| PolicyError::Inference(format!("rollout: {e}"));
         sim.assign(robot, task).map_err(|e| broke(&e))?;
         while let Some(r) = sim.decision_robot() {
-            decide(&mut sim, self.base.as_mut(), r).map_err(|e| broke(&e))?;
+            decide(&mut sim, self.base.as_mut(), r).map_err(|e| match e {
+                super::EpisodeError::Cancelled => PolicyError::Cancelled,
+                e => broke(&e),
+            })?;
         }
         Ok(sim.outcome())
     }

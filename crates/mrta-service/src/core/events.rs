@@ -83,7 +83,12 @@ impl App {
         let _enter = span.enter();
         let connectivity = s.session.fleet().instance().connectivity;
         let mut map = SharedMap { app: self, tenant: &s.who.tenant, entry: s.who.map.clone(), connectivity };
-        let entry = match s.session.handle(event_id, event, &mut map, &self.solver.cache, &mut s.policy) {
+        // an event is applied wholly or not at all: once begun it is not cut short by its
+        // request's deadline (a fleet half changed is no fleet)
+        let handled = mrta_core::cancel::shielded(|| {
+            s.session.handle(event_id, event, &mut map, &self.solver.cache, &mut s.policy)
+        });
+        let entry = match handled {
             Ok(Handled::Accepted(entry)) => entry,
             Ok(Handled::Repeat(reply)) => {
                 tracing::debug!("a retried event: the recorded reply");

@@ -1,12 +1,15 @@
 //! Where every request's work runs, for both transports: admission (limits.concurrency, shed
 //! at once past it), the request timeout, and the blocking pool for CPU work (one job per core,
-//! bulk work on at most half of them).
+//! bulk work on at most half of them). A job ends with its request: at the request's deadline,
+//! when its client goes away, or at the end of shutdown's drain, its cancel flag is raised
+//! ([`mrta_core::cancel`]) and the job stops at its next check.
 
 use std::sync::Arc;
-use std::sync::atomic::AtomicBool;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
-use tokio::sync::{OwnedSemaphorePermit, Semaphore};
+use tokio::sync::{OwnedSemaphorePermit, Semaphore, watch};
+use tokio::time::Instant;
 
 use super::{Limits, ServiceError, metrics};
 use mrta_core::{cancel, cores};
@@ -41,7 +44,18 @@ pub struct Exec {
     /// Half the cores (at least one) for bulk work: solves and session creation.
     bulk: Arc<Semaphore>,
     timeout: Duration,
+    /// Raised at the end of shutdown's drain: every job still running is cancelled.
+    stopping: watch::Sender<bool>,
 }
+
+tokio::task_local! {
+    /// When the request this task serves is due: its jobs are cancelled then.
+    static DUE: Instant;
+}
+
+/// How long past its deadline a request may wait for its job to stop at a check (one decision
+/// of a model on a large instance) before the request is dropped regardless.
+const STOP_GRACE: Duration = Duration::from_secs(1);
 
 impl Exec {
     pub fn new(limits: &Limits) -> Self {
@@ -55,7 +69,13 @@ impl Exec {
             cpu,
             bulk: Arc::new(Semaphore::new((cores / 2).max(1))),
             timeout: limits.request_timeout(),
+            stopping: watch::Sender::new(false),
         }
+    }
+
+    /// Cancels every job running now and every one that starts after (the end of shutdown).
+    pub fn cancel_all(&self) {
+        self.stopping.send_replace(true);
     }
 
     /// A slot for one request (or one streamed event), or `Exhausted` at once when every slot
@@ -70,14 +90,19 @@ impl Exec {
         })
     }
 
-    /// `request` within limits.request_timeout_ms, `Timeout` past it (the future is dropped;
-    /// blocking work it started is cancelled: it stops at its next check, holding its core
-    /// until then).
+    /// `request` within limits.request_timeout_ms, `Timeout` past it. At the deadline the
+    /// request's jobs are cancelled and waited for ([`Exec::blocking`]), so a job that has
+    /// finished what it began (a session stored) is answered, and one that had not does
+    /// nothing more; what does not end within [`STOP_GRACE`] after is dropped.
     pub async fn deadline<T>(
         &self,
         request: impl Future<Output = Result<T, ServiceError>>,
     ) -> Result<T, ServiceError> {
-        tokio::time::timeout(self.timeout, request).await.map_err(|_| ServiceError::request_timeout())?
+        let due = Instant::now() + self.timeout;
+        let request = DUE.scope(due, request);
+        tokio::time::timeout_at(due + STOP_GRACE, request)
+            .await
+            .map_err(|_| ServiceError::request_timeout())?
     }
 
     /// Runs CPU work off the async executor, at most one job per core at a time; the rest wait
@@ -90,24 +115,58 @@ impl Exec {
         work: Work,
         f: impl FnOnce() -> Result<T, ServiceError> + Send + 'static,
     ) -> Result<T, ServiceError> {
+        let due = DUE.try_with(|due| *due).ok();
+        let until_due = async move {
+            match due {
+                Some(due) => tokio::time::sleep_until(due).await,
+                None => std::future::pending().await,
+            }
+        };
+        let mut stopping = self.stopping.subscribe();
+        let stop = async move {
+            tokio::select! {
+                () = until_due => {}
+                _ = stopping.wait_for(|&s| s) => {}
+            }
+        };
+        tokio::pin!(stop);
         let closed =
             |e: tokio::sync::AcquireError| ServiceError::Internal(format!("worker pool closed: {e}"));
-        let bulk = match work {
-            Work::Bulk => Some(self.bulk.clone().acquire_owned().await.map_err(closed)?),
-            Work::Decision => None,
+        // waiting for a core ends at the deadline too
+        let permits = async {
+            let bulk = match work {
+                Work::Bulk => Some(self.bulk.clone().acquire_owned().await.map_err(closed)?),
+                Work::Decision => None,
+            };
+            Ok::<_, ServiceError>((bulk, self.cpu.clone().acquire_owned().await.map_err(closed)?))
         };
-        let core = self.cpu.clone().acquire_owned().await.map_err(closed)?;
+        let (bulk, core) = tokio::select! {
+            permits = permits => permits?,
+            () = &mut stop => return Err(ServiceError::request_timeout()),
+        };
         let pool = self.pool.clone();
         // the work's spans stay children of the request's
         let span = tracing::Span::current();
         let flag = Arc::new(AtomicBool::new(false));
-        // dropped with this future (a timeout): the job stops at its next check
+        // dropped with this future (a client gone): the job stops at its next check
         let armed = cancel::Armed::new(flag.clone());
-        let done = tokio::task::spawn_blocking(move || {
+        let job_flag = flag.clone();
+        let mut job = tokio::task::spawn_blocking(move || {
             let _held = (bulk, cores::Held::new(pool, Box::new(core)));
-            cancel::scope(flag, || span.in_scope(f))
-        })
-        .await;
+            cancel::scope(job_flag, || span.in_scope(f))
+        });
+        let done = tokio::select! {
+            done = &mut job => done,
+            () = &mut stop => {
+                // due, or shutting down: the job stops at its next check, and what it
+                // finished before that (a session stored) is still answered
+                flag.store(true, Ordering::Relaxed);
+                let stopped = Instant::now();
+                let done = job.await;
+                metrics::observe_cancelled(stopped.elapsed());
+                done
+            }
+        };
         armed.disarm();
         done.map_err(|e| ServiceError::Internal(format!("worker failed: {e}")))?
     }

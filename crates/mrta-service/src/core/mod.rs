@@ -153,7 +153,7 @@ impl App {
             tls: config.tls()?,
             durable,
             watchers: Watchers::new(config.limits.viewers, config.limits.watch_buffer),
-            connections: crate::listen::Connections::new(config.limits.connections),
+            connections: crate::listen::Connections::new(&config.limits),
             config,
         };
         let app = Arc::new(app);
@@ -230,7 +230,19 @@ impl App {
             first: assignments.clone(),
             created_ms: now_ms(),
         };
+        // the session exists for its client only once the client holds its id: nothing is kept
+        // for a request that gave up, and one that gives up while it is kept takes it back
+        let gave_up = || ServiceError::request_timeout();
+        if mrta_core::cancel::requested() {
+            return Err(gave_up());
+        }
         self.add_session(session, record, w.footprint.resident)?;
+        if mrta_core::cancel::requested() {
+            self.durable.unstore_session(&id)?;
+            self.sessions.remove(&id);
+            tracing::info!("session created and taken back: its request gave up");
+            return Err(gave_up());
+        }
         tracing::info!(assignments = assignments.len(), "session created");
         let map_id = w.map.public_id().to_string();
         Ok(SessionCreated { id, map_id, policy: name, assignments })

@@ -179,6 +179,30 @@ impl Allocator for Grpc {
 /// The Allocator service, gRPC health and reflection (v1 and v1alpha: older clients such as
 /// grpcio-reflection and grpcurl speak only v1alpha), as one router. Health says SERVING
 /// exactly when `/readyz` says 200, and follows it.
+/// One span per call, as REST's; a failure is logged (at ERROR) only for the codes REST answers
+/// with a 5xx: a client's own mistakes are not the server's errors.
+pub fn trace_layer() -> tower_http::trace::TraceLayer<
+    tower_http::classify::SharedClassifier<tower_http::classify::GrpcErrorsAsFailures>,
+> {
+    use tower_http::classify::{GrpcCode as C, GrpcErrorsAsFailures, SharedClassifier};
+    let clients_own = [
+        C::Cancelled,
+        C::InvalidArgument,
+        C::NotFound,
+        C::AlreadyExists,
+        C::PermissionDenied,
+        C::FailedPrecondition,
+        C::Aborted,
+        C::OutOfRange,
+        C::Unimplemented,
+        C::Unauthenticated,
+    ];
+    let classifier =
+        clients_own.into_iter().fold(GrpcErrorsAsFailures::new(), |c, code| c.with_success(code));
+    tower_http::trace::TraceLayer::new(SharedClassifier::new(classifier))
+        .make_span_with(crate::http::request_span())
+}
+
 pub async fn routes(
     app: Arc<App>,
     stopping: tokio::sync::watch::Receiver<bool>,

@@ -200,6 +200,7 @@ async fn render_metrics(State(app): State<Arc<App>>, req: Request) -> Result<Res
         memory_maps: app.maps.registry.bytes(),
         cache: app.solver.cache.stats(),
         connections: app.connections.open(),
+        refused: app.connections.refused(),
         provider: app.solver.catalog.provider(),
         default_policy: app.solver.catalog.default_policy().to_string(),
     };
