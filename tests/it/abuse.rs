@@ -201,3 +201,34 @@ async fn a_grpc_clients_own_mistakes_are_not_logged_as_server_errors() {
     let (_, log) = tokio::task::spawn_blocking(move || served.stop(Duration::from_secs(30))).await.unwrap();
     assert!(!log.contains("ERROR"), "{log}");
 }
+
+#[test]
+fn a_small_solve_of_one_tenant_is_served_beside_another_tenants_heavy_one() {
+    let dir = tempfile::tempdir().unwrap();
+    let keys = dir.path().join("keys.toml");
+    let (acme, globex) = (crate::auth::new_key(&keys, "acme"), crate::auth::new_key(&keys, "globex"));
+    let s = spawn(|c| {
+        c.keys_file = Some(keys.clone());
+        c.limits.request_timeout_ms = 8000;
+    });
+    let post = |key: &str, body: Value| {
+        let url = format!("{}/v1/solve", s.base);
+        let r = crate::helpers::agent()
+            .post(&url)
+            .header("authorization", format!("Bearer {key}"))
+            .send_json(body);
+        crate::helpers::reply(r)
+    };
+    std::thread::scope(|scope| {
+        let heavy = scope.spawn(|| post(&acme, heavy()));
+        let cores = s.app.exec.idle_cores();
+        wait_until("acme's solve holds a core", || s.app.exec.idle_cores() < cores);
+        let started = Instant::now();
+        let r = post(&globex, small());
+        eprintln!("globex's small solve beside acme's heavy one: {:?}", started.elapsed());
+        assert_eq!(r.status, 200, "{:?}", r.body);
+        assert!(!heavy.is_finished(), "served while the heavy solve still runs, not after it");
+        let r = heavy.join().unwrap();
+        assert_eq!((r.status, error_of(&r).0), (503, "deadline_exceeded"), "{:?}", r.body);
+    });
+}

@@ -12,7 +12,7 @@ use crate::helpers::{Reply, agent, error_of, instance, mrta, reply, stderr, with
 use crate::process::{Serve, Served};
 
 /// `mrta keys new` for `tenant`: the key it prints once (its last line of stdout).
-fn new_key(file: &Path, tenant: &str) -> String {
+pub(crate) fn new_key(file: &Path, tenant: &str) -> String {
     let out = mrta(&["keys", "new", "--tenant", tenant, "--file", file.to_str().unwrap()]);
     assert!(out.status.success(), "keys new: {}", stderr(&out));
     let stdout = String::from_utf8(out.stdout).unwrap();

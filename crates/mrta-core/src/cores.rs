@@ -1,10 +1,13 @@
 //! A blocking job's core: held while the job computes, lent while it waits (on the store's
 //! commit, or on a batch of decisions another job runs), so the jobs queued for a core can
-//! join the same commit or the same batch. The pool of cores is the caller's (the service's
-//! semaphore); this module only knows that a core can be given back and taken again.
+//! join the same commit or the same batch, and shared at checkpoints of long work once its
+//! time slice is spent, so that a small job queued behind a long one waits a slice, not the
+//! whole job. The pool of cores is the caller's (the service's semaphores); this module only
+//! knows that a core can be given back and taken again.
 
 use std::cell::RefCell;
 use std::sync::Arc;
+use std::time::{Duration, Instant};
 
 /// This machine's cores (the CPUs this process may use).
 pub fn count() -> usize {
@@ -16,12 +19,21 @@ pub fn count() -> usize {
 pub trait CorePool: Send + Sync {
     /// A free core, if there is one now (never waits).
     fn try_take(&self) -> Option<Box<dyn Send>>;
+    /// Whether a job is queued for a core this pool's could serve.
+    fn contended(&self) -> bool;
+    /// A core once it is this job's turn (blocking, first come first served); `None` when the
+    /// job is cancelled meanwhile ([`crate::cancel`]): it goes on without one to its end.
+    fn take(&self) -> Option<Box<dyn Send>>;
 }
 
-/// A job's core and the pool it came from.
+/// How long a job computes before it gives its core to a job queued for one.
+pub const SLICE: Duration = Duration::from_millis(20);
+
+/// A job's core, the pool it came from, and since when it holds it.
 struct Taken {
     pool: Arc<dyn CorePool>,
     core: Box<dyn Send>,
+    since: Instant,
 }
 
 thread_local! {
@@ -35,7 +47,7 @@ pub struct Held(());
 
 impl Held {
     pub fn new(pool: Arc<dyn CorePool>, core: Box<dyn Send>) -> Self {
-        CORE.set(Some(Taken { pool, core }));
+        CORE.set(Some(Taken { pool, core, since: Instant::now() }));
         Self(())
     }
 }
@@ -51,11 +63,28 @@ impl Drop for Held {
 /// is short, and a job back from it must not queue behind a new session's distance fields.
 /// Outside a job (the CLI, tests) it only runs `wait`.
 pub fn lend_while<T>(wait: impl FnOnce() -> T) -> T {
-    let Some(Taken { pool, core }) = CORE.take() else { return wait() };
+    let Some(Taken { pool, core, .. }) = CORE.take() else { return wait() };
     drop(core);
     let out = wait();
     if let Some(core) = pool.try_take() {
-        CORE.set(Some(Taken { pool, core }));
+        CORE.set(Some(Taken { pool, core, since: Instant::now() }));
     }
     out
+}
+
+/// A checkpoint of long CPU work (every decision of an episode, every distance field): once
+/// this job has held its core for a [`SLICE`] while another job is queued for one, it gives the
+/// core up and queues for one again behind it. Cheap when there is nothing to do (a clock read
+/// and an atomic load); outside a job it does nothing.
+pub fn share() {
+    let due =
+        CORE.with_borrow(|c| c.as_ref().is_some_and(|t| t.since.elapsed() >= SLICE && t.pool.contended()));
+    if !due {
+        return;
+    }
+    let Some(Taken { pool, core, .. }) = CORE.take() else { return };
+    drop(core);
+    if let Some(core) = pool.take() {
+        CORE.set(Some(Taken { pool, core, since: Instant::now() }));
+    }
 }

@@ -23,12 +23,13 @@ pub enum EpisodeError {
 
 /// Robot `r` decides: the policy's task, assigned. `None` when `r` has no valid task (the
 /// policy is not asked). Every episode decides through here, so this is where one stops when
-/// its requester gives up (`Cancelled`).
+/// its requester gives up (`Cancelled`), and where it shares its core with queued jobs.
 pub fn decide(
     state: &mut SimState<'_>,
     policy: &mut dyn Policy,
     r: usize,
 ) -> Result<Option<Visit>, EpisodeError> {
+    crate::cores::share();
     if crate::cancel::requested() {
         return Err(EpisodeError::Cancelled);
     }

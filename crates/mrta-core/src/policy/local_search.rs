@@ -83,6 +83,7 @@ pub fn improve(
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let scheduled: usize = current.robots.iter().map(Vec::len).sum();
     while scheduled > 1 && Instant::now() < deadline && !crate::cancel::requested() {
+        crate::cores::share();
         let Some(candidate) = neighbour(&current, &mut rng, &can) else {
             continue;
         };

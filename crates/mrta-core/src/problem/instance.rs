@@ -135,8 +135,11 @@ impl Instance {
             None => {
                 let robots: Vec<Cell> = spec.robots.iter().map(|r| r.cell).collect();
                 let tasks: Vec<Cell> = spec.tasks.iter().map(|t| t.cell).collect();
-                (cache.matrices_until(map, &robots, &tasks, crate::cancel::requested))
-                    .ok_or(InstanceError::Cancelled)?
+                let stop = || {
+                    crate::cores::share();
+                    crate::cancel::requested()
+                };
+                (cache.matrices_until(map, &robots, &tasks, stop)).ok_or(InstanceError::Cancelled)?
             }
         };
         let map_size = (map.grid().width(), map.grid().height());

@@ -5,7 +5,7 @@
 //! ([`mrta_core::cancel`]) and the job stops at its next check.
 
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::time::Duration;
 
 use tokio::sync::{OwnedSemaphorePermit, Semaphore, watch};
@@ -23,12 +23,86 @@ pub enum Work {
     Bulk,
 }
 
-/// The cores' semaphore, as the library's pool a waiting job lends its core to.
-struct CpuPool(Arc<Semaphore>);
+/// Jobs queued for a permit now, by kind of permit.
+#[derive(Default)]
+struct Queued {
+    bulk: AtomicUsize,
+    cpu: AtomicUsize,
+}
 
-impl cores::CorePool for CpuPool {
+/// Counts one job queued while it lives.
+struct InQueue<'a>(&'a AtomicUsize);
+
+impl<'a> InQueue<'a> {
+    fn new(count: &'a AtomicUsize) -> Self {
+        count.fetch_add(1, Ordering::Relaxed);
+        Self(count)
+    }
+}
+
+impl Drop for InQueue<'_> {
+    fn drop(&mut self) {
+        self.0.fetch_sub(1, Ordering::Relaxed);
+    }
+}
+
+/// The permits one kind of job holds (a core, and for bulk work a bulk permit too), as the
+/// library's pool a job lends its core to while it waits and shares it from at checkpoints.
+struct Pool {
+    bulk: Option<Arc<Semaphore>>,
+    cpu: Arc<Semaphore>,
+    queued: Arc<Queued>,
+    runtime: tokio::runtime::Handle,
+}
+
+/// A job's permits: held while it computes.
+type Permits = (Option<OwnedSemaphorePermit>, OwnedSemaphorePermit);
+
+impl Pool {
+    /// The job's permits once it is its turn (fair semaphores: in arrival order).
+    async fn acquire(&self) -> Result<Permits, tokio::sync::AcquireError> {
+        let bulk = match &self.bulk {
+            Some(bulk) => {
+                let _queued = InQueue::new(&self.queued.bulk);
+                Some(bulk.clone().acquire_owned().await?)
+            }
+            None => None,
+        };
+        let _queued = InQueue::new(&self.queued.cpu);
+        Ok((bulk, self.cpu.clone().acquire_owned().await?))
+    }
+}
+
+impl cores::CorePool for Pool {
     fn try_take(&self) -> Option<Box<dyn Send>> {
-        Some(Box::new(self.0.clone().try_acquire_owned().ok()?))
+        let bulk = match &self.bulk {
+            Some(bulk) => Some(bulk.clone().try_acquire_owned().ok()?),
+            None => None,
+        };
+        Some(Box::new((bulk, self.cpu.clone().try_acquire_owned().ok()?)))
+    }
+
+    fn contended(&self) -> bool {
+        self.queued.cpu.load(Ordering::Relaxed) > 0
+            || (self.bulk.is_some() && self.queued.bulk.load(Ordering::Relaxed) > 0)
+    }
+
+    fn take(&self) -> Option<Box<dyn Send>> {
+        // on the job's own thread, so the cancel flag it checks is the job's
+        self.runtime.block_on(async {
+            let acquire = self.acquire();
+            tokio::pin!(acquire);
+            loop {
+                tokio::select! {
+                    permits = &mut acquire => return permits.ok().map(|p| Box::new(p) as Box<dyn Send>),
+                    () = tokio::time::sleep(Duration::from_millis(10)) => {
+                        if cancel::requested() {
+                            return None;
+                        }
+                    }
+                }
+            }
+        })
     }
 }
 
@@ -39,10 +113,10 @@ pub struct Exec {
     concurrency: usize,
     /// One permit per core for CPU work (solves, session creation, decisions).
     cpu: Arc<Semaphore>,
-    /// The same permits, as the pool a job lends its core back to while it waits.
-    pool: Arc<dyn cores::CorePool>,
-    /// Half the cores (at least one) for bulk work: solves and session creation.
-    bulk: Arc<Semaphore>,
+    /// What a decision holds (a core) and what bulk work holds (a core and one of half the
+    /// cores' bulk permits, at least one: solves, session creation, forecasts).
+    decisions: Arc<Pool>,
+    bulk: Arc<Pool>,
     timeout: Duration,
     /// Raised at the end of shutdown's drain: every job still running is cancelled.
     stopping: watch::Sender<bool>,
@@ -62,12 +136,21 @@ impl Exec {
         let cores = cores::count();
         let concurrency = limits.concurrency.max(1);
         let cpu = Arc::new(Semaphore::new(cores));
+        let queued = Arc::new(Queued::default());
+        let pool = |bulk: Option<usize>| {
+            Arc::new(Pool {
+                bulk: bulk.map(|n| Arc::new(Semaphore::new(n))),
+                cpu: cpu.clone(),
+                queued: queued.clone(),
+                runtime: tokio::runtime::Handle::current(),
+            })
+        };
         Self {
             inflight: Arc::new(Semaphore::new(concurrency)),
             concurrency,
-            pool: Arc::new(CpuPool(cpu.clone())),
+            decisions: pool(None),
+            bulk: pool(Some((cores / 2).max(1))),
             cpu,
-            bulk: Arc::new(Semaphore::new((cores / 2).max(1))),
             timeout: limits.request_timeout(),
             stopping: watch::Sender::new(false),
         }
@@ -107,9 +190,12 @@ impl Exec {
 
     /// Runs CPU work off the async executor, at most one job per core at a time; the rest wait
     /// their turn in arrival order (fair semaphores). Bulk work may take only half the cores, so
-    /// a burst of new sessions or solves cannot hold up the decisions of running fleets. The
-    /// permits belong to the job, not to the waiting future: a request that times out does not
-    /// free a core its job still uses.
+    /// a burst of new sessions or solves cannot hold up the decisions of running fleets; and a
+    /// long job shares its permits at its checkpoints ([`cores::share`]): once it has held them
+    /// for a slice (20 ms) while another job is queued, it queues again behind that one, so a
+    /// small request of any tenant waits slices, not whole solves. The permits belong to the
+    /// job, not to the waiting future: a request that times out does not free a core its job
+    /// still uses.
     pub async fn blocking<T: Send + 'static>(
         &self,
         work: Work,
@@ -130,21 +216,17 @@ impl Exec {
             }
         };
         tokio::pin!(stop);
-        let closed =
-            |e: tokio::sync::AcquireError| ServiceError::Internal(format!("worker pool closed: {e}"));
-        // waiting for a core ends at the deadline too
-        let permits = async {
-            let bulk = match work {
-                Work::Bulk => Some(self.bulk.clone().acquire_owned().await.map_err(closed)?),
-                Work::Decision => None,
-            };
-            Ok::<_, ServiceError>((bulk, self.cpu.clone().acquire_owned().await.map_err(closed)?))
+        let pool = match work {
+            Work::Bulk => self.bulk.clone(),
+            Work::Decision => self.decisions.clone(),
         };
-        let (bulk, core) = tokio::select! {
-            permits = permits => permits?,
+        // waiting for a core ends at the deadline too
+        let permits = tokio::select! {
+            permits = pool.acquire() => {
+                permits.map_err(|e| ServiceError::Internal(format!("worker pool closed: {e}")))?
+            }
             () = &mut stop => return Err(ServiceError::request_timeout()),
         };
-        let pool = self.pool.clone();
         // the work's spans stay children of the request's
         let span = tracing::Span::current();
         let flag = Arc::new(AtomicBool::new(false));
@@ -152,7 +234,7 @@ impl Exec {
         let armed = cancel::Armed::new(flag.clone());
         let job_flag = flag.clone();
         let mut job = tokio::task::spawn_blocking(move || {
-            let _held = (bulk, cores::Held::new(pool, Box::new(core)));
+            let _held = cores::Held::new(pool, Box::new(permits));
             cancel::scope(job_flag, || span.in_scope(f))
         });
         let done = tokio::select! {
