@@ -122,6 +122,22 @@ paths:
               schema: {$ref: "#/components/schemas/Map"}
         "404": {$ref: "#/components/responses/Error"}
         "503": {$ref: "#/components/responses/Error"}
+    delete:
+      operationId: deleteMap
+      summary: Delete your uploaded map, or reset your changes to a bundled one
+      description: |
+        An uploaded map is no longer found by new requests (404); a bundled map you changed
+        (`cells_changed` made a copy of your own) is the bundled one again for you. Sessions
+        already on the map go on with the revision they have. A bundled map you did not
+        change cannot be deleted: 409 failed_precondition.
+      parameters:
+        - {name: id, in: path, required: true, schema: {type: string}}
+      responses:
+        "401": {$ref: "#/components/responses/Unauthenticated"}
+        "204": {description: Deleted, or reset}
+        "404": {$ref: "#/components/responses/Error"}
+        "409": {$ref: "#/components/responses/Error"}
+        "503": {$ref: "#/components/responses/Error"}
   /v1/policies:
     get:
       summary: The policies on offer (heuristics and every model with a valid card)

@@ -261,3 +261,64 @@ fn a_viewer_on_one_replica_hears_of_events_another_accepted() {
     let change = watch.next();
     assert_eq!((change.event.as_str(), &change.data["seq"]), ("change", &json!(2)), "{change:?}");
 }
+
+#[test]
+fn replicas_agree_on_a_tenants_map_through_copy_on_write_reset_and_deletion() {
+    let Some(store) = database() else { return };
+    let servers = replicas(&store, 2);
+    let (r1, r2) = (&servers[0].base, &servers[1].base);
+    let get = |base: &str, path: &str| reply(agent().get(&format!("{base}{path}")).call());
+    let delete = |base: &str, path: &str| reply(agent().delete(&format!("{base}{path}")).call());
+    // a task walled in on r1: its eight neighbours blocked in the tenant's copy of the map
+    let grid = crate::helpers::shipped("rooms-100-r8.map");
+    let around = |c: mrta_core::map::Cell| {
+        let (x, y) = (c.x as i64, c.y as i64);
+        let cells: Vec<[i64; 2]> = (-1..=1)
+            .flat_map(|dx| (-1..=1).map(move |dy| [x + dx, y + dy]))
+            .filter(|&[a, b]| [a, b] != [x, y])
+            .collect();
+        cells
+    };
+    let free =
+        |[a, b]: [i64; 2]| a >= 0 && b >= 0 && grid.is_free(mrta_core::map::Cell::new(a as u32, b as u32));
+    let walled = grid.free_cells().find(|&c| c.x > 50 && around(c).into_iter().all(free)).unwrap();
+    let start = grid.free_cells().next().unwrap();
+    let body = |policy: &str| {
+        json!({"map_id": "rooms-100-r8", "connectivity": 8, "speed": 1.0, "payload_types": 1, "policy": policy,
+            "robots": [{"id": "r0", "cell": [start.x, start.y], "capacity": [1.0]}],
+            "tasks": [{"id": "walled", "cell": [walled.x, walled.y], "workload": 1.0, "payload": 0, "deadline": 1e6}]})
+    };
+    let bundled = get(r2, "/v1/maps/rooms-100-r8").body["revision"].clone();
+    let created = post(r1, "/v1/sessions", &body("edf"));
+    assert_eq!(created.status, 201, "{:?}", created.body);
+    let id = created.body["id"].as_str().unwrap();
+    let wall = json!({"type": "cells_changed", "time": 0.5, "blocked": around(walled)});
+    let r = post(r1, &format!("/v1/sessions/{id}/events"), &wall);
+    assert_eq!(r.status, 200, "{:?}", r.body);
+    let copy = get(r1, "/v1/maps/rooms-100-r8").body["revision"].clone();
+    assert_ne!(copy, bundled);
+    // r2 serves the copy: the same revision, and the walled task is out of reach there too
+    assert_eq!(get(r2, "/v1/maps/rooms-100-r8").body["revision"], copy);
+    let visits = |base: &str| {
+        let r = post(base, "/v1/solve", &body("edf"));
+        assert_eq!(r.status, 200, "{:?}", r.body);
+        r.body["robots"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|p| p["visits"].as_array().unwrap().len())
+            .sum::<usize>()
+    };
+    assert_eq!((visits(r1), visits(r2)), (0, 0), "the walled task is unreachable on both replicas");
+    // reset on r2: the bundled map again, on r1 too
+    assert_eq!(delete(r2, "/v1/maps/rooms-100-r8").status, 204);
+    assert_eq!(get(r1, "/v1/maps/rooms-100-r8").body["revision"], bundled);
+    assert_eq!((visits(r1), visits(r2)), (1, 1), "reachable again on both");
+    // an upload deleted on one replica is gone on the other
+    let text = std::fs::read_to_string(crate::helpers::maps_dir().join("maze-100-c10.map")).unwrap();
+    assert_eq!(reply(agent().post(&format!("{r1}/v1/maps?id=hall")).send(&text)).status, 201);
+    assert_eq!(get(r2, "/v1/maps/hall").status, 200);
+    assert_eq!(delete(r2, "/v1/maps/hall").status, 204);
+    let r = get(r1, "/v1/maps/hall");
+    assert_eq!((r.status, error_of(&r).0), (404, "not_found"), "{:?}", r.body);
+}

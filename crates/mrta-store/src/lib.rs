@@ -181,6 +181,14 @@ impl Store {
         Ok(done.rows_affected() == 1)
     }
 
+    /// Takes map `id`'s name away: it has no head, so no new request finds it; its revisions
+    /// stay, for the logs of the sessions that ran on them. False when it had no head.
+    pub async fn delete_head(&self, id: &str) -> Result<bool, StoreError> {
+        let done =
+            sqlx::query("DELETE FROM map_heads WHERE map_id = $1").bind(id).execute(&self.pool).await?;
+        Ok(done.rows_affected() == 1)
+    }
+
     /// Every map's head revision.
     pub async fn map_heads(&self) -> Result<Vec<MapRecord>, StoreError> {
         let rows = sqlx::query(

@@ -105,6 +105,11 @@ pub async fn upload_map(
     .await
 }
 
+/// Deletes `tenant`'s map `id`, or resets its copy of a bundled one.
+pub async fn delete_map(app: &Arc<App>, tenant: Tenant, id: String) -> Result<()> {
+    on(app, Work::Decision, move |app| app.maps.delete(&tenant, &id)).await
+}
+
 /// Map `id` (one another replica keeps is looked up in the store).
 pub async fn map(app: &Arc<App>, tenant: Tenant, id: String) -> Result<Arc<MapEntry>> {
     on(app, Work::Decision, move |app| app.maps.find(&tenant, &id)).await

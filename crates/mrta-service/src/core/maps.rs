@@ -247,6 +247,11 @@ impl MapRegistry {
         Ok(entry)
     }
 
+    /// Forgets map `key` (sessions on it keep their entry); false when it was not held.
+    pub fn remove(&self, key: &str) -> bool {
+        self.maps.write().unwrap_or_else(|e| e.into_inner()).remove(key).is_some()
+    }
+
     pub fn get(&self, id: &str) -> Option<Arc<MapEntry>> {
         self.maps.read().unwrap_or_else(|e| e.into_inner()).get(id).cloned()
     }

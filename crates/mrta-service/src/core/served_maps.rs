@@ -40,13 +40,28 @@ impl Maps {
     }
 
     /// Map `id` as `tenant` sees it: its own (an upload, or its changed copy of a bundled
-    /// map), else the bundled one; another tenant's maps do not exist for it.
+    /// map), else the bundled one; another tenant's maps do not exist for it. With replicas
+    /// (PostgreSQL) the tenant's own map is the store's head, as sessions are the store's log:
+    /// another replica may have changed, reset or deleted it.
     pub fn find(&self, tenant: &Tenant, id: &str) -> Result<Arc<MapEntry>, ServiceError> {
         let not_found = || ServiceError::NotFound { what: "map", id: id.to_string() };
         if id.contains('/') {
             return Err(not_found());
         }
         let own = tenant_key(tenant, id);
+        if let Some(store) = self.replicated() {
+            match self.durable.wait(store.map_head(&own))? {
+                Some(head) => {
+                    return match self.registry.get(&own).filter(|m| m.revision() == head) {
+                        Some(held) => Ok(held),
+                        None => self.install(store, &own, head),
+                    };
+                }
+                None => {
+                    self.registry.remove(&own);
+                }
+            }
+        }
         let held = self.registry.get(&own).or_else(|| self.registry.get(id).filter(|m| m.visible_to(tenant)));
         if let Some(map) = held {
             return Ok(map);
@@ -57,6 +72,34 @@ impl Maps {
             }
         }
         Err(not_found())
+    }
+
+    /// The store, when replicas share it (PostgreSQL): a single server on SQLite is its only
+    /// writer, so what it holds is the store's head.
+    fn replicated(&self) -> Option<&Store> {
+        self.durable.store.as_ref().filter(|s| s.backend() == mrta_store::Backend::Postgres)
+    }
+
+    /// Takes `tenant`'s map `id` away: its upload is deleted, or its changed copy of a bundled
+    /// map reset (it sees the bundled one again). Sessions on it keep the revision they have;
+    /// new requests do not find it. A bundled map itself is read-only (`Conflict`).
+    pub fn delete(&self, tenant: &Tenant, id: &str) -> Result<(), ServiceError> {
+        let _one_at_a_time = self.writes.lock().unwrap_or_else(|e| e.into_inner());
+        let own = self.find(tenant, id)?;
+        if !own.owned_by(tenant) {
+            return Err(ServiceError::Conflict {
+                field: Some("id".into()),
+                message: format!("{id} is a bundled map, read-only: there is no change of yours to reset"),
+            });
+        }
+        // the store first: a request meanwhile on another replica finds no head
+        if let Some(store) = &self.durable.store {
+            self.durable.wait(store.delete_head(&own.id))?;
+        }
+        self.registry.remove(&own.id);
+        self.ready.send_replace(self.ready());
+        tracing::info!(map = %own.id, "map deleted");
+        Ok(())
     }
 
     /// The store's head of map `key` (kept by another replica, or before a restart),

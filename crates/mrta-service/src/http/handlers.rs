@@ -76,6 +76,15 @@ pub async fn get_map(
     Ok(Json(calls::map(&app, tenant, id).await?.info()))
 }
 
+pub async fn delete_map(
+    State(app): State<Arc<App>>,
+    Extension(tenant): Extension<Tenant>,
+    Path(id): Path<String>,
+) -> Result<StatusCode> {
+    calls::delete_map(&app, tenant, id).await?;
+    Ok(StatusCode::NO_CONTENT)
+}
+
 pub async fn list_policies(State(app): State<Arc<App>>) -> Json<serde_json::Value> {
     let policies: Vec<v1::views::PolicyInfo> =
         app.solver.catalog.list().into_iter().map(Into::into).collect();

@@ -29,13 +29,14 @@ type Result<T> = std::result::Result<T, ServiceError>;
 
 /// Every route `router` serves, as (method, path); openapi.yaml documents exactly these (a
 /// test checks both against each other and against the running server).
-pub const ROUTES: [(&str, &str); 17] = [
+pub const ROUTES: [(&str, &str); 18] = [
     ("GET", "/healthz"),
     ("GET", "/readyz"),
     ("GET", "/metrics"),
     ("POST", "/v1/maps"),
     ("GET", "/v1/maps"),
     ("GET", "/v1/maps/{id}"),
+    ("DELETE", "/v1/maps/{id}"),
     ("GET", "/v1/policies"),
     ("POST", "/v1/solve"),
     ("POST", "/v1/sessions"),
@@ -54,7 +55,7 @@ pub fn router(app: Arc<App>) -> Router {
     let limits = &app.config.limits;
     let api = Router::new()
         .route("/v1/maps", post(handlers::upload_map).get(handlers::list_maps))
-        .route("/v1/maps/{id}", get(handlers::get_map))
+        .route("/v1/maps/{id}", get(handlers::get_map).delete(handlers::delete_map))
         .route("/v1/policies", get(handlers::list_policies))
         .route("/v1/solve", post(handlers::solve))
         .route("/v1/sessions", post(handlers::create_session).get(views::list_sessions))
