@@ -1,6 +1,7 @@
 //! `mrta bench decision`: per-decision latency of a policy over whole episodes;
 //! `mrta bench recovery`: a restarted server's first answer for each of many stored sessions;
-//! `mrta bench distances`: one instance's distance matrices, cold and warm.
+//! `mrta bench distances`: one instance's distance matrices, cold and warm;
+//! `mrta bench flood`: a running server's answers beside one peer's idle connections.
 
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -8,7 +9,10 @@ use std::sync::Arc;
 use clap::{Args, Subcommand};
 use mrta_core::map::{Connectivity, DistanceCache, RoutingMap, parse_size, read_map};
 use mrta_core::problem::{Instance, Preset, generate_instance};
-use mrta_tools::bench::{DistanceCase, bench_decisions, bench_distances, bench_recovery, compare_with_torch};
+use mrta_tools::bench::{
+    DistanceCase, FloodSpec, bench_decisions, bench_distances, bench_flood, bench_recovery,
+    compare_with_torch,
+};
 
 use super::scenario::PresetArg;
 use super::{InstanceSize, ModelArgs, POLICY_HELP, Result, bad, internal, print_json};
@@ -46,10 +50,40 @@ pub enum BenchCommand {
     /// robots, 100 tasks each) on --store, restarts, and times each session's first answer
     /// (its restore from the event log).
     Recovery(RecoveryArgs),
+    /// A running server's latency for a normal client while one peer holds --connections idle
+    /// connections open: each port, each kind of idle connection (silent TCP, an HTTP/2 preface
+    /// alone, HTTP/1 keep-alive), and a baseline without. Start the server first (`make run`).
+    Flood(FloodArgs),
     /// The distance matrices of one fresh `basic` instance (robot-to-task and task-to-task,
     /// built one task's field at a time as the server does), from a cold cache and again from
     /// the warm one, and the process's peak memory.
     Distances(DistancesArgs),
+}
+
+#[derive(Args)]
+pub struct FloodArgs {
+    /// The server's REST address (HOST:PORT).
+    #[arg(long, default_value = "127.0.0.1:8080")]
+    pub http: std::net::SocketAddr,
+    /// Its gRPC address; `off` measures REST alone.
+    #[arg(long, default_value = "127.0.0.1:50051")]
+    pub grpc: String,
+    /// The flooding peer's own address: a loopback alias for a local server (Linux routes all
+    /// of 127.0.0.0/8 to loopback), so the timed requests come from another one.
+    #[arg(long, default_value = "127.0.0.2")]
+    pub from: std::net::IpAddr,
+    /// Idle connections the peer opens for each row (mind `ulimit -n`).
+    #[arg(long, default_value_t = 5000)]
+    pub connections: usize,
+    /// Timed requests per row, each on a fresh connection.
+    #[arg(long, default_value_t = 200)]
+    pub requests: usize,
+    /// A bearer key for REST, when the server wants one (or MRTA_KEY).
+    #[arg(long, env = "MRTA_KEY")]
+    pub key: Option<String>,
+    /// Print one JSON array instead of a table.
+    #[arg(long)]
+    pub json: bool,
 }
 
 #[derive(Args)]
@@ -109,6 +143,7 @@ pub fn run(command: BenchCommand) -> Result {
         }
         BenchCommand::Recovery(a) => return recovery(a),
         BenchCommand::Distances(a) => return distances(a),
+        BenchCommand::Flood(a) => return flood(a),
     };
     if robots == Some(0) || tasks == Some(0) || episodes == 0 {
         return Err(bad("--robots, --tasks and --episodes must be at least 1"));
@@ -152,6 +187,39 @@ pub fn run(command: BenchCommand) -> Result {
         }
         (_, _, Some(why)) => println!("  PyTorch comparison skipped: {why}"),
         _ => {}
+    }
+    Ok(())
+}
+
+fn flood(a: FloodArgs) -> Result {
+    if a.requests == 0 {
+        return Err(bad("--requests must be at least 1"));
+    }
+    let grpc = match a.grpc.as_str() {
+        "off" => None,
+        g => Some(g.parse().map_err(|e| bad(format!("--grpc {g:?}: {e} (HOST:PORT or off)")))?),
+    };
+    let spec = FloodSpec {
+        rest: a.http,
+        grpc,
+        from: a.from,
+        connections: a.connections,
+        requests: a.requests,
+        key: a.key,
+    };
+    let rows = bench_flood(&spec, &|row| eprintln!("measuring {row} ...")).map_err(bad)?;
+    if a.json {
+        return print_json(&rows);
+    }
+    println!(
+        "{:<5} {:<22} {:>7} {:>9} {:>9} {:>9} {:>7}",
+        "port", "flood", "opened", "p50 ms", "p99 ms", "max ms", "failed"
+    );
+    for r in rows {
+        println!(
+            "{:<5} {:<22} {:>7} {:>9.2} {:>9.2} {:>9.2} {:>7}",
+            r.port, r.flood, r.opened, r.p50_ms, r.p99_ms, r.max_ms, r.failed
+        );
     }
     Ok(())
 }

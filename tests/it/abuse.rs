@@ -30,9 +30,13 @@ fn a_solve_past_its_deadline_frees_its_cores_and_the_next_request_is_served() {
     let cores = s.app.exec.idle_cores();
     let r = s.post("/v1/solve", &heavy());
     assert_eq!((r.status, error_of(&r).0), (503, "deadline_exceeded"), "{:?}", r.body);
+    let answered = Instant::now();
     // the job stopped at its next check: every core is free (it held one for minutes before)
     wait_until("the cancelled job gives its core back", || s.app.exec.idle_cores() == cores);
+    let freed = answered.elapsed();
     assert!(s.metric("mrta_cancelled_job_stop_seconds_count") >= 1.0);
+    let stop_ms = s.metric("mrta_cancelled_job_stop_seconds_sum") * 1e3;
+    eprintln!("deadline to stopped job: {stop_ms:.1} ms (server side); 503 to every core free: {freed:?}");
     let r = s.post("/v1/sessions", &small());
     assert_eq!(r.status, 201, "{:?}", r.body);
 }
@@ -231,4 +235,37 @@ fn a_small_solve_of_one_tenant_is_served_beside_another_tenants_heavy_one() {
         let r = heavy.join().unwrap();
         assert_eq!((r.status, error_of(&r).0), (503, "deadline_exceeded"), "{:?}", r.body);
     });
+}
+
+#[test]
+fn bench_flood_measures_every_port_and_kind_of_idle_connection() {
+    let s = spawn(|_| {});
+    let (http, grpc) = (s.base.trim_start_matches("http://"), s.grpc.trim_start_matches("http://"));
+    let args = [
+        "bench",
+        "flood",
+        "--http",
+        http,
+        "--grpc",
+        grpc,
+        "--connections",
+        "30",
+        "--requests",
+        "3",
+        "--json",
+    ];
+    let out = crate::helpers::mrta(&args);
+    assert!(out.status.success(), "{}", crate::helpers::stderr(&out));
+    let rows: Vec<Value> = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(rows.len(), 8, "two ports, a baseline and three kinds each: {rows:?}");
+    for row in &rows {
+        assert_eq!(row["failed"], 0, "{row}");
+        assert!(row["p99_ms"].as_f64().unwrap() > 0.0, "{row}");
+    }
+    let out = crate::helpers::mrta(&["bench", "flood", "--grpc", "nowhere"]);
+    assert!(
+        !out.status.success() && crate::helpers::stderr(&out).contains("--grpc"),
+        "{}",
+        crate::helpers::stderr(&out)
+    );
 }

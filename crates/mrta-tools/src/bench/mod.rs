@@ -1,12 +1,15 @@
 //! `mrta bench decision`: per-decision latency of a policy over whole episodes, and the
 //! process's peak resident memory; `mrta bench recovery` (recovery.rs): a restarted server's
 //! first answer for every stored session; `mrta bench distances` (distances.rs): one
-//! instance's distance matrices, cold and warm.
+//! instance's distance matrices, cold and warm; `mrta bench flood` (flood.rs): a running
+//! server's answers to a normal client beside one peer's idle connections.
 
 mod distances;
+mod flood;
 mod recovery;
 
 pub use distances::{DistanceBench, DistanceCase, bench_distances};
+pub use flood::{FloodRow, FloodSpec, bench_flood};
 pub use recovery::{RecoveryBench, bench_recovery};
 
 use std::path::{Path, PathBuf};
