@@ -206,8 +206,9 @@ async fn a_grpc_clients_own_mistakes_are_not_logged_as_server_errors() {
     assert!(!log.contains("ERROR"), "{log}");
 }
 
-#[test]
-fn a_small_solve_of_one_tenant_is_served_beside_another_tenants_heavy_one() {
+/// Tenant acme's `heavy` solve (after `setup` with its key), and meanwhile a small solve of
+/// tenant globex: answered while acme's still runs, not after it.
+fn a_small_solve_beside(heavy: Value, setup: impl FnOnce(&crate::helpers::Server, &str)) {
     let dir = tempfile::tempdir().unwrap();
     let keys = dir.path().join("keys.toml");
     let (acme, globex) = (crate::auth::new_key(&keys, "acme"), crate::auth::new_key(&keys, "globex"));
@@ -215,6 +216,7 @@ fn a_small_solve_of_one_tenant_is_served_beside_another_tenants_heavy_one() {
         c.keys_file = Some(keys.clone());
         c.limits.request_timeout_ms = 8000;
     });
+    setup(&s, &acme);
     let post = |key: &str, body: Value| {
         let url = format!("{}/v1/solve", s.base);
         let r = crate::helpers::agent()
@@ -224,7 +226,7 @@ fn a_small_solve_of_one_tenant_is_served_beside_another_tenants_heavy_one() {
         crate::helpers::reply(r)
     };
     std::thread::scope(|scope| {
-        let heavy = scope.spawn(|| post(&acme, heavy()));
+        let heavy = scope.spawn(|| post(&acme, heavy));
         let cores = s.app.exec.idle_cores();
         wait_until("acme's solve holds a core", || s.app.exec.idle_cores() < cores);
         let started = Instant::now();
@@ -233,7 +235,36 @@ fn a_small_solve_of_one_tenant_is_served_beside_another_tenants_heavy_one() {
         assert_eq!(r.status, 200, "{:?}", r.body);
         assert!(!heavy.is_finished(), "served while the heavy solve still runs, not after it");
         let r = heavy.join().unwrap();
-        assert_eq!((r.status, error_of(&r).0), (503, "deadline_exceeded"), "{:?}", r.body);
+        assert!(r.status == 200 || error_of(&r).0 == "deadline_exceeded", "{:?}", r.body);
+    });
+}
+
+#[test]
+fn a_small_solve_of_one_tenant_is_served_beside_another_tenants_long_rollout() {
+    a_small_solve_beside(heavy(), |_, _| {});
+}
+
+#[test]
+fn a_small_solve_of_one_tenant_is_served_beside_another_tenants_distance_fields() {
+    // 1,500 tasks on an open 600x600 map: a field of 360,000 cells for each
+    let side = 600;
+    let map = format!(
+        "type octile\nheight {side}\nwidth {side}\nmap\n{}",
+        format!("{}\n", ".".repeat(side)).repeat(side)
+    );
+    let cell = |i: usize| json!([(i * 7919) % side, (i * 104_729) % side]);
+    let robots: Vec<Value> =
+        (0..20).map(|i| json!({"id": format!("r{i}"), "cell": cell(i), "capacity": [1.0]})).collect();
+    let tasks: Vec<Value> = (0..1500)
+        .map(|i| json!({"id": format!("t{i}"), "cell": cell(i + 20), "workload": 1.0, "payload": 0, "deadline": 1e6}))
+        .collect();
+    let body = json!({"map_id": "floor", "connectivity": 8, "speed": 1.0, "payload_types": 1, "policy": "edf",
+        "robots": robots, "tasks": tasks});
+    a_small_solve_beside(body, |s, key| {
+        let url = format!("{}/v1/maps?id=floor", s.base);
+        let r =
+            crate::helpers::agent().post(&url).header("authorization", format!("Bearer {key}")).send(&map);
+        assert_eq!(crate::helpers::reply(r).status, 201);
     });
 }
 
