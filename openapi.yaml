@@ -126,10 +126,10 @@ paths:
       operationId: deleteMap
       summary: Delete your uploaded map, or reset your changes to a bundled one
       description: |
-        An uploaded map is no longer found by new requests (404); a bundled map you changed
-        (`cells_changed` made a copy of your own) is the bundled one again for you. Sessions
-        already on the map go on with the revision they have. A bundled map you did not
-        change cannot be deleted: 409 failed_precondition.
+        An uploaded map is no longer found (404); a bundled map you changed (`cells_changed`
+        made a copy of your own) is the bundled one again for you. Not while a session of
+        yours runs on it (409 failed_precondition, naming them: end them first). A bundled map
+        you did not change cannot be deleted: 409 failed_precondition.
       parameters:
         - {name: id, in: path, required: true, schema: {type: string}}
       responses:

@@ -154,14 +154,7 @@ fn two_thousand_mutated_rest_requests_get_no_5xx_and_refused_events_change_nothi
         .map(|a| a["robot"].as_str().unwrap().to_string())
         .collect();
     let target = Target { id: created.body["id"].as_str().unwrap().to_string(), robots };
-    // a session takes its map's head at its next event, refused or not: the head may have
-    // moved meanwhile (a fuzzed DELETE /v1/maps/ID resets the copy its cells_changed made),
-    // and that is the map's change, not the event's
-    let view = |s: &crate::helpers::Server| {
-        let mut r = s.get(&format!("/v1/sessions/{}", target.id));
-        r.body.as_object_mut().map(|o| o.remove("map_revision"));
-        r
-    };
+    let view = |s: &crate::helpers::Server| s.get(&format!("/v1/sessions/{}", target.id));
     let (mut refused, mut accepted) = (0, 0);
     for case in 0..2000 {
         let what = rng.random_range(0..10);

@@ -310,7 +310,9 @@ fn replicas_agree_on_a_tenants_map_through_copy_on_write_reset_and_deletion() {
             .sum::<usize>()
     };
     assert_eq!((visits(r1), visits(r2)), (0, 0), "the walled task is unreachable on both replicas");
-    // reset on r2: the bundled map again, on r1 too
+    // reset on r2 once the session on it ended (on r1): the bundled map again, on r1 too
+    assert_eq!(delete(r2, "/v1/maps/rooms-100-r8").status, 409, "a session runs on it");
+    assert_eq!(delete(r1, &format!("/v1/sessions/{id}")).status, 204);
     assert_eq!(delete(r2, "/v1/maps/rooms-100-r8").status, 204);
     assert_eq!(get(r1, "/v1/maps/rooms-100-r8").body["revision"], bundled);
     assert_eq!((visits(r1), visits(r2)), (1, 1), "reachable again on both");

@@ -428,7 +428,7 @@ fn a_robot_walled_off_by_another_sessions_map_change_is_re_planned_in_the_next_r
 }
 
 #[test]
-fn deleting_a_map_takes_its_name_away_resets_a_changed_bundled_one_and_leaves_sessions_running() {
+fn deleting_a_map_takes_its_name_away_or_resets_a_changed_bundled_one_once_no_session_runs_on_it() {
     let s = spawn(|_| {});
     let bundled = s.get("/v1/maps/maze-100-c10").body["revision"].clone();
     // a bundled map nobody changed is read-only
@@ -442,9 +442,14 @@ fn deleting_a_map_takes_its_name_away_resets_a_changed_bundled_one_and_leaves_se
     let block = json!({"type": "cells_changed", "time": 1.0, "blocked": [[free.x, free.y]]});
     assert_eq!(s.post(&format!("/v1/sessions/{id}/events"), &block).status, 200);
     assert_ne!(s.get("/v1/maps/maze-100-c10").body["revision"], bundled, "the tenant's copy");
+    // not while a session runs on it: the refusal names it
+    let r = s.delete("/v1/maps/maze-100-c10");
+    assert_eq!((r.status, error_of(&r).0), (409, "failed_precondition"), "{:?}", r.body);
+    assert!(r.body["error"]["message"].as_str().unwrap().contains(&id), "{:?}", r.body);
+    assert_eq!(s.delete(&format!("/v1/sessions/{id}")).status, 204);
     assert_eq!(s.delete("/v1/maps/maze-100-c10").status, 204);
     assert_eq!(s.get("/v1/maps/maze-100-c10").body["revision"], bundled, "reset to the bundled map");
-    // an upload is gone for new requests, and its sessions go on
+    // an upload is gone for new requests once its sessions ended
     let map = format!("type octile\nheight 8\nwidth 8\nmap\n{}", format!("{}\n", ".".repeat(8)).repeat(8));
     assert_eq!(s.post_text("/v1/maps?id=yard", &map).status, 201);
     let body = json!({"map_id": "yard", "connectivity": 8, "speed": 1.0, "payload_types": 1, "policy": "edf",
@@ -452,15 +457,12 @@ fn deleting_a_map_takes_its_name_away_resets_a_changed_bundled_one_and_leaves_se
         "tasks": [{"id": "t0", "cell": [5, 5], "workload": 1.0, "payload": 0, "deadline": 90.0}]});
     let on_yard = s.post("/v1/sessions", &body);
     assert_eq!(on_yard.status, 201, "{:?}", on_yard.body);
+    assert_eq!(s.delete("/v1/maps/yard").status, 409);
+    assert_eq!(s.delete(&format!("/v1/sessions/{}", on_yard.body["id"].as_str().unwrap())).status, 204);
     assert_eq!(s.delete("/v1/maps/yard").status, 204);
     let (r, listed) = (s.get("/v1/maps/yard"), s.get("/v1/maps"));
     assert_eq!((r.status, error_of(&r).0), (404, "not_found"));
     assert!(!listed.body["maps"].as_array().unwrap().iter().any(|m| m["id"] == "yard"), "{:?}", listed.body);
     assert_eq!(s.post("/v1/sessions", &body).status, 404, "no new session on it");
-    let session = on_yard.body["id"].as_str().unwrap();
-    let added = json!({"type": "task_added", "time": 2.0,
-        "task": {"id": "t1", "cell": [7, 7], "workload": 1.0, "payload": 0, "deadline": 90.0}});
-    let r = s.post(&format!("/v1/sessions/{session}/events"), &added);
-    assert_eq!(r.status, 200, "the session on the deleted map goes on: {:?}", r.body);
     assert_eq!(s.delete("/v1/maps/yard").status, 404, "deleted already");
 }

@@ -107,7 +107,7 @@ pub async fn upload_map(
 
 /// Deletes `tenant`'s map `id`, or resets its copy of a bundled one.
 pub async fn delete_map(app: &Arc<App>, tenant: Tenant, id: String) -> Result<()> {
-    on(app, Work::Decision, move |app| app.maps.delete(&tenant, &id)).await
+    on(app, Work::Decision, move |app| app.delete_map(&tenant, &id)).await
 }
 
 /// Map `id` (one another replica keeps is looked up in the store).

@@ -21,12 +21,7 @@ impl MapHead for SharedMap<'_> {
     type Error = ServiceError;
 
     fn current(&mut self) -> Result<Arc<RoutingMap>, ServiceError> {
-        match self.app.maps.find(self.tenant, self.entry.public_id()) {
-            Ok(head) => self.entry = head,
-            // the map was deleted: its sessions go on with the revision they have
-            Err(ServiceError::NotFound { .. }) => {}
-            Err(e) => return Err(e),
-        }
+        self.entry = self.app.maps.find(self.tenant, self.entry.public_id())?;
         Ok(self.entry.routing(self.connectivity).clone())
     }
 

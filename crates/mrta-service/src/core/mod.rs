@@ -248,6 +248,25 @@ impl App {
         Ok(SessionCreated { id, map_id, policy: name, assignments })
     }
 
+    /// Deletes `tenant`'s map `id` or resets its copy of a bundled one, unless sessions of its
+    /// run on it (`Conflict`, naming them: a session's map is not taken from under it).
+    pub fn delete_map(&self, tenant: &Tenant, id: &str) -> Result<(), ServiceError> {
+        let on: Vec<String> =
+            self.sessions_of(tenant)?.into_iter().filter(|s| s.map_id == id).map(|s| s.id).collect();
+        if !on.is_empty() {
+            let named = on.iter().take(5).cloned().collect::<Vec<_>>().join(", ");
+            let more = if on.len() > 5 { format!(" and {} more", on.len() - 5) } else { String::new() };
+            return Err(ServiceError::Conflict {
+                field: Some("id".into()),
+                message: format!(
+                    "{} session(s) run on map {id}: {named}{more}; end them first (DELETE /v1/sessions/ID)",
+                    on.len()
+                ),
+            });
+        }
+        self.maps.delete(tenant, id)
+    }
+
     /// Session `id`, restored from the store when this process does not hold it (once, however
     /// many requests ask at the same moment).
     pub fn session(&self, id: &str) -> Result<Arc<Held>, ServiceError> {

@@ -81,8 +81,8 @@ impl Maps {
     }
 
     /// Takes `tenant`'s map `id` away: its upload is deleted, or its changed copy of a bundled
-    /// map reset (it sees the bundled one again). Sessions on it keep the revision they have;
-    /// new requests do not find it. A bundled map itself is read-only (`Conflict`).
+    /// map reset (it sees the bundled one again); new requests do not find it ([`super::App::delete_map`]
+    /// first makes sure no session runs on it). A bundled map itself is read-only (`Conflict`).
     pub fn delete(&self, tenant: &Tenant, id: &str) -> Result<(), ServiceError> {
         let _one_at_a_time = self.writes.lock().unwrap_or_else(|e| e.into_inner());
         let own = self.find(tenant, id)?;
