@@ -472,7 +472,19 @@ components:
         width: {type: integer}
         height: {type: integer}
         free_cells: {type: integer}
-        source: {type: string, enum: [bundled, uploaded]}
+        source:
+          type: string
+          enum: [bundled, uploaded, copy]
+          description: "copy: your changed copy of a bundled map (`cells_changed` made it), which your sessions and requests use until DELETE /v1/maps/{id} resets it"
+        copy_of:
+          type: object
+          description: A copy's bundled map, and the cells changed since
+          required: [id, revision, blocked, freed]
+          properties:
+            id: {type: string}
+            revision: {type: string}
+            blocked: {type: array, items: {$ref: "#/components/schemas/Cell"}}
+            freed: {type: array, items: {$ref: "#/components/schemas/Cell"}}
     Policy:
       type: object
       required: [name, kind]

@@ -26,6 +26,7 @@ COPY maps /srv/mrta/maps
 COPY models /srv/mrta/models
 ENV ORT_DYLIB_PATH=/opt/onnxruntime/libonnxruntime.so.1.31.1 \
     MRTA_HTTP=0.0.0.0:8080 \
+    MRTA_GRPC=0.0.0.0:50051 \
     MRTA_MAPS_DIR=/srv/mrta/maps \
     MRTA_MODELS_DIR=/srv/mrta/models \
     MRTA_JSON_LOGS=true \
@@ -34,6 +35,7 @@ ENV ORT_DYLIB_PATH=/opt/onnxruntime/libonnxruntime.so.1.31.1 \
 RUN mkdir -p /var/lib/mrta && chown mrta /var/lib/mrta
 VOLUME /var/lib/mrta
 USER mrta
-EXPOSE 8080
-HEALTHCHECK --interval=10s --timeout=2s CMD ["/bin/sh", "-c", "exec 3<>/dev/tcp/127.0.0.1/8080"]
+EXPOSE 8080 50051
+# ready: /readyz answers 200 (mrta health reads MRTA_HTTP)
+HEALTHCHECK --interval=10s --timeout=2s CMD ["/usr/local/bin/mrta", "health"]
 ENTRYPOINT ["/usr/local/bin/mrta", "serve"]

@@ -34,6 +34,9 @@ enum Command {
     },
     Solve(cli::solve::SolveArgs),
     Serve(cli::serve::ServeArgs),
+    /// Whether a server is ready (its /readyz answers 200), as the exit code: a container's
+    /// HEALTHCHECK and a compose or cluster probe.
+    Health(cli::health::HealthArgs),
     /// Make and list the API keys `mrta serve --keys FILE` accepts.
     Keys {
         #[command(subcommand)]
@@ -61,6 +64,7 @@ fn main() -> ExitCode {
         Command::Scenario { command } => cli::scenario::run(command),
         Command::Solve(args) => cli::solve::run(&args),
         Command::Serve(args) => cli::serve::run(&args),
+        Command::Health(args) => cli::health::run(&args),
         Command::Keys { command } => cli::keys::run(command),
         Command::Loadtest(args) => cli::loadtest::run(&args),
         Command::Bench { command } => cli::bench::run(command),

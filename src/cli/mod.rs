@@ -3,6 +3,7 @@
 
 pub mod bench;
 pub mod eval;
+pub mod health;
 pub mod keys;
 pub mod loadtest;
 pub mod maps;

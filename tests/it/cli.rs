@@ -72,7 +72,10 @@ fn help_explains_every_command() {
     let names: Vec<&str> = commands.iter().map(|c| c.0).collect();
     assert_eq!(
         names,
-        ["maps", "scenario", "solve", "serve", "keys", "loadtest", "bench", "eval", "replay", "help"]
+        [
+            "maps", "scenario", "solve", "serve", "health", "keys", "loadtest", "bench", "eval", "replay",
+            "help"
+        ]
     );
     assert!(commands.iter().all(|(_, help)| !help.is_empty()), "{commands:?}");
     let o = mrta(&["scenario", "gen", "--help"]);

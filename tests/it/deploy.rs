@@ -102,3 +102,45 @@ fn compose_and_dockerfiles_are_complete() {
         }
     }
 }
+
+#[test]
+fn mrta_health_is_the_images_healthcheck_and_says_ready_or_not_by_its_exit_code() {
+    for file in ["Dockerfile", "Dockerfile.cuda"] {
+        let text = std::fs::read_to_string(deploy(file)).unwrap();
+        let check = text.lines().find(|l| l.starts_with("HEALTHCHECK")).unwrap_or_else(|| panic!("{file}"));
+        // exec form: no shell in between (dash has no /dev/tcp)
+        assert!(check.contains(r#"CMD ["/usr/local/bin/mrta", "health"]"#), "{file}: {check}");
+        assert!(
+            text.contains("MRTA_GRPC=0.0.0.0:50051") && text.contains("EXPOSE 8080 50051"),
+            "{file}: both ports"
+        );
+    }
+    let s = crate::helpers::spawn(|_| {});
+    let addr = s.base.trim_start_matches("http://").to_string();
+    let ready = crate::helpers::mrta(&["health", "--http", &addr]);
+    assert!(ready.status.success(), "{}", crate::helpers::stderr(&ready));
+    // as the image runs it: the address from MRTA_HTTP, 0.0.0.0 meaning this machine
+    let port = addr.rsplit(':').next().unwrap();
+    let ready = std::process::Command::new(env!("CARGO_BIN_EXE_mrta"))
+        .arg("health")
+        .env("MRTA_HTTP", format!("0.0.0.0:{port}"))
+        .output()
+        .unwrap();
+    assert!(ready.status.success(), "{}", crate::helpers::stderr(&ready));
+    s.shutdown();
+    let down = crate::helpers::mrta(&["health", "--http", &addr, "--timeout-ms", "500"]);
+    assert_eq!(down.status.code(), Some(1), "{}", crate::helpers::stderr(&down));
+    assert!(crate::helpers::stderr(&down).contains("not ready"), "{}", crate::helpers::stderr(&down));
+    let bad = crate::helpers::mrta(&["health", "--http", "no-port-here"]);
+    assert_eq!(bad.status.code(), Some(2), "{}", crate::helpers::stderr(&bad));
+}
+
+#[test]
+fn a_server_without_maps_is_not_healthy() {
+    let empty = tempfile::tempdir().unwrap();
+    let s = crate::helpers::spawn(|c| c.maps_dir = empty.path().to_path_buf());
+    let addr = s.base.trim_start_matches("http://").to_string();
+    let out = crate::helpers::mrta(&["health", "--http", &addr]);
+    assert_eq!(out.status.code(), Some(1), "{}", crate::helpers::stderr(&out));
+    assert!(crate::helpers::stderr(&out).contains("503"), "{}", crate::helpers::stderr(&out));
+}

@@ -100,7 +100,8 @@ fn the_spec_documents_exactly_the_served_routes() {
             s.agent.run(ureq::http::Request::builder().method(method).uri(&url).body(()).unwrap()).unwrap();
         assert_ne!(r.status().as_u16(), 405, "{method} {path}");
         let body: Value = serde_json::from_reader(r.into_body().into_reader()).unwrap_or(Value::Null);
-        assert_ne!(body["error"]["message"], "route \"this path and method\" not found", "{method} {path}");
+        let message = body["error"]["message"].as_str().unwrap_or_default();
+        assert!(!message.starts_with("route "), "{method} {path}: {message}");
     }
     let r = s.agent.run(
         ureq::http::Request::builder().method("PUT").uri(format!("{}/v1/solve", s.base)).body(()).unwrap(),

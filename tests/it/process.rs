@@ -45,6 +45,7 @@ impl Serve<'_> {
             .arg(self.models.unwrap_or(empty.path()))
             .env_remove("OTEL_EXPORTER_OTLP_ENDPOINT")
             .env_remove("MRTA_CONFIG")
+            .env_remove("RUST_LOG")
             .env("NO_COLOR", "1")
             .stdout(Stdio::null())
             .stderr(Stdio::piped());

@@ -441,7 +441,15 @@ fn deleting_a_map_takes_its_name_away_or_resets_a_changed_bundled_one_once_no_se
     let free = shipped("maze-100-c10.map").free_cells().last().unwrap();
     let block = json!({"type": "cells_changed", "time": 1.0, "blocked": [[free.x, free.y]]});
     assert_eq!(s.post(&format!("/v1/sessions/{id}/events"), &block).status, 200);
-    assert_ne!(s.get("/v1/maps/maze-100-c10").body["revision"], bundled, "the tenant's copy");
+    let copy = s.get("/v1/maps/maze-100-c10").body;
+    assert_ne!(copy["revision"], bundled, "the tenant's copy");
+    assert_eq!(copy["source"], "copy", "{copy}");
+    assert_eq!(copy["copy_of"]["id"], "maze-100-c10");
+    assert_eq!(copy["copy_of"]["revision"], bundled);
+    assert_eq!(copy["copy_of"]["blocked"], json!([[free.x, free.y]]), "the cells its events blocked");
+    let listed = s.get("/v1/maps").body;
+    let entry = listed["maps"].as_array().unwrap().iter().find(|m| m["id"] == "maze-100-c10").unwrap();
+    assert_eq!(entry["source"], "copy", "listed as the copy, not as the bundled map: {entry}");
     // not while a session runs on it: the refusal names it
     let r = s.delete("/v1/maps/maze-100-c10");
     assert_eq!((r.status, error_of(&r).0), (409, "failed_precondition"), "{:?}", r.body);
@@ -465,4 +473,26 @@ fn deleting_a_map_takes_its_name_away_or_resets_a_changed_bundled_one_once_no_se
     assert!(!listed.body["maps"].as_array().unwrap().iter().any(|m| m["id"] == "yard"), "{:?}", listed.body);
     assert_eq!(s.post("/v1/sessions", &body).status, 404, "no new session on it");
     assert_eq!(s.delete("/v1/maps/yard").status, 404, "deleted already");
+}
+
+#[test]
+fn not_found_errors_point_to_what_exists() {
+    let s = spawn(|_| {});
+    let r = s.get("/v1/maps/maze-100-c1O");
+    let message = r.body["error"]["message"].as_str().unwrap();
+    assert!(r.status == 404 && message.contains("GET /v1/maps"), "{message}");
+    let (body, _) = instance("maze-100-c10", 2, 6, 4);
+    let r = s.post("/v1/solve", &with(body, "policy", json!("e2an-basci")));
+    let (code, field) = error_of(&r);
+    let message = r.body["error"]["message"].as_str().unwrap();
+    assert_eq!((r.status, code, field), (404, "not_found", Some("policy")), "{message}");
+    assert!(
+        message.contains("did you mean \"e2an-basic\"") && message.contains("GET /v1/policies"),
+        "{message}"
+    );
+    let r = s.get("/v1/sessions/s-nothing");
+    assert!(r.body["error"]["message"].as_str().unwrap().contains("GET /v1/sessions"), "{:?}", r.body);
+    let r = s.get("/v1/nothing-here");
+    let message = r.body["error"]["message"].as_str().unwrap();
+    assert!(message.starts_with("route \"GET /v1/nothing-here\" not found"), "{message}");
 }

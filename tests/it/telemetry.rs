@@ -125,3 +125,19 @@ fn an_endpoint_that_does_not_answer_is_harmless() {
     assert!(ok, "exit status: {err}");
     assert!(!err.contains("panicked"), "{err}");
 }
+
+#[test]
+fn onnx_runtimes_own_chatter_stays_out_of_the_default_log() {
+    let models = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("models");
+    let served = crate::process::Serve { models: Some(&models), ..Default::default() }.start();
+    // a decision with the bundled model, so the runtime and a session are up
+    let (body, _) = crate::helpers::instance("maze-100-c10", 2, 6, 4);
+    let url = format!("{}/v1/solve", served.base);
+    let r = crate::helpers::reply(crate::helpers::agent().post(&url).send_json(&body));
+    assert_eq!(r.status, 200, "{:?}", r.body);
+    let (_, log) = served.stop(std::time::Duration::from_secs(30));
+    let lines = log.lines().count();
+    let chatter = log.lines().filter(|l| l.contains(" INFO ort")).count();
+    assert_eq!(chatter, 0, "{chatter} of {lines} lines are ONNX Runtime's INFO:\n{log}");
+    assert!(log.contains("loading ONNX Runtime"), "the model did load: {log}");
+}

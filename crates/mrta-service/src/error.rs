@@ -12,8 +12,11 @@ pub enum ServiceError {
     /// Malformed or invalid input.
     #[error("{message}")]
     Invalid { field: Option<String>, message: String },
-    #[error("{what} {id:?} not found")]
+    #[error("{what} {id:?} not found{}", listed(what))]
     NotFound { what: &'static str, id: String },
+    /// A policy name nothing offers, with the offered name nearest to it.
+    #[error("policy {name:?} not found{}; GET /v1/policies lists them", nearest.as_ref().map(|n| format!(" (did you mean {n:?}?)")).unwrap_or_default())]
+    UnknownPolicy { name: String, nearest: Option<String> },
     #[error("{what} {id:?} already exists with other content")]
     Duplicate { what: &'static str, id: String },
     /// Well-formed, but contradicts the current state (an event out of order, say).
@@ -59,6 +62,17 @@ pub enum ServiceError {
     Internal(String),
 }
 
+/// Where a client finds what exists, after a not-found.
+fn listed(what: &str) -> &'static str {
+    match what {
+        "map" => "; GET /v1/maps lists the maps you can use",
+        "session" => "; GET /v1/sessions lists yours",
+        "route" => "; openapi.yaml lists every route",
+        "task" | "robot" => "; GET /v1/sessions/ID lists the session's robots and tasks",
+        _ => "",
+    }
+}
+
 impl ServiceError {
     pub fn invalid(field: impl Into<String>, message: impl Into<String>) -> Self {
         Self::Invalid { field: Some(field.into()), message: message.into() }
@@ -87,7 +101,7 @@ impl ServiceError {
     pub fn status(&self) -> (StatusCode, &'static str) {
         match self {
             Self::Invalid { .. } => (StatusCode::BAD_REQUEST, "invalid_argument"),
-            Self::NotFound { .. } => (StatusCode::NOT_FOUND, "not_found"),
+            Self::NotFound { .. } | Self::UnknownPolicy { .. } => (StatusCode::NOT_FOUND, "not_found"),
             Self::Duplicate { .. } => (StatusCode::CONFLICT, "already_exists"),
             Self::Conflict { .. } => (StatusCode::CONFLICT, "failed_precondition"),
             Self::Stale { .. } => (StatusCode::CONFLICT, "stale_event"),
@@ -122,7 +136,7 @@ impl ServiceError {
     pub fn grpc_code(&self) -> tonic::Code {
         match self {
             Self::Invalid { .. } => tonic::Code::InvalidArgument,
-            Self::NotFound { .. } => tonic::Code::NotFound,
+            Self::NotFound { .. } | Self::UnknownPolicy { .. } => tonic::Code::NotFound,
             Self::Duplicate { .. } => tonic::Code::AlreadyExists,
             Self::Conflict { .. } | Self::Stale { .. } => tonic::Code::FailedPrecondition,
             Self::IdempotencyKeyReused { .. } | Self::UnsupportedMediaType { .. } => {
@@ -154,7 +168,7 @@ impl ServiceError {
         match self {
             Self::Invalid { field, .. } | Self::Conflict { field, .. } => field.as_deref(),
             Self::IdempotencyKeyReused { .. } => Some("event_id"),
-            Self::PolicyMismatch { .. } => Some("policy"),
+            Self::PolicyMismatch { .. } | Self::UnknownPolicy { .. } => Some("policy"),
             Self::Stale { .. }
             | Self::NotFound { .. }
             | Self::Duplicate { .. }
@@ -229,7 +243,7 @@ impl From<mrta_core::policy::CatalogError> for ServiceError {
     fn from(e: mrta_core::policy::CatalogError) -> Self {
         use mrta_core::policy::{CatalogError, ModelError as M};
         match e {
-            CatalogError::Unknown { name, .. } => Self::NotFound { what: "policy", id: name },
+            CatalogError::Unknown { name, nearest, .. } => Self::UnknownPolicy { name, nearest },
             CatalogError::Mismatch { .. } => Self::PolicyMismatch { message: e.to_string() },
             CatalogError::Options { .. } => Self::invalid("policy", e.to_string()),
             CatalogError::Model { name, source } => match source {

@@ -32,10 +32,12 @@ impl Telemetry {
     }
 }
 
-/// Installs the global subscriber: `RUST_LOG` (else `default`) filters, `json` picks the log
-/// format, and `otlp` turns on trace export when the endpoint variable is set.
+/// Installs the global subscriber: `RUST_LOG` (else `default`, with ONNX Runtime's own log at
+/// `warn`: at `info` it says hundreds of lines at start) filters, `json` picks the log format,
+/// and `otlp` turns on trace export when the endpoint variable is set.
 pub fn init(default: &str, json: bool, otlp: bool) -> Telemetry {
-    let filter = || EnvFilter::try_from_default_env().unwrap_or_else(|_| default.into());
+    let filter =
+        || EnvFilter::try_from_default_env().unwrap_or_else(|_| format!("{default},ort=warn").into());
     let logs = tracing_subscriber::fmt::layer().with_writer(std::io::stderr);
     let logs = if json { logs.json().boxed() } else { logs.boxed() };
     let endpoint = std::env::var("OTEL_EXPORTER_OTLP_ENDPOINT").ok().filter(|e| !e.trim().is_empty());

@@ -53,8 +53,8 @@ type Loaded = (SystemTime, String, Arc<OnnxModel>);
 /// Why a name gave no policy.
 #[derive(Debug, thiserror::Error)]
 pub enum CatalogError {
-    #[error("policy {name:?} not found: not a heuristic ({}) nor a model in {}", heuristics(), dir.display())]
-    Unknown { name: String, dir: PathBuf },
+    #[error("policy {name:?} not found: not a heuristic ({}) nor a model in {}{}", heuristics(), dir.display(), nearest.as_ref().map(|n| format!(" (did you mean {n:?}?)")).unwrap_or_default())]
+    Unknown { name: String, dir: PathBuf, nearest: Option<String> },
     #[error("model {name}: {source}")]
     Model { name: String, source: ModelError },
     #[error("policy {name} was trained for {trained} payload type(s); the instance has {instance}")]
@@ -77,6 +77,22 @@ fn rollout_spec(name: &str) -> Option<Result<RolloutSpec, CatalogError>> {
 
 fn heuristics() -> String {
     Heuristic::ALL.map(Heuristic::as_str).join(", ")
+}
+
+/// The edits (insertions, deletions, substitutions) from `a` to `b`.
+fn edits(a: &str, b: &str) -> usize {
+    let b: Vec<char> = b.chars().collect();
+    let mut row: Vec<usize> = (0..=b.len()).collect();
+    for (i, ca) in a.chars().enumerate() {
+        let mut diagonal = row[0];
+        row[0] = i + 1;
+        for (j, &cb) in b.iter().enumerate() {
+            let substituted = diagonal + usize::from(ca != cb);
+            diagonal = row[j + 1];
+            row[j + 1] = substituted.min(row[j] + 1).min(row[j + 1] + 1);
+        }
+    }
+    row[b.len()]
 }
 
 impl Catalog {
@@ -131,8 +147,11 @@ impl Catalog {
 
     /// The model `name`, loaded once per version of its file.
     fn load(&self, name: &str) -> Result<Arc<OnnxModel>, CatalogError> {
-        let file = (self.model_file(name))
-            .ok_or_else(|| CatalogError::Unknown { name: name.to_string(), dir: self.dir.clone() })?;
+        let file = (self.model_file(name)).ok_or_else(|| CatalogError::Unknown {
+            name: name.to_string(),
+            dir: self.dir.clone(),
+            nearest: self.nearest(name),
+        })?;
         let stamp = file.metadata().and_then(|m| m.modified()).unwrap_or(SystemTime::UNIX_EPOCH);
         if let Some((when, _, model)) = self.loaded.lock().unwrap_or_else(|e| e.into_inner()).get(name)
             && *when == stamp
@@ -225,6 +244,14 @@ impl Catalog {
     }
 
     /// Every policy on offer now.
+    /// The offered policy name nearest to `name`, when it is near enough to be a typo of it.
+    fn nearest(&self, name: &str) -> Option<String> {
+        let names =
+            self.list().into_iter().map(|p| p.name).chain(std::iter::once(super::ROLLOUT.to_string()));
+        let (d, best) = names.map(|n| (edits(name, &n), n)).min()?;
+        (d > 0 && d <= (name.chars().count() / 3).max(2)).then_some(best)
+    }
+
     pub fn list(&self) -> Vec<PolicyInfo> {
         let mut out: Vec<PolicyInfo> = Heuristic::ALL
             .iter()

@@ -12,7 +12,7 @@ use std::path::Path;
 use std::sync::{Arc, RwLock};
 
 use super::{MapUsage, ServiceError, Tenant};
-use crate::api::v1::views::MapInfo;
+use crate::api::v1::views::{CopyOf, MapInfo};
 use mrta_core::map::{Cell, Connectivity, Grid, MapLimits, RoutingMap, parse_map, to_movingai};
 use mrta_store::MapRecord;
 
@@ -114,14 +114,36 @@ impl MapEntry {
         Ok(entry)
     }
 
-    pub fn info(&self) -> MapInfo {
+    /// A tenant's changed copy of a bundled map (its events changed cells of it).
+    pub fn is_copy(&self) -> bool {
+        self.source == "bundled" && self.id.contains('/')
+    }
+
+    /// What `GET /v1/maps/{id}` says of this map; `bundled`, for a copy, is the map it was
+    /// copied from, so the cells changed since are listed.
+    pub fn info(&self, bundled: Option<&MapEntry>) -> MapInfo {
+        let copy = match bundled.filter(|_| self.is_copy()) {
+            Some(b) if b.grid.width() == self.grid.width() && b.grid.height() == self.grid.height() => {
+                let (mut blocked, mut freed) = (Vec::new(), Vec::new());
+                for i in 0..self.grid.len() {
+                    match (b.grid.is_free_index(i), self.grid.is_free_index(i)) {
+                        (true, false) => blocked.push(self.grid.cell(i)),
+                        (false, true) => freed.push(self.grid.cell(i)),
+                        _ => {}
+                    }
+                }
+                Some(CopyOf { id: b.id.clone(), revision: format!("{:016x}", b.revision()), blocked, freed })
+            }
+            _ => None,
+        };
         MapInfo {
             id: self.public_id().to_string(),
             revision: format!("{:016x}", self.revision()),
             width: self.grid.width(),
             height: self.grid.height(),
             free_cells: self.grid.free_count(),
-            source: self.source,
+            source: if self.is_copy() { "copy" } else { self.source },
+            copy_of: copy,
         }
     }
 }
@@ -269,10 +291,16 @@ impl MapRegistry {
         for m in maps.values().filter(|m| m.visible_to(tenant)) {
             // a tenant's own map (its copy) wins over the bundled one of the same id
             if m.owned_by(tenant) || !seen.contains_key(m.public_id()) {
-                seen.insert(m.public_id().to_string(), m.info());
+                seen.insert(m.public_id().to_string(), self.info(m));
             }
         }
         seen.into_values().collect()
+    }
+
+    /// What `GET /v1/maps/{id}` says of `entry` (a copy with the bundled map it came from).
+    pub fn info(&self, entry: &MapEntry) -> MapInfo {
+        let bundled = entry.is_copy().then(|| self.get(entry.public_id())).flatten();
+        entry.info(bundled.as_deref())
     }
 
     /// How many maps `tenant` owns (uploads and copies of bundled maps), and their cells.

@@ -58,7 +58,7 @@ pub async fn upload_map(
     let text = body(b)?.to_vec();
     let (entry, created) = calls::upload_map(&app, tenant, q.id, text).await?;
     let status = if created { StatusCode::CREATED } else { StatusCode::OK };
-    Ok((status, Json(entry.info())).into_response())
+    Ok((status, Json(app.maps.registry.info(&entry))).into_response())
 }
 
 pub async fn list_maps(
@@ -73,7 +73,8 @@ pub async fn get_map(
     Extension(tenant): Extension<Tenant>,
     Path(id): Path<String>,
 ) -> Result<Json<v1::views::MapInfo>> {
-    Ok(Json(calls::map(&app, tenant, id).await?.info()))
+    let entry = calls::map(&app, tenant, id).await?;
+    Ok(Json(app.maps.registry.info(&entry)))
 }
 
 pub async fn delete_map(

@@ -165,8 +165,8 @@ async fn admitted(State(app): State<Arc<App>>, req: Request, next: Next) -> Resp
     answer.await.unwrap_or_else(IntoResponse::into_response)
 }
 
-async fn not_found() -> ServiceError {
-    ServiceError::NotFound { what: "route", id: "this path and method".into() }
+async fn not_found(method: axum::http::Method, uri: axum::http::Uri) -> ServiceError {
+    ServiceError::NotFound { what: "route", id: format!("{method} {}", uri.path()) }
 }
 
 async fn healthz() -> Json<serde_json::Value> {

@@ -77,9 +77,21 @@ pub struct MapInfo {
     pub width: u32,
     pub height: u32,
     pub free_cells: usize,
-    /// "bundled" (from the maps folder at start, or a tenant's changed copy of one) or
-    /// "uploaded".
+    /// "bundled" (from the maps folder), "uploaded", or "copy": the tenant's changed copy of
+    /// a bundled map, which its sessions and requests use until `DELETE /v1/maps/{id}`.
     pub source: &'static str,
+    /// A copy's bundled map, and the cells changed since.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub copy_of: Option<CopyOf>,
+}
+
+/// The bundled map a tenant's copy came from, and the cells its events changed.
+#[derive(Debug, Clone, Serialize)]
+pub struct CopyOf {
+    pub id: String,
+    pub revision: String,
+    pub blocked: Vec<Cell>,
+    pub freed: Vec<Cell>,
 }
 
 #[derive(Debug, Clone, Serialize)]
