@@ -387,11 +387,14 @@ paths:
             application/json:
               schema:
                 type: object
-                required: [assignments]
+                required: [assignments, done]
                 properties:
                   assignments:
                     type: array
                     items: {$ref: "#/components/schemas/Assignment"}
+                  done:
+                    type: boolean
+                    description: "Nothing left to do now: every robot was told there is no task for it (or left); an event that brings work may start the session again"
         "400": {$ref: "#/components/responses/Error"}
         "415": {$ref: "#/components/responses/Error"}
         "404": {$ref: "#/components/responses/Error"}
@@ -673,7 +676,7 @@ components:
         unassigned: {type: array, items: {type: string}, description: Pending tasks no robot is expected to take}
     Session:
       type: object
-      required: [id, map_id, map_revision, policy, time, seq, pending_tasks, robots, tasks, schedule]
+      required: [id, map_id, map_revision, policy, time, seq, pending_tasks, done, robots, tasks, schedule]
       properties:
         id: {type: string}
         map_id: {type: string}
@@ -683,6 +686,7 @@ components:
         seq: {type: integer, description: How many events the session accepted}
         last_decision_ms: {type: number, nullable: true, description: "How long the policy took over the session's last decision, on the replica that answers (null before one there)"}
         pending_tasks: {type: integer}
+        done: {type: boolean, description: "Nothing left to do now: every robot was told there is no task for it (or left)"}
         tasks:
           type: array
           description: Every task of the session (a cancelled one leaves)

@@ -60,6 +60,20 @@ fn view(s: &Server, id: &str) -> Value {
     v
 }
 
+/// `view` with only the top-level fields the fixture recorded: a later version's view may say
+/// more (`done` came after the fixture), but what the fixture says must read back the same.
+fn recorded_fields(view: &Value, recorded: &Value) -> Value {
+    let keep = |k: &String| recorded.get(k).is_some();
+    Value::Object(
+        view.as_object()
+            .unwrap()
+            .iter()
+            .filter(|(k, _)| keep(k))
+            .map(|(k, v)| (k.clone(), v.clone()))
+            .collect(),
+    )
+}
+
 /// Free cells of the session's map that no robot stands on or heads to, and no task is on.
 fn free_cells(s: &Server, id: &str, v: &Value) -> Vec<Value> {
     let rows = s.get(&format!("/v1/sessions/{id}/map")).body["rows"].clone();
@@ -170,7 +184,7 @@ fn a_log_written_by_the_first_stored_version_restores_and_goes_on() {
     let s = server(dir.path());
     let id = expected["session"].as_str().unwrap();
     let restored = view(&s, id);
-    assert_eq!(restored, expected["view"], "the session as it was");
+    assert_eq!(recorded_fields(&restored, &expected["view"]), expected["view"], "the session as it was");
     let kinds: std::collections::BTreeSet<&str> = (expected["view"]["seq"].as_u64().into_iter())
         .flat_map(|_| expected["with_ids"].as_array().unwrap().iter())
         .filter_map(|e| e["event"]["type"].as_str())
@@ -181,7 +195,11 @@ fn a_log_written_by_the_first_stored_version_restores_and_goes_on() {
         let again = post(&s, id, sent["event"].clone());
         assert_eq!(again["assignments"], sent["assignments"], "{}", sent["event"]);
     }
-    assert_eq!(view(&s, id), expected["view"], "retries changed nothing");
+    assert_eq!(
+        recorded_fields(&view(&s, id), &expected["view"]),
+        expected["view"],
+        "retries changed nothing"
+    );
     // and it goes on
     if let Some((robot, time, ..)) = next_idle(&restored) {
         post(&s, id, json!({"type": "idle", "robot": robot, "time": time}));

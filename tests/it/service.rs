@@ -496,3 +496,42 @@ fn not_found_errors_point_to_what_exists() {
     let message = r.body["error"]["message"].as_str().unwrap();
     assert!(message.starts_with("route \"GET /v1/nothing-here\" not found"), "{message}");
 }
+
+#[test]
+fn a_session_with_nothing_left_says_so_and_a_done_task_cannot_be_cancelled() {
+    let s = spawn(|_| {});
+    let map = format!("type octile\nheight 8\nwidth 8\nmap\n{}", format!("{}\n", ".".repeat(8)).repeat(8));
+    assert_eq!(s.post_text("/v1/maps?id=yard", &map).status, 201);
+    let task =
+        |id: &str, x: u32| json!({"id": id, "cell": [x, 5], "workload": 1.0, "payload": 0, "deadline": 90.0});
+    let body = json!({"map_id": "yard", "connectivity": 8, "speed": 1.0, "payload_types": 1, "policy": "edf",
+        "robots": [{"id": "r0", "cell": [0, 0], "capacity": [1.0]}], "tasks": [task("t0", 5), task("t1", 7)]});
+    let created = s.post("/v1/sessions", &body);
+    let id = created.body["id"].as_str().unwrap().to_string();
+    let first = created.body["assignments"][0]["task"].as_str().unwrap().to_string();
+    let events = format!("/v1/sessions/{id}/events");
+    let cancel = |task: &str| json!({"type": "task_cancelled", "time": 1.0, "task": task});
+    let r = s.post(&events, &cancel(&first));
+    let message = r.body["error"]["message"].as_str().unwrap();
+    assert!(r.status == 409 && message.contains("robot \"r0\" is on it"), "{message}");
+    assert_eq!(s.get(&format!("/v1/sessions/{id}")).body["done"], false);
+    let r = s.post(&events, &json!({"type": "idle", "robot": "r0", "time": 10.0, "finished": first}));
+    assert_eq!((r.status, &r.body["done"]), (200, &json!(false)), "one task left: {:?}", r.body);
+    let second = r.body["assignments"][0]["task"].as_str().unwrap().to_string();
+    let r = s.post(&events, &json!({"type": "idle", "robot": "r0", "time": 20.0, "finished": second}));
+    assert_eq!(r.status, 200, "{:?}", r.body);
+    assert_eq!(
+        (&r.body["assignments"][0]["task"], &r.body["done"]),
+        (&Value::Null, &json!(true)),
+        "{:?}",
+        r.body
+    );
+    assert_eq!(s.get(&format!("/v1/sessions/{id}")).body["done"], true);
+    let r = s.post(&events, &cancel(&first));
+    let message = r.body["error"]["message"].as_str().unwrap();
+    assert!(r.status == 409 && message.contains("it is done"), "{message}");
+    // new work starts it again
+    let added = json!({"type": "task_added", "time": 21.0, "task": task("t2", 3)});
+    let r = s.post(&events, &added);
+    assert_eq!((r.status, &r.body["done"]), (200, &json!(false)), "{:?}", r.body);
+}

@@ -51,9 +51,17 @@ impl Fleet {
         let t = (self.instance.tasks.iter().position(|x| x.id == task))
             .ok_or_else(|| FleetError::NotFound { what: "task", id: task.to_string() })?;
         if !self.progress.is_pending(t) {
+            let on = (0..self.members.len()).find(|&r| {
+                self.members[r].status == RobotStatus::Assigned
+                    && self.members[r].told.task.as_deref() == Some(task)
+            });
+            let state = match on {
+                Some(r) => format!("robot {:?} is on it", self.instance.robots[r].id),
+                None => "it is done".to_string(),
+            };
             return Err(FleetError::conflict(
                 "task",
-                format!("task {task:?} is already assigned; only a pending task can be {what}"),
+                format!("task {task:?} is not pending ({state}); only a pending task can be {what}"),
             ));
         }
         Ok(t)

@@ -218,6 +218,13 @@ impl Fleet {
             .collect()
     }
 
+    /// Whether the fleet has nothing left to do for now: every robot was told there is no
+    /// task for it (or left), so no pending task is one any robot can take. An event that
+    /// brings work (a task, a robot, a freed cell) may start it again.
+    pub fn is_done(&self) -> bool {
+        self.members.iter().all(|m| m.status != RobotStatus::Assigned)
+    }
+
     pub fn pending_count(&self) -> usize {
         self.progress.pending_count()
     }

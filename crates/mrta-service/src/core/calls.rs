@@ -5,12 +5,12 @@
 
 use std::sync::Arc;
 
-use mrta_core::fleet::{Assignment, Event, Forecast};
+use mrta_core::fleet::{Event, Forecast};
 use mrta_core::policy::{Budget, SearchReport};
 use mrta_core::problem::InstanceSpec;
 use mrta_core::sim::Schedule;
 
-use super::{App, MapEntry, SessionCreated, Tenant, Viewer, Weighed, Work};
+use super::{Answered, App, MapEntry, SessionCreated, Tenant, Viewer, Weighed, Work};
 use crate::ServiceError;
 use crate::api::v1::views::{Routes, SessionMap, SessionSummary, SessionView};
 
@@ -81,7 +81,7 @@ pub async fn event(
     id: String,
     event_id: Option<String>,
     event: Event,
-) -> Result<Vec<Assignment>> {
+) -> Result<Answered> {
     on(app, Work::Decision, move |app| app.event(&tenant, &id, event_id, event)).await
 }
 

@@ -33,6 +33,14 @@ impl MapHead for SharedMap<'_> {
     }
 }
 
+/// What an event is answered: the assignments it brought, and whether the session has
+/// nothing left to do now ([`mrta_core::fleet::Fleet::is_done`]).
+#[derive(Debug, Clone)]
+pub struct Answered {
+    pub assignments: Vec<Assignment>,
+    pub done: bool,
+}
+
 impl App {
     /// Applies `event` to session `id` (blocking). An event carrying an `event_id` the session
     /// has seen gets the recorded reply and changes nothing, the shared map included. With a
@@ -43,9 +51,12 @@ impl App {
         id: &str,
         event_id: Option<String>,
         event: Event,
-    ) -> Result<Vec<Assignment>, ServiceError> {
+    ) -> Result<Answered, ServiceError> {
         self.quotas.admit_event(tenant)?;
-        self.on_current(tenant, id, |s| self.try_event(s, event_id.as_deref(), event.clone()))
+        self.on_current(tenant, id, |s| {
+            let reply = self.try_event(s, event_id.as_deref(), event.clone())?;
+            Ok(reply.map(|assignments| Answered { assignments, done: s.session.fleet().is_done() }))
+        })
     }
 
     /// Runs `f` on session `id` of `tenant` as this process holds it, once that copy is

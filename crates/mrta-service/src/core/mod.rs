@@ -25,6 +25,7 @@ use std::time::Duration;
 pub use auth::{Auth, KeyRing, Tenant};
 pub use budget::{MemoryBudget, MemoryBytes, MemoryConfig, footprint};
 use durable::Durable;
+pub use events::Answered;
 pub use exec::{Exec, Work};
 pub use maps::{MapEntry, MapRegistry};
 use mrta_core::fleet::Assignment;

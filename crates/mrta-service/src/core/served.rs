@@ -106,6 +106,7 @@ impl Served {
             seq: self.seq(),
             last_decision_ms: self.policy.1.map(|d| d.as_secs_f64() * 1e3),
             pending_tasks: self.fleet().pending_count(),
+            done: self.fleet().is_done(),
             robots: self.fleet().robots().into_iter().map(Into::into).collect(),
             tasks: self.fleet().instance().tasks.clone(),
             schedule: self.fleet().schedule(self.policy.name()),

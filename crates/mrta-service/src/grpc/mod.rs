@@ -146,9 +146,12 @@ impl Allocator for Grpc {
                             Err(e) => counted(Err(e)),
                         };
                         Ok(match result {
-                            Ok(a) => {
-                                pb::EventReply { session_id: id, assignments: assignments(&a), error: None }
-                            }
+                            Ok(a) => pb::EventReply {
+                                session_id: id,
+                                assignments: assignments(&a.assignments),
+                                error: None,
+                                done: a.done,
+                            },
                             Err(err) => {
                                 let (_, code) = err.status();
                                 let field = err.field_name().unwrap_or_default().to_string();
@@ -160,7 +163,8 @@ impl Allocator for Grpc {
                                 };
                                 let code = code.to_string();
                                 let error = pb::Error { code, message, field, current, retry_after_s };
-                                pb::EventReply { session_id: id, assignments: Vec::new(), error: Some(error) }
+                                let (assignments, error) = (Vec::new(), Some(error));
+                                pb::EventReply { session_id: id, assignments, error, done: false }
                             }
                         })
                     }

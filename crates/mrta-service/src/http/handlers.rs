@@ -177,8 +177,8 @@ pub async fn post_event(
     let event_id = event_id(in_body, &headers)?;
     let event: v1::Event =
         serde_path_to_error::deserialize(serde_json::Value::Object(event)).map_err(path_error)?;
-    let assignments = calls::event(&app, tenant, id, event_id, event.into()).await?;
-    Ok(Json(json!({"assignments": v1::assignments(&assignments)})))
+    let answered = calls::event(&app, tenant, id, event_id, event.into()).await?;
+    Ok(Json(json!({"assignments": v1::assignments(&answered.assignments), "done": answered.done})))
 }
 
 pub async fn delete_session(

@@ -75,7 +75,7 @@ pub fn bench_recovery(
             let Some((robot, time)) = queue.next_idle() else { break };
             let id = Some(format!("{robot}@{time}"));
             let reply = app.event(&tenant, &created.id, id, Event::idle(robot, time)).map_err(fail)?;
-            told(&mut queue, &reply);
+            told(&mut queue, &reply.assignments);
         }
         ids.push(created.id);
         progress(ids.len());

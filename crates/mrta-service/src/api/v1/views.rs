@@ -27,6 +27,8 @@ pub struct SessionView {
     /// How long the policy took over its last decision, in this process (none yet: null).
     pub last_decision_ms: Option<f64>,
     pub pending_tasks: usize,
+    /// Nothing left to do now: every robot was told there is no task for it (or left).
+    pub done: bool,
     pub robots: Vec<RobotView>,
     /// Every task of the session (cancelled ones leave).
     pub tasks: Vec<Task>,
