@@ -39,6 +39,8 @@ struct Taken {
 thread_local! {
     /// The core of the blocking job running on this thread.
     static CORE: RefCell<Option<Taken>> = const { RefCell::new(None) };
+    /// Whether the job is inside [`unshared`] work.
+    static UNSHARED: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
 }
 
 /// A job's core, kept where [`lend_while`] finds it, and freed when the job ends (even by a
@@ -72,11 +74,28 @@ pub fn lend_while<T>(wait: impl FnOnce() -> T) -> T {
     out
 }
 
+/// Runs `f` keeping this job's core to its end (no [`share`] inside): work that others wait
+/// for while holding cores of their own (a session's restore, which the requests for that
+/// session wait on) must not queue for a core behind them.
+pub fn unshared<T>(f: impl FnOnce() -> T) -> T {
+    struct Restore(bool);
+    impl Drop for Restore {
+        fn drop(&mut self) {
+            UNSHARED.set(self.0);
+        }
+    }
+    let _restore = Restore(UNSHARED.replace(true));
+    f()
+}
+
 /// A checkpoint of long CPU work (every decision of an episode, every distance field): once
 /// this job has held its core for a [`SLICE`] while another job is queued for one, it gives the
 /// core up and queues for one again behind it. Cheap when there is nothing to do (a clock read
 /// and an atomic load); outside a job it does nothing.
 pub fn share() {
+    if UNSHARED.get() {
+        return;
+    }
     let due =
         CORE.with_borrow(|c| c.as_ref().is_some_and(|t| t.since.elapsed() >= SLICE && t.pool.contended()));
     if !due {
@@ -86,5 +105,41 @@ pub fn share() {
     drop(core);
     if let Some(core) = pool.take() {
         CORE.set(Some(Taken { pool, core, since: Instant::now() }));
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::sync::atomic::{AtomicUsize, Ordering};
+
+    /// Always contended; counts the cores taken back.
+    #[derive(Default)]
+    struct Busy(AtomicUsize);
+
+    impl CorePool for Busy {
+        fn try_take(&self) -> Option<Box<dyn Send>> {
+            Some(Box::new(()))
+        }
+        fn contended(&self) -> bool {
+            true
+        }
+        fn take(&self) -> Option<Box<dyn Send>> {
+            self.0.fetch_add(1, Ordering::Relaxed);
+            Some(Box::new(()))
+        }
+    }
+
+    #[test]
+    fn a_job_shares_its_core_past_its_slice_unless_its_work_is_unshared() {
+        let pool = Arc::new(Busy::default());
+        let _held = Held::new(pool.clone(), Box::new(()));
+        share();
+        assert_eq!(pool.0.load(Ordering::Relaxed), 0, "within its slice it keeps the core");
+        std::thread::sleep(SLICE);
+        unshared(share);
+        assert_eq!(pool.0.load(Ordering::Relaxed), 0, "unshared work keeps it");
+        share();
+        assert_eq!(pool.0.load(Ordering::Relaxed), 1, "past its slice it queued again");
     }
 }

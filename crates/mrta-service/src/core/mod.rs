@@ -277,7 +277,12 @@ impl App {
         if self.durable.store.is_none() {
             return Err(ServiceError::NotFound { what: "session", id: id.to_string() });
         }
-        let restore = || self.restore(id).map(|(s, bytes)| Held::new(s, bytes));
+        // requests for the same session wait for this restore holding their cores: it keeps
+        // its own to its end
+        let restore = || {
+            let restored = mrta_core::cores::unshared(|| self.restore(id));
+            restored.map(|(s, bytes)| Held::new(s, bytes))
+        };
         self.sessions.get_or_load(id, restore).map_err(ServiceError::shared)
     }
 
