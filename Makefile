@@ -10,7 +10,7 @@ VENV_STAMP := training/.venv/.installed
 # for the integration tests (`cargo test --no-run`): `cargo build` would compile the workspace
 # and a third of its dependencies again, with the features the dev-dependencies leave out.
 
-.PHONY: run demo loadtest test test-rust test-python test-contract bench maps eval eval-quick data train-cpu train-payload train-ablations train-baselines train-pure export check-toolchain
+.PHONY: run demo loadtest test test-rust test-python test-contract test-deploy bench maps eval eval-quick data train-cpu train-payload train-ablations train-baselines train-pure export check-toolchain
 
 # ONNX Runtime for the e2an policy when the sidecar's environment is absent: just the
 # onnxruntime wheel from PyPI, for its shared library (ort loads it at run time).
@@ -41,7 +41,7 @@ loadtest: check-toolchain $(ORT_STAMP)
 test:
 	@# the sidecar's environment (torch: mostly download and unpacking) installs while Rust compiles
 	$(MAKE) -j2 test-rust $(VENV_STAMP)
-	$(MAKE) test-python test-contract
+	$(MAKE) test-python test-contract test-deploy
 
 # the Rust tests need only the ONNX Runtime library, not the sidecar's torch environment
 test-rust: check-toolchain $(ORT_STAMP)
@@ -66,6 +66,18 @@ test-python: $(VENV_STAMP)
 test-contract:
 	$(CARGO) test --workspace --no-run -q
 	tests/contract/run.sh target/debug/mrta
+
+## test-deploy: the Kubernetes manifests (kubernetes-validate --strict) and the compose file (the
+##              compose specification's JSON schema) checked as a cluster and compose would read them
+DEPLOY_VENV := .deploy-venv
+test-deploy: $(DEPLOY_VENV)/.installed
+	$(DEPLOY_VENV)/bin/kubernetes-validate --strict --quiet deploy/k8s/*.yaml
+	$(DEPLOY_VENV)/bin/check-jsonschema --builtin-schema vendor.compose-spec deploy/docker-compose.yml
+
+$(DEPLOY_VENV)/.installed:
+	python3 -m venv $(DEPLOY_VENV)
+	$(DEPLOY_VENV)/bin/pip install -q kubernetes-validate==1.37.0 check-jsonschema==0.40.0
+	touch $@
 
 $(ORT_STAMP):
 	@test -f $(VENV_STAMP) || { python3 -m venv $(ORT_VENV) && $(ORT_VENV)/bin/pip install -q onnxruntime==1.31.1; }

@@ -33,7 +33,8 @@ fn main() {
         let app = App::open(config).await.expect("the app starts");
         let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
         let base = format!("http://{}", listener.local_addr().unwrap());
-        tokio::spawn(mrta_service::serve(listener, None, app, std::future::pending()));
+        let listeners = mrta_service::Listeners { http: listener, grpc: None, metrics: None };
+        tokio::spawn(mrta_service::serve(listeners, app, std::future::pending()));
 
         let profile = tempfile::tempdir().unwrap();
         let config = BrowserConfig::builder()

@@ -1,35 +1,51 @@
-# The service on PostgreSQL, with an OpenTelemetry collector beside it. From the repository
-# root, make a key first (the server listens beyond loopback only with keys), then start:
+# Two replicas of the service on PostgreSQL behind one address (HAProxy, both ports), with an
+# OpenTelemetry collector. From the repository root, make a key first (the server listens
+# beyond loopback only with keys), then start:
 #   mrta keys new --tenant demo --file deploy/keys.toml     # prints the key once
 #   docker compose -f deploy/docker-compose.yml up --build
 #   curl -H "Authorization: Bearer $KEY" localhost:8080/v1/policies
-# More replicas on the same database (any of them serves any session; put a load balancer in
-# front instead of the fixed port):
-#   docker compose -f deploy/docker-compose.yml up --build --scale mrta=3
+#   grpcurl -plaintext -H "authorization: Bearer $KEY" localhost:50051 list
+# Any replica serves any session (they share the database), so the balancer spreads
+# connections freely. The maps and models are the image's own; volumes hold data only.
+x-mrta: &mrta
+  build:
+    context: ..
+    dockerfile: deploy/Dockerfile
+  image: mrta:latest
+  environment:
+    MRTA_STORE: postgres://mrta:mrta@postgres:5432/mrta
+    MRTA_KEYS: /run/secrets/keys
+    MRTA_MAX_SESSIONS: "1000"
+    MRTA_CONCURRENCY: "64"
+    RUST_LOG: info
+    OTEL_EXPORTER_OTLP_ENDPOINT: http://otel-collector:4317
+    OTEL_SERVICE_NAME: mrta
+  # the keys file, re-read when it changes: `mrta keys new` on the host reaches the replicas
+  secrets: [keys]
+  healthcheck:
+    test: ["CMD", "/usr/local/bin/mrta", "health"]
+    interval: 5s
+    timeout: 3s
+    retries: 3
+    start_period: 30s
+  depends_on:
+    postgres: {condition: service_healthy}
+    otel-collector: {condition: service_started}
+  # longer than the server's drain (shutdown_grace_s, 30 s)
+  stop_grace_period: 40s
 services:
-  mrta:
-    build:
-      context: ..
-      dockerfile: deploy/Dockerfile
+  mrta-1: *mrta
+  mrta-2: *mrta
+  lb:
+    image: haproxy:3.0
+    volumes:
+      - ./haproxy.cfg:/usr/local/etc/haproxy/haproxy.cfg:ro
     ports:
       - "8080:8080"
-    environment:
-      MRTA_HTTP: 0.0.0.0:8080
-      MRTA_MAX_SESSIONS: "1000"
-      MRTA_CONCURRENCY: "64"
-      MRTA_STORE: postgres://mrta:mrta@postgres:5432/mrta
-      # re-read when it changes: `mrta keys new` on the host reaches the running service
-      MRTA_KEYS_FILE: /etc/mrta/keys.toml
-      RUST_LOG: info
-      OTEL_EXPORTER_OTLP_ENDPOINT: http://otel-collector:4317
-      OTEL_SERVICE_NAME: mrta
-    volumes:
-      - models:/srv/mrta/models:ro
-      - ./keys.toml:/etc/mrta/keys.toml:ro
+      - "50051:50051"
     depends_on:
-      postgres: {condition: service_healthy}
-      otel-collector: {condition: service_started}
-    stop_grace_period: 30s
+      mrta-1: {condition: service_healthy}
+      mrta-2: {condition: service_healthy}
   postgres:
     image: postgres:16
     environment:
@@ -49,6 +65,8 @@ services:
       - ./otel-collector.yaml:/etc/otelcol/config.yaml:ro
     ports:
       - "4317:4317"
+secrets:
+  keys:
+    file: ./keys.toml
 volumes:
-  models: {}
   pgdata: {}

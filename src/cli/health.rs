@@ -21,6 +21,10 @@ pub struct HealthArgs {
     /// How long to wait for the answer, in milliseconds.
     #[arg(long, default_value_t = 2000)]
     pub timeout_ms: u64,
+    /// Ask again every 100 ms until the server is ready or this many seconds have passed (for
+    /// a script that has just started one) [default: 0, ask once].
+    #[arg(long, default_value_t = 0)]
+    pub wait_s: u64,
 }
 
 pub fn run(a: &HealthArgs) -> Result {
@@ -33,6 +37,19 @@ pub fn run(a: &HealthArgs) -> Result {
         addr.set_ip(std::net::Ipv4Addr::LOCALHOST.into());
     }
     let timeout = Duration::from_millis(a.timeout_ms.max(1));
+    let until = std::time::Instant::now() + Duration::from_secs(a.wait_s);
+    loop {
+        match ask(addr, timeout) {
+            Err(_) if std::time::Instant::now() < until => {
+                std::thread::sleep(Duration::from_millis(100));
+            }
+            done => return done,
+        }
+    }
+}
+
+/// One `GET /readyz`: Ok when it answers 200.
+fn ask(addr: SocketAddr, timeout: Duration) -> Result {
     let not_ready = |why: String| internal(format!("{addr} is not ready: {why}"));
     let mut c = TcpStream::connect_timeout(&addr, timeout).map_err(|e| not_ready(e.to_string()))?;
     c.set_read_timeout(Some(timeout)).and_then(|()| c.set_write_timeout(Some(timeout))).map_err(internal)?;

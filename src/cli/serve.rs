@@ -18,6 +18,11 @@ pub struct ServeArgs {
     /// gRPC listen address [default: 127.0.0.1:50051].
     #[arg(long, env = "MRTA_GRPC")]
     grpc: Option<std::net::SocketAddr>,
+    /// A port of its own for /metrics, /healthz and /readyz, plain HTTP and open to whoever
+    /// reaches it, for a cluster's scraper and probes (keep it off the public network)
+    /// [default: none].
+    #[arg(long, env = "MRTA_METRICS_HTTP")]
+    metrics_http: Option<std::net::SocketAddr>,
     /// Maps registered at start: every *.map, id = file stem [default: maps].
     #[arg(long, env = "MRTA_MAPS_DIR")]
     maps_dir: Option<PathBuf>,
@@ -26,6 +31,7 @@ pub struct ServeArgs {
     models_dir: Option<PathBuf>,
     /// TOML file with any of: http, grpc, maps_dir, models_dir, session_ttl_s, cache_mb,
     /// json_logs, shutdown_grace_s, device, store, keys_file, insecure_no_auth, metrics_access,
+    /// metrics_http,
     /// tls_cert, tls_key, [batch] max, max_delay_us, [limits] body_bytes, map_side, robots, tasks, sessions, event_ids,
     /// concurrency, request_timeout_ms, body_timeout_ms, header_timeout_ms, connections, viewers,
     /// watch_buffer, watch_lifetime_s,
@@ -53,7 +59,8 @@ pub struct ServeArgs {
     /// API keys (TOML; `mrta keys new` adds one): each request's `Authorization: Bearer KEY`
     /// names its tenant, and a tenant sees only its own sessions. Re-read when it changes and
     /// on SIGHUP. Without it the server has one anonymous tenant and listens only on loopback.
-    #[arg(long = "keys", env = "MRTA_KEYS_FILE")]
+    /// (MRTA_KEYS_FILE, its older name, is read too.)
+    #[arg(long = "keys", env = "MRTA_KEYS")]
     keys_file: Option<PathBuf>,
     /// Serve without API keys on a non-loopback address: whoever reaches the port can read,
     /// change and delete every session.
@@ -101,6 +108,9 @@ impl ServeArgs {
         if let Some(v) = self.grpc {
             c.grpc = Some(v);
         }
+        if let Some(v) = self.metrics_http {
+            c.metrics_http = Some(v);
+        }
         if let Some(v) = &self.maps_dir {
             c.maps_dir = v.clone();
         }
@@ -126,8 +136,9 @@ impl ServeArgs {
         if let Some(v) = self.shutdown_grace_s {
             c.shutdown_grace_s = v;
         }
-        if let Some(v) = &self.keys_file {
-            c.keys_file = Some(v.clone());
+        let older = || std::env::var_os("MRTA_KEYS_FILE").map(PathBuf::from);
+        if let Some(v) = self.keys_file.clone().or_else(older) {
+            c.keys_file = Some(v);
         }
         c.insecure_no_auth |= self.insecure_no_auth;
         if let Some(v) = self.metrics_access {
@@ -164,24 +175,11 @@ pub fn run(args: &ServeArgs) -> Result {
 fn serve(config: ServiceConfig) -> Result {
     let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build().map_err(internal)?;
     let served = runtime.block_on(async move {
-        let (addr, grpc_addr) = (config.http, config.grpc);
         let app = App::open(config).await.map_err(bad)?;
-        let listener = tokio::net::TcpListener::bind(addr)
-            .await
-            .map_err(|e| bad(format!("--http {addr}: cannot listen: {e}")))?;
-        let grpc = match grpc_addr {
-            Some(g) => Some(
-                tokio::net::TcpListener::bind(g)
-                    .await
-                    .map_err(|e| bad(format!("--grpc {g}: cannot listen: {e}")))?,
-            ),
-            None => None,
-        };
-        // the bound addresses: port 0 in the config means any free port
-        let bound = |l: &tokio::net::TcpListener| l.local_addr().map(|a| a.to_string()).unwrap_or_default();
-        let grpc_bound = grpc.as_ref().map(bound).unwrap_or_else(|| "off".into());
-        tracing::info!(http = %bound(&listener), grpc = %grpc_bound, "listening");
-        mrta_service::serve(listener, grpc, app, shutdown_signal()).await.map_err(internal)?;
+        let listeners = mrta_service::Listeners::bind(&app.config).await.map_err(bad)?;
+        let [http, grpc, metrics] = listeners.addresses();
+        tracing::info!(%http, %grpc, %metrics, "listening");
+        mrta_service::serve(listeners, app, shutdown_signal()).await.map_err(internal)?;
         tracing::info!("shut down");
         Ok(())
     });

@@ -153,7 +153,7 @@ async fn grpc_calls_need_a_key_and_streams_stay_within_their_tenant() {
     let dir = tempfile::tempdir().unwrap();
     let keys = dir.path().join("keys.toml");
     let (acme, globex) = (new_key(&keys, "acme"), new_key(&keys, "globex"));
-    let serve = Serve { env: vec![("MRTA_KEYS_FILE", keys.display().to_string())], ..Default::default() };
+    let serve = Serve { env: vec![("MRTA_KEYS", keys.display().to_string())], ..Default::default() };
     let s = tokio::task::spawn_blocking(move || serve.start()).await.unwrap();
     let mut client = pb::allocator_client::AllocatorClient::connect(s.grpc.clone()).await.unwrap();
     let (body, _) = instance("maze-100-c10", 2, 6, 5);
@@ -261,8 +261,7 @@ fn a_tenants_maps_and_map_changes_are_its_own() {
     let keys = dir.path().join("keys.toml");
     let (acme, globex) = (new_key(&keys, "acme"), new_key(&keys, "globex"));
     let store = format!("sqlite://{}/mrta.db", dir.path().display());
-    let serve =
-        Serve { store, env: vec![("MRTA_KEYS_FILE", keys.display().to_string())], ..Default::default() };
+    let serve = Serve { store, env: vec![("MRTA_KEYS", keys.display().to_string())], ..Default::default() };
     let s = serve.start();
 
     // uploads: one id, two tenants, two maps; invisible across; a bundled id stays taken

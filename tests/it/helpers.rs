@@ -154,7 +154,8 @@ pub fn spawn(tweak: impl FnOnce(&mut ServiceConfig)) -> Server {
             let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
             let grpc = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
             addr_tx.send((listener.local_addr().unwrap(), grpc.local_addr().unwrap(), app.clone())).unwrap();
-            mrta_service::serve(listener, Some(grpc), app, async {
+            let listeners = mrta_service::Listeners { http: listener, grpc: Some(grpc), metrics: None };
+            mrta_service::serve(listeners, app, async {
                 let _ = stopped.await;
             })
             .await

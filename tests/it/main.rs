@@ -25,6 +25,7 @@ mod onnx;
 mod openapi;
 mod policies;
 mod process;
+mod readme;
 mod replicas;
 mod retries;
 mod rollout;

@@ -16,6 +16,8 @@ pub struct Served {
     pub base: String,
     /// The gRPC URL.
     pub grpc: String,
+    /// The metrics port's base URL, when it has one.
+    pub metrics: Option<String>,
 }
 
 /// What a server is started with.
@@ -46,12 +48,19 @@ impl Serve<'_> {
             .env_remove("OTEL_EXPORTER_OTLP_ENDPOINT")
             .env_remove("MRTA_CONFIG")
             .env_remove("RUST_LOG")
-            .env("NO_COLOR", "1")
             .stdout(Stdio::null())
             .stderr(Stdio::piped());
         for (k, v) in &self.env {
             cmd.env(k, v);
         }
+        Served::spawn(cmd)
+    }
+}
+
+impl Served {
+    /// Starts `cmd`, an `mrta serve` on ports the OS picks, and returns once it answers.
+    pub fn spawn(mut cmd: Command) -> Served {
+        cmd.env("NO_COLOR", "1").stderr(Stdio::piped());
         let mut child = cmd.spawn().unwrap();
         let stderr = child.stderr.take().unwrap();
         let log = Arc::new(Mutex::new(String::new()));
@@ -59,20 +68,24 @@ impl Serve<'_> {
         let reader = {
             let log = log.clone();
             std::thread::spawn(move || {
-                let after = |line: &str, key: &str| {
-                    line.split(key).nth(1).and_then(|s| s.split_whitespace().next()).map(str::to_string)
+                // a field of a log line, text (`key=value`) or JSON (`"fields": {"key": ...}`)
+                let after = |line: &str, key: &str| match serde_json::from_str::<serde_json::Value>(line) {
+                    Ok(json) => json["fields"][key.trim_end_matches('=')].as_str().map(str::to_string),
+                    Err(_) => {
+                        line.split(key).nth(1).and_then(|s| s.split_whitespace().next()).map(str::to_string)
+                    }
                 };
                 for line in std::io::BufRead::lines(std::io::BufReader::new(stderr)).map_while(Result::ok) {
                     if line.contains("listening")
                         && let (Some(http), Some(grpc)) = (after(&line, "http="), after(&line, "grpc="))
                     {
-                        let _ = addr_tx.send((http, grpc));
+                        let _ = addr_tx.send((http, grpc, after(&line, "metrics=")));
                     }
                     log.lock().unwrap().push_str(&(line + "\n"));
                 }
             })
         };
-        let Ok((http, grpc)) = addr_rx.recv_timeout(Duration::from_secs(60)) else {
+        let Ok((http, grpc, metrics)) = addr_rx.recv_timeout(Duration::from_secs(60)) else {
             let _ = child.kill();
             let _ = child.wait();
             panic!("the server did not say where it listens: {}", log.lock().unwrap());
@@ -83,11 +96,10 @@ impl Serve<'_> {
             assert!(started.elapsed() < Duration::from_secs(30), "the server did not come up");
             std::thread::sleep(Duration::from_millis(50));
         }
-        Served { child, log, reader: Some(reader), base, grpc: format!("http://{grpc}") }
+        let metrics = metrics.filter(|m| m != "off").map(|m| format!("http://{m}"));
+        Served { child, log, reader: Some(reader), base, grpc: format!("http://{grpc}"), metrics }
     }
-}
 
-impl Served {
     pub fn pid(&self) -> u32 {
         self.child.id()
     }

@@ -53,8 +53,11 @@ pub struct ServiceConfig {
     /// Serve without keys on addresses other than loopback (anyone who reaches the port can
     /// read and change every session).
     pub insecure_no_auth: bool,
-    /// Who may read `/metrics` when there are keys.
+    /// Who may read `/metrics` on the REST port when there are keys.
     pub metrics_access: MetricsAccess,
+    /// A port of its own for `/metrics`, `/healthz` and `/readyz`, open to whoever reaches it
+    /// (plain HTTP, no key: for a cluster's scraper and probes; none: no such port).
+    pub metrics_http: Option<SocketAddr>,
     /// TLS for both transports: a PEM certificate chain and its PEM private key (both or none).
     pub tls_cert: Option<PathBuf>,
     pub tls_key: Option<PathBuf>,
@@ -137,6 +140,7 @@ impl Default for ServiceConfig {
             keys_file: None,
             insecure_no_auth: false,
             metrics_access: MetricsAccess::default(),
+            metrics_http: None,
             tls_cert: None,
             tls_key: None,
             limits: Limits::default(),

@@ -24,4 +24,4 @@ pub use core::{
 };
 pub use error::ServiceError;
 pub use http::{ROUTES, UI_ROUTES, router};
-pub use server::serve;
+pub use server::{Listeners, serve};

@@ -42,7 +42,7 @@ pub struct Cap {
 }
 
 impl Cap {
-    fn new(limit: usize, per_peer: usize) -> Self {
+    pub fn new(limit: usize, per_peer: usize) -> Self {
         Self {
             permits: Arc::new(Semaphore::new(limit.max(1))),
             open: Arc::default(),

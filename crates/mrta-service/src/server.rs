@@ -1,21 +1,59 @@
 //! The listening side: REST and gRPC on their sockets until shutdown, then a bounded drain.
 
+use std::net::SocketAddr;
 use std::sync::Arc;
 use std::time::Duration;
+
+use tokio::net::TcpListener;
 
 use crate::{App, grpc, http, listen};
 
 /// How long past the drain time cancelled work may take to answer before the server returns.
 const CANCEL_GRACE: Duration = Duration::from_millis(500);
 
-/// Serves `app` over REST on `http` and, when given, over gRPC on `grpc`, until `shutdown`
-/// resolves; then both stop accepting, idle connections close, open gRPC streams end with
+/// The sockets a server listens on.
+pub struct Listeners {
+    pub http: TcpListener,
+    pub grpc: Option<TcpListener>,
+    /// `/metrics` and the probes, open (`metrics_http`).
+    pub metrics: Option<TcpListener>,
+}
+
+impl Listeners {
+    /// Binds the addresses of `config`; an error names the flag whose address failed.
+    pub async fn bind(config: &crate::ServiceConfig) -> Result<Self, String> {
+        async fn bind(flag: &str, addr: SocketAddr) -> Result<TcpListener, String> {
+            TcpListener::bind(addr).await.map_err(|e| format!("{flag} {addr}: cannot listen: {e}"))
+        }
+        let http = bind("--http", config.http).await?;
+        let grpc = match config.grpc {
+            Some(a) => Some(bind("--grpc", a).await?),
+            None => None,
+        };
+        let metrics = match config.metrics_http {
+            Some(a) => Some(bind("--metrics-http", a).await?),
+            None => None,
+        };
+        Ok(Self { http, grpc, metrics })
+    }
+
+    /// Where each listens, for the log (port 0 in the config means any free port): `http`,
+    /// `grpc` and `metrics`, "off" for none.
+    pub fn addresses(&self) -> [String; 3] {
+        let bound = |l: Option<&TcpListener>| {
+            l.and_then(|l| l.local_addr().ok()).map_or_else(|| "off".to_string(), |a| a.to_string())
+        };
+        [bound(Some(&self.http)), bound(self.grpc.as_ref()), bound(self.metrics.as_ref())]
+    }
+}
+
+/// Serves `app` over REST on `http`, when given over gRPC on `grpc` and its metrics and probes
+/// on `metrics`, until `shutdown` resolves; then both stop accepting, idle connections close, open gRPC streams end with
 /// UNAVAILABLE once the event in hand is answered, and what is in flight drains for at most
 /// `shutdown_grace_s`. Past it, every job still running is cancelled (its request answered
 /// with a timeout), and the server returns within [`CANCEL_GRACE`] more.
 pub async fn serve(
-    http: tokio::net::TcpListener,
-    grpc: Option<tokio::net::TcpListener>,
+    Listeners { http, grpc, metrics }: Listeners,
     app: Arc<App>,
     shutdown: impl std::future::Future<Output = ()> + Send + 'static,
 ) -> std::io::Result<()> {
@@ -44,15 +82,28 @@ pub async fn serve(
         tls.clone(),
         stopped.clone(),
     );
+    // the metrics port takes no share of the API's connections: a flood there leaves it open
+    let scrape = {
+        let (app, stopped) = (app.clone(), stopped.clone());
+        async move {
+            let Some(metrics) = metrics else { return Ok(()) };
+            let limits = &app.config.limits;
+            let cap = listen::Cap::new(limits.connections, limits.connections_per_peer);
+            listen::serve(metrics, http::metrics_router(app), (cap, timeouts), None, stopped).await
+        }
+    };
     let servers = {
         let app = app.clone();
         async move {
-            let Some(grpc) = grpc else { return rest.await };
-            let routes = grpc::routes(app.clone(), stopped.clone()).await.map_err(std::io::Error::other)?;
-            let router = routes.prepare().into_axum_router().layer(grpc::trace_layer());
-            let grpc = listen::serve(grpc, router, (app.connections.grpc.clone(), timeouts), tls, stopped);
-            let (a, b) = tokio::join!(rest, grpc);
-            a.and(b)
+            let grpc = async {
+                let Some(grpc) = grpc else { return Ok(()) };
+                let routes =
+                    grpc::routes(app.clone(), stopped.clone()).await.map_err(std::io::Error::other)?;
+                let router = routes.prepare().into_axum_router().layer(grpc::trace_layer());
+                listen::serve(grpc, router, (app.connections.grpc.clone(), timeouts), tls, stopped).await
+            };
+            let (a, b, c) = tokio::join!(rest, grpc, scrape);
+            a.and(b).and(c)
         }
     };
     tokio::pin!(servers);

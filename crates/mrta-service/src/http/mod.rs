@@ -180,6 +180,17 @@ async fn readyz(State(app): State<Arc<App>>) -> Response {
     (status, Json(body)).into_response()
 }
 
+/// The metrics port's routes (`metrics_http`): metrics and probes for whoever reaches it.
+pub fn metrics_router(app: Arc<App>) -> Router {
+    Router::new()
+        .route("/healthz", get(healthz))
+        .route("/readyz", get(readyz))
+        .route("/metrics", get(|State(app): State<Arc<App>>| async move { metrics_page(&app) }))
+        .fallback(not_found)
+        .layer(middleware::from_fn(method_not_allowed))
+        .with_state(app)
+}
+
 /// The metrics, to whom `metrics_access` allows (on a server with keys).
 async fn render_metrics(State(app): State<Arc<App>>, req: Request) -> Result<Response> {
     let from_loopback = (req.extensions().get::<axum::extract::ConnectInfo<std::net::SocketAddr>>())
@@ -192,6 +203,10 @@ async fn render_metrics(State(app): State<Arc<App>>, req: Request) -> Result<Res
     if !open {
         app.auth.authenticate(authorization(&req))?;
     }
+    Ok(metrics_page(&app))
+}
+
+fn metrics_page(app: &App) -> Response {
     let gauges = Gauges {
         sessions: app.sessions.count(),
         in_flight: app.exec.in_flight(),
@@ -205,5 +220,5 @@ async fn render_metrics(State(app): State<Arc<App>>, req: Request) -> Result<Res
         provider: app.solver.catalog.provider(),
         default_policy: app.solver.catalog.default_policy().to_string(),
     };
-    Ok(([(header::CONTENT_TYPE, "text/plain; version=0.0.4")], metrics::render(&gauges)).into_response())
+    ([(header::CONTENT_TYPE, "text/plain; version=0.0.4")], metrics::render(&gauges)).into_response()
 }
