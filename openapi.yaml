@@ -28,6 +28,7 @@ security:
 paths:
   /healthz:
     get:
+      operationId: getHealth
       summary: Liveness
       security: []
       responses:
@@ -38,6 +39,7 @@ paths:
               schema: {$ref: "#/components/schemas/Health"}
   /readyz:
     get:
+      operationId: getReady
       summary: Readiness (maps registered; whether the default model loaded)
       security: []
       responses:
@@ -53,6 +55,7 @@ paths:
               schema: {$ref: "#/components/schemas/Ready"}
   /metrics:
     get:
+      operationId: getMetrics
       summary: Prometheus metrics (decision latency, requests, cache, sessions, inference provider)
       description: Open to loopback clients by default (`metrics_access`); others need a key.
       security: [{}, {bearer: []}]
@@ -64,6 +67,7 @@ paths:
               schema: {type: string}
   /v1/maps:
     get:
+      operationId: listMaps
       summary: Every registered map
       responses:
         "401": {$ref: "#/components/responses/Unauthenticated"}
@@ -79,6 +83,7 @@ paths:
                     type: array
                     items: {$ref: "#/components/schemas/Map"}
     post:
+      operationId: uploadMap
       summary: Register a MovingAI map
       parameters:
         - name: id
@@ -110,6 +115,7 @@ paths:
         "429": {$ref: "#/components/responses/Quota"}
   /v1/maps/{id}:
     get:
+      operationId: getMap
       summary: One map
       parameters:
         - {name: id, in: path, required: true, schema: {type: string}}
@@ -140,6 +146,7 @@ paths:
         "503": {$ref: "#/components/responses/Error"}
   /v1/policies:
     get:
+      operationId: listPolicies
       summary: The policies on offer (heuristics and every model with a valid card)
       responses:
         "401": {$ref: "#/components/responses/Unauthenticated"}
@@ -157,6 +164,7 @@ paths:
                     items: {$ref: "#/components/schemas/Policy"}
   /v1/solve:
     post:
+      operationId: solve
       summary: Run the simulator to the end with a policy and return the schedule (with budget_ms, the best schedule found in that time)
       requestBody:
         required: true

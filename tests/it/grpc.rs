@@ -141,7 +141,9 @@ async fn health_checking_and_reflection_answer() {
         panic!("no service list")
     };
     let names: Vec<String> = list.service.into_iter().map(|s| s.name).collect();
-    assert!(names.contains(&"mrta.v1.Allocator".to_string()), "{names:?}");
+    for service in ["mrta.v1.Allocator", "grpc.health.v1.Health"] {
+        assert!(names.iter().any(|n| n == service), "{service} is listed: {names:?}");
+    }
     // v1alpha too: grpcio-reflection's client and older grpcurl speak only it
     use tonic_reflection::pb::v1alpha as alpha;
     let mut reflection = alpha::server_reflection_client::ServerReflectionClient::new(channel);

@@ -17,6 +17,7 @@ mod forecast;
 mod fuzz;
 mod golden_log;
 mod grpc;
+mod grpc_calls;
 mod helpers;
 mod instance;
 mod loadtest;

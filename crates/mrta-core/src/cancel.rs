@@ -14,26 +14,24 @@ thread_local! {
 
 /// Runs `f` on this thread under `flag` (the previous flag is back afterwards).
 pub fn scope<T>(flag: Arc<AtomicBool>, f: impl FnOnce() -> T) -> T {
-    struct Restore(Option<Arc<AtomicBool>>);
-    impl Drop for Restore {
-        fn drop(&mut self) {
-            FLAG.set(self.0.take());
-        }
-    }
-    let _restore = Restore(FLAG.replace(Some(flag)));
-    f()
+    under(Some(flag), f)
 }
 
 /// Runs `f` on this thread under no flag: work that must finish once begun (applying an
 /// accepted event to a live fleet) is not cut short by its request's deadline.
 pub fn shielded<T>(f: impl FnOnce() -> T) -> T {
+    under(None, f)
+}
+
+/// Runs `f` under `flag`, and puts the previous flag back afterwards, even when `f` panics.
+fn under<T>(flag: Option<Arc<AtomicBool>>, f: impl FnOnce() -> T) -> T {
     struct Restore(Option<Arc<AtomicBool>>);
     impl Drop for Restore {
         fn drop(&mut self) {
             FLAG.set(self.0.take());
         }
     }
-    let _restore = Restore(FLAG.take());
+    let _restore = Restore(FLAG.replace(flag));
     f()
 }
 

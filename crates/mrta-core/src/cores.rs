@@ -74,7 +74,7 @@ pub fn lend_while<T>(wait: impl FnOnce() -> T) -> T {
     out
 }
 
-/// Runs `f` keeping this job's core to its end (no [`share`] inside): work that others wait
+/// Runs `f` keeping this job's core to its end (no sharing at its [`checkpoint`]s): work that others wait
 /// for while holding cores of their own (a session's restore, which the requests for that
 /// session wait on) must not queue for a core behind them.
 pub fn unshared<T>(f: impl FnOnce() -> T) -> T {
@@ -88,11 +88,18 @@ pub fn unshared<T>(f: impl FnOnce() -> T) -> T {
     f()
 }
 
-/// A checkpoint of long CPU work (every decision of an episode, every distance field): once
-/// this job has held its core for a [`SLICE`] while another job is queued for one, it gives the
-/// core up and queues for one again behind it. Cheap when there is nothing to do (a clock read
-/// and an atomic load); outside a job it does nothing.
-pub fn share() {
+/// A checkpoint of long CPU work (every decision of an episode, every distance field, every
+/// move of the local search): the job shares its core (`share`), then says whether its
+/// requester gave up ([`crate::cancel::requested`]), so the work stops.
+pub fn checkpoint() -> bool {
+    share();
+    crate::cancel::requested()
+}
+
+/// Once this job has held its core for a [`SLICE`] while another job is queued for one, it
+/// gives the core up and queues for one again behind it. Cheap when there is nothing to do (a
+/// clock read and an atomic load); outside a job it does nothing.
+fn share() {
     if UNSHARED.get() {
         return;
     }

@@ -19,8 +19,8 @@ pub use config::{DEFAULT_STORE, Limits, MAX_BATCH, MAX_BATCH_DELAY_US, MetricsAc
 pub use core::auth;
 pub use core::{
     App, Auth, Change, DEFAULT_POLICY, Exec, InstanceRequest, KeyRing, MapEntry, MapRegistry, MapUsage,
-    MemoryBudget, MemoryBytes, MemoryConfig, Message, QuotaConfig, Quotas, Served, SessionCreated, Tenant,
-    TenantQuota, Viewer, Watchers, Weighed, Work, footprint,
+    MemoryBudget, MemoryBytes, MemoryConfig, Note, QuotaConfig, Quotas, Served, SessionCreated, Tenant,
+    TenantQuota, Watchers, Weighed, Work, footprint,
 };
 pub use error::ServiceError;
 pub use http::{ROUTES, UI_ROUTES, router};

@@ -29,8 +29,7 @@ pub fn decide(
     policy: &mut dyn Policy,
     r: usize,
 ) -> Result<Option<Visit>, EpisodeError> {
-    crate::cores::share();
-    if crate::cancel::requested() {
+    if crate::cores::checkpoint() {
         return Err(EpisodeError::Cancelled);
     }
     if state.valid_tasks(r).next().is_none() {

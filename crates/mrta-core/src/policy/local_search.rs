@@ -82,8 +82,7 @@ pub fn improve(
     let mut best = current.clone();
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let scheduled: usize = current.robots.iter().map(Vec::len).sum();
-    while scheduled > 1 && Instant::now() < deadline && !crate::cancel::requested() {
-        crate::cores::share();
+    while scheduled > 1 && Instant::now() < deadline && !crate::cores::checkpoint() {
         let Some(candidate) = neighbour(&current, &mut rng, &can) else {
             continue;
         };

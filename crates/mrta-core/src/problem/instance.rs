@@ -135,10 +135,7 @@ impl Instance {
             None => {
                 let robots: Vec<Cell> = spec.robots.iter().map(|r| r.cell).collect();
                 let tasks: Vec<Cell> = spec.tasks.iter().map(|t| t.cell).collect();
-                let stop = || {
-                    crate::cores::share();
-                    crate::cancel::requested()
-                };
+                let stop = crate::cores::checkpoint;
                 (cache.matrices_until(map, &robots, &tasks, stop)).ok_or(InstanceError::Cancelled)?
             }
         };

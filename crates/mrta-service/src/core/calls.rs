@@ -10,7 +10,7 @@ use mrta_core::policy::{Budget, SearchReport};
 use mrta_core::problem::InstanceSpec;
 use mrta_core::sim::Schedule;
 
-use super::{Answered, App, MapEntry, SessionCreated, Tenant, Viewer, Weighed, Work};
+use super::{Answered, App, MapEntry, Note, SessionCreated, Tenant, Weighed, Work};
 use crate::ServiceError;
 use crate::api::v1::views::{Routes, SessionMap, SessionSummary, SessionView};
 
@@ -137,9 +137,18 @@ pub async fn session_map(app: &Arc<App>, tenant: Tenant, id: String) -> Result<S
     on(app, Work::Decision, move |app| app.session_map(&tenant, &id)).await
 }
 
-/// A viewer of session `id`'s changes.
-pub async fn watch(app: &Arc<App>, tenant: Tenant, id: String) -> Result<Viewer> {
-    on(app, Work::Decision, move |app| app.watch(&tenant, &id)).await
+/// Session `id`'s changes for a viewer that last saw change `resumed` ([`Note`]s).
+pub async fn watch(
+    app: &Arc<App>,
+    tenant: Tenant,
+    id: String,
+    resumed: Option<u64>,
+) -> Result<tokio::sync::mpsc::Receiver<Note>> {
+    let viewer = {
+        let (tenant, id) = (tenant.clone(), id.clone());
+        on(app, Work::Decision, move |app| app.watch(&tenant, &id)).await?
+    };
+    Ok(super::follow::start(app.clone(), (tenant, id), viewer, resumed))
 }
 
 /// The number of session `id`'s last accepted event.

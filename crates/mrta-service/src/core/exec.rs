@@ -194,7 +194,7 @@ impl Exec {
     /// Runs CPU work off the async executor, at most one job per core at a time; the rest wait
     /// their turn in arrival order (fair semaphores). Bulk work may take only half the cores, so
     /// a burst of new sessions or solves cannot hold up the decisions of running fleets; and a
-    /// long bulk job shares its permits at its checkpoints ([`cores::share`]): once it has held them
+    /// long bulk job shares its permits at its checkpoints ([`cores::checkpoint`]): once it has held them
     /// for a slice (20 ms) while another job is queued, it queues again behind that one, so a
     /// small request of any tenant waits slices, not whole solves. The permits belong to the
     /// job, not to the waiting future: a request that times out does not free a core its job

@@ -1,5 +1,6 @@
-//! The gRPC API (tonic; proto/mrta/v1/mrta.proto): a thin mirror of the REST handlers over the
-//! same [`App`], plus gRPC health checking and server reflection.
+//! The gRPC API (tonic; proto/mrta/v1/mrta.proto): a call for each REST route (the pairs are
+//! tested against openapi.yaml), each the same [`calls`] function as REST's handler, plus gRPC
+//! health checking and server reflection (which lists health too).
 
 use std::pin::Pin;
 use std::sync::Arc;
@@ -8,8 +9,8 @@ use std::time::Instant;
 use tokio_stream::{Stream, StreamExt};
 use tonic::{Request, Response, Status, Streaming};
 
-use crate::api::v1::Received;
 use crate::api::v1::grpc::assignments;
+use crate::api::v1::{Received, views};
 use crate::core::calls::{self, InstanceCall};
 use crate::{App, ServiceError, Tenant, metrics};
 
@@ -108,6 +109,113 @@ impl Allocator for Grpc {
         let id = request.into_inner().session_id;
         let f = answered(&self.app, calls::forecast(&self.app, tenant, id)).await?;
         Ok(Response::new(Arc::unwrap_or_clone(f).into()))
+    }
+
+    async fn list_maps(
+        &self,
+        request: Request<pb::ListMapsRequest>,
+    ) -> Result<Response<pb::MapList>, Status> {
+        let tenant = tenant_of(&request)?;
+        let maps = answered(&self.app, async { Ok(self.app.maps.registry.list(&tenant)) }).await?;
+        Ok(Response::new(pb::MapList { maps: maps.into_iter().map(Into::into).collect() }))
+    }
+
+    async fn upload_map(
+        &self,
+        request: Request<pb::UploadMapRequest>,
+    ) -> Result<Response<pb::MapUploaded>, Status> {
+        let tenant = tenant_of(&request)?;
+        let r = request.into_inner();
+        let (entry, created) =
+            answered(&self.app, calls::upload_map(&self.app, tenant, r.map_id, r.text)).await?;
+        let map = Some(self.app.maps.registry.info(&entry).into());
+        Ok(Response::new(pb::MapUploaded { map, created }))
+    }
+
+    async fn get_map(&self, request: Request<pb::MapRef>) -> Result<Response<pb::MapInfo>, Status> {
+        let tenant = tenant_of(&request)?;
+        let id = request.into_inner().map_id;
+        let entry = answered(&self.app, calls::map(&self.app, tenant, id)).await?;
+        Ok(Response::new(self.app.maps.registry.info(&entry).into()))
+    }
+
+    async fn delete_map(&self, request: Request<pb::MapRef>) -> Result<Response<pb::Deleted>, Status> {
+        let tenant = tenant_of(&request)?;
+        let id = request.into_inner().map_id;
+        answered(&self.app, calls::delete_map(&self.app, tenant, id)).await?;
+        Ok(Response::new(pb::Deleted {}))
+    }
+
+    async fn list_policies(
+        &self,
+        request: Request<pb::ListPoliciesRequest>,
+    ) -> Result<Response<pb::PolicyList>, Status> {
+        tenant_of(&request)?;
+        let catalog = &self.app.solver.catalog;
+        let policies = answered(&self.app, async { Ok(catalog.list()) }).await?;
+        let policies = policies.into_iter().map(|p| pb::Policy::from(views::PolicyInfo::from(p))).collect();
+        Ok(Response::new(pb::PolicyList { default: catalog.default_policy().to_string(), policies }))
+    }
+
+    async fn list_sessions(
+        &self,
+        request: Request<pb::ListSessionsRequest>,
+    ) -> Result<Response<pb::SessionList>, Status> {
+        let tenant = tenant_of(&request)?;
+        let sessions = answered(&self.app, calls::sessions_of(&self.app, tenant)).await?;
+        Ok(Response::new(pb::SessionList { sessions: sessions.into_iter().map(Into::into).collect() }))
+    }
+
+    async fn get_session(
+        &self,
+        request: Request<pb::SessionRef>,
+    ) -> Result<Response<pb::SessionState>, Status> {
+        let tenant = tenant_of(&request)?;
+        let id = request.into_inner().session_id;
+        let view = answered(&self.app, calls::view(&self.app, tenant, id)).await?;
+        Ok(Response::new(view.into()))
+    }
+
+    async fn delete_session(
+        &self,
+        request: Request<pb::SessionRef>,
+    ) -> Result<Response<pb::Deleted>, Status> {
+        let tenant = tenant_of(&request)?;
+        let id = request.into_inner().session_id;
+        answered(&self.app, calls::remove_session(&self.app, tenant, id)).await?;
+        Ok(Response::new(pb::Deleted {}))
+    }
+
+    async fn get_routes(
+        &self,
+        request: Request<pb::SessionRef>,
+    ) -> Result<Response<pb::SessionRoutes>, Status> {
+        let tenant = tenant_of(&request)?;
+        let id = request.into_inner().session_id;
+        let routes = answered(&self.app, calls::routes(&self.app, tenant, id)).await?;
+        Ok(Response::new(routes.into()))
+    }
+
+    async fn get_session_map(
+        &self,
+        request: Request<pb::SessionRef>,
+    ) -> Result<Response<pb::SessionGrid>, Status> {
+        let tenant = tenant_of(&request)?;
+        let id = request.into_inner().session_id;
+        let grid = answered(&self.app, calls::session_map(&self.app, tenant, id)).await?;
+        Ok(Response::new(grid.into()))
+    }
+
+    type WatchStream = Pin<Box<dyn Stream<Item = Result<pb::SessionChange, Status>> + Send>>;
+
+    async fn watch(&self, request: Request<pb::WatchRequest>) -> Result<Response<Self::WatchStream>, Status> {
+        let tenant = tenant_of(&request)?;
+        let r = request.into_inner();
+        let id = r.session_id.clone();
+        let notes = answered(&self.app, calls::watch(&self.app, tenant, r.session_id, r.last_seq)).await?;
+        let changes = tokio_stream::wrappers::ReceiverStream::new(notes)
+            .map(move |note| Ok(crate::api::v1::grpc::session_change(&id, note)));
+        Ok(Response::new(Box::pin(changes)))
     }
 
     type StreamStream = ReplyStream;
@@ -230,7 +338,9 @@ pub async fn routes(
         }
     });
     let reflection = || {
-        tonic_reflection::server::Builder::configure().register_encoded_file_descriptor_set(pb::DESCRIPTOR)
+        tonic_reflection::server::Builder::configure()
+            .register_encoded_file_descriptor_set(pb::DESCRIPTOR)
+            .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
     };
     let (v1, v1alpha) = (reflection().build_v1()?, reflection().build_v1alpha()?);
     // every Allocator call names its tenant by its key (`authorization: Bearer KEY`

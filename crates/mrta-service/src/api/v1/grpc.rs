@@ -8,9 +8,11 @@ use mrta_core::policy::SearchReport;
 use mrta_core::problem::{InstanceSpec, Robot, Task};
 use mrta_core::sim::Schedule;
 
-use crate::ServiceError;
 use crate::core::calls::InstanceCall;
 use crate::proto as pb;
+use crate::{Note, ServiceError};
+
+use super::views;
 
 fn cell(c: Option<pb::Cell>, field: String) -> Result<Cell, ServiceError> {
     c.map(Cell::from).ok_or_else(|| ServiceError::invalid(field, "missing"))
@@ -214,4 +216,142 @@ impl From<Forecast> for pb::SessionForecast {
             unassigned: f.unassigned,
         }
     }
+}
+
+// The reads, from their REST shapes (`views`), which already say the domain as the wire does.
+
+impl From<views::MapInfo> for pb::MapInfo {
+    fn from(m: views::MapInfo) -> Self {
+        let copy_of = m.copy_of.map(|c| pb::CopyOf {
+            id: c.id,
+            revision: c.revision,
+            blocked: c.blocked.into_iter().map(Into::into).collect(),
+            freed: c.freed.into_iter().map(Into::into).collect(),
+        });
+        pb::MapInfo {
+            id: m.id,
+            revision: m.revision,
+            width: m.width,
+            height: m.height,
+            free_cells: m.free_cells as u64,
+            source: m.source.to_string(),
+            copy_of,
+        }
+    }
+}
+
+impl From<views::PolicyInfo> for pb::Policy {
+    fn from(p: views::PolicyInfo) -> Self {
+        let options = (p.options.as_ref().and_then(|o| o.as_object()).into_iter().flatten())
+            .map(|(name, o)| {
+                let default = Some(&o["default"]).filter(|d| !d.is_null()).map(|d| d.to_string());
+                let help = o["help"].as_str().unwrap_or_default().to_string();
+                (name.clone(), pb::PolicyOption { default, help })
+            })
+            .collect();
+        pb::Policy {
+            name: p.name,
+            kind: p.kind.to_string(),
+            payload_types: p.payload_types.map(|n| n as u32),
+            validation_success_rate: p.validation_success_rate,
+            options,
+        }
+    }
+}
+
+impl From<views::SessionSummary> for pb::SessionSummary {
+    fn from(s: views::SessionSummary) -> Self {
+        pb::SessionSummary {
+            id: s.id,
+            map_id: s.map_id,
+            policy: s.policy,
+            time: s.time,
+            seq: s.seq,
+            robots: s.robots as u64,
+            tasks: s.tasks as u64,
+            pending: s.pending as u64,
+            on_time: s.on_time as u64,
+            late: s.late as u64,
+        }
+    }
+}
+
+impl From<views::SessionView> for pb::SessionState {
+    fn from(v: views::SessionView) -> Self {
+        let robot = |r: views::RobotView| pb::RobotState {
+            id: r.id,
+            cell: Some(r.cell.into()),
+            from: Some(r.from.into()),
+            since: r.since,
+            time: r.time,
+            active: r.active,
+            status: match r.status {
+                views::RobotStatus::Assigned => "assigned",
+                views::RobotStatus::Waiting => "waiting",
+                views::RobotStatus::Left => "left",
+            }
+            .to_string(),
+            task: r.task,
+        };
+        pb::SessionState {
+            id: v.id,
+            map_id: v.map_id,
+            map_revision: v.map_revision,
+            policy: v.policy,
+            time: v.time,
+            seq: v.seq,
+            last_decision_ms: v.last_decision_ms,
+            pending_tasks: v.pending_tasks as u64,
+            done: v.done,
+            robots: v.robots.into_iter().map(robot).collect(),
+            tasks: v.tasks.iter().map(pb::Task::from).collect(),
+            schedule: Some(v.schedule.into()),
+        }
+    }
+}
+
+impl From<views::Routes> for pb::SessionRoutes {
+    fn from(r: views::Routes) -> Self {
+        let route = |r: views::RobotRoute| pb::RobotRoute {
+            robot: r.robot,
+            task: r.task,
+            route: r.route.into_iter().map(Into::into).collect(),
+        };
+        pb::SessionRoutes { robots: r.robots.into_iter().map(route).collect() }
+    }
+}
+
+impl From<views::SessionMap> for pb::SessionGrid {
+    fn from(m: views::SessionMap) -> Self {
+        pb::SessionGrid {
+            map_id: m.map_id,
+            revision: m.revision,
+            width: m.width,
+            height: m.height,
+            rows: m.rows,
+            blocked_by_events: m.blocked_by_events.into_iter().map(Into::into).collect(),
+        }
+    }
+}
+
+/// A note of session `id`'s watch, as `Watch` streams it.
+pub fn session_change(id: &str, note: Note) -> pb::SessionChange {
+    use pb::session_change::Kind;
+    let note_of = |reason: &str| pb::WatchNote { reason: reason.to_string() };
+    let kind = match note {
+        Note::Hello { session, seq } => Kind::Hello(pb::WatchHello { session_id: session, seq }),
+        Note::Change(c) => Kind::Change(pb::WatchChange {
+            seq: c.seq,
+            event: Some(pb::FleetEvent {
+                session_id: id.to_string(),
+                event_id: None,
+                event: Some((&c.event).into()),
+            }),
+            assignments: assignments(&c.assignments),
+        }),
+        Note::Resync(reason) => Kind::Resync(note_of(reason)),
+        Note::Gone => Kind::Gone(note_of("the session was deleted or expired")),
+        Note::Closing(reason) => Kind::Closing(note_of(reason)),
+    };
+    pb::SessionChange { kind: Some(kind) }
 }
