@@ -11,7 +11,9 @@ COPY crates crates
 COPY proto proto
 COPY ui ui
 COPY benches benches
-RUN cargo build --release --locked --bin mrta
+# the commit /metrics names (mrta_build_info): docker build --build-arg MRTA_COMMIT=$(git rev-parse --short HEAD)
+ARG MRTA_COMMIT=unknown
+RUN MRTA_COMMIT=$MRTA_COMMIT cargo build --release --locked --bin mrta
 
 FROM python:3.11-slim-bookworm AS ort
 RUN pip download --no-deps --only-binary=:all: onnxruntime==1.31.1 -d /wheels \

@@ -380,7 +380,7 @@ fn the_images_build_stage_copies_every_file_the_build_reads() {
     let lines = instructions(&text("Dockerfile"));
     let build = lines
         .iter()
-        .find_map(|l| l.strip_prefix("RUN cargo build "))
+        .find_map(|l| l.strip_prefix("RUN ").and_then(|l| l.split_once("cargo build ")).map(|(_, b)| b))
         .expect("the build stage runs cargo build");
     assert!(build.contains("--locked"), "{build}");
     let rustc = String::from_utf8(Command::new("rustc").arg("-vV").output().unwrap().stdout).unwrap();

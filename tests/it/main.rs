@@ -22,6 +22,7 @@ mod helpers;
 mod instance;
 mod loadtest;
 mod maps;
+mod metrics;
 mod onnx;
 mod openapi;
 mod policies;

@@ -21,13 +21,14 @@ fn health_readiness_and_metrics() {
     assert_eq!(ready.body["model_loaded"], true);
     assert_eq!(ready.body["default_policy"], "e2an-basic");
     let (body, _) = instance("maze-100-c10", 3, 10, 1);
-    assert_eq!(s.post("/v1/solve", &with(body, "policy", json!("edf"))).status, 200);
+    assert_eq!(s.post("/v1/solve", &with(body.clone(), "policy", json!("edf"))).status, 200);
+    assert_eq!(s.post("/v1/sessions", &with(body, "policy", json!("edf"))).status, 201);
     let m = s.get("/metrics");
     let text = m.body.as_str().unwrap();
     for name in [
-        "mrta_decision_seconds_bucket{le=\"0.001\"}",
-        "mrta_decision_seconds_count",
-        "mrta_sessions 0",
+        "mrta_decision_seconds_bucket{policy=\"edf\",le=\"0.001\"}",
+        "mrta_decision_seconds_count{policy=\"edf\"}",
+        "mrta_sessions 1",
         "mrta_distance_cache_misses_total",
         "mrta_inference_info{provider=\"cpu\",default_policy=\"e2an-basic\"} 1",
     ] {

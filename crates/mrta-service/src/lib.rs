@@ -10,6 +10,7 @@ mod grpc;
 mod http;
 mod listen;
 pub mod metrics;
+mod process_metrics;
 pub mod proto;
 mod server;
 pub mod telemetry;

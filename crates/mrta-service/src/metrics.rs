@@ -1,15 +1,63 @@
-//! Prometheus text metrics: decision latency, requests, load shedding; cache and session
-//! gauges are read when scraped.
+//! Prometheus text metrics, named and labelled by the OpenTelemetry semantic conventions where
+//! they have a name: request durations by route template and status (REST) and by method and
+//! code (gRPC), decisions by policy, the process's CPU, memory and files, the build; the
+//! service's own counters and gauges (cache, sessions, memory) are read when scraped. No label
+//! takes a client's value: routes are templates, policies their family, and a family of series
+//! keeps at most [`MAX_SERIES`] label sets.
 
+use std::collections::BTreeMap;
 use std::fmt::Write;
 use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, RwLock};
 use std::time::Duration;
 
 use mrta_core::histogram::Histogram;
 
-/// Decision latency, in seconds.
-static DECISIONS: Histogram<12> =
-    Histogram::new([0.0005, 0.001, 0.002, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5]);
+/// Seconds, from half a millisecond (a decision, a read) to ten (a long solve).
+const SECONDS: [f64; 14] =
+    [0.0005, 0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0, 10.0];
+
+/// Label sets one family keeps at most; the rest are counted under `other="true"`.
+const MAX_SERIES: usize = 256;
+
+/// A histogram per label set, each made at its first observation.
+struct Family {
+    series: RwLock<BTreeMap<String, Arc<Histogram<14>>>>,
+}
+
+impl Family {
+    const fn new() -> Self {
+        Self { series: RwLock::new(BTreeMap::new()) }
+    }
+
+    fn observe(&self, labels: String, v: f64) {
+        let known = self.series.read().unwrap_or_else(|e| e.into_inner()).get(&labels).cloned();
+        let h = known.unwrap_or_else(|| {
+            let mut series = self.series.write().unwrap_or_else(|e| e.into_inner());
+            let labels = if series.len() < MAX_SERIES || series.contains_key(&labels) {
+                labels
+            } else {
+                "other=\"true\"".to_string()
+            };
+            series.entry(labels).or_insert_with(|| Arc::new(Histogram::new(SECONDS))).clone()
+        });
+        h.observe(v);
+    }
+
+    fn render(&self, out: &mut String, name: &str, help: &str) {
+        let _ = writeln!(out, "# HELP {name} {help}\n# TYPE {name} histogram");
+        for (labels, h) in self.series.read().unwrap_or_else(|e| e.into_inner()).iter() {
+            h.render_series(out, name, labels);
+        }
+    }
+}
+
+/// Decision latency by policy family.
+static DECISIONS: Family = Family::new();
+/// REST requests by method, route template and status.
+static HTTP: Family = Family::new();
+/// gRPC calls (a stream's events, one each) by method and status code.
+static RPC: Family = Family::new();
 /// From a job's cancellation (its request due, or shutdown) to its end, in seconds.
 static CANCELLED: Histogram<8> = Histogram::new([0.001, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 1.0]);
 static REQUESTS: AtomicU64 = AtomicU64::new(0);
@@ -17,9 +65,11 @@ static CLIENT_ERRORS: AtomicU64 = AtomicU64::new(0);
 static SERVER_ERRORS: AtomicU64 = AtomicU64::new(0);
 static SHED: AtomicU64 = AtomicU64::new(0);
 
-/// One policy decision took `d`.
-pub fn observe_decision(d: Duration) {
-    DECISIONS.observe(d.as_secs_f64());
+/// One decision of policy `policy` took `d` (a name with options counts as its family:
+/// `rollout:k=6` as `rollout`).
+pub fn observe_decision(policy: &str, d: Duration) {
+    let family = policy.split(':').next().unwrap_or_default();
+    DECISIONS.observe(format!("policy=\"{}\"", escaped(family)), d.as_secs_f64());
 }
 
 /// A job was cancelled, and stopped `d` later.
@@ -27,7 +77,7 @@ pub fn observe_cancelled(d: Duration) {
     CANCELLED.observe(d.as_secs_f64());
 }
 
-/// A request finished with `status`.
+/// A request (or a streamed event) finished with `status`, REST's or its equivalent.
 pub fn observe_request(status: u16) {
     REQUESTS.fetch_add(1, Ordering::Relaxed);
     match status {
@@ -35,6 +85,34 @@ pub fn observe_request(status: u16) {
         500..=599 => SERVER_ERRORS.fetch_add(1, Ordering::Relaxed),
         _ => 0,
     };
+}
+
+/// A REST request `method` on the route template `route` ("" when no route matched) was
+/// answered with `status` after `d`.
+pub fn observe_http(method: &str, route: &str, status: u16, d: Duration) {
+    // the methods of RFC 9110, and PATCH: any other is "_OTHER", as the conventions say
+    const KNOWN: [&str; 9] = ["GET", "HEAD", "POST", "PUT", "DELETE", "CONNECT", "OPTIONS", "TRACE", "PATCH"];
+    let method = if KNOWN.contains(&method) { method } else { "_OTHER" };
+    let labels = format!(
+        "http_request_method=\"{method}\",http_route=\"{}\",http_response_status_code=\"{status}\"",
+        escaped(route)
+    );
+    HTTP.observe(labels, d.as_secs_f64());
+}
+
+/// A gRPC call of `method` (of the Allocator) ended with `code` after `d`.
+pub fn observe_rpc(method: &str, code: tonic::Code, d: Duration) {
+    let labels = format!(
+        "rpc_system=\"grpc\",rpc_service=\"mrta.v1.Allocator\",rpc_method=\"{}\",rpc_grpc_status_code=\"{}\"",
+        escaped(method),
+        code as i32
+    );
+    RPC.observe(labels, d.as_secs_f64());
+}
+
+/// A label value as the text format quotes it.
+fn escaped(v: &str) -> String {
+    v.replace('\\', "\\\\").replace('"', "\\\"").replace('\n', "\\n")
 }
 
 /// A request was refused because too many were in flight.
@@ -64,7 +142,17 @@ pub struct Gauges {
 /// The Prometheus text exposition of everything above.
 pub fn render(g: &Gauges) -> String {
     let mut out = String::new();
-    DECISIONS.render(&mut out, "mrta_decision_seconds", "Time a policy took to choose one task.");
+    DECISIONS.render(&mut out, "mrta_decision_seconds", "Time a policy took to choose one task, by policy.");
+    HTTP.render(
+        &mut out,
+        "http_server_request_duration_seconds",
+        "Duration of REST requests, by method, route template and status.",
+    );
+    RPC.render(
+        &mut out,
+        "rpc_server_call_duration_seconds",
+        "Duration of gRPC calls, by method and status code (Stream: each event).",
+    );
     mrta_core::policy::onnx::BATCH_SIZES.render(
         &mut out,
         "mrta_inference_batch_size",
@@ -151,5 +239,14 @@ pub fn render(g: &Gauges) -> String {
         "mrta_inference_info{{provider=\"{}\",default_policy=\"{}\"}} 1",
         g.provider, g.default_policy
     );
+    let _ = writeln!(
+        out,
+        "# HELP mrta_build_info The running build: its version and the commit it was built from.\n\
+         # TYPE mrta_build_info gauge\n\
+         mrta_build_info{{version=\"{}\",commit=\"{}\"}} 1",
+        env!("CARGO_PKG_VERSION"),
+        escaped(option_env!("MRTA_COMMIT").unwrap_or("unknown"))
+    );
+    crate::process_metrics::render(&mut out);
     out
 }

@@ -97,9 +97,8 @@ pub async fn serve(
         async move {
             let grpc = async {
                 let Some(grpc) = grpc else { return Ok(()) };
-                let routes =
-                    grpc::routes(app.clone(), stopped.clone()).await.map_err(std::io::Error::other)?;
-                let router = routes.prepare().into_axum_router().layer(grpc::trace_layer());
+                let router =
+                    grpc::router(app.clone(), stopped.clone()).await.map_err(std::io::Error::other)?;
                 listen::serve(grpc, router, (app.connections.grpc.clone(), timeouts), tls, stopped).await
             };
             let (a, b, c) = tokio::join!(rest, grpc, scrape);

@@ -159,7 +159,7 @@ impl Policy for Timed {
         let started = std::time::Instant::now();
         let choice = self.0.choose(state, robot);
         let took = started.elapsed();
-        metrics::observe_decision(took);
+        metrics::observe_decision(self.0.name(), took);
         self.1 = Some(took);
         choice
     }

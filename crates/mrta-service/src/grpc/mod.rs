@@ -39,29 +39,83 @@ impl From<ServiceError> for Status {
     }
 }
 
-/// Counts a call (or a streamed event) in the request metrics, as REST counts its requests.
-fn counted<T>(result: Result<T, ServiceError>) -> Result<T, ServiceError> {
-    let status = match &result {
-        Ok(_) => 200,
-        Err(e) => e.status().0.as_u16(),
+/// Counts and times a call (or a streamed event) of `method`, as REST counts its requests.
+fn counted<T>(method: &str, started: Instant, result: Result<T, ServiceError>) -> Result<T, ServiceError> {
+    let (status, code) = match &result {
+        Ok(_) => (200, tonic::Code::Ok),
+        Err(e) => (e.status().0.as_u16(), e.grpc_code()),
     };
     metrics::observe_request(status);
+    metrics::observe_rpc(method, code, started.elapsed());
     result
 }
 
-/// One unit of gRPC work (a call, or one event of a stream) through [`crate::Exec::answer`]:
-/// a slot of limits.concurrency shared with REST, or RESOURCE_EXHAUSTED at once; then the call
-/// within limits.request_timeout_ms (DEADLINE_EXCEEDED past it); counted.
-async fn answered<T>(
-    app: &App,
-    call: impl Future<Output = Result<T, ServiceError>>,
-) -> Result<T, ServiceError> {
-    counted(app.exec.answer(call).await)
+/// One call being answered: its method (for the metrics), its tenant, when it began.
+struct Call {
+    method: &'static str,
+    tenant: Tenant,
+    started: Instant,
 }
 
-/// The tenant the interceptor ([`routes`]) found for the call.
-fn tenant_of<T>(request: &Request<T>) -> Result<Tenant, Status> {
-    request.extensions().get::<Tenant>().cloned().ok_or_else(|| Status::unauthenticated("no tenant"))
+impl Grpc {
+    /// The call of `method`, for the tenant [`authenticated`] found.
+    fn call<T>(&self, method: &'static str, request: &Request<T>) -> Result<Call, Status> {
+        let tenant = request
+            .extensions()
+            .get::<Tenant>()
+            .cloned()
+            .ok_or_else(|| Status::unauthenticated("no tenant"))?;
+        Ok(Call { method, tenant, started: Instant::now() })
+    }
+}
+
+/// The Allocator's methods, from the proto's own descriptor (for the metrics' labels: a name
+/// a client sends is one of them, or "_OTHER").
+fn method_label(name: &str) -> &str {
+    static METHODS: std::sync::LazyLock<Vec<String>> = std::sync::LazyLock::new(|| {
+        let set =
+            <prost_types::FileDescriptorSet as prost::Message>::decode(pb::DESCRIPTOR).unwrap_or_default();
+        let services = set.file.into_iter().flat_map(|f| f.service);
+        services.flat_map(|s| s.method).filter_map(|m| m.name).collect()
+    });
+    METHODS.iter().find(|m| *m == name).map_or("_OTHER", |m| m.as_str())
+}
+
+/// Every Allocator call names its tenant by its key (`authorization: Bearer KEY` metadata),
+/// checked before its message is read: without a key, or with an unknown one, the call is
+/// UNAUTHENTICATED (counted as its answer). Health and reflection stay open, as /healthz is.
+async fn authenticated(
+    axum::extract::State(app): axum::extract::State<Arc<App>>,
+    mut req: axum::extract::Request,
+    next: axum::middleware::Next,
+) -> axum::response::Response {
+    let Some(method) = req.uri().path().strip_prefix("/mrta.v1.Allocator/").map(method_label) else {
+        return next.run(req).await;
+    };
+    let key = req.headers().get("authorization").and_then(|v| v.to_str().ok());
+    match app.auth.authenticate(key) {
+        Ok(tenant) => {
+            req.extensions_mut().insert(tenant);
+            next.run(req).await
+        }
+        Err(e) => {
+            let refused = counted::<()>(method, Instant::now(), Err(e));
+            Status::from(refused.unwrap_err()).into_http::<axum::body::Body>()
+        }
+    }
+}
+
+impl Call {
+    /// The call's work through [`crate::Exec::answer`]: a slot of limits.concurrency shared
+    /// with REST, or RESOURCE_EXHAUSTED at once; then the work within
+    /// limits.request_timeout_ms (DEADLINE_EXCEEDED past it); counted.
+    async fn answer<T>(
+        &self,
+        app: &App,
+        work: impl Future<Output = Result<T, ServiceError>>,
+    ) -> Result<T, ServiceError> {
+        counted(self.method, self.started, app.exec.answer(work).await)
+    }
 }
 
 type ReplyStream = Pin<Box<dyn Stream<Item = Result<pb::EventReply, Status>> + Send>>;
@@ -69,14 +123,15 @@ type ReplyStream = Pin<Box<dyn Stream<Item = Result<pb::EventReply, Status>> + S
 #[tonic::async_trait]
 impl Allocator for Grpc {
     async fn solve(&self, request: Request<pb::SolveRequest>) -> Result<Response<pb::Schedule>, Status> {
-        let tenant = tenant_of(&request)?;
+        let call = self.call("Solve", &request)?;
+        let tenant = call.tenant.clone();
         let arrived = Instant::now();
         let r = request.into_inner();
         let decode = move |app: &App, _: &Tenant| {
             let search = app.config.limits.search_budget(r.budget_ms, arrived)?;
             Ok(InstanceCall { search, ..InstanceCall::try_from(r)? })
         };
-        let (s, report) = answered(&self.app, calls::solve(&self.app, tenant, decode)).await?;
+        let (s, report) = call.answer(&self.app, calls::solve(&self.app, tenant, decode)).await?;
         Ok(Response::new(pb::Schedule { search: report.map(pb::SearchReport::from), ..s.into() }))
     }
 
@@ -84,7 +139,8 @@ impl Allocator for Grpc {
         &self,
         request: Request<pb::SolveRequest>,
     ) -> Result<Response<pb::SessionCreated>, Status> {
-        let tenant = tenant_of(&request)?;
+        let call = self.call("CreateSession", &request)?;
+        let tenant = call.tenant.clone();
         let r = request.into_inner();
         let decode = move |_: &App, _: &Tenant| {
             if r.budget_ms.is_some() {
@@ -92,7 +148,7 @@ impl Allocator for Grpc {
             }
             InstanceCall::try_from(r)
         };
-        let c = answered(&self.app, calls::create_session(&self.app, tenant, decode)).await?;
+        let c = call.answer(&self.app, calls::create_session(&self.app, tenant, decode)).await?;
         Ok(Response::new(pb::SessionCreated {
             id: c.id,
             map_id: c.map_id,
@@ -105,9 +161,10 @@ impl Allocator for Grpc {
         &self,
         request: Request<pb::SessionRef>,
     ) -> Result<Response<pb::SessionForecast>, Status> {
-        let tenant = tenant_of(&request)?;
+        let call = self.call("Forecast", &request)?;
+        let tenant = call.tenant.clone();
         let id = request.into_inner().session_id;
-        let f = answered(&self.app, calls::forecast(&self.app, tenant, id)).await?;
+        let f = call.answer(&self.app, calls::forecast(&self.app, tenant, id)).await?;
         Ok(Response::new(Arc::unwrap_or_clone(f).into()))
     }
 
@@ -115,8 +172,9 @@ impl Allocator for Grpc {
         &self,
         request: Request<pb::ListMapsRequest>,
     ) -> Result<Response<pb::MapList>, Status> {
-        let tenant = tenant_of(&request)?;
-        let maps = answered(&self.app, async { Ok(self.app.maps.registry.list(&tenant)) }).await?;
+        let call = self.call("ListMaps", &request)?;
+        let tenant = call.tenant.clone();
+        let maps = call.answer(&self.app, async { Ok(self.app.maps.registry.list(&tenant)) }).await?;
         Ok(Response::new(pb::MapList { maps: maps.into_iter().map(Into::into).collect() }))
     }
 
@@ -124,25 +182,28 @@ impl Allocator for Grpc {
         &self,
         request: Request<pb::UploadMapRequest>,
     ) -> Result<Response<pb::MapUploaded>, Status> {
-        let tenant = tenant_of(&request)?;
+        let call = self.call("UploadMap", &request)?;
+        let tenant = call.tenant.clone();
         let r = request.into_inner();
         let (entry, created) =
-            answered(&self.app, calls::upload_map(&self.app, tenant, r.map_id, r.text)).await?;
+            call.answer(&self.app, calls::upload_map(&self.app, tenant, r.map_id, r.text)).await?;
         let map = Some(self.app.maps.registry.info(&entry).into());
         Ok(Response::new(pb::MapUploaded { map, created }))
     }
 
     async fn get_map(&self, request: Request<pb::MapRef>) -> Result<Response<pb::MapInfo>, Status> {
-        let tenant = tenant_of(&request)?;
+        let call = self.call("GetMap", &request)?;
+        let tenant = call.tenant.clone();
         let id = request.into_inner().map_id;
-        let entry = answered(&self.app, calls::map(&self.app, tenant, id)).await?;
+        let entry = call.answer(&self.app, calls::map(&self.app, tenant, id)).await?;
         Ok(Response::new(self.app.maps.registry.info(&entry).into()))
     }
 
     async fn delete_map(&self, request: Request<pb::MapRef>) -> Result<Response<pb::Deleted>, Status> {
-        let tenant = tenant_of(&request)?;
+        let call = self.call("DeleteMap", &request)?;
+        let tenant = call.tenant.clone();
         let id = request.into_inner().map_id;
-        answered(&self.app, calls::delete_map(&self.app, tenant, id)).await?;
+        call.answer(&self.app, calls::delete_map(&self.app, tenant, id)).await?;
         Ok(Response::new(pb::Deleted {}))
     }
 
@@ -150,9 +211,9 @@ impl Allocator for Grpc {
         &self,
         request: Request<pb::ListPoliciesRequest>,
     ) -> Result<Response<pb::PolicyList>, Status> {
-        tenant_of(&request)?;
+        let call = self.call("ListPolicies", &request)?;
         let catalog = &self.app.solver.catalog;
-        let policies = answered(&self.app, async { Ok(catalog.list()) }).await?;
+        let policies = call.answer(&self.app, async { Ok(catalog.list()) }).await?;
         let policies = policies.into_iter().map(|p| pb::Policy::from(views::PolicyInfo::from(p))).collect();
         Ok(Response::new(pb::PolicyList { default: catalog.default_policy().to_string(), policies }))
     }
@@ -161,8 +222,9 @@ impl Allocator for Grpc {
         &self,
         request: Request<pb::ListSessionsRequest>,
     ) -> Result<Response<pb::SessionList>, Status> {
-        let tenant = tenant_of(&request)?;
-        let sessions = answered(&self.app, calls::sessions_of(&self.app, tenant)).await?;
+        let call = self.call("ListSessions", &request)?;
+        let tenant = call.tenant.clone();
+        let sessions = call.answer(&self.app, calls::sessions_of(&self.app, tenant)).await?;
         Ok(Response::new(pb::SessionList { sessions: sessions.into_iter().map(Into::into).collect() }))
     }
 
@@ -170,9 +232,10 @@ impl Allocator for Grpc {
         &self,
         request: Request<pb::SessionRef>,
     ) -> Result<Response<pb::SessionState>, Status> {
-        let tenant = tenant_of(&request)?;
+        let call = self.call("GetSession", &request)?;
+        let tenant = call.tenant.clone();
         let id = request.into_inner().session_id;
-        let view = answered(&self.app, calls::view(&self.app, tenant, id)).await?;
+        let view = call.answer(&self.app, calls::view(&self.app, tenant, id)).await?;
         Ok(Response::new(view.into()))
     }
 
@@ -180,9 +243,10 @@ impl Allocator for Grpc {
         &self,
         request: Request<pb::SessionRef>,
     ) -> Result<Response<pb::Deleted>, Status> {
-        let tenant = tenant_of(&request)?;
+        let call = self.call("DeleteSession", &request)?;
+        let tenant = call.tenant.clone();
         let id = request.into_inner().session_id;
-        answered(&self.app, calls::remove_session(&self.app, tenant, id)).await?;
+        call.answer(&self.app, calls::remove_session(&self.app, tenant, id)).await?;
         Ok(Response::new(pb::Deleted {}))
     }
 
@@ -190,9 +254,10 @@ impl Allocator for Grpc {
         &self,
         request: Request<pb::SessionRef>,
     ) -> Result<Response<pb::SessionRoutes>, Status> {
-        let tenant = tenant_of(&request)?;
+        let call = self.call("GetRoutes", &request)?;
+        let tenant = call.tenant.clone();
         let id = request.into_inner().session_id;
-        let routes = answered(&self.app, calls::routes(&self.app, tenant, id)).await?;
+        let routes = call.answer(&self.app, calls::routes(&self.app, tenant, id)).await?;
         Ok(Response::new(routes.into()))
     }
 
@@ -200,19 +265,21 @@ impl Allocator for Grpc {
         &self,
         request: Request<pb::SessionRef>,
     ) -> Result<Response<pb::SessionGrid>, Status> {
-        let tenant = tenant_of(&request)?;
+        let call = self.call("GetSessionMap", &request)?;
+        let tenant = call.tenant.clone();
         let id = request.into_inner().session_id;
-        let grid = answered(&self.app, calls::session_map(&self.app, tenant, id)).await?;
+        let grid = call.answer(&self.app, calls::session_map(&self.app, tenant, id)).await?;
         Ok(Response::new(grid.into()))
     }
 
     type WatchStream = Pin<Box<dyn Stream<Item = Result<pb::SessionChange, Status>> + Send>>;
 
     async fn watch(&self, request: Request<pb::WatchRequest>) -> Result<Response<Self::WatchStream>, Status> {
-        let tenant = tenant_of(&request)?;
+        let call = self.call("Watch", &request)?;
+        let tenant = call.tenant.clone();
         let r = request.into_inner();
         let id = r.session_id.clone();
-        let notes = answered(&self.app, calls::watch(&self.app, tenant, r.session_id, r.last_seq)).await?;
+        let notes = call.answer(&self.app, calls::watch(&self.app, tenant, r.session_id, r.last_seq)).await?;
         let changes = tokio_stream::wrappers::ReceiverStream::new(notes)
             .map(move |note| Ok(crate::api::v1::grpc::session_change(&id, note)));
         Ok(Response::new(Box::pin(changes)))
@@ -225,7 +292,7 @@ impl Allocator for Grpc {
         request: Request<Streaming<pb::FleetEvent>>,
     ) -> Result<Response<Self::StreamStream>, Status> {
         let app = self.app.clone();
-        let tenant = tenant_of(&request)?;
+        let tenant = self.call("Stream", &request)?.tenant;
         let mut inbound = request.into_inner();
         let (tx, rx) = tokio::sync::mpsc::channel(64);
         let mut stopping = self.stopping.clone();
@@ -246,13 +313,16 @@ impl Allocator for Grpc {
                     Ok(e) => {
                         let id = e.session_id.clone();
                         let tenant = tenant.clone();
+                        let started = Instant::now();
                         let result = match Received::try_from(e) {
                             Ok(r) => {
-                                let call = calls::event(&app, tenant, r.session_id, r.event_id, r.event);
-                                answered(&app, call).await
+                                app.exec
+                                    .answer(calls::event(&app, tenant, r.session_id, r.event_id, r.event))
+                                    .await
                             }
-                            Err(e) => counted(Err(e)),
+                            Err(e) => Err(e),
                         };
+                        let result = counted("Stream", started, result);
                         Ok(match result {
                             Ok(a) => pb::EventReply {
                                 session_id: id,
@@ -293,7 +363,7 @@ impl Allocator for Grpc {
 /// exactly when `/readyz` says 200, and follows it.
 /// One span per call, as REST's; a failure is logged (at ERROR) only for the codes REST answers
 /// with a 5xx: a client's own mistakes are not the server's errors.
-pub fn trace_layer() -> tower_http::trace::TraceLayer<
+fn trace_layer() -> tower_http::trace::TraceLayer<
     tower_http::classify::SharedClassifier<tower_http::classify::GrpcErrorsAsFailures>,
 > {
     use tower_http::classify::{GrpcCode as C, GrpcErrorsAsFailures, SharedClassifier};
@@ -315,10 +385,10 @@ pub fn trace_layer() -> tower_http::trace::TraceLayer<
         .make_span_with(crate::http::request_span())
 }
 
-pub async fn routes(
+pub async fn router(
     app: Arc<App>,
     stopping: tokio::sync::watch::Receiver<bool>,
-) -> Result<tonic::service::Routes, Box<dyn std::error::Error + Send + Sync>> {
+) -> Result<axum::Router, Box<dyn std::error::Error + Send + Sync>> {
     let (reporter, health) = tonic_health::server::health_reporter();
     let mut ready = app.maps.watch_ready();
     tokio::spawn(async move {
@@ -343,16 +413,12 @@ pub async fn routes(
             .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
     };
     let (v1, v1alpha) = (reflection().build_v1()?, reflection().build_v1alpha()?);
-    // every Allocator call names its tenant by its key (`authorization: Bearer KEY`
-    // metadata); health and reflection stay open, as /healthz is
-    let keys = app.clone();
-    let authenticate = move |mut request: Request<()>| {
-        let value = request.metadata().get("authorization").and_then(|v| v.to_str().ok());
-        let tenant = counted(keys.auth.authenticate(value))?;
-        request.extensions_mut().insert(tenant);
-        Ok(request)
-    };
-    let allocator = AllocatorServer::with_interceptor(Grpc { app, stopping }, authenticate);
-    let routes = tonic::service::Routes::new(allocator);
-    Ok(routes.add_service(health).add_service(v1).add_service(v1alpha))
+    let allocator = AllocatorServer::new(Grpc { app: app.clone(), stopping });
+    let routes =
+        tonic::service::Routes::new(allocator).add_service(health).add_service(v1).add_service(v1alpha);
+    Ok(routes
+        .prepare()
+        .into_axum_router()
+        .layer(axum::middleware::from_fn_with_state(app, authenticated))
+        .layer(trace_layer()))
 }

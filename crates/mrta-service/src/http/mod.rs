@@ -13,7 +13,7 @@ pub use ui::UI_ROUTES;
 
 use std::sync::Arc;
 
-use axum::extract::{Request, State};
+use axum::extract::{MatchedPath, Request, State};
 use axum::http::{StatusCode, header};
 use axum::middleware::{self, Next};
 use axum::response::{IntoResponse, Response};
@@ -74,6 +74,7 @@ pub fn router(app: Arc<App>) -> Router {
         .route("/metrics", get(render_metrics))
         .merge(api)
         .merge(ui::routes())
+        .route_layer(middleware::from_fn(mark_route))
         .fallback(not_found)
         .layer(axum::extract::DefaultBodyLimit::max(limits.body_bytes))
         .layer(middleware::from_fn(method_not_allowed))
@@ -88,9 +89,26 @@ pub(crate) fn request_span() -> tower_http::trace::DefaultMakeSpan {
     tower_http::trace::DefaultMakeSpan::new().level(tracing::Level::INFO)
 }
 
+/// Counts and times each request by its method, route template and status (a request that
+/// matched no route has none: no client's path becomes a label).
 async fn count_requests(req: Request, next: Next) -> Response {
+    let (method, started) = (req.method().clone(), std::time::Instant::now());
     let response = next.run(req).await;
-    metrics::observe_request(response.status().as_u16());
+    let status = response.status().as_u16();
+    metrics::observe_request(status);
+    let route = response.extensions().get::<MatchedPath>().map_or("", |r| r.as_str());
+    metrics::observe_http(method.as_str(), route, status, started.elapsed());
+    response
+}
+
+/// Hands the route template a request matched out with its response, to [`count_requests`]
+/// (which runs before routing, so it cannot see it on the request).
+async fn mark_route(req: Request, next: Next) -> Response {
+    let route = req.extensions().get::<MatchedPath>().cloned();
+    let mut response = next.run(req).await;
+    if let Some(route) = route {
+        response.extensions_mut().insert(route);
+    }
     response
 }
 
