@@ -5,11 +5,13 @@
 FROM rust:1-bookworm AS build
 WORKDIR /src
 COPY Cargo.toml Cargo.lock ./
-# the workspace: the binary (src/), its crates, the two contracts and the page it embeds
+# the workspace: the binary (src/), its crates, the two contracts, the page it embeds and the
+# bundled maps `mrta loadtest --map ID` embeds
 COPY src src
 COPY crates crates
 COPY proto proto
 COPY ui ui
+COPY maps maps
 COPY benches benches
 # the commit /metrics names (mrta_build_info): docker build --build-arg MRTA_COMMIT=$(git rev-parse --short HEAD)
 ARG MRTA_COMMIT=unknown

@@ -1,6 +1,7 @@
 //! `mrta loadtest`: live sessions against a running server, the decision latency reported.
 
-use std::path::PathBuf;
+use std::io::IsTerminal;
+use std::path::Path;
 use std::sync::Arc;
 use std::time::Duration;
 
@@ -33,9 +34,11 @@ pub struct LoadtestArgs {
     /// Policy the sessions use (default: the server's default).
     #[arg(long)]
     policy: Option<String>,
-    /// Map to generate instances on; registered on the server under its file stem.
-    #[arg(long, default_value = "maps/maze-100-c10.map")]
-    map: PathBuf,
+    /// Map to generate instances on: a bundled map's id (city-100-b12, maze-100-c10,
+    /// random-100-d20, rooms-100-r8, warehouse-100-s10) or a MovingAI map file; registered on
+    /// the server under its id (a file's stem), so the server plans on the same grid.
+    #[arg(long, default_value = "maze-100-c10")]
+    map: String,
     #[command(flatten)]
     size: InstanceSize,
     /// Send events without ids (by default each carries one, as a client that retries safely
@@ -62,6 +65,20 @@ pub struct LoadtestArgs {
     /// Seconds --find-max may take in all: no probe starts that would end past it.
     #[arg(long, default_value_t = 300.0, requires = "find_max")]
     search_s: f64,
+    /// Load tests per probe of --find-max: a rate is judged by its runs' median p99 (and fails
+    /// on any error), and the spread is reported.
+    #[arg(long, default_value_t = 3, requires = "find_max")]
+    runs: usize,
+    /// With --find-max: exit 1 unless the rate found is at least this (events/s), to gate CI.
+    /// The search finding no rate at all exits 1 anyway.
+    #[arg(long, requires = "find_max")]
+    expect_min_rate: Option<f64>,
+    /// A check the run must pass, or the command exits 1 (as k6's thresholds): METRIC<=VALUE
+    /// or METRIC>=VALUE, METRIC one of p50_ms, p95_ms, p99_ms, max_ms, error_rate (errors per
+    /// event sent), throughput_per_s. Repeatable, e.g. --threshold p99_ms<=25 --threshold
+    /// error_rate<=0.001.
+    #[arg(long, conflicts_with = "find_max", value_parser = Threshold::parse)]
+    threshold: Vec<Threshold>,
     /// Print one JSON object instead of text.
     #[arg(long)]
     json: bool,
@@ -89,10 +106,9 @@ pub fn run(a: &LoadtestArgs) -> Result {
     if a.find_max && !(positive(a.slo_p99_ms) && positive(a.search_s) && a.max_probes > 0) {
         return Err(bad("--slo-p99-ms, --search-s and --max-probes must be positive"));
     }
-    let text =
-        std::fs::read_to_string(&a.map).map_err(|e| bad(format!("{}: cannot read: {e}", a.map.display())))?;
-    let grid = mrta_core::map::parse_map(&text, &a.map, mrta_core::map::MapLimits::default()).map_err(bad)?;
-    let map_id = a.map.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+    let (map_id, text) = map(&a.map)?;
+    let grid = mrta_core::map::parse_map(&text, Path::new(&a.map), mrta_core::map::MapLimits::default())
+        .map_err(bad)?;
     let spec = LoadSpec {
         http: a.http.clone(),
         sessions: a.sessions,
@@ -125,15 +141,127 @@ pub fn run(a: &LoadtestArgs) -> Result {
             mrta_tools::loadtest::MapUpload { id: &map_id, text: &text },
         ))
         .map_err(bad)?;
+    let progress = Progress::start();
     if a.find_max {
-        return find_max(a, &runtime, &spec, &load);
+        return find_max(a, &runtime, &spec, &load, progress);
     }
     let report = runtime.block_on(mrta_tools::loadtest::run(&spec, &load));
+    progress.stop();
+    let failed: Vec<String> = a.threshold.iter().filter_map(|t| t.missed(&report)).collect();
     if a.json {
-        return print_json(&report);
+        print_json(&report)?;
+    } else {
+        print_report(&report);
+        for t in &a.threshold {
+            let mark = if t.missed(&report).is_some() { "FAIL" } else { "ok" };
+            println!("  threshold {}: {mark} ({})", t.text, t.value_in(&report));
+        }
     }
-    print_report(&report);
-    Ok(())
+    if failed.is_empty() {
+        Ok(())
+    } else {
+        Err(internal(format!("thresholds missed: {}", failed.join("; "))))
+    }
+}
+
+/// `--map`: a file's stem and text, or a bundled map's id and text.
+fn map(given: &str) -> Result<(String, String)> {
+    let path = Path::new(given);
+    if path.exists() || given.contains('/') || given.ends_with(".map") {
+        let text =
+            std::fs::read_to_string(path).map_err(|e| bad(format!("--map {given}: cannot read: {e}")))?;
+        let id = path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+        return Ok((id, text));
+    }
+    match mrta_tools::loadtest::bundled_map(given) {
+        Some(text) => Ok((given.to_string(), text.to_string())),
+        None => {
+            let ids: Vec<&str> = mrta_tools::loadtest::bundled_map_ids().collect();
+            Err(bad(format!("--map {given}: no such file, nor a bundled map ({})", ids.join(", "))))
+        }
+    }
+}
+
+/// One `--threshold`: a metric of the report, a comparison and a bound.
+#[derive(Clone, Debug)]
+struct Threshold {
+    text: String,
+    metric: &'static str,
+    at_most: bool,
+    bound: f64,
+}
+
+impl Threshold {
+    const METRICS: [&str; 6] = ["p50_ms", "p95_ms", "p99_ms", "max_ms", "error_rate", "throughput_per_s"];
+
+    fn parse(s: &str) -> std::result::Result<Self, String> {
+        let (metric, at_most, bound) = match (s.split_once("<="), s.split_once(">=")) {
+            (Some((m, b)), None) => (m, true, b),
+            (None, Some((m, b))) => (m, false, b),
+            _ => return Err(format!("{s}: expected METRIC<=VALUE or METRIC>=VALUE")),
+        };
+        let metric = (Self::METRICS.iter().find(|m| **m == metric.trim())).ok_or_else(|| {
+            format!("{s}: unknown metric {metric:?}, expected one of {}", Self::METRICS.join(", "))
+        })?;
+        let bound = (bound.trim().parse::<f64>().ok().filter(|b| b.is_finite()))
+            .ok_or_else(|| format!("{s}: {bound:?} is not a number"))?;
+        Ok(Self { text: s.to_string(), metric, at_most, bound })
+    }
+
+    fn value_in(&self, r: &LoadReport) -> f64 {
+        match self.metric {
+            "p50_ms" => r.p50_ms,
+            "p95_ms" => r.p95_ms,
+            "p99_ms" => r.p99_ms,
+            "max_ms" => r.max_ms,
+            "error_rate" => r.errors as f64 / (r.events + r.errors).max(1) as f64,
+            _ => r.throughput_per_s,
+        }
+    }
+
+    /// Why `r` misses it, if it does.
+    fn missed(&self, r: &LoadReport) -> Option<String> {
+        let v = self.value_in(r);
+        let ok = if self.at_most { v <= self.bound } else { v >= self.bound };
+        (!ok).then(|| format!("{} was {v:.4}", self.text))
+    }
+}
+
+/// A line on stderr each second while a load test runs, on a terminal only (a log or a CI
+/// job gets the summary alone).
+struct Progress(Option<(Arc<std::sync::atomic::AtomicBool>, std::thread::JoinHandle<()>)>);
+
+impl Progress {
+    fn start() -> Self {
+        if !std::io::stderr().is_terminal() {
+            return Self(None);
+        }
+        let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let stopped = stop.clone();
+        let line = std::thread::spawn(move || {
+            let started = std::time::Instant::now();
+            let mut last = (0, started);
+            while !stopped.load(std::sync::atomic::Ordering::Relaxed) {
+                std::thread::sleep(Duration::from_secs(1));
+                let (events, errors) = mrta_tools::loadtest::PROGRESS.now();
+                let per_s = (events - last.0) as f64 / last.1.elapsed().as_secs_f64();
+                last = (events, std::time::Instant::now());
+                eprint!(
+                    "\r{:>4.0} s: {events} events answered, {per_s:.0}/s now, {errors} errors   ",
+                    started.elapsed().as_secs_f64()
+                );
+            }
+            eprint!("\r{:60}\r", "");
+        });
+        Self(Some((stop, line)))
+    }
+
+    fn stop(self) {
+        if let Some((stop, line)) = self.0 {
+            stop.store(true, std::sync::atomic::Ordering::Relaxed);
+            let _ = line.join();
+        }
+    }
 }
 
 fn print_report(report: &LoadReport) {
@@ -153,21 +281,31 @@ fn print_report(report: &LoadReport) {
         "  decision round trip: p50 {:.2} ms   p95 {:.2} ms   p99 {:.2} ms   max {:.2} ms",
         report.p50_ms, report.p95_ms, report.p99_ms, report.max_ms
     );
-    println!(
-        "  session creation:    p50 {:.2} ms   p99 {:.2} ms",
-        report.create_p50_ms, report.create_p99_ms
-    );
+    // only what was measured: creations are timed with --create-rate
+    if report.creations_timed > 0 {
+        println!(
+            "  session creation:    p50 {:.2} ms   p99 {:.2} ms   ({} timed)",
+            report.create_p50_ms, report.create_p99_ms, report.creations_timed
+        );
+    }
     for e in &report.error_samples {
         println!("  error: {e}");
     }
 }
 
 /// `--find-max`: the search, a line on stderr per probe, and the capacity found.
-fn find_max(a: &LoadtestArgs, runtime: &tokio::runtime::Runtime, spec: &LoadSpec, load: &Workload) -> Result {
+fn find_max(
+    a: &LoadtestArgs,
+    runtime: &tokio::runtime::Runtime,
+    spec: &LoadSpec,
+    load: &Workload,
+    progress: Progress,
+) -> Result {
     let search = Search {
         slo_p99_ms: a.slo_p99_ms,
         start_rate: a.rate,
         max_probes: a.max_probes,
+        runs: a.runs,
         budget: Duration::from_secs_f64(a.search_s),
         probe: spec.duration,
     };
@@ -175,21 +313,36 @@ fn find_max(a: &LoadtestArgs, runtime: &tokio::runtime::Runtime, spec: &LoadSpec
         let spec = LoadSpec { rate, ..spec.clone() };
         async move { mrta_tools::loadtest::run(&spec, load).await }
     };
+    // a probe's line replaces the progress line on a terminal
+    let clear = if std::io::stderr().is_terminal() { "\r\x1b[K" } else { "" };
     let seen = |p: &Probe| {
         let r = &p.report;
         eprintln!(
-            "probe at {:.0}/s: answered {:.0}/s, p50 {:.2} ms, p99 {:.2} ms, {} errors: {}",
+            "{clear}probe at {:.0}/s, {} run(s): answered {:.0}/s, p50 {:.2} ms, p99 {:.2} ms (runs {:.2}-{:.2}), {} errors: {}",
             p.rate,
+            p.runs.len(),
             r.throughput_per_s,
             r.p50_ms,
             r.p99_ms,
+            p.p99_spread_ms[0],
+            p.p99_spread_ms[1],
             r.errors,
             p.why.as_deref().unwrap_or("pass")
         );
     };
     let c = runtime.block_on(mrta_tools::loadtest::find_max(search, probe, seen));
+    progress.stop();
+    // the gate: a search that found nothing, or less than the rate expected, fails the command
+    let gate = if c.max_rate == 0.0 {
+        Some(format!("no rate met p99 {} ms with no errors", c.slo_p99_ms))
+    } else {
+        a.expect_min_rate
+            .filter(|&min| c.max_rate < min)
+            .map(|min| format!("max_rate {:.0}/s is under --expect-min-rate {min}", c.max_rate))
+    };
     if a.json {
-        return print_json(&c);
+        print_json(&c)?;
+        return gate.map_or(Ok(()), |g| Err(internal(g)));
     }
     let failed = match (c.failed_at, c.probes.iter().find(|p| Some(p.rate) == c.failed_at)) {
         (Some(rate), Some(p)) => format!("; {rate:.0}/s failed: {}", p.why.as_deref().unwrap_or("?")),
@@ -211,5 +364,5 @@ fn find_max(a: &LoadtestArgs, runtime: &tokio::runtime::Runtime, spec: &LoadSpec
             c.probes.len()
         );
     }
-    Ok(())
+    gate.map_or(Ok(()), |g| Err(internal(g)))
 }

@@ -2,6 +2,8 @@
 
 use serde_json::Value;
 
+use std::process::Command;
+
 use crate::helpers::{maps_dir, mrta, spawn};
 
 /// `mrta loadtest --find-max` against `base` with short probes of `seconds`; its JSON.
@@ -9,7 +11,7 @@ fn find_max(base: &str, seconds: &str, extra: &[&str]) -> Value {
     let map = maps_dir().join("maze-100-c10.map");
     let mut args = vec!["loadtest", "--http", base, "--map", map.to_str().unwrap(), "--policy", "edf"];
     args.extend(["--sessions", "4", "--rate", "20", "--duration", seconds, "--warmup", "0.2", "--json"]);
-    args.extend(["--find-max", "--search-s", "20"]);
+    args.extend(["--find-max", "--search-s", "20", "--runs", "1"]);
     args.extend(extra);
     let o = mrta(&args);
     let stderr = String::from_utf8_lossy(&o.stderr);
@@ -71,4 +73,68 @@ fn a_warm_up_as_long_as_the_run_is_refused_before_any_request() {
     let stderr = String::from_utf8_lossy(&o.stderr);
     assert_eq!(o.status.code(), Some(2), "{stderr}");
     assert!(stderr.contains("--warmup 2: must be at least 0 and shorter than --duration 2"), "{stderr}");
+}
+
+#[test]
+fn a_load_test_gates_ci_by_its_exit_code_and_runs_from_any_folder() {
+    let s = spawn(|_| {});
+    let elsewhere = tempfile::tempdir().unwrap();
+    // the bundled map by its id (the default), from a folder that is not the repository
+    let run = |extra: &[&str]| {
+        let mut args =
+            vec!["loadtest", "--http", &s.base, "--policy", "edf", "--sessions", "2", "--rate", "20"];
+        args.extend(["--warmup", "0.3"]);
+        args.extend(extra);
+        let o = Command::new(env!("CARGO_BIN_EXE_mrta"))
+            .args(&args)
+            .current_dir(elsewhere.path())
+            .output()
+            .unwrap();
+        (
+            o.status.code(),
+            String::from_utf8_lossy(&o.stdout).into_owned(),
+            String::from_utf8_lossy(&o.stderr).into_owned(),
+        )
+    };
+    let (code, out, err) =
+        run(&["--duration", "1.5", "--threshold", "error_rate<=0", "--threshold", "p99_ms<=5000"]);
+    assert_eq!(code, Some(0), "{out}{err}");
+    assert!(
+        out.contains("threshold error_rate<=0: ok") && out.contains("threshold p99_ms<=5000: ok"),
+        "{out}"
+    );
+    assert!(!out.contains("session creation"), "nothing timed, no line: {out}");
+    let (code, out, err) = run(&["--duration", "1.5", "--threshold", "p99_ms<=0.0001"]);
+    assert_eq!(code, Some(1), "{out}{err}");
+    assert!(
+        out.contains("threshold p99_ms<=0.0001: FAIL")
+            && err.contains("thresholds missed: p99_ms<=0.0001 was"),
+        "{err}"
+    );
+    let (code, _, err) = run(&["--threshold", "p99<=5"]);
+    assert_eq!(code, Some(2), "{err}");
+    assert!(err.contains("unknown metric") && err.contains("p99_ms"), "{err}");
+    let (code, _, err) = run(&["--map", "atlantis"]);
+    assert_eq!(code, Some(2), "{err}");
+    assert!(
+        err.contains("--map atlantis") && err.contains("maze-100-c10"),
+        "it lists the bundled maps: {err}"
+    );
+    // the search: each probe's runs kept, and a rate under the one expected fails the gate
+    let search =
+        ["--find-max", "--duration", "1", "--max-probes", "1", "--runs", "3", "--slo-p99-ms", "5000"];
+    let (code, out, err) = run(&[&search[..], &["--expect-min-rate", "1000000", "--json"]].concat());
+    assert_eq!(code, Some(1), "{out}{err}");
+    assert!(err.contains("under --expect-min-rate 1000000"), "{err}");
+    let c: Value = serde_json::from_str(&out).unwrap();
+    let probe = &c["probes"][0];
+    assert_eq!(probe["runs"].as_array().unwrap().len(), 3, "{c}");
+    let spread = probe["p99_spread_ms"].as_array().unwrap();
+    assert!(
+        spread[0].as_f64() <= probe["report"]["p99_ms"].as_f64()
+            && probe["report"]["p99_ms"].as_f64() <= spread[1].as_f64(),
+        "{c}"
+    );
+    let (code, _, err) = run(&[&search[..], &["--expect-min-rate", "1"]].concat());
+    assert_eq!(code, Some(0), "{err}");
 }

@@ -97,7 +97,7 @@ async fn grpc_worker(
             match replies.message().await {
                 Ok(Some(r)) if r.error.is_none() => {
                     if t0 >= record_after {
-                        let _ = t.events.record(micros(t0));
+                        t.answered(t0);
                     }
                     for a in &r.assignments {
                         push(&mut queue, a);

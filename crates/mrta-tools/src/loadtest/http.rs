@@ -142,7 +142,7 @@ impl Worker {
             match request(&self.client, ("POST", &url, self.key()), Some(event.to_string())).await {
                 Ok((200, v)) => {
                     if t0 >= self.record_after {
-                        let _ = self.tally.events.record(micros(t0));
+                        self.tally.answered(t0);
                     }
                     for a in v["assignments"].as_array().into_iter().flatten() {
                         push(&mut queue, a);

@@ -9,6 +9,7 @@
 //! rate within a latency SLO.
 
 use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use serde::Serialize;
@@ -57,6 +58,39 @@ pub struct Workload {
     pub grpc: Option<(String, Arc<Vec<mrta_service::proto::SolveRequest>>)>,
 }
 
+/// What the progress line reads while a load test runs: events answered and errors so far, in
+/// this process (the command runs one load test at a time).
+pub static PROGRESS: Progress = Progress { events: AtomicU64::new(0), errors: AtomicU64::new(0) };
+
+pub struct Progress {
+    pub events: AtomicU64,
+    pub errors: AtomicU64,
+}
+
+impl Progress {
+    /// Events answered and errors so far.
+    pub fn now(&self) -> (u64, u64) {
+        (self.events.load(Ordering::Relaxed), self.errors.load(Ordering::Relaxed))
+    }
+}
+
+/// The bundled maps (`maps/`), by id, for `--map ID`: the same files a server serves by default.
+pub fn bundled_map(id: &str) -> Option<&'static str> {
+    const MAPS: [(&str, &str); 5] = [
+        ("city-100-b12", include_str!("../../../../maps/city-100-b12.map")),
+        ("maze-100-c10", include_str!("../../../../maps/maze-100-c10.map")),
+        ("random-100-d20", include_str!("../../../../maps/random-100-d20.map")),
+        ("rooms-100-r8", include_str!("../../../../maps/rooms-100-r8.map")),
+        ("warehouse-100-s10", include_str!("../../../../maps/warehouse-100-s10.map")),
+    ];
+    MAPS.iter().find(|(m, _)| *m == id).map(|(_, text)| *text)
+}
+
+/// The ids [`bundled_map`] knows.
+pub fn bundled_map_ids() -> impl Iterator<Item = &'static str> {
+    ["city-100-b12", "maze-100-c10", "random-100-d20", "rooms-100-r8", "warehouse-100-s10"].into_iter()
+}
+
 /// The id of `robot`'s idle report at `time`: unique in a session.
 fn event_id(robot: &str, time: f64) -> String {
     format!("{robot}@{time}")
@@ -73,6 +107,8 @@ pub struct LoadReport {
     /// Events recorded (after the warm-up).
     pub events: u64,
     pub sessions_created: u64,
+    /// Session creations timed (those of `create_rate`, after the warm-up).
+    pub creations_timed: u64,
     pub errors: u64,
     pub throughput_per_s: f64,
     pub p50_ms: f64,
@@ -211,9 +247,16 @@ impl Default for Tally {
 }
 
 impl Tally {
+    /// An event answered, `t0` after it was sent.
+    fn answered(&mut self, t0: Instant) {
+        let _ = self.events.record(micros(t0));
+        PROGRESS.events.fetch_add(1, Ordering::Relaxed);
+    }
+
     /// Counts an error, keeping the first few verbatim.
     fn fail(&mut self, e: String) {
         self.errors += 1;
+        PROGRESS.errors.fetch_add(1, Ordering::Relaxed);
         if self.samples.len() < 5 {
             self.samples.push(e);
         }
@@ -262,6 +305,7 @@ fn report(
         warmup_s: spec.warmup.as_secs_f64(),
         events: events.len(),
         sessions_created: created,
+        creations_timed: creates.len(),
         errors,
         // events are sent (and recorded) from the warm-up's end to the deadline
         throughput_per_s: events.len() as f64 / (spec.duration - spec.warmup).as_secs_f64().max(1e-9),

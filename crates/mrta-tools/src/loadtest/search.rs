@@ -1,8 +1,10 @@
 //! `mrta loadtest --find-max`: the highest event rate a server answers within a latency SLO.
 //!
-//! Each probe is a whole load test at one rate. A rate passes when nothing failed, the p99
-//! stayed within the SLO and the server kept up (it answered at least 95% of the offered
-//! rate: a server that falls behind slows its clients' pacing, which would hide the queue).
+//! Each probe is `runs` whole load tests at one rate (three by default: one run's p99 on a
+//! shared machine is noise). A rate passes when no run failed, the runs' median p99 stayed
+//! within the SLO and the server kept up in the median run (it answered at least 95% of the
+//! offered rate: a server that falls behind slows its clients' pacing, which would hide the
+//! queue).
 //! The search ramps the rate by doubling until a probe fails (or halves it until one passes),
 //! then bisects between the highest pass and the lowest failure, until they are within 10% or
 //! the probe or time budget is spent.
@@ -21,9 +23,11 @@ pub struct Search {
     /// The rate of the first probe.
     pub start_rate: f64,
     pub max_probes: usize,
+    /// Load tests per probe (at least 1).
+    pub runs: usize,
     /// The search's wall-clock budget: no probe starts that would end past it.
     pub budget: Duration,
-    /// One probe's length, to know whether another fits the budget.
+    /// One run's length, to know whether another probe fits the budget.
     pub probe: Duration,
 }
 
@@ -41,7 +45,26 @@ pub struct Probe {
     pub pass: bool,
     /// Why it failed (`None` when it passed).
     pub why: Option<String>,
+    /// The run whose p99 is the median, with every run's errors counted in.
     pub report: LoadReport,
+    /// The lowest and highest p99 of its runs, in ms.
+    pub p99_spread_ms: [f64; 2],
+    /// Every run, in order.
+    pub runs: Vec<LoadReport>,
+}
+
+impl Probe {
+    /// The probe at `rate` of `runs` (at least one).
+    fn of(slo_p99_ms: f64, rate: f64, mut runs: Vec<LoadReport>) -> Self {
+        let mut by_p99 = runs.clone();
+        by_p99.sort_by(|a, b| a.p99_ms.total_cmp(&b.p99_ms));
+        let spread = [by_p99[0].p99_ms, by_p99[by_p99.len() - 1].p99_ms];
+        let mut report = by_p99.swap_remove(by_p99.len() / 2);
+        report.errors = runs.iter().map(|r| r.errors).sum();
+        report.error_samples = runs.iter_mut().flat_map(|r| r.error_samples.clone()).take(5).collect();
+        let why = verdict(slo_p99_ms, rate, &report);
+        Probe { rate, pass: why.is_none(), why, report, p99_spread_ms: spread, runs }
+    }
 }
 
 /// The search's outcome.
@@ -87,10 +110,13 @@ where
     let mut probes: Vec<Probe> = Vec::new();
     let (mut pass, mut fail): (Option<f64>, Option<f64>) = (None, None);
     let mut rate = s.start_rate.max(MIN_RATE);
-    while probes.len() < s.max_probes && started.elapsed() + s.probe <= s.budget {
-        let report = probe(rate).await;
-        let why = verdict(s.slo_p99_ms, rate, &report);
-        let p = Probe { rate, pass: why.is_none(), why, report };
+    let runs = s.runs.max(1);
+    while probes.len() < s.max_probes && started.elapsed() + s.probe * runs as u32 <= s.budget {
+        let mut reports = Vec::with_capacity(runs);
+        for _ in 0..runs {
+            reports.push(probe(rate).await);
+        }
+        let p = Probe::of(s.slo_p99_ms, rate, reports);
         seen(&p);
         if p.pass {
             pass = Some(pass.map_or(rate, |p| p.max(rate)));
@@ -139,6 +165,7 @@ mod tests {
             p95_ms: 2.0,
             p99_ms: if kept { 5.0 } else { 200.0 },
             max_ms: 10.0,
+            creations_timed: 0,
             create_p50_ms: 0.0,
             create_p99_ms: 0.0,
             error_samples: Vec::new(),
@@ -147,7 +174,7 @@ mod tests {
 
     fn search(start_rate: f64, max_probes: usize) -> Search {
         let (budget, probe) = (Duration::from_secs(3600), Duration::from_secs(1));
-        Search { slo_p99_ms: 25.0, start_rate, max_probes, budget, probe }
+        Search { slo_p99_ms: 25.0, start_rate, max_probes, runs: 1, budget, probe }
     }
 
     fn run(s: Search, capacity: f64) -> Capacity {
@@ -182,5 +209,15 @@ mod tests {
         // a server that never meets the SLO: no rate passes, and the search stops at MIN_RATE
         let c = run(search(8.0, 20), 0.5);
         assert_eq!((c.max_rate, c.probes.len()), (0.0, 4), "{c:?}");
+    }
+
+    #[test]
+    fn a_probe_is_judged_by_its_runs_median_and_fails_on_any_error() {
+        let run = |p99_ms: f64, errors: u64| LoadReport { p99_ms, errors, ..server(1000.0, 100.0) };
+        let p = Probe::of(25.0, 100.0, vec![run(5.0, 0), run(300.0, 0), run(6.0, 0)]);
+        assert!(p.pass && p.report.p99_ms == 6.0 && p.p99_spread_ms == [5.0, 300.0], "{p:?}");
+        assert_eq!(p.runs.len(), 3, "every run is kept");
+        let p = Probe::of(25.0, 100.0, vec![run(5.0, 0), run(5.0, 1), run(6.0, 0)]);
+        assert!(!p.pass && p.report.errors == 1, "{p:?}");
     }
 }
