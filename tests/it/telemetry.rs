@@ -23,7 +23,10 @@ use crate::process::Serve;
 struct Got {
     service: String,
     name: String,
+    /// OTLP's span kind: 1 internal, 2 server.
+    kind: i32,
     attributes: Vec<(String, String)>,
+    trace: Vec<u8>,
     id: Vec<u8>,
     parent: Vec<u8>,
 }
@@ -66,7 +69,9 @@ impl TraceService for Collector {
                 spans.push(Got {
                     service: service.clone().unwrap_or_default(),
                     name: span.name,
+                    kind: span.kind,
                     attributes,
+                    trace: span.trace_id,
                     id: span.span_id,
                     parent: span.parent_span_id,
                 });
@@ -76,16 +81,27 @@ impl TraceService for Collector {
     }
 }
 
-fn solve(base: &str) {
+fn solve(base: &str, traceparent: Option<&str>) {
     let (body, _) = instance("maze-100-c10", 3, 12, 41);
     let mut body = body;
     body["policy"] = json!("edf");
-    let r = ureq::post(&format!("{base}/v1/solve")).send_json(&body).unwrap();
-    assert_eq!(r.status().as_u16(), 200);
+    let mut request = ureq::post(&format!("{base}/v1/solve"));
+    if let Some(t) = traceparent {
+        request = request.header("traceparent", t);
+    }
+    assert_eq!(request.send_json(&body).unwrap().status().as_u16(), 200);
 }
 
+fn hex(bytes: &[u8]) -> String {
+    bytes.iter().map(|b| format!("{b:02x}")).collect()
+}
+
+/// A client's trace: its trace id and the id of its span that made the call.
+const TRACE: &str = "4bf92f3577b34da6a3ce929d0e0e4736";
+const CLIENT_SPAN: &str = "00f067aa0ba902b7";
+
 #[test]
-fn spans_reach_an_otlp_collector_when_an_endpoint_is_set() {
+fn spans_reach_an_otlp_collector_by_the_conventions_and_continue_the_clients_trace() {
     let collector = Collector::default();
     let spans = collector.spans.clone();
     let runtime = tokio::runtime::Builder::new_multi_thread().worker_threads(1).enable_all().build().unwrap();
@@ -98,19 +114,71 @@ fn spans_reach_an_otlp_collector_when_an_endpoint_is_set() {
     );
     let env = vec![("OTEL_EXPORTER_OTLP_ENDPOINT", endpoint), ("OTEL_SERVICE_NAME", "mrta-test".into())];
     let served = Serve { env, ..Default::default() }.start();
-    solve(&served.base);
+    let traceparent = format!("00-{TRACE}-{CLIENT_SPAN}-01");
+    solve(&served.base, Some(&traceparent));
+    // gRPC: a unary call that fails, and a stream of two events on a new session
+    runtime.block_on(async {
+        use mrta_service::proto as pb;
+        let mut client = pb::allocator_client::AllocatorClient::connect(served.grpc.clone()).await.unwrap();
+        let mut missing = tonic::Request::new(pb::SessionRef { session_id: "s-none".into() });
+        missing.metadata_mut().insert("traceparent", traceparent.parse().unwrap());
+        assert_eq!(client.get_session(missing).await.unwrap_err().code(), tonic::Code::NotFound);
+        let (body, _) = instance("maze-100-c10", 3, 12, 42);
+        let mut spec = body;
+        let map = spec.as_object_mut().unwrap().remove("map_id").unwrap();
+        spec["map"] = map;
+        let request = pb::solve_request(&serde_json::from_value(spec).unwrap(), Some("edf"));
+        let created = client.create_session(request).await.unwrap().into_inner();
+        let (tx, rx) = tokio::sync::mpsc::channel(4);
+        let mut replies =
+            client.stream(tokio_stream::wrappers::ReceiverStream::new(rx)).await.unwrap().into_inner();
+        for a in &created.assignments[..2] {
+            tx.send(pb::idle_event(&created.id, &a.robot, 40.0)).await.unwrap();
+            assert!(replies.message().await.unwrap().unwrap().error.is_none());
+        }
+    });
     // queued spans are flushed at shutdown
     let (ok, err) = served.stop(Duration::from_secs(20));
     assert!(ok, "exit status: {err}");
     let spans = spans.lock().unwrap();
-    let find = |name: &str, key: &str, value: &str| {
-        let hit = spans.iter().find(|g| g.name == name && g.has(key, value));
-        hit.unwrap_or_else(|| panic!("no {name} span with {key}={value} in {spans:?}")).clone()
+    let find = |name: &str| {
+        spans.iter().find(|g| g.name == name).unwrap_or_else(|| panic!("no span {name} in {spans:?}")).clone()
     };
-    let request = find("request", "uri", "/v1/solve");
-    let solve = find("solve", "policy", "edf");
+
+    // REST: a SERVER span named by its route template, in the client's trace
+    let request = find("POST /v1/solve");
+    assert_eq!(request.kind, 2, "SERVER");
+    assert!(
+        request.has("http.route", "/v1/solve") && request.has("http.response.status_code", "200"),
+        "{request:?}"
+    );
+    assert!(request.has("http.request.method", "POST"), "{request:?}");
+    assert_eq!((hex(&request.trace), hex(&request.parent)), (TRACE.to_string(), CLIENT_SPAN.to_string()));
+    let solve = spans.iter().find(|g| g.name == "solve" && g.has("policy", "edf")).expect("a solve span");
     assert_eq!(solve.service, "mrta-test");
     assert_eq!(solve.parent, request.id, "the solve runs inside its request's trace");
+    // gRPC: the call's span by the RPC conventions, its code, the client's trace
+    let call = find("mrta.v1.Allocator/GetSession");
+    assert_eq!(call.kind, 2, "SERVER");
+    for (k, v) in [("rpc.system", "grpc"), ("rpc.method", "GetSession"), ("rpc.grpc.status_code", "5")] {
+        assert!(call.has(k, v), "{k}={v}: {call:?}");
+    }
+    assert_eq!(hex(&call.trace), TRACE);
+    // a stream's events are children of the stream's span, and decisions of their event
+    let stream = find("mrta.v1.Allocator/Stream");
+    let events: Vec<&Got> = spans.iter().filter(|g| g.name == "event").collect();
+    assert_eq!(events.len(), 2, "{spans:?}");
+    assert!(events.iter().all(|e| e.parent == stream.id && e.trace == stream.trace), "{events:?} {stream:?}");
+    let decisions: Vec<&Got> = spans.iter().filter(|g| events.iter().any(|e| g.parent == e.id)).collect();
+    assert!(
+        !decisions.is_empty() && decisions.iter().all(|d| d.name == "decision" && d.has("policy", "edf")),
+        "{decisions:?}"
+    );
+    // no source paths of the build machine
+    for g in spans.iter() {
+        assert!(g.attributes.iter().all(|(k, _)| !k.starts_with("code.")), "{g:?}");
+        assert!(!g.has("uri", "/v1/solve"), "no raw paths: {g:?}");
+    }
 }
 
 #[test]
@@ -119,8 +187,8 @@ fn an_endpoint_that_does_not_answer_is_harmless() {
     let dead = format!("http://{}", TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap());
     let env = vec![("OTEL_EXPORTER_OTLP_ENDPOINT", dead), ("OTEL_EXPORTER_OTLP_TIMEOUT", "1000".into())];
     let served = Serve { env, ..Default::default() }.start();
-    solve(&served.base);
-    solve(&served.base);
+    solve(&served.base, None);
+    solve(&served.base, None);
     let (ok, err) = served.stop(Duration::from_secs(20));
     assert!(ok, "exit status: {err}");
     assert!(!err.contains("panicked"), "{err}");

@@ -48,9 +48,13 @@ pub fn init(default: &str, json: bool, otlp: bool) -> Telemetry {
         },
         None => (None, None),
     };
-    let traces = provider
-        .as_ref()
-        .map(|p| tracing_opentelemetry::layer().with_tracer(p.tracer("mrta")).with_filter(filter()));
+    // no source locations: they would name the build machine's paths
+    let traces = provider.as_ref().map(|p| {
+        tracing_opentelemetry::layer()
+            .with_tracer(p.tracer("mrta"))
+            .with_location(false)
+            .with_filter(filter())
+    });
     tracing_subscriber::registry().with(logs.with_filter(filter())).with(traces).init();
     if let Some(problem) = problem {
         tracing::warn!("{problem}");
@@ -59,6 +63,38 @@ pub fn init(default: &str, json: bool, otlp: bool) -> Telemetry {
         tracing::info!("exporting traces over OTLP");
     }
     Telemetry { provider }
+}
+
+/// Continues the client's trace on `span` when its headers (REST) or metadata (gRPC) carry a
+/// W3C `traceparent`: the span becomes a child of the client's span.
+pub fn continue_trace(span: &tracing::Span, headers: &axum::http::HeaderMap) {
+    use opentelemetry::propagation::TextMapPropagator;
+    use tracing_opentelemetry::OpenTelemetrySpanExt;
+    if headers.contains_key("traceparent") {
+        let client = opentelemetry_sdk::propagation::TraceContextPropagator::new().extract(&Headers(headers));
+        let _ = span.set_parent(client);
+    }
+}
+
+/// Names `span` anew once what names it is known (a request's route, after routing): the
+/// exported span's name; `otel.name` recorded late would not change it once the span began.
+pub fn rename(span: &tracing::Span, name: String) {
+    use opentelemetry::trace::TraceContextExt;
+    use tracing_opentelemetry::OpenTelemetrySpanExt;
+    span.context().span().update_name(name);
+}
+
+/// Headers as the propagator reads them.
+struct Headers<'a>(&'a axum::http::HeaderMap);
+
+impl opentelemetry::propagation::Extractor for Headers<'_> {
+    fn get(&self, key: &str) -> Option<&str> {
+        self.0.get(key).and_then(|v| v.to_str().ok())
+    }
+
+    fn keys(&self) -> Vec<&str> {
+        self.0.keys().map(|k| k.as_str()).collect()
+    }
 }
 
 fn provider() -> Result<SdkTracerProvider, String> {

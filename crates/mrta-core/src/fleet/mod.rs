@@ -426,7 +426,8 @@ fn assign(state: &mut SimState<'_>, policy: &mut dyn Policy, r: usize) -> Result
     if state.valid_tasks(r).next().is_none() {
         return Ok(Assignment::nothing(robot, time));
     }
-    let span = tracing::info_span!("decision", robot = %robot, latency_us = tracing::field::Empty);
+    let latency_us = tracing::field::Empty;
+    let span = tracing::info_span!("decision", robot = %robot, policy = %policy.name(), latency_us);
     let _enter = span.enter();
     let started = std::time::Instant::now();
     let visit = decide(state, policy, r)?;

@@ -12,10 +12,13 @@ use tonic::{Request, Response, Status, Streaming};
 use crate::api::v1::grpc::assignments;
 use crate::api::v1::{Received, views};
 use crate::core::calls::{self, InstanceCall};
-use crate::{App, ServiceError, Tenant, metrics};
+use crate::{App, ServiceError, Tenant};
 
 use crate::proto as pb;
 use pb::allocator_server::{Allocator, AllocatorServer};
+
+mod layers;
+use layers::{authenticated, counted, trace_layer};
 
 /// The Allocator service over `app`.
 pub struct Grpc {
@@ -36,85 +39,6 @@ impl From<ServiceError> for Status {
             status.metadata_mut().insert("retry-after", seconds.into());
         }
         status
-    }
-}
-
-/// Counts and times a call (or a streamed event) of `method`, as REST counts its requests.
-fn counted<T>(method: &str, started: Instant, result: Result<T, ServiceError>) -> Result<T, ServiceError> {
-    let (status, code) = match &result {
-        Ok(_) => (200, tonic::Code::Ok),
-        Err(e) => (e.status().0.as_u16(), e.grpc_code()),
-    };
-    metrics::observe_request(status);
-    metrics::observe_rpc(method, code, started.elapsed());
-    result
-}
-
-/// One call being answered: its method (for the metrics), its tenant, when it began.
-struct Call {
-    method: &'static str,
-    tenant: Tenant,
-    started: Instant,
-}
-
-impl Grpc {
-    /// The call of `method`, for the tenant [`authenticated`] found.
-    fn call<T>(&self, method: &'static str, request: &Request<T>) -> Result<Call, Status> {
-        let tenant = request
-            .extensions()
-            .get::<Tenant>()
-            .cloned()
-            .ok_or_else(|| Status::unauthenticated("no tenant"))?;
-        Ok(Call { method, tenant, started: Instant::now() })
-    }
-}
-
-/// The Allocator's methods, from the proto's own descriptor (for the metrics' labels: a name
-/// a client sends is one of them, or "_OTHER").
-fn method_label(name: &str) -> &str {
-    static METHODS: std::sync::LazyLock<Vec<String>> = std::sync::LazyLock::new(|| {
-        let set =
-            <prost_types::FileDescriptorSet as prost::Message>::decode(pb::DESCRIPTOR).unwrap_or_default();
-        let services = set.file.into_iter().flat_map(|f| f.service);
-        services.flat_map(|s| s.method).filter_map(|m| m.name).collect()
-    });
-    METHODS.iter().find(|m| *m == name).map_or("_OTHER", |m| m.as_str())
-}
-
-/// Every Allocator call names its tenant by its key (`authorization: Bearer KEY` metadata),
-/// checked before its message is read: without a key, or with an unknown one, the call is
-/// UNAUTHENTICATED (counted as its answer). Health and reflection stay open, as /healthz is.
-async fn authenticated(
-    axum::extract::State(app): axum::extract::State<Arc<App>>,
-    mut req: axum::extract::Request,
-    next: axum::middleware::Next,
-) -> axum::response::Response {
-    let Some(method) = req.uri().path().strip_prefix("/mrta.v1.Allocator/").map(method_label) else {
-        return next.run(req).await;
-    };
-    let key = req.headers().get("authorization").and_then(|v| v.to_str().ok());
-    match app.auth.authenticate(key) {
-        Ok(tenant) => {
-            req.extensions_mut().insert(tenant);
-            next.run(req).await
-        }
-        Err(e) => {
-            let refused = counted::<()>(method, Instant::now(), Err(e));
-            Status::from(refused.unwrap_err()).into_http::<axum::body::Body>()
-        }
-    }
-}
-
-impl Call {
-    /// The call's work through [`crate::Exec::answer`]: a slot of limits.concurrency shared
-    /// with REST, or RESOURCE_EXHAUSTED at once; then the work within
-    /// limits.request_timeout_ms (DEADLINE_EXCEEDED past it); counted.
-    async fn answer<T>(
-        &self,
-        app: &App,
-        work: impl Future<Output = Result<T, ServiceError>>,
-    ) -> Result<T, ServiceError> {
-        counted(self.method, self.started, app.exec.answer(work).await)
     }
 }
 
@@ -296,7 +220,9 @@ impl Allocator for Grpc {
         let mut inbound = request.into_inner();
         let (tx, rx) = tokio::sync::mpsc::channel(64);
         let mut stopping = self.stopping.clone();
-        tokio::spawn(async move {
+        // each event's spans (the event, its decisions) are children of the stream's
+        let stream_span = tracing::Span::current();
+        let feed = async move {
             loop {
                 // on shutdown the stream ends after the event in hand is answered, so a client
                 // knows to re-send the rest (with their ids) to another replica
@@ -353,7 +279,8 @@ impl Allocator for Grpc {
                     break;
                 }
             }
-        });
+        };
+        tokio::spawn(tracing::Instrument::instrument(feed, stream_span));
         Ok(Response::new(Box::pin(tokio_stream::wrappers::ReceiverStream::new(rx))))
     }
 }
@@ -361,30 +288,6 @@ impl Allocator for Grpc {
 /// The Allocator service, gRPC health and reflection (v1 and v1alpha: older clients such as
 /// grpcio-reflection and grpcurl speak only v1alpha), as one router. Health says SERVING
 /// exactly when `/readyz` says 200, and follows it.
-/// One span per call, as REST's; a failure is logged (at ERROR) only for the codes REST answers
-/// with a 5xx: a client's own mistakes are not the server's errors.
-fn trace_layer() -> tower_http::trace::TraceLayer<
-    tower_http::classify::SharedClassifier<tower_http::classify::GrpcErrorsAsFailures>,
-> {
-    use tower_http::classify::{GrpcCode as C, GrpcErrorsAsFailures, SharedClassifier};
-    let clients_own = [
-        C::Cancelled,
-        C::InvalidArgument,
-        C::NotFound,
-        C::AlreadyExists,
-        C::PermissionDenied,
-        C::FailedPrecondition,
-        C::Aborted,
-        C::OutOfRange,
-        C::Unimplemented,
-        C::Unauthenticated,
-    ];
-    let classifier =
-        clients_own.into_iter().fold(GrpcErrorsAsFailures::new(), |c, code| c.with_success(code));
-    tower_http::trace::TraceLayer::new(SharedClassifier::new(classifier))
-        .make_span_with(crate::http::request_span())
-}
-
 pub async fn router(
     app: Arc<App>,
     stopping: tokio::sync::watch::Receiver<bool>,

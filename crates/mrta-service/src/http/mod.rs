@@ -79,18 +79,29 @@ pub fn router(app: Arc<App>) -> Router {
         .layer(axum::extract::DefaultBodyLimit::max(limits.body_bytes))
         .layer(middleware::from_fn(method_not_allowed))
         .layer(middleware::from_fn(count_requests))
-        .layer(tower_http::trace::TraceLayer::new_for_http().make_span_with(request_span()))
+        .layer(tower_http::trace::TraceLayer::new_for_http().make_span_with(request_span))
         .with_state(app)
 }
 
-/// One span per request at `info`, so it is exported with the rest (tower-http's default is
-/// `debug`).
-pub(crate) fn request_span() -> tower_http::trace::DefaultMakeSpan {
-    tower_http::trace::DefaultMakeSpan::new().level(tracing::Level::INFO)
+/// One SERVER span per request at `info` (so it is exported with the rest), continuing the
+/// client's trace when it sends a `traceparent`; named `METHOD /route/template` once routed
+/// ([`count_requests`]), never by the raw path, which carries session ids.
+fn request_span<B>(req: &axum::http::Request<B>) -> tracing::Span {
+    let method = req.method().as_str();
+    let span = tracing::info_span!(
+        "request",
+        otel.name = method,
+        otel.kind = "server",
+        http.request.method = method,
+        http.route = tracing::field::Empty,
+        http.response.status_code = tracing::field::Empty,
+    );
+    crate::telemetry::continue_trace(&span, req.headers());
+    span
 }
 
 /// Counts and times each request by its method, route template and status (a request that
-/// matched no route has none: no client's path becomes a label).
+/// matched no route has none: no client's path becomes a label), and names its span so.
 async fn count_requests(req: Request, next: Next) -> Response {
     let (method, started) = (req.method().clone(), std::time::Instant::now());
     let response = next.run(req).await;
@@ -98,6 +109,13 @@ async fn count_requests(req: Request, next: Next) -> Response {
     metrics::observe_request(status);
     let route = response.extensions().get::<MatchedPath>().map_or("", |r| r.as_str());
     metrics::observe_http(method.as_str(), route, status, started.elapsed());
+    // the request's span (this runs inside it) gets its name and status
+    let span = tracing::Span::current();
+    span.record("http.response.status_code", status);
+    if !route.is_empty() {
+        span.record("http.route", route);
+        crate::telemetry::rename(&span, format!("{method} {route}"));
+    }
     response
 }
 
