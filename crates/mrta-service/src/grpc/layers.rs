@@ -8,14 +8,14 @@ use std::time::Instant;
 use tonic::{Request, Status};
 
 use super::Grpc;
+use crate::proto as pb;
+use crate::{App, ServiceError, Tenant, metrics};
 
 type MakeSpan = fn(&axum::http::Request<axum::body::Body>) -> tracing::Span;
 type TraceLayer = tower_http::trace::TraceLayer<
     tower_http::classify::SharedClassifier<tower_http::classify::GrpcErrorsAsFailures>,
     MakeSpan,
 >;
-use crate::proto as pb;
-use crate::{App, ServiceError, Tenant, metrics};
 
 /// Counts and times a call (or a streamed event) of `method`, as REST counts its requests.
 pub(super) fn counted<T>(
