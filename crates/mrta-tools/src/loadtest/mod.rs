@@ -75,20 +75,22 @@ impl Progress {
 }
 
 /// The bundled maps (`maps/`), by id, for `--map ID`: the same files a server serves by default.
+const BUNDLED_MAPS: [(&str, &str); 5] = [
+    ("city-100-b12", include_str!("../../../../maps/city-100-b12.map")),
+    ("maze-100-c10", include_str!("../../../../maps/maze-100-c10.map")),
+    ("random-100-d20", include_str!("../../../../maps/random-100-d20.map")),
+    ("rooms-100-r8", include_str!("../../../../maps/rooms-100-r8.map")),
+    ("warehouse-100-s10", include_str!("../../../../maps/warehouse-100-s10.map")),
+];
+
+/// The text of the bundled map `id`.
 pub fn bundled_map(id: &str) -> Option<&'static str> {
-    const MAPS: [(&str, &str); 5] = [
-        ("city-100-b12", include_str!("../../../../maps/city-100-b12.map")),
-        ("maze-100-c10", include_str!("../../../../maps/maze-100-c10.map")),
-        ("random-100-d20", include_str!("../../../../maps/random-100-d20.map")),
-        ("rooms-100-r8", include_str!("../../../../maps/rooms-100-r8.map")),
-        ("warehouse-100-s10", include_str!("../../../../maps/warehouse-100-s10.map")),
-    ];
-    MAPS.iter().find(|(m, _)| *m == id).map(|(_, text)| *text)
+    BUNDLED_MAPS.iter().find(|(m, _)| *m == id).map(|(_, text)| *text)
 }
 
 /// The ids [`bundled_map`] knows.
 pub fn bundled_map_ids() -> impl Iterator<Item = &'static str> {
-    ["city-100-b12", "maze-100-c10", "random-100-d20", "rooms-100-r8", "warehouse-100-s10"].into_iter()
+    BUNDLED_MAPS.iter().map(|(id, _)| *id)
 }
 
 /// The id of `robot`'s idle report at `time`: unique in a session.
