@@ -333,16 +333,23 @@ paths:
       description: |
         A `text/event-stream` that stays open. Each message has an `event:` name and JSON `data:`:
         `hello` `{session, seq}` first (the number of the last event the session accepted);
-        `change` `{seq, event, assignments}` for each event accepted from then on (its SSE `id`
-        is `seq`; a retried event is not a change); `resync` `{reason}` when the viewer missed
-        changes (it fell behind limits.watch_buffer, reconnected with an older `Last-Event-ID`,
-        or another replica accepted events, seen within 5 s): read the session again; `gone`
+        then, with `history=N`, the session's last N changes from its log, and with
+        `Last-Event-ID`, the changes after it; then a `change` `{seq, event, assignments}` for
+        each event accepted from then on (its SSE `id` is `seq`; a retried event is not a
+        change); `resync` `{reason}` when the viewer missed changes (it fell behind
+        limits.watch_buffer, reconnected more than 200 changes behind, or without a store, or
+        another replica accepted events, seen within 5 s): read the session again; `gone`
         when the session is deleted or expires and `closing` when the server shuts down or the
         stream's time is up (limits.watch_lifetime_s, an hour: reconnect with Last-Event-ID), after
         which the stream ends. A slow viewer never slows the session. At most limits.viewers
         streams are open at once (past it, 503 with Retry-After).
       parameters:
         - {name: id, in: path, required: true, schema: {type: string}}
+        - name: history
+          in: query
+          required: false
+          description: How many of the session's latest changes to send after the hello (from the store; none with `--store memory`)
+          schema: {type: integer, minimum: 0, maximum: 200, default: 0}
         - name: Last-Event-ID
           in: header
           required: false

@@ -161,7 +161,7 @@ async fn a_grpc_only_controller_manages_maps_and_sessions_as_rest_does() {
     assert_ne!(refused.code(), Code::Ok);
 
     // watching it: hello, then each accepted event, then gone when it is deleted
-    let watch = pb::WatchRequest { session_id: created.id.clone(), last_seq: None };
+    let watch = pb::WatchRequest { session_id: created.id.clone(), last_seq: None, history: 0 };
     let mut changes = client.watch(watch).await.unwrap().into_inner();
     use pb::session_change::Kind;
     let Some(Kind::Hello(hello)) = next(&mut changes).await.unwrap().kind else { panic!("hello first") };
@@ -181,7 +181,7 @@ async fn a_grpc_only_controller_manages_maps_and_sessions_as_rest_does() {
     assert_eq!((idle.robot.as_str(), idle.time), (robot.as_str(), 30.0));
     assert_eq!(change.assignments.len(), reply.assignments.len());
     // a watcher that saw nothing since seq 0 is told to resync
-    let behind = pb::WatchRequest { session_id: created.id.clone(), last_seq: Some(0) };
+    let behind = pb::WatchRequest { session_id: created.id.clone(), last_seq: Some(0), history: 0 };
     let mut late = client.watch(behind).await.unwrap().into_inner();
     assert!(matches!(next(&mut late).await.unwrap().kind, Some(Kind::Hello(_))));
     assert!(matches!(next(&mut late).await.unwrap().kind, Some(Kind::Resync(_))));
@@ -193,6 +193,6 @@ async fn a_grpc_only_controller_manages_maps_and_sessions_as_rest_does() {
     assert_eq!(missing.code(), Code::NotFound);
     assert_eq!(s.get(&format!("/v1/sessions/{}", created.id)).status, 404);
     assert!(client.list_sessions(pb::ListSessionsRequest {}).await.unwrap().into_inner().sessions.is_empty());
-    let unknown = pb::WatchRequest { session_id: "s-none".into(), last_seq: None };
+    let unknown = pb::WatchRequest { session_id: "s-none".into(), last_seq: None, history: 0 };
     assert_eq!(client.watch(unknown).await.unwrap_err().code(), Code::NotFound);
 }

@@ -30,9 +30,18 @@ pub struct Watch {
 
 impl Watch {
     pub fn open(base: &str, id: &str, headers: &[(&str, &str)]) -> Self {
+        Self::connect(base, &format!("/v1/sessions/{id}/watch"), headers)
+    }
+
+    /// A stream that starts with the session's last `n` changes (`?history=n`).
+    pub fn history(base: &str, id: &str, n: u64) -> Self {
+        Self::connect(base, &format!("/v1/sessions/{id}/watch?history={n}"), &[])
+    }
+
+    fn connect(base: &str, path: &str, headers: &[(&str, &str)]) -> Self {
         let addr = base.strip_prefix("http://").unwrap();
         let mut socket = TcpStream::connect(addr).unwrap();
-        let mut request = format!("GET /v1/sessions/{id}/watch HTTP/1.1\r\nHost: {addr}\r\n");
+        let mut request = format!("GET {path} HTTP/1.1\r\nHost: {addr}\r\n");
         for (k, v) in headers {
             request += &format!("{k}: {v}\r\n");
         }
@@ -240,4 +249,94 @@ fn a_stream_ends_when_its_time_is_up_and_a_reconnect_goes_on() {
     let again = Watch::open(&s.base, &id, &[("Last-Event-ID", "0")]);
     assert_eq!(again.next().data["seq"], 1);
     assert_eq!(again.next().event, "resync");
+}
+
+/// `n` new tasks posted to session `id`, one event each (task_added at time 1).
+fn add_tasks(s: &Server, id: &str, n: usize, from: usize) {
+    for k in from..from + n {
+        let added = json!({"type": "task_added", "time": 1.0,
+            "task": {"id": format!("extra-{k}"), "cell": [1, 1], "workload": 5.0, "payload": 0, "deadline": 900.0}});
+        let reply = s.post(&format!("/v1/sessions/{id}/events"), &added);
+        assert_eq!(reply.status, 200, "{:?}", reply.body);
+    }
+}
+
+/// The changes a stream sends after its hello, until it has sent `n`.
+fn changes(watch: &Watch, n: usize) -> Vec<u64> {
+    (0..n)
+        .map(|_| {
+            let m = watch.next();
+            assert_eq!(m.event, "change", "{m:?}");
+            assert_eq!(m.id.as_deref(), Some(m.data["seq"].to_string().as_str()));
+            m.data["seq"].as_u64().unwrap()
+        })
+        .collect()
+}
+
+#[test]
+fn with_a_store_a_viewer_gets_its_history_and_what_it_missed_across_a_restart() {
+    let dir = tempfile::tempdir().unwrap();
+    let store = crate::store::sqlite(dir.path());
+    let s = spawn(|c| c.store = store.clone());
+    let (id, _) = session(&s, 9);
+    add_tasks(&s, &id, 5, 0);
+    // the last 3 of the log, then live ones
+    let watch = Watch::history(&s.base, &id, 3);
+    assert_eq!(watch.next().data["seq"], 5);
+    assert_eq!(changes(&watch, 3), [3, 4, 5]);
+    add_tasks(&s, &id, 1, 5);
+    let live = watch.next().data;
+    assert_eq!((&live["seq"], &live["event"]["task"]["id"]), (&json!(6), &json!("extra-5")));
+    let all = Watch::history(&s.base, &id, 200);
+    all.next();
+    let sent: Vec<Sent> = (0..6).map(|_| all.next()).collect();
+    assert_eq!(sent[5].data, live, "the log's change is the one sent live");
+    for bad in ["201", "-1", "some"] {
+        let refused = s.get(&format!("/v1/sessions/{id}/watch?history={bad}"));
+        assert_eq!((refused.status, error_of(&refused).1), (400, Some("history")), "{:?}", refused.body);
+    }
+    drop((watch, all));
+    s.shutdown();
+
+    // restarted on the same store: the history is still there, and a viewer reconnecting
+    // behind gets what it missed instead of a resync
+    let s = spawn(|c| c.store = store.clone());
+    let watch = Watch::history(&s.base, &id, 2);
+    assert_eq!(watch.next().data["seq"], 6);
+    assert_eq!(changes(&watch, 2), [5, 6]);
+    grpc_history(&s, &id);
+    let behind = Watch::open(&s.base, &id, &[("Last-Event-ID", "4")]);
+    assert_eq!(behind.next().event, "hello");
+    let replayed: Vec<Sent> = (0..2).map(|_| behind.next()).collect();
+    assert_eq!(replayed[1].data, live, "replayed as it was sent live");
+    assert_eq!(replayed[0].data["seq"], 5);
+    // further behind than 200 changes: read the session again
+    add_tasks(&s, &id, 200, 6);
+    let far = Watch::open(&s.base, &id, &[("Last-Event-ID", "5")]);
+    assert_eq!(far.next().data["seq"], 206);
+    assert_eq!(far.next().event, "resync");
+    let near = Watch::open(&s.base, &id, &[("Last-Event-ID", "6")]);
+    near.next();
+    assert_eq!(changes(&near, 200), (7..=206).collect::<Vec<u64>>());
+}
+
+/// gRPC's `Watch` sends the same history (session `id` has 6 changes).
+fn grpc_history(s: &Server, id: &str) {
+    use mrta_service::proto::{self as pb, session_change::Kind};
+    let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();
+    rt.block_on(async {
+        let mut client = pb::allocator_client::AllocatorClient::connect(s.grpc.clone()).await.unwrap();
+        let asked = pb::WatchRequest { session_id: id.to_string(), last_seq: None, history: 2 };
+        let mut stream = client.watch(asked).await.unwrap().into_inner();
+        let mut kinds = vec![];
+        for _ in 0..3 {
+            kinds.push(stream.message().await.unwrap().unwrap().kind.unwrap());
+        }
+        let [Kind::Hello(hello), Kind::Change(a), Kind::Change(b)] = &kinds[..] else { panic!("{kinds:?}") };
+        assert_eq!((hello.seq, a.seq, b.seq), (6, 5, 6));
+        let too_much = pb::WatchRequest { session_id: id.to_string(), last_seq: None, history: 201 };
+        let refused = client.watch(too_much).await.unwrap_err();
+        assert_eq!(refused.code(), tonic::Code::InvalidArgument, "{refused:?}");
+        assert!(refused.message().contains("history"), "{refused:?}");
+    });
 }

@@ -19,9 +19,9 @@ mod tls;
 pub use config::{DEFAULT_STORE, Limits, MAX_BATCH, MAX_BATCH_DELAY_US, MetricsAccess, ServiceConfig};
 pub use core::auth;
 pub use core::{
-    App, Auth, Change, DEFAULT_POLICY, Exec, InstanceRequest, KeyRing, MapEntry, MapRegistry, MapUsage,
-    MemoryBudget, MemoryBytes, MemoryConfig, Note, QuotaConfig, Quotas, Served, SessionCreated, Tenant,
-    TenantQuota, Watchers, Weighed, Work, footprint,
+    App, Auth, Change, DEFAULT_POLICY, Exec, HISTORY_MAX, InstanceRequest, KeyRing, MapEntry, MapRegistry,
+    MapUsage, MemoryBudget, MemoryBytes, MemoryConfig, Note, QuotaConfig, Quotas, Served, SessionCreated,
+    Since, Tenant, TenantQuota, Watchers, Weighed, Work, footprint,
 };
 pub use error::ServiceError;
 pub use http::{ROUTES, UI_ROUTES, router};

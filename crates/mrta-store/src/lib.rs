@@ -262,17 +262,22 @@ impl Store {
         .fetch_all(&self.pool)
         .await?;
         // in order, as written: restoring checks the numbering (`Session::restore`)
-        let mut log = Vec::with_capacity(rows.len());
-        for row in &rows {
-            log.push(LogEntry {
-                seq: row.try_get::<i64, _>(0)? as u64,
-                event_id: row.try_get(1)?,
-                event: parse::<StoredEvent>(&row.try_get::<String, _>(2)?, "event")?.into(),
-                map_revision: parse_revision(&row.try_get::<String, _>(3)?).map_err(StoreError::Corrupt)?,
-                reply: reply(parse(&row.try_get::<String, _>(4)?, "reply")?),
-            });
-        }
-        Ok(Some((start, log)))
+        Ok(Some((start, rows.iter().map(log_entry).collect::<Result<_, _>>()?)))
+    }
+
+    /// Session `id`'s events numbered `after + 1` to `upto`, in order: what a viewer missed, or
+    /// the history it asked for.
+    pub async fn events_between(&self, id: &str, after: u64, upto: u64) -> Result<Vec<LogEntry>, StoreError> {
+        let rows = sqlx::query(
+            "SELECT seq, event_id, event, map_revision, reply FROM events \
+             WHERE session_id = $1 AND seq > $2 AND seq <= $3 ORDER BY seq",
+        )
+        .bind(id)
+        .bind(after as i64)
+        .bind(upto as i64)
+        .fetch_all(&self.pool)
+        .await?;
+        rows.iter().map(log_entry).collect()
     }
 
     /// Appends `e` to session `id`'s log, if `e.seq` and its event id are still free; on disk
@@ -339,6 +344,17 @@ fn map_record(row: &AnyRow) -> Result<MapRecord, StoreError> {
         revision: parse_revision(&row.try_get::<String, _>(1)?).map_err(StoreError::Corrupt)?,
         source: row.try_get(2)?,
         grid: row.try_get(3)?,
+    })
+}
+
+/// A row of `seq, event_id, event, map_revision, reply` from `events`.
+fn log_entry(row: &AnyRow) -> Result<LogEntry, StoreError> {
+    Ok(LogEntry {
+        seq: row.try_get::<i64, _>(0)? as u64,
+        event_id: row.try_get(1)?,
+        event: parse::<StoredEvent>(&row.try_get::<String, _>(2)?, "event")?.into(),
+        map_revision: parse_revision(&row.try_get::<String, _>(3)?).map_err(StoreError::Corrupt)?,
+        reply: reply(parse(&row.try_get::<String, _>(4)?, "reply")?),
     })
 }
 

@@ -10,7 +10,7 @@ use mrta_core::policy::{Budget, SearchReport};
 use mrta_core::problem::InstanceSpec;
 use mrta_core::sim::Schedule;
 
-use super::{Answered, App, MapEntry, Note, SessionCreated, Tenant, Weighed, Work};
+use super::{Answered, App, HISTORY_MAX, MapEntry, Note, SessionCreated, Since, Tenant, Weighed, Work};
 use crate::ServiceError;
 use crate::api::v1::views::{Routes, SessionMap, SessionSummary, SessionView};
 
@@ -137,18 +137,22 @@ pub async fn session_map(app: &Arc<App>, tenant: Tenant, id: String) -> Result<S
     on(app, Work::Decision, move |app| app.session_map(&tenant, &id)).await
 }
 
-/// Session `id`'s changes for a viewer that last saw change `resumed` ([`Note`]s).
+/// Session `id`'s changes for a viewer, from `since` on ([`Note`]s).
 pub async fn watch(
     app: &Arc<App>,
     tenant: Tenant,
     id: String,
-    resumed: Option<u64>,
+    since: Since,
 ) -> Result<tokio::sync::mpsc::Receiver<Note>> {
+    if since.history > HISTORY_MAX {
+        let message = format!("must be 0 to {HISTORY_MAX}, not {}", since.history);
+        return Err(ServiceError::invalid("history", message));
+    }
     let viewer = {
         let (tenant, id) = (tenant.clone(), id.clone());
         on(app, Work::Decision, move |app| app.watch(&tenant, &id)).await?
     };
-    Ok(super::follow::start(app.clone(), (tenant, id), viewer, resumed))
+    Ok(super::follow::start(app.clone(), (tenant, id), viewer, since))
 }
 
 /// The number of session `id`'s last accepted event.

@@ -28,7 +28,7 @@ pub use budget::{MemoryBudget, MemoryBytes, MemoryConfig, footprint};
 use durable::Durable;
 pub use events::Answered;
 pub use exec::{Exec, Work};
-pub use follow::Note;
+pub use follow::{HISTORY_MAX, Note, Since};
 pub use maps::{MapEntry, MapRegistry};
 use mrta_core::fleet::Assignment;
 pub use quota::{MapUsage, QuotaConfig, Quotas, TenantQuota};

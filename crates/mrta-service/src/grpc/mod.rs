@@ -203,7 +203,8 @@ impl Allocator for Grpc {
         let tenant = call.tenant.clone();
         let r = request.into_inner();
         let id = r.session_id.clone();
-        let notes = call.answer(&self.app, calls::watch(&self.app, tenant, r.session_id, r.last_seq)).await?;
+        let since = crate::Since { seen: r.last_seq, history: r.history.into() };
+        let notes = call.answer(&self.app, calls::watch(&self.app, tenant, r.session_id, since)).await?;
         let changes = tokio_stream::wrappers::ReceiverStream::new(notes)
             .map(move |note| Ok(crate::api::v1::grpc::session_change(&id, note)));
         Ok(Response::new(Box::pin(changes)))
