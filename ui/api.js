@@ -7,6 +7,14 @@ const KEY = "mrta.api-key";
 /** The server wants a key (401), or a better one. */
 export class Unauthorized extends Error {}
 
+/** The server refused a request (a 4xx or 5xx): its status and its error's code and field. */
+export class Refused extends Error {
+  constructor(path, status, error) {
+    super(error?.message ?? `${path}: HTTP ${status}`);
+    Object.assign(this, { status, code: error?.code ?? null, field: error?.field ?? null });
+  }
+}
+
 function headers(accept) {
   const h = { Accept: accept };
   const key = sessionStorage.getItem(KEY);
@@ -14,13 +22,28 @@ function headers(accept) {
   return h;
 }
 
-/** GET `path` as JSON; a 4xx or 5xx is thrown with the server's own message. */
+/** GET `path` as JSON; a 4xx or 5xx is thrown ([`Refused`]) with the server's own message. */
 export async function api(path) {
-  const r = await fetch(path, { headers: headers("application/json"), cache: "no-store" });
+  return answer(path, await fetch(path, { headers: headers("application/json"), cache: "no-store" }));
+}
+
+/** POSTs `body` as JSON to `path`; the answer as `api` reads it. */
+export async function post(path, body) {
+  const h = { ...headers("application/json"), "Content-Type": "application/json" };
+  return answer(path, await fetch(path, { method: "POST", headers: h, body: JSON.stringify(body), cache: "no-store" }));
+}
+
+async function answer(path, r) {
   if (r.status === 401) throw new Unauthorized(path);
   const body = await r.json().catch(() => null);
-  if (!r.ok) throw new Error(body?.error?.message ?? `${path}: HTTP ${r.status}`);
+  if (!r.ok) throw new Refused(path, r.status, body?.error);
   return body;
+}
+
+/** A fresh id for an event, so that a retried request is applied once. */
+export function eventId() {
+  const bytes = crypto.getRandomValues(new Uint8Array(12));
+  return `ui-${[...bytes].map((b) => b.toString(16).padStart(2, "0")).join("")}`;
 }
 
 /** Runs `load`; when the server asks for a key, asks the user and runs it again. */
@@ -78,9 +101,7 @@ export async function follow(path, lastId, onMessage, signal) {
   if (r.status === 401) throw new Unauthorized(path);
   if (!r.ok) {
     const body = await r.json().catch(() => null);
-    const e = new Error(body?.error?.message ?? `${path}: HTTP ${r.status}`);
-    e.status = r.status;
-    throw e;
+    throw new Refused(path, r.status, body?.error);
   }
   const reader = r.body.pipeThrough(new TextDecoderStream()).getReader();
   let buffer = "";

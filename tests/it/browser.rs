@@ -19,7 +19,7 @@ use tokio_stream::StreamExt;
 use crate::helpers::{Server, instance, mrta, skipped, spawn, stderr, with};
 
 /// The Chromium to drive: `MRTA_CHROMIUM`, else Debian's.
-fn chromium_path() -> Option<PathBuf> {
+pub fn chromium_path() -> Option<PathBuf> {
     let path = std::env::var_os("MRTA_CHROMIUM").map_or(PathBuf::from("/usr/bin/chromium"), PathBuf::from);
     if path.exists() {
         Some(path)
@@ -119,7 +119,7 @@ async fn ids(page: &Page, selector: &str, attr: &str) -> Vec<String> {
 }
 
 /// A 7-robot / 100-task session (edf) and its state.
-fn session(s: &Server, seed: u64) -> (String, Value) {
+pub fn session(s: &Server, seed: u64) -> (String, Value) {
     let (body, _) = instance("maze-100-c10", 7, 100, seed);
     let created = s.post("/v1/sessions", &with(body, "policy", json!("edf")));
     assert_eq!(created.status, 201, "{:?}", created.body);
@@ -127,7 +127,18 @@ fn session(s: &Server, seed: u64) -> (String, Value) {
     (id, created.body)
 }
 
-fn runtime() -> tokio::runtime::Runtime {
+/// The first `n` robots to finish their first tasks report idle then, in order.
+pub fn first_idle(s: &Server, id: &str, created: &Value, n: usize) {
+    let mut first: Vec<&Value> =
+        created["assignments"].as_array().unwrap().iter().filter(|a| a["task"].is_string()).collect();
+    first.sort_by(|a, b| a["finish"].as_f64().partial_cmp(&b["finish"].as_f64()).unwrap());
+    for a in first.iter().take(n) {
+        let idle = json!({"type": "idle", "robot": a["robot"], "time": a["finish"]});
+        assert_eq!(s.post(&format!("/v1/sessions/{id}/events"), &idle).status, 200);
+    }
+}
+
+pub fn runtime() -> tokio::runtime::Runtime {
     tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap()
 }
 
@@ -235,28 +246,35 @@ fn with_keys_the_page_asks_for_the_key_and_never_puts_it_in_a_url() {
     });
 }
 
-/// The screenshot in the README: a 7/100 session a few events in. Written to
+/// The screenshot in the README: a 7/100 session a few events in (on SQLite, so the page
+/// lists them from the store), one task picked. Written to
 /// target/tmp/operator-view.png; with MRTA_SCREENSHOT_OUT set, there too (the README's copy is
 /// made with `MRTA_SCREENSHOT_OUT=docs/figures/operator-view.png`).
 #[test]
 fn a_screenshot_of_a_seven_robot_session() {
     let Some(path) = chromium_path() else { return };
-    let s = spawn(|_| {});
+    let dir = tempfile::tempdir().unwrap();
+    let s = spawn(|c| c.store = crate::store::sqlite(dir.path()));
     let (id, created) = session(&s, 23);
     // a few robots report idle, so the page has history, routes and a live forecast
-    let mut first: Vec<&Value> =
-        created["assignments"].as_array().unwrap().iter().filter(|a| a["task"].is_string()).collect();
-    first.sort_by(|a, b| a["finish"].as_f64().partial_cmp(&b["finish"].as_f64()).unwrap());
-    for a in first.iter().take(4) {
-        let idle = json!({"type": "idle", "robot": a["robot"], "time": a["finish"]});
-        assert_eq!(s.post(&format!("/v1/sessions/{id}/events"), &idle).status, 200);
-    }
+    first_idle(&s, &id, &created, 4);
     let png = runtime().block_on(async {
         let chromium = Chromium::launch(path, (1400, 1000)).await;
         let page = chromium.open(&format!("{}/ui/sessions/{id}", s.base)).await;
         wait_for(&page, "document.body.dataset.seq == 4", Duration::from_secs(20)).await;
+        wait_for(&page, "document.getElementById('events').children.length == 4", Duration::from_secs(20))
+            .await;
         let cell = eval(&page, "document.querySelector('[data-task]').getAttribute('cx')").await;
         assert!(cell.is_string(), "tasks are drawn");
+        let pending =
+            eval(&page, "document.querySelector('[data-task][data-state=pending]').dataset.task").await;
+        page.find_element(&format!("[data-task=\"{}\"]", pending.as_str().unwrap()))
+            .await
+            .unwrap()
+            .click()
+            .await
+            .unwrap();
+        wait_for(&page, "!document.getElementById('task-actions').hidden", Duration::from_secs(20)).await;
         let png = page.screenshot(ScreenshotParams::builder().full_page(true).build()).await.unwrap();
         assert_eq!(chromium.errors(), Vec::<String>::new());
         png

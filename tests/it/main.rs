@@ -25,6 +25,7 @@ mod maps;
 mod metrics;
 mod onnx;
 mod openapi;
+mod page_actions;
 mod policies;
 mod process;
 mod readme;

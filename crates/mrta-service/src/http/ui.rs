@@ -18,11 +18,13 @@ const INDEX: &str = include_str!("../../../../ui/index.html");
 const SESSION: &str = include_str!("../../../../ui/session.html");
 
 /// The assets, by name, with their media types.
-const ASSETS: [(&str, &str, &str); 4] = [
+const ASSETS: [(&str, &str, &str); 6] = [
     ("mrta.css", "text/css; charset=utf-8", include_str!("../../../../ui/mrta.css")),
     ("api.js", "text/javascript; charset=utf-8", include_str!("../../../../ui/api.js")),
     ("list.js", "text/javascript; charset=utf-8", include_str!("../../../../ui/list.js")),
     ("session.js", "text/javascript; charset=utf-8", include_str!("../../../../ui/session.js")),
+    ("draw.js", "text/javascript; charset=utf-8", include_str!("../../../../ui/draw.js")),
+    ("actions.js", "text/javascript; charset=utf-8", include_str!("../../../../ui/actions.js")),
 ];
 
 pub fn routes<S: Clone + Send + Sync + 'static>() -> Router<S> {
