@@ -138,3 +138,38 @@ fn a_load_test_gates_ci_by_its_exit_code_and_runs_from_any_folder() {
     let (code, _, err) = run(&[&search[..], &["--expect-min-rate", "1"]].concat());
     assert_eq!(code, Some(0), "{err}");
 }
+
+#[test]
+fn a_grpc_load_test_deletes_each_session_it_is_done_with() {
+    // sessions of 3 tasks run out within the run, so each worker makes many; the tenant may
+    // hold 4 at once: each one kept would soon be refused
+    let s = spawn(|c| c.quotas.sessions = 4);
+    let o = mrta(&[
+        "loadtest",
+        "--http",
+        &s.base,
+        "--grpc",
+        &s.grpc,
+        "--policy",
+        "edf",
+        "--sessions",
+        "2",
+        "--robots",
+        "2",
+        "--tasks",
+        "3",
+        "--rate",
+        "200",
+        "--duration",
+        "2",
+        "--warmup",
+        "0.2",
+        "--json",
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{err}");
+    let report: Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert!(report["sessions_created"].as_u64().unwrap() > 8, "{report}");
+    assert_eq!(report["errors"], 0, "{report}");
+    assert_eq!(s.get("/v1/sessions").body["sessions"], serde_json::json!([]), "none left behind");
+}

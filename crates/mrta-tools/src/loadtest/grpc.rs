@@ -1,5 +1,7 @@
-//! The load test over gRPC: each worker creates sessions with `CreateSession` and drives each
-//! on its own bidirectional `Stream`, paced like the REST workers.
+//! The load test over gRPC: each worker creates sessions with `CreateSession`, drives each on
+//! its own bidirectional `Stream`, paced like the REST workers, and deletes it with
+//! `DeleteSession` when it is done (as the REST workers do: else a long run meets the
+//! tenant's session quota).
 
 use std::sync::Arc;
 use std::time::Instant;
@@ -54,6 +56,8 @@ async fn grpc_worker(
             Err(e) => {
                 t.fail(format!("create: {e}"));
                 k += step;
+                // refused: tried again on the worker's schedule, not at once
+                pacer.tick().await;
                 continue;
             }
         };
@@ -77,6 +81,7 @@ async fn grpc_worker(
             Ok(r) => r.into_inner(),
             Err(e) => {
                 t.fail(format!("stream: {e}"));
+                delete(&mut client, &mut t, &created.id, api_key.as_deref()).await;
                 continue;
             }
         };
@@ -114,8 +119,23 @@ async fn grpc_worker(
                 }
             }
         }
+        drop(tx);
+        delete(&mut client, &mut t, &created.id, api_key.as_deref()).await;
     }
     t
+}
+
+/// Deletes session `id`; a failure is counted.
+async fn delete(
+    client: &mut AllocatorClient<tonic::transport::Channel>,
+    t: &mut Tally,
+    id: &str,
+    key: Option<&str>,
+) {
+    let session = pb::SessionRef { session_id: id.to_string() };
+    if let Err(e) = client.delete_session(keyed(session, key)).await {
+        t.fail(format!("delete: {e}"));
+    }
 }
 
 /// The event workers over gRPC (`url` like http://127.0.0.1:50051); the map must be
