@@ -1,10 +1,11 @@
 #!/usr/bin/env bash
 # The cost of the request metrics and spans (docs/BENCHMARKS.md, issue 38): two builds of
 # `mrta serve` alternated on the same load, round by round (A B, then B A), each a fresh
-# `--store memory` server with the tenant's event quota raised, driven by one load-test client
+# `--store memory` server with the tenant's quotas raised (events, and sessions: a client
+# before 905ae12 leaves its gRPC sessions behind), driven by one load-test client
 # (CLIENT, the newer build's `mrta`). The rate is offered above what the machine answers, so
 # the events answered per second are the server's throughput; p50 and p99 come with it.
-# MRTA_BENCH_RATE (6000), MRTA_BENCH_POLICY (edf), MRTA_BENCH_TRANSPORTS ("rest grpc").
+# MRTA_BENCH_RATE (20000), MRTA_BENCH_POLICY (edf), MRTA_BENCH_TRANSPORTS ("rest grpc").
 # Usage: benches/observability.sh OLD-MRTA NEW-MRTA [ROUNDS] [SECONDS]   (release builds)
 set -u
 cd "$(dirname "$0")/.."
@@ -12,7 +13,7 @@ old=$1 new=$2 rounds=${3:-3} seconds=${4:-10}
 client=$new
 scratch=$(mktemp -d)
 trap 'rm -rf "$scratch"' EXIT
-printf '[quotas]\nevents_per_s = 1000000.0\nevents_burst = 1000000.0\n' > "$scratch/config.toml"
+printf "[quotas]\nsessions = 1000000\nevents_per_s = 1000000.0\nevents_burst = 1000000.0\n" > "$scratch/config.toml"
 printf 'round\ttransport\tbuild\tevents_per_s\tp50_ms\tp99_ms\terrors\n'
 one() { # BUILD-NAME BINARY TRANSPORT ROUND
   "$2" serve --http 127.0.0.1:18183 --grpc 127.0.0.1:15153 --store memory \
@@ -21,7 +22,7 @@ one() { # BUILD-NAME BINARY TRANSPORT ROUND
   until curl -sf localhost:18183/healthz >/dev/null; do sleep 0.2; done
   [ "$3" = grpc ] && grpc=(--grpc http://127.0.0.1:15153)
   "$client" loadtest --http http://127.0.0.1:18183 "${grpc[@]}" --sessions 50 \
-    --rate "${MRTA_BENCH_RATE:-6000}" --duration "$seconds" --warmup 3 \
+    --rate "${MRTA_BENCH_RATE:-20000}" --duration "$seconds" --warmup 3 \
     --policy "${MRTA_BENCH_POLICY:-edf}" --json > "$scratch/run.json" 2> "$scratch/run.err"
   python3 - "$4" "$3" "$1" "$scratch/run.json" <<'EOF'
 import json, sys
