@@ -79,11 +79,12 @@ export function actions(base, current, changed) {
       return label;
     });
     const list = $("robot-picks");
-    // kept while the dispatcher ticks boxes for this task: a redraw must not undo their clicks
-    if (list.dataset.for !== task.id || list.dataset.robots !== robots.join(" ")) {
+    // kept while the dispatcher ticks boxes: redrawn only when the task, the fleet or the
+    // task's constraints change (an event from anyone), never undoing their clicks otherwise
+    const key = JSON.stringify([task.id, robots, task.robots ?? null, task.priority ?? 1]);
+    if (list.dataset.key !== key) {
       list.replaceChildren(...boxes);
-      list.dataset.for = task.id;
-      list.dataset.robots = robots.join(" ");
+      list.dataset.key = key;
       $("priority").value = task.priority ?? 1;
     }
   }
