@@ -508,12 +508,12 @@ components:
       required: [name, kind]
       properties:
         name: {type: string}
-        kind: {type: string, enum: [heuristic, model, rollout]}
+        kind: {type: string, enum: [heuristic, model, rollout, plan]}
         payload_types: {type: integer}
         validation_success_rate: {type: number}
         options:
           type: object
-          description: "The options a name may add after a colon (rollout:KEY=VALUE,...), each with its default and help"
+          description: "The options a name may add after a colon (rollout:KEY=VALUE,..., plan:KEY=VALUE,...), each with its default and help"
           additionalProperties:
             type: object
             required: [help]

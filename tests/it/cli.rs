@@ -300,6 +300,8 @@ fn every_policy_the_service_offers_is_a_cli_policy() {
         if name == "rollout" {
             // its guide resolved to the bundled model that fits, every option spelled out
             assert_eq!(schedule.policy, "rollout:guide=e2an-payload,base=bigmrta,k=4");
+        } else if name == "plan" {
+            assert_eq!(schedule.policy, "plan:budget_ms=200,improve_ms=0", "every option spelled out");
         } else {
             assert_eq!(schedule.policy, name, "the schedule names the model from its card");
         }

@@ -298,7 +298,7 @@ fn a_model_published_while_running_is_offered_and_sessions_keep_theirs() {
             .map(|p| p["name"].as_str().unwrap().to_string())
             .collect()
     };
-    assert_eq!(names(&s), ["random", "edf", "nearest", "bigmrta", "rollout", "e2an-basic"]);
+    assert_eq!(names(&s), ["random", "edf", "nearest", "bigmrta", "rollout", "plan", "e2an-basic"]);
     let (body, local) = instance("maze-100-c10", 3, 15, 10);
     let created = s.post("/v1/sessions", &with(body.clone(), "policy", json!("e2an-basic")));
     assert_eq!(created.status, 201);

@@ -12,14 +12,15 @@ use std::time::SystemTime;
 
 use super::onnx::read_card;
 use super::{
-    Batching, Device, Heuristic, ModelError, OnnxModel, OnnxPolicy, Policy, ROLLOUT, Rollout, RolloutSpec,
+    Batching, Device, Heuristic, ModelError, OnnxModel, OnnxPolicy, PLAN, Plan, PlanSpec, Policy, ROLLOUT,
+    Rollout, RolloutSpec,
 };
 
 /// A policy as the catalog lists it.
 #[derive(Debug, Clone)]
 pub struct PolicyInfo {
     pub name: String,
-    /// "heuristic", "model" or "rollout".
+    /// "heuristic", "model", "rollout" or "plan".
     pub kind: &'static str,
     pub payload_types: Option<usize>,
     pub validation_success_rate: Option<f64>,
@@ -73,6 +74,12 @@ pub const PAYLOAD_MODEL: &str = "e2an-payload";
 fn rollout_spec(name: &str) -> Option<Result<RolloutSpec, CatalogError>> {
     let options = |message| CatalogError::Options { name: name.to_string(), message };
     RolloutSpec::parse(name).map(|spec| spec.map_err(options))
+}
+
+/// `Some` when `name` names the plan policy: its options, or the error naming what is wrong.
+fn plan_spec(name: &str) -> Option<Result<PlanSpec, CatalogError>> {
+    let options = |message| CatalogError::Options { name: name.to_string(), message };
+    PlanSpec::parse(name).map(|spec| spec.map_err(options))
 }
 
 fn heuristics() -> String {
@@ -184,6 +191,9 @@ impl Catalog {
         if let Some(h) = Heuristic::named(&name) {
             return Ok((name, h.build(seed)));
         }
+        if let Some(spec) = plan_spec(&name) {
+            return Ok((name, Box::new(Plan::new(spec?, seed))));
+        }
         if let Some(spec) = rollout_spec(&name) {
             let spec = spec?;
             let guide = spec.guide.clone().unwrap_or_else(|| self.guide_for(1));
@@ -218,6 +228,9 @@ impl Catalog {
     /// fits, else edf.
     pub fn choose(&self, name: Option<&str>, payload_types: usize) -> Result<String, CatalogError> {
         let trained = |name: &str| self.trained(name, payload_types);
+        if let Some(spec) = name.and_then(plan_spec) {
+            return Ok(spec?.name());
+        }
         if let Some(spec) = name.and_then(rollout_spec) {
             // the guide resolved as a policy of its own, and every option spelled out
             let mut spec = spec?;
@@ -247,7 +260,7 @@ impl Catalog {
     /// The offered policy name nearest to `name`, when it is near enough to be a typo of it.
     fn nearest(&self, name: &str) -> Option<String> {
         let names =
-            self.list().into_iter().map(|p| p.name).chain(std::iter::once(super::ROLLOUT.to_string()));
+            self.list().into_iter().map(|p| p.name).chain([super::ROLLOUT.to_string(), PLAN.to_string()]);
         let (d, best) = names.map(|n| (edits(name, &n), n)).min()?;
         (d > 0 && d <= (name.chars().count() / 3).max(2)).then_some(best)
     }
@@ -274,6 +287,17 @@ impl Catalog {
                 "base": {"default": defaults.base.as_str(), "help": "edf, nearest or bigmrta: plays each simulated episode to its end"},
                 "k": {"default": defaults.k, "help": "candidates per decision, the base policy's choice included"},
                 "budget_ms": {"default": null, "help": "milliseconds one decision may take before it tries no further candidate; the base policy's choice is always tried (default: no limit but k)"},
+            })),
+        });
+        let plan = PlanSpec::default();
+        out.push(PolicyInfo {
+            name: PLAN.into(),
+            kind: "plan",
+            payload_types: None,
+            validation_success_rate: None,
+            options: Some(serde_json::json!({
+                "budget_ms": {"default": plan.budget_ms, "help": "milliseconds the first search may take (a session's creation, or its first decision after a restore): episodes of edf, nearest and bigmrta from the state, then local search on the best"},
+                "improve_ms": {"default": plan.improve_ms, "help": "milliseconds of local search on the plan before each later decision (0: none)"},
             })),
         });
         let mut files: Vec<PathBuf> =

@@ -33,9 +33,10 @@ struct Sequences {
 }
 
 impl Sequences {
-    /// Scores `robots` by replaying them; None if one robot cannot do one of its tasks.
-    fn scored(instance: &Instance, robots: Vec<Vec<usize>>) -> Option<Self> {
-        let mut state = SimState::new(instance);
+    /// Scores `robots` by replaying them after `base` (each robot goes on from where it is
+    /// there); None if one robot cannot do one of its tasks.
+    fn scored(base: &SimState<'_>, robots: Vec<Vec<usize>>) -> Option<Self> {
+        let mut state = base.clone();
         let mut late = Vec::new();
         for (r, tasks) in robots.iter().enumerate() {
             for &t in tasks {
@@ -68,26 +69,46 @@ pub fn improve(
     deadline: Instant,
     seed: u64,
 ) -> (Option<Schedule>, LocalSearchStats) {
-    let mut stats = LocalSearchStats::default();
     let index: std::collections::HashMap<&str, usize> =
         instance.tasks.iter().enumerate().map(|(i, t)| (t.id.as_str(), i)).collect();
     let robots: Vec<Vec<usize>> =
         start.robots.iter().map(|p| p.visits.iter().map(|v| index[v.task.as_str()]).collect()).collect();
-    let Some(mut current) = Sequences::scored(instance, robots) else {
+    let base = SimState::new(instance);
+    let (found, stats) = improve_from(&base, robots, (deadline, usize::MAX), seed);
+    let Some(found) = found else { return (None, stats) };
+    let mut state = base;
+    for (r, tasks) in found.robots.iter().enumerate() {
+        for &t in tasks {
+            state.assign(r, t).expect("scored by the search");
+        }
+    }
+    (Some(Schedule::from_state(&state, &start.policy)), stats)
+}
+
+/// Better sequences than `robots` (task indices per robot, done after `base`), what they come
+/// to, and how the search went; None when nothing better was found by `deadline` or within
+/// `moves` candidates, or when `robots` cannot be replayed. `seed` drives the moves.
+pub fn improve_from(
+    base: &SimState<'_>,
+    robots: Vec<Vec<usize>>,
+    (deadline, moves): (Instant, usize),
+    seed: u64,
+) -> (Option<Improved>, LocalSearchStats) {
+    let mut stats = LocalSearchStats::default();
+    let Some(mut current) = Sequences::scored(base, robots) else {
         return (None, stats);
     };
     let initial = current.score;
-    let fresh = SimState::new(instance);
-    let can = |r: usize, t: usize| fresh.is_valid(r, t);
+    let can = |r: usize, t: usize| base.is_valid(r, t) && base.robot(r).active;
     let mut best = current.clone();
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let scheduled: usize = current.robots.iter().map(Vec::len).sum();
-    while scheduled > 1 && Instant::now() < deadline && !crate::cores::checkpoint() {
+    while scheduled > 1 && stats.tried < moves && Instant::now() < deadline && !crate::cores::checkpoint() {
         let Some(candidate) = neighbour(&current, &mut rng, &can) else {
             continue;
         };
         stats.tried += 1;
-        let Some(candidate) = Sequences::scored(instance, candidate) else {
+        let Some(candidate) = Sequences::scored(base, candidate) else {
             continue;
         };
         if candidate.better_than(&best) {
@@ -101,13 +122,14 @@ pub fn improve(
     if best.score == initial {
         return (None, stats);
     }
-    let mut state = SimState::new(instance);
-    for (r, tasks) in best.robots.iter().enumerate() {
-        for &t in tasks {
-            state.assign(r, t).expect("scored above");
-        }
-    }
-    (Some(Schedule::from_state(&state, &start.policy)), stats)
+    (Some(Improved { robots: best.robots, outcome: best.score }), stats)
+}
+
+/// Sequences a search found, and what they come to.
+#[derive(Debug, Clone)]
+pub struct Improved {
+    pub robots: Vec<Vec<usize>>,
+    pub outcome: Outcome,
 }
 
 /// One random move from `s`: the new sequences, or None when the move drawn does not apply.

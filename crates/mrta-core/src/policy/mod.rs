@@ -11,6 +11,7 @@ mod episode;
 mod heuristics;
 pub mod local_search;
 pub mod onnx;
+mod plan;
 mod rollout;
 
 pub use anytime::{Attempt, Budget, Cancelled, MAX_SEARCH_MS, SearchReport, anytime_solve, search_time};
@@ -19,6 +20,7 @@ pub use catalog::{Catalog, CatalogError, PolicyInfo};
 pub use episode::{EpisodeError, decide, run_episode, run_episode_until};
 pub use heuristics::{Edf, Nearest, RandomPolicy};
 pub use onnx::{Batching, Device, ModelError, OnnxModel, OnnxPolicy};
+pub use plan::{PLAN, Plan, PlanSpec};
 pub use rollout::{ROLLOUT, Rollout, RolloutSpec};
 
 use crate::sim::SimState;
@@ -98,6 +100,18 @@ impl std::fmt::Display for Heuristic {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.write_str(self.as_str())
     }
+}
+
+/// The `KEY=VALUE` options of a policy named `family` or `family:OPTIONS`, in order; `None`
+/// when `name` is another policy's.
+pub(crate) fn options_of<'a>(name: &'a str, family: &str) -> Option<Result<Vec<(&'a str, &'a str)>, String>> {
+    let options = match name.strip_prefix(family)? {
+        "" => "",
+        rest => rest.strip_prefix(':')?,
+    };
+    let pair =
+        |o: &'a str| o.split_once('=').ok_or_else(|| format!("{family} option {o:?} is not KEY=VALUE"));
+    Some(options.split(',').filter(|o| !o.is_empty()).map(pair).collect())
 }
 
 /// The order of [`best_on_time_first`], every valid task: on time first, then by `key`, then

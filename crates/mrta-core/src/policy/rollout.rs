@@ -51,19 +51,12 @@ impl Default for RolloutSpec {
 impl RolloutSpec {
     /// `Some` when `name` names a rollout policy: its options, or what is wrong with them.
     pub fn parse(name: &str) -> Option<Result<Self, String>> {
-        let options = match name.strip_prefix(ROLLOUT)? {
-            "" => "",
-            rest => rest.strip_prefix(':')?,
-        };
-        Some(Self::with_options(options))
+        super::options_of(name, ROLLOUT).map(|options| Self::with_options(options?))
     }
 
-    fn with_options(options: &str) -> Result<Self, String> {
+    fn with_options(options: Vec<(&str, &str)>) -> Result<Self, String> {
         let mut spec = Self::default();
-        for option in options.split(',').filter(|o| !o.is_empty()) {
-            let Some((key, value)) = option.split_once('=') else {
-                return Err(format!("rollout option {option:?} is not KEY=VALUE"));
-            };
+        for (key, value) in options {
             match key {
                 "guide" if value.starts_with(ROLLOUT) => {
                     return Err("rollout option guide cannot be a rollout policy".into());

@@ -2,6 +2,8 @@
 
 mod instance;
 mod scenario;
+#[cfg(test)]
+pub(crate) mod testing;
 
 pub use instance::{
     Instance, InstanceError, InstanceSpec, Robot, Task, Warning, bounds, check_allowed, check_capacity,

@@ -210,14 +210,17 @@ fn growing_past_the_limits_is_refused() {
 /// Reports every robot idle when the fleet expects it, earliest first (ties: lowest index),
 /// until none has work: the order the simulator decides in.
 fn drive(fleet: &mut Fleet, routing: &Arc<RoutingMap>, cache: &DistanceCache, policy: &mut dyn Policy) {
-    loop {
-        let robots = fleet.robots();
-        let next = (robots.iter().filter(|r| r.status == RobotStatus::Assigned))
-            .min_by(|a, b| a.time.total_cmp(&b.time))
-            .map(|r| (r.id.clone(), r.time));
-        let Some((robot, time)) = next else { break };
+    while let Some((robot, time)) = next_idle(fleet) {
         fleet.apply(Event::idle(robot, time), routing.clone(), cache, policy).unwrap();
     }
+}
+
+/// The robot the fleet expects to report idle next, and when: the earliest with a task.
+pub(crate) fn next_idle(fleet: &Fleet) -> Option<(String, f64)> {
+    let robots = fleet.robots();
+    (robots.iter().filter(|r| r.status == RobotStatus::Assigned))
+        .min_by(|a, b| a.time.total_cmp(&b.time))
+        .map(|r| (r.id.clone(), r.time))
 }
 
 #[test]
@@ -380,4 +383,5 @@ fn a_robot_whose_task_is_walled_off_by_a_map_change_is_re_planned_at_once() {
     assert!(a.iter().all(|a| a.robot != "r1"), "{a:?}");
 }
 
+mod plan;
 mod reports;

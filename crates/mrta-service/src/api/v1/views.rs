@@ -251,13 +251,14 @@ impl From<policy::SearchReport> for SearchReport {
 #[derive(Debug, Clone, Serialize)]
 pub struct PolicyInfo {
     pub name: String,
-    /// "heuristic", "model" or "rollout".
+    /// "heuristic", "model", "rollout" or "plan".
     pub kind: &'static str,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub payload_types: Option<usize>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub validation_success_rate: Option<f64>,
-    /// The options a name may add after a colon, with their defaults (the rollout policy).
+    /// The options a name may add after a colon, with their defaults (the rollout and plan
+    /// policies).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub options: Option<serde_json::Value>,
 }

@@ -1,0 +1,44 @@
+//! The plan policy driving a live fleet: followed as predicted, repaired when tasks come and go.
+
+use crate::fleet::{Event, Fleet, FleetLimits};
+use crate::policy::{Plan, PlanSpec};
+use crate::problem::Task;
+use crate::problem::testing::scarce;
+
+#[test]
+fn a_plan_is_followed_and_repaired_when_tasks_come_and_go() {
+    let (instance, routing, cache) = scarce(5);
+    let mut policy = Plan::new(PlanSpec { budget_ms: 50.0, improve_ms: 1.0 }, 5);
+    let limits = FleetLimits { robots: 10, tasks: 200 };
+    let (mut fleet, _) = Fleet::start(instance.clone(), routing.clone(), limits, &mut policy).unwrap();
+    let predicted = policy.predicted().unwrap();
+    // robots report idle when the plan said; at the third report a task comes in and the one
+    // with the latest deadline (planned, not handed out yet) is cancelled
+    let latest = instance.tasks.iter().max_by(|a, b| a.deadline.total_cmp(&b.deadline)).unwrap();
+    let doomed = latest.id.clone();
+    let cell = instance.tasks[0].cell;
+    let mut events = 0;
+    while let Some((robot, time)) = super::next_idle(&fleet) {
+        events += 1;
+        if events == 3 {
+            let rush = Task::new("rush", cell, 5.0, 0, time + 400.0);
+            let cancel = Event::TaskCancelled { time, task: doomed.clone() };
+            for event in [Event::TaskAdded { time, task: rush }, cancel] {
+                fleet.apply(event, routing.clone(), &cache, &mut policy).unwrap();
+            }
+        }
+        fleet.apply(Event::idle(robot, time), routing.clone(), &cache, &mut policy).unwrap();
+    }
+    let schedule = fleet.schedule("plan");
+    let done: Vec<&str> =
+        schedule.robots.iter().flat_map(|r| r.visits.iter().map(|v| v.task.as_str())).collect();
+    assert!(done.contains(&"rush"), "the new task was planned and handed out");
+    assert!(!done.contains(&doomed.as_str()));
+    assert_eq!(fleet.pending_count(), 0);
+    // one task more and one fewer than planned: about what was predicted
+    assert!(
+        (schedule.success as f64 - predicted.on_time).abs() <= 2.0,
+        "{} vs {predicted:?}",
+        schedule.success
+    );
+}

@@ -1,0 +1,239 @@
+//! The plan policy: a whole schedule for the fleet, searched once and then followed. Its first
+//! decision (a session's creation, or the first after a restore) searches within `budget_ms`
+//! from the state it is asked in: the episodes of EDF, BiG-MRTA and nearest from there, the
+//! best kept, then local search on its task sequences. Each decision after it answers the
+//! robot's next planned task, after repairing the plan against the state: tasks no longer
+//! pending (handed out, cancelled) leave it, tasks it does not hold (added, or a robot's that
+//! left or cannot take them now) go where they cost least, and, with `improve_ms`, local search
+//! improves it for that long. The plan is kept by task and robot ids, so it survives events
+//! that renumber them.
+//!
+//! Its options are part of its name: `plan` (the defaults) or `plan:budget_ms=500,improve_ms=10`.
+
+use std::collections::{HashMap, HashSet};
+use std::time::{Duration, Instant};
+
+use super::local_search::improve_from;
+use super::{EpisodeError, Heuristic, Policy, PolicyError, decide};
+use crate::sim::{Outcome, SimState};
+
+/// The name of the plan policy, and the prefix of a name with options.
+pub const PLAN: &str = "plan";
+
+/// The first search's budget by default, in milliseconds.
+const DEFAULT_BUDGET_MS: f64 = 200.0;
+/// The longest budget a name may ask for, first search or per decision.
+const MAX_MS: f64 = 60_000.0;
+/// The episodes the first search tries, cheapest first.
+const STARTS: [Heuristic; 3] = [Heuristic::Edf, Heuristic::Nearest, Heuristic::Bigmrta];
+
+/// The options of a plan policy, as its name spells them.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlanSpec {
+    /// The first search's time (at a session's creation, or its first decision after a restore).
+    pub budget_ms: f64,
+    /// Local search before each later decision, in milliseconds (0: none).
+    pub improve_ms: f64,
+}
+
+impl Default for PlanSpec {
+    fn default() -> Self {
+        Self { budget_ms: DEFAULT_BUDGET_MS, improve_ms: 0.0 }
+    }
+}
+
+impl PlanSpec {
+    /// `Some` when `name` names a plan policy: its options, or what is wrong with them.
+    pub fn parse(name: &str) -> Option<Result<Self, String>> {
+        super::options_of(name, PLAN).map(|options| Self::with_options(options?))
+    }
+
+    fn with_options(options: Vec<(&str, &str)>) -> Result<Self, String> {
+        let mut spec = Self::default();
+        for (key, value) in options {
+            let ms = || {
+                value.parse::<f64>().ok().filter(|ms| (0.0..=MAX_MS).contains(ms)).ok_or_else(|| {
+                    format!(
+                        "plan option {key}={value:?}: must be a number of milliseconds from 0 to {MAX_MS}"
+                    )
+                })
+            };
+            match key {
+                "budget_ms" => spec.budget_ms = ms()?,
+                "improve_ms" => spec.improve_ms = ms()?,
+                _ => return Err(format!("plan option {key:?} is not known (budget_ms and improve_ms are)")),
+            }
+        }
+        Ok(spec)
+    }
+
+    /// The name that spells every option, the form a session records.
+    pub fn name(&self) -> String {
+        format!("{PLAN}:budget_ms={},improve_ms={}", self.budget_ms, self.improve_ms)
+    }
+}
+
+/// The plan policy (see the module's documentation).
+pub struct Plan {
+    name: String,
+    spec: PlanSpec,
+    /// Each robot's planned tasks, in order, by id; `None` until the first decision.
+    sequences: Option<HashMap<String, Vec<String>>>,
+    /// What the plan comes to, as of the last decision.
+    predicted: Option<Outcome>,
+    seed: u64,
+}
+
+/// Task indices per robot index: the plan as the state at hand numbers it.
+type Indexed = Vec<Vec<usize>>;
+
+impl Plan {
+    pub fn new(spec: PlanSpec, seed: u64) -> Self {
+        Self { name: spec.name(), spec, sequences: None, predicted: None, seed }
+    }
+
+    /// What the plan comes to (tasks on time by priority, reward), as of the last decision.
+    pub fn predicted(&self) -> Option<Outcome> {
+        self.predicted
+    }
+
+    /// The plan after `state`: searched afresh the first time, else the kept one repaired and,
+    /// with `improve_ms`, improved.
+    fn plan(&mut self, state: &SimState<'_>) -> Result<Indexed, PolicyError> {
+        let started = Instant::now();
+        let (mut plan, search) = match self.sequences.take() {
+            None => (first_plan(state, started + ms(self.spec.budget_ms))?, self.spec.budget_ms),
+            Some(kept) => (repair(state, &indexed(state, &kept)), self.spec.improve_ms),
+        };
+        if search > 0.0 {
+            self.seed = self.seed.wrapping_add(1);
+            let deadline = started + ms(search);
+            if let (Some(better), _) = improve_from(state, plan.clone(), (deadline, usize::MAX), self.seed) {
+                plan = better.robots;
+            }
+        }
+        self.predicted = outcome(state, &plan);
+        Ok(plan)
+    }
+}
+
+fn ms(ms: f64) -> Duration {
+    Duration::from_secs_f64(ms / 1e3)
+}
+
+impl Policy for Plan {
+    fn name(&self) -> &str {
+        &self.name
+    }
+
+    fn choose(&mut self, state: &SimState<'_>, robot: usize) -> Result<Option<usize>, PolicyError> {
+        let mut plan = self.plan(state)?;
+        let next = match plan[robot].first() {
+            Some(&t) if state.is_valid(robot, t) => Some(t),
+            // nothing planned for it that it can take: the nearest it can, taken from whoever
+            // had it (the next repair re-plans around it)
+            _ => {
+                super::best_on_time_first(state, robot, |t| state.distance(robot, t).unwrap_or(f64::INFINITY))
+            }
+        };
+        if let Some(t) = next {
+            plan.iter_mut().for_each(|seq| seq.retain(|&x| x != t));
+        }
+        let instance = state.instance();
+        let ids = |seq: &Vec<usize>| seq.iter().map(|&t| instance.tasks[t].id.clone()).collect();
+        self.sequences =
+            Some(instance.robots.iter().zip(&plan).map(|(r, seq)| (r.id.clone(), ids(seq))).collect());
+        Ok(next)
+    }
+}
+
+/// The best of the starting episodes from `state`, as the tasks each robot does after it.
+fn first_plan(state: &SimState<'_>, deadline: Instant) -> Result<Indexed, PolicyError> {
+    let done: Vec<usize> = state.visits().iter().map(Vec::len).collect();
+    let mut best: Option<(Outcome, Indexed)> = None;
+    for (i, heuristic) in STARTS.into_iter().enumerate() {
+        // the first episode always runs: there must be a plan
+        if i > 0 && Instant::now() >= deadline {
+            break;
+        }
+        let mut sim = state.clone();
+        let mut policy = heuristic.build(0);
+        while let Some(r) = sim.decision_robot() {
+            decide(&mut sim, policy.as_mut(), r).map_err(|e| match e {
+                EpisodeError::Cancelled => PolicyError::Cancelled,
+                e => PolicyError::Inference(format!("plan: {e}")),
+            })?;
+        }
+        let found = sim.outcome();
+        if best.as_ref().is_none_or(|(b, _)| found.beats(*b)) {
+            let plan = sim.visits().iter().zip(&done).map(|(v, &n)| v[n..].iter().map(|v| v.task).collect());
+            best = Some((found, plan.collect()));
+        }
+    }
+    Ok(best.map(|(_, plan)| plan).unwrap_or_default())
+}
+
+/// The kept plan in the state's numbering: tasks gone or no longer pending dropped.
+fn indexed(state: &SimState<'_>, kept: &HashMap<String, Vec<String>>) -> Indexed {
+    let instance = state.instance();
+    let task: HashMap<&str, usize> =
+        instance.tasks.iter().enumerate().map(|(i, t)| (t.id.as_str(), i)).collect();
+    let of = |r: &crate::problem::Robot| kept.get(&r.id).map(Vec::as_slice).unwrap_or_default();
+    (instance.robots.iter())
+        .map(|r| {
+            of(r)
+                .iter()
+                .filter_map(|id| task.get(id.as_str()).copied())
+                .filter(|&t| state.is_pending(t))
+                .collect()
+        })
+        .collect()
+}
+
+/// `plan` made whole for `state`: each robot keeps the tasks it can still do, and every other
+/// pending task goes where the plan comes out best (earliest deadline first), if anywhere.
+fn repair(state: &SimState<'_>, plan: &Indexed) -> Indexed {
+    let can = |r: usize, t: usize| state.robot(r).active && state.is_valid(r, t);
+    let mut plan: Indexed = plan
+        .iter()
+        .enumerate()
+        .map(|(r, seq)| seq.iter().copied().filter(|&t| can(r, t)).collect())
+        .collect();
+    let planned: HashSet<usize> = plan.iter().flatten().copied().collect();
+    let tasks = &state.instance().tasks;
+    let mut missing: Vec<usize> =
+        (0..tasks.len()).filter(|&t| state.is_pending(t) && !planned.contains(&t)).collect();
+    missing.sort_by(|&a, &b| tasks[a].deadline.total_cmp(&tasks[b].deadline).then(a.cmp(&b)));
+    for t in missing {
+        let mut best: Option<(Outcome, usize, usize)> = None;
+        for r in (0..plan.len()).filter(|&r| can(r, t)) {
+            for at in 0..=plan[r].len() {
+                plan[r].insert(at, t);
+                if let Some(found) = outcome(state, &plan)
+                    && best.is_none_or(|(b, _, _)| found.beats(b))
+                {
+                    best = Some((found, r, at));
+                }
+                plan[r].remove(at);
+            }
+        }
+        if let Some((_, r, at)) = best {
+            plan[r].insert(at, t);
+        }
+    }
+    plan
+}
+
+/// What `plan` comes to after `state`; None when a robot cannot do a task of its sequence.
+fn outcome(state: &SimState<'_>, plan: &Indexed) -> Option<Outcome> {
+    let mut sim = state.clone();
+    for (r, seq) in plan.iter().enumerate() {
+        for &t in seq {
+            sim.assign(r, t).ok()?;
+        }
+    }
+    Some(sim.outcome())
+}
+
+#[cfg(test)]
+mod tests;
