@@ -69,8 +69,10 @@ impl From<DeviceArg> for Device {
 
 /// The help of every `--policy`.
 pub const POLICY_HELP: &str = "Policy: random, edf, nearest, bigmrta, a model in --models-dir by name \
-(e2an-basic, ffe-payload, ... as GET /v1/policies lists them), e2an for the model file at --model, or \
-rollout (a lookahead over a base policy; options after a colon, e.g. rollout:guide=e2an-basic,base=edf,k=4,budget_ms=20)";
+(e2an-basic, ffe-payload, ... as GET /v1/policies lists them), e2an for the model file at --model, \
+rollout (a lookahead over a base policy; options after a colon, e.g. rollout:guide=e2an-basic,base=edf,k=4,budget_ms=20), \
+or plan (a whole schedule searched at the first decision and followed, repaired at each; e.g. \
+plan:budget_ms=200,improve_ms=10)";
 
 /// The size and seed of the generated `basic` instance(s) a command runs on.
 #[derive(Args, Clone, Copy)]

@@ -77,8 +77,9 @@ impl PlanSpec {
 pub struct Plan {
     name: String,
     spec: PlanSpec,
-    /// Each robot's planned tasks, in order, by id; `None` until the first decision.
-    sequences: Option<HashMap<String, Vec<String>>>,
+    /// Each robot's planned tasks, in order, by id, and the episode they are for
+    /// ([`SimState::episode`]); `None` until the first decision.
+    sequences: Option<(u64, HashMap<String, Vec<String>>)>,
     /// What the plan comes to, as of the last decision.
     predicted: Option<Outcome>,
     seed: u64,
@@ -101,9 +102,12 @@ impl Plan {
     /// with `improve_ms`, improved.
     fn plan(&mut self, state: &SimState<'_>) -> Result<Indexed, PolicyError> {
         let started = Instant::now();
+        // a state of another episode (the next instance of an evaluation) is planned afresh
         let (mut plan, search) = match self.sequences.take() {
-            None => (first_plan(state, started + ms(self.spec.budget_ms))?, self.spec.budget_ms),
-            Some(kept) => (repair(state, &indexed(state, &kept)), self.spec.improve_ms),
+            Some((episode, kept)) if episode == state.episode() => {
+                (repair(state, &indexed(state, &kept)), self.spec.improve_ms)
+            }
+            _ => (first_plan(state, started + ms(self.spec.budget_ms))?, self.spec.budget_ms),
         };
         if search > 0.0 {
             self.seed = self.seed.wrapping_add(1);
@@ -141,8 +145,8 @@ impl Policy for Plan {
         }
         let instance = state.instance();
         let ids = |seq: &Vec<usize>| seq.iter().map(|&t| instance.tasks[t].id.clone()).collect();
-        self.sequences =
-            Some(instance.robots.iter().zip(&plan).map(|(r, seq)| (r.id.clone(), ids(seq))).collect());
+        let sequences = instance.robots.iter().zip(&plan).map(|(r, seq)| (r.id.clone(), ids(seq))).collect();
+        self.sequences = Some((state.episode(), sequences));
         Ok(next)
     }
 }

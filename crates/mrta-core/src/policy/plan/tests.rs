@@ -23,10 +23,11 @@ fn names_parse_to_options_and_back() {
 
 #[test]
 fn followed_offline_the_plan_does_at_least_as_well_as_each_episode_it_starts_from() {
+    // one policy for every instance, as an evaluation runs it: each episode planned afresh
+    let mut plan = Plan::new(PlanSpec { budget_ms: 100.0, improve_ms: 0.0 }, 0);
     for seed in 0..4 {
         let (instance, _, _) = scarce(seed);
-        let spec = PlanSpec { budget_ms: 100.0, improve_ms: 0.0 };
-        let planned = run_episode(&instance, &mut Plan::new(spec, seed)).unwrap();
+        let planned = run_episode(&instance, &mut plan).unwrap();
         for h in STARTS {
             let episode = run_episode(&instance, h.build(0).as_mut()).unwrap();
             assert!(
