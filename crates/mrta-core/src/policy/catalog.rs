@@ -296,7 +296,7 @@ impl Catalog {
             payload_types: None,
             validation_success_rate: None,
             options: Some(serde_json::json!({
-                "budget_ms": {"default": plan.budget_ms, "help": "milliseconds the first search may take (a session's creation, or its first decision after a restore): episodes of edf, nearest and bigmrta from the state, then local search on the best"},
+                "budget_ms": {"default": plan.budget_ms, "help": "milliseconds the first search may take (a session's creation, or its first decision after a restore): episodes of edf, nearest, bigmrta and a rollout from the state, then local search on the best"},
                 "improve_ms": {"default": plan.improve_ms, "help": "milliseconds of local search on the plan before each later decision (0: none)"},
             })),
         });

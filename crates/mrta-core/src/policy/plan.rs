@@ -1,7 +1,7 @@
 //! The plan policy: a whole schedule for the fleet, searched once and then followed. Its first
 //! decision (a session's creation, or the first after a restore) searches within `budget_ms`
-//! from the state it is asked in: the episodes of EDF, BiG-MRTA and nearest from there, the
-//! best kept, then local search on its task sequences. Each decision after it answers the
+//! from the state it is asked in: the episodes of EDF, nearest and BiG-MRTA from there and a
+//! rollout's, the best kept, then local search on its task sequences. Each decision after it answers the
 //! robot's next planned task, after repairing the plan against the state: tasks no longer
 //! pending (handed out, cancelled) leave it, tasks it does not hold (added, or a robot's that
 //! left or cannot take them now) go where they cost least, and, with `improve_ms`, local search
@@ -14,7 +14,7 @@ use std::collections::{HashMap, HashSet};
 use std::time::{Duration, Instant};
 
 use super::local_search::improve_from;
-use super::{EpisodeError, Heuristic, Policy, PolicyError, decide};
+use super::{EpisodeError, Heuristic, Policy, PolicyError, Rollout, RolloutSpec, decide};
 use crate::sim::{Outcome, SimState};
 
 /// The name of the plan policy, and the prefix of a name with options.
@@ -26,6 +26,8 @@ const DEFAULT_BUDGET_MS: f64 = 200.0;
 const MAX_MS: f64 = 60_000.0;
 /// The episodes the first search tries, cheapest first.
 const STARTS: [Heuristic; 3] = [Heuristic::Edf, Heuristic::Nearest, Heuristic::Bigmrta];
+/// Candidates per decision of the first search's rollout.
+const ROLLOUT_K: usize = 6;
 
 /// The options of a plan policy, as its name spells them.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -151,17 +153,31 @@ impl Policy for Plan {
     }
 }
 
-/// The best of the starting episodes from `state`, as the tasks each robot does after it.
+/// The best of the starting episodes from `state`, as the tasks each robot does after it: the
+/// heuristics' (the first always runs: there must be a plan), then, in the first half of the
+/// budget, a rollout over BiG-MRTA ranked by nearest (the best guide on scarce fleets).
 fn first_plan(state: &SimState<'_>, deadline: Instant) -> Result<Indexed, PolicyError> {
+    let started = Instant::now();
+    let rollouts_end = started + (deadline.saturating_duration_since(started)) / 2;
     let done: Vec<usize> = state.visits().iter().map(Vec::len).collect();
     let mut best: Option<(Outcome, Indexed)> = None;
-    for (i, heuristic) in STARTS.into_iter().enumerate() {
-        // the first episode always runs: there must be a plan
-        if i > 0 && Instant::now() >= deadline {
-            break;
+    let rollout = || {
+        let spec = RolloutSpec {
+            guide: Some("nearest".into()),
+            base: Heuristic::Bigmrta,
+            k: ROLLOUT_K,
+            budget_ms: None,
+        };
+        let (guide, base) = (Heuristic::Nearest.build(0), Heuristic::Bigmrta.build(0));
+        Box::new(Rollout::new(spec.name(), guide, base, &spec).until(rollouts_end)) as Box<dyn Policy>
+    };
+    let starts = STARTS.map(|h| (h, None)).into_iter().chain([(Heuristic::Bigmrta, Some(rollout))]);
+    for (i, (heuristic, rollout)) in starts.enumerate() {
+        if i > 0 && Instant::now() >= if rollout.is_some() { rollouts_end } else { deadline } {
+            continue;
         }
         let mut sim = state.clone();
-        let mut policy = heuristic.build(0);
+        let mut policy = rollout.map_or_else(|| heuristic.build(0), |make| make());
         while let Some(r) = sim.decision_robot() {
             decide(&mut sim, policy.as_mut(), r).map_err(|e| match e {
                 EpisodeError::Cancelled => PolicyError::Cancelled,
