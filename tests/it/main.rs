@@ -26,6 +26,7 @@ mod metrics;
 mod onnx;
 mod openapi;
 mod page_actions;
+mod plan;
 mod policies;
 mod process;
 mod readme;

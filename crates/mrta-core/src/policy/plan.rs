@@ -1,7 +1,7 @@
 //! The plan policy: a whole schedule for the fleet, searched once and then followed. Its first
 //! decision (a session's creation, or the first after a restore) searches within `budget_ms`
-//! from the state it is asked in: the episodes of EDF, nearest and BiG-MRTA from there and a
-//! rollout's, the best kept, then local search on its task sequences. Each decision after it answers the
+//! from the state it is asked in: the episodes of EDF, nearest and BiG-MRTA from there and,
+//! when it fits, a rollout's, the best kept, then local search on its task sequences. Each decision after it answers the
 //! robot's next planned task, after repairing the plan against the state: tasks no longer
 //! pending (handed out, cancelled) leave it, tasks it does not hold (added, or a robot's that
 //! left or cannot take them now) go where they cost least, and, with `improve_ms`, local search
@@ -154,14 +154,37 @@ impl Policy for Plan {
 }
 
 /// The best of the starting episodes from `state`, as the tasks each robot does after it: the
-/// heuristics' (the first always runs: there must be a plan), then, in the first half of the
-/// budget, a rollout over BiG-MRTA ranked by nearest (the best guide on scarce fleets).
+/// heuristics' (EDF's always runs to its end: there must be a plan; the others are given up at
+/// `deadline`), then a rollout over BiG-MRTA ranked by nearest (the best guide on scarce
+/// fleets), when BiG-MRTA's episode says it fits in the first half of the budget.
 fn first_plan(state: &SimState<'_>, deadline: Instant) -> Result<Indexed, PolicyError> {
     let started = Instant::now();
     let rollouts_end = started + (deadline.saturating_duration_since(started)) / 2;
     let done: Vec<usize> = state.visits().iter().map(Vec::len).collect();
     let mut best: Option<(Outcome, Indexed)> = None;
-    let rollout = || {
+    let mut keep = |sim: SimState<'_>| {
+        let found = sim.outcome();
+        if best.as_ref().is_none_or(|(b, _)| found.beats(*b)) {
+            let plan = sim.visits().iter().zip(&done).map(|(v, &n)| v[n..].iter().map(|v| v.task).collect());
+            best = Some((found, plan.collect()));
+        }
+    };
+    let mut base_took = None;
+    for (i, heuristic) in STARTS.into_iter().enumerate() {
+        let began = Instant::now();
+        let until = (i > 0).then_some(deadline);
+        if let Some(sim) = episode_from(state, heuristic.build(0).as_mut(), until)? {
+            keep(sim);
+            if heuristic == Heuristic::Bigmrta {
+                base_took = Some(began.elapsed());
+            }
+        }
+    }
+    // a rollout decision plays about k of BiG-MRTA's episodes, half of one each on average
+    let decisions = state.pending_count() as u32;
+    let fits =
+        base_took.is_some_and(|took| Instant::now() + took * ROLLOUT_K as u32 * decisions / 2 < rollouts_end);
+    if fits {
         let spec = RolloutSpec {
             guide: Some("nearest".into()),
             base: Heuristic::Bigmrta,
@@ -169,28 +192,35 @@ fn first_plan(state: &SimState<'_>, deadline: Instant) -> Result<Indexed, Policy
             budget_ms: None,
         };
         let (guide, base) = (Heuristic::Nearest.build(0), Heuristic::Bigmrta.build(0));
-        Box::new(Rollout::new(spec.name(), guide, base, &spec).until(rollouts_end)) as Box<dyn Policy>
-    };
-    let starts = STARTS.map(|h| (h, None)).into_iter().chain([(Heuristic::Bigmrta, Some(rollout))]);
-    for (i, (heuristic, rollout)) in starts.enumerate() {
-        if i > 0 && Instant::now() >= if rollout.is_some() { rollouts_end } else { deadline } {
-            continue;
-        }
-        let mut sim = state.clone();
-        let mut policy = rollout.map_or_else(|| heuristic.build(0), |make| make());
-        while let Some(r) = sim.decision_robot() {
-            decide(&mut sim, policy.as_mut(), r).map_err(|e| match e {
-                EpisodeError::Cancelled => PolicyError::Cancelled,
-                e => PolicyError::Inference(format!("plan: {e}")),
-            })?;
-        }
-        let found = sim.outcome();
-        if best.as_ref().is_none_or(|(b, _)| found.beats(*b)) {
-            let plan = sim.visits().iter().zip(&done).map(|(v, &n)| v[n..].iter().map(|v| v.task).collect());
-            best = Some((found, plan.collect()));
+        let mut rollout = Rollout::new(spec.name(), guide, base, &spec).until(rollouts_end);
+        if let Some(sim) = episode_from(state, &mut rollout, Some(deadline))? {
+            keep(sim);
         }
     }
     Ok(best.map(|(_, plan)| plan).unwrap_or_default())
+}
+
+/// `policy`'s episode on from `state`: given up (`None`) at `deadline`, or when the next
+/// decision, as slow as the slowest so far, would end past it.
+fn episode_from<'a>(
+    state: &SimState<'a>,
+    policy: &mut dyn Policy,
+    deadline: Option<Instant>,
+) -> Result<Option<SimState<'a>>, PolicyError> {
+    let mut sim = state.clone();
+    let mut slowest = Duration::ZERO;
+    while let Some(r) = sim.decision_robot() {
+        let now = Instant::now();
+        if deadline.is_some_and(|d| now + slowest >= d) {
+            return Ok(None);
+        }
+        decide(&mut sim, policy, r).map_err(|e| match e {
+            EpisodeError::Cancelled => PolicyError::Cancelled,
+            e => PolicyError::Inference(format!("plan: {e}")),
+        })?;
+        slowest = slowest.max(now.elapsed());
+    }
+    Ok(Some(sim))
 }
 
 /// The kept plan in the state's numbering: tasks gone or no longer pending dropped.

@@ -1,0 +1,67 @@
+//! The plan policy in live sessions: planned at creation, followed and repaired at each event,
+//! at least as good as the greedy rule it starts from, and re-planned after a restart.
+
+use mrta_core::fleet::IdleReplay;
+use mrta_core::policy::{Edf, run_episode};
+use serde_json::{Value, json};
+
+use crate::helpers::{Server, drive, instance, spawn, with};
+
+const POLICY: &str = "plan:budget_ms=100";
+
+fn create(s: &Server, body: &Value) -> (String, Value) {
+    let created = s.post("/v1/sessions", &with(body.clone(), "policy", json!(POLICY)));
+    assert_eq!(created.status, 201, "{:?}", created.body);
+    assert_eq!(created.body["policy"], "plan:budget_ms=100,improve_ms=0", "every option spelled out");
+    (created.body["id"].as_str().unwrap().to_string(), created.body["assignments"].clone())
+}
+
+#[test]
+fn a_planned_session_does_at_least_as_well_as_edf_and_forecasts_its_plan() {
+    let s = spawn(|_| {});
+    let (body, local) = instance("maze-100-c10", 3, 40, 41);
+    let (id, first) = create(&s, &body);
+    let forecast = s.get(&format!("/v1/sessions/{id}/forecast"));
+    assert_eq!(forecast.status, 200, "{:?}", forecast.body);
+    drive(&s, &id, &first, &local);
+    let view = s.get(&format!("/v1/sessions/{id}")).body;
+    assert_eq!(view["pending_tasks"], 0);
+    let on_time = view["schedule"]["success"].as_u64().unwrap();
+    let edf = run_episode(&local, &mut Edf).unwrap();
+    assert!(on_time as usize >= edf.success, "plan {on_time} < edf {}", edf.success);
+}
+
+#[test]
+fn after_a_restart_a_planned_session_plans_again_from_where_it_is() {
+    let dir = tempfile::tempdir().unwrap();
+    let store = crate::store::sqlite(dir.path());
+    let s = spawn(|c| c.store = store.clone());
+    let (body, local) = instance("maze-100-c10", 3, 40, 42);
+    let (id, first) = create(&s, &body);
+    let mut queue = IdleReplay::new(local.robots.iter().map(|r| r.id.clone()));
+    let push = |q: &mut IdleReplay, a: &Value| {
+        if a["task"].is_string() {
+            q.assigned(a["robot"].as_str().unwrap(), a["finish"].as_f64());
+        }
+    };
+    first.as_array().unwrap().iter().for_each(|a| push(&mut queue, a));
+    let mut s = Some(s);
+    let mut events = 0;
+    while let Some((robot, time)) = queue.next_idle() {
+        events += 1;
+        if events == 10 {
+            // the server goes; the next one restores the session and plans from its state
+            s.take().unwrap().shutdown();
+            s = Some(spawn(|c| c.store = store.clone()));
+        }
+        let server = s.as_ref().unwrap();
+        let idle = json!({"type": "idle", "robot": robot, "time": time});
+        let r = server.post(&format!("/v1/sessions/{id}/events"), &idle);
+        assert_eq!(r.status, 200, "event {events}: {:?}", r.body);
+        r.body["assignments"].as_array().unwrap().iter().for_each(|a| push(&mut queue, a));
+    }
+    assert!(events > 20, "{events}");
+    let view = s.unwrap().get(&format!("/v1/sessions/{id}")).body;
+    assert_eq!((view["pending_tasks"].as_u64(), view["seq"].as_u64()), (Some(0), Some(events)));
+    assert_eq!(view["policy"], "plan:budget_ms=100,improve_ms=0");
+}
