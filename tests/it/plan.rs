@@ -1,5 +1,6 @@
 //! The plan policy in live sessions: planned at creation, followed and repaired at each event,
-//! at least as good as the greedy rule it starts from, and re-planned after a restart.
+//! forecast as planned, at least as good as the greedy rule it starts from, and re-planned
+//! after a restart.
 
 use mrta_core::fleet::IdleReplay;
 use mrta_core::policy::{Edf, run_episode};
@@ -26,6 +27,15 @@ fn a_planned_session_does_at_least_as_well_as_edf_and_forecasts_its_plan() {
     drive(&s, &id, &first, &local);
     let view = s.get(&format!("/v1/sessions/{id}")).body;
     assert_eq!(view["pending_tasks"], 0);
+    // the forecast was the plan: each robot did what it said, in its order
+    for (plan, done) in
+        forecast.body["robots"].as_array().unwrap().iter().zip(view["schedule"]["robots"].as_array().unwrap())
+    {
+        let done: Vec<&Value> = done["visits"].as_array().unwrap().iter().map(|v| &v["task"]).collect();
+        let said: Vec<&Value> =
+            std::iter::once(&plan["current"]).chain(plan["sequence"].as_array().unwrap()).collect();
+        assert_eq!(done, said, "robot {}", plan["robot"]);
+    }
     let on_time = view["schedule"]["success"].as_u64().unwrap();
     let edf = run_episode(&local, &mut Edf).unwrap();
     assert!(on_time as usize >= edf.success, "plan {on_time} < edf {}", edf.success);

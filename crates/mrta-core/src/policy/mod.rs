@@ -39,6 +39,12 @@ pub trait Policy: Send {
         out.extend(self.choose(state, robot)?);
         Ok(())
     }
+
+    /// A copy that decides from here on as this one would, what it keeps included (a plan),
+    /// to play a forecast; `None` (the default) when a fresh policy of the same name does.
+    fn fork(&self) -> Option<Box<dyn Policy>> {
+        None
+    }
 }
 
 /// A policy that could not decide.

@@ -76,6 +76,7 @@ impl PlanSpec {
 }
 
 /// The plan policy (see the module's documentation).
+#[derive(Clone)]
 pub struct Plan {
     name: String,
     spec: PlanSpec,
@@ -130,6 +131,10 @@ fn ms(ms: f64) -> Duration {
 impl Policy for Plan {
     fn name(&self) -> &str {
         &self.name
+    }
+
+    fn fork(&self) -> Option<Box<dyn Policy>> {
+        Some(Box::new(self.clone()))
     }
 
     fn choose(&mut self, state: &SimState<'_>, robot: usize) -> Result<Option<usize>, PolicyError> {

@@ -5,6 +5,7 @@ use std::sync::Arc;
 use super::{App, ServiceError, Tenant, Viewer};
 use crate::api::v1::views::{Routes, SessionMap, SessionSummary, SessionView};
 use mrta_core::fleet::Forecast;
+use mrta_core::policy::Policy;
 
 impl App {
     /// The sessions of `tenant`, oldest first with a store (blocking: each is read under its
@@ -40,20 +41,26 @@ impl App {
         self.on_current(tenant, id, |s| Ok(Some(s.view())))
     }
 
-    /// The forecast of session `id` (blocking): its own policy, a fresh copy from the catalog,
-    /// plays the rest of the episode on a copy of its fleet, made under the session's lock and
-    /// played after it, so that events to the session need not wait for a forecast. It is kept
-    /// until the session's next event: every viewer of a state shares one rollout.
+    /// The forecast of session `id` (blocking): its own policy plays the rest of the episode on
+    /// a copy of its fleet, made under the session's lock and played after it, so that events
+    /// to the session need not wait for a forecast. The policy is a copy of the session's when
+    /// it keeps something (a plan: the forecast is the plan followed), else a fresh one from
+    /// the catalog. It is kept until the session's next event: every viewer of a state shares
+    /// one rollout.
     pub fn forecast(&self, tenant: &Tenant, id: &str) -> Result<Arc<Forecast>, ServiceError> {
         let (seq, work) = self.on_current(tenant, id, |s| {
             let kept = s.forecast.as_ref().filter(|(seq, _)| *seq == s.seq()).map(|(_, f)| f.clone());
-            Ok(Some((s.seq(), kept.ok_or_else(|| (s.fleet_copy(), s.who.policy_name.clone())))))
+            let policy = || s.policy.fork().ok_or_else(|| s.who.policy_name.clone());
+            Ok(Some((s.seq(), kept.ok_or_else(|| (s.fleet_copy(), policy())))))
         })?;
         let (fleet, policy) = match work {
             Ok(kept) => return Ok(kept),
             Err(work) => work,
         };
-        let (_, mut policy) = self.solver.catalog.build(Some(&policy), 0)?;
+        let mut policy = match policy {
+            Ok(fork) => fork,
+            Err(name) => self.solver.catalog.build(Some(&name), 0)?.1,
+        };
         let forecast = Arc::new(fleet.forecast(policy.as_mut())?);
         self.on_current(tenant, id, |s| {
             if s.seq() == seq {

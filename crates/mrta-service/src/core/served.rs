@@ -155,6 +155,10 @@ impl Policy for Timed {
         self.0.name()
     }
 
+    fn fork(&self) -> Option<Box<dyn Policy>> {
+        self.0.fork()
+    }
+
     fn choose(&mut self, state: &SimState<'_>, robot: usize) -> Result<Option<usize>, PolicyError> {
         let started = std::time::Instant::now();
         let choice = self.0.choose(state, robot);
