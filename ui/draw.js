@@ -211,6 +211,13 @@ export function drawCounters(state) {
   set("pending-late", n.pendingLate, n.pendingLate > 0);
   set("unassigned", n.unassigned, n.unassigned > 0);
   set("policy", view.policy);
+  // a policy that keeps a plan (plan) says what it comes to
+  $("plan-box").hidden = !view.plan;
+  if (view.plan) {
+    set("plan", `${(view.plan.predicted_on_time * 100).toFixed(1)}%`);
+    $("plan-box").title = `The share of the session's tasks done on time or planned to be, by the plan; ` +
+      `${view.plan.tasks} pending tasks in it, last improved at ${fmt(view.plan.improved_at)}`;
+  }
   const ms = view.last_decision_ms;
   set("latency", ms == null ? "–" : ms < 1 ? `${(ms * 1000).toFixed(0)} µs` : `${ms.toFixed(1)} ms`);
   set("clock", fmt(view.time));

@@ -24,9 +24,15 @@ fn a_planned_session_does_at_least_as_well_as_edf_and_forecasts_its_plan() {
     let (id, first) = create(&s, &body);
     let forecast = s.get(&format!("/v1/sessions/{id}/forecast"));
     assert_eq!(forecast.status, 200, "{:?}", forecast.body);
+    let plan = s.get(&format!("/v1/sessions/{id}")).body["plan"].clone();
+    assert_eq!((&plan["tasks"], &plan["improved_at"]), (&json!(37), &json!(0.0)), "{plan}");
     drive(&s, &id, &first, &local);
     let view = s.get(&format!("/v1/sessions/{id}")).body;
     assert_eq!(view["pending_tasks"], 0);
+    // driven when it predicted, the session does what the plan said it would
+    let predicted = plan["predicted_on_time"].as_f64().unwrap() * 40.0;
+    assert_eq!(view["schedule"]["success"].as_f64(), Some(predicted.round()), "{plan}");
+    assert_eq!(view["plan"]["tasks"], 0);
     // the forecast was the plan: each robot did what it said, in its order
     for (plan, done) in
         forecast.body["robots"].as_array().unwrap().iter().zip(view["schedule"]["robots"].as_array().unwrap())

@@ -20,7 +20,7 @@ pub use catalog::{Catalog, CatalogError, PolicyInfo};
 pub use episode::{EpisodeError, decide, run_episode, run_episode_until};
 pub use heuristics::{Edf, Nearest, RandomPolicy};
 pub use onnx::{Batching, Device, ModelError, OnnxModel, OnnxPolicy};
-pub use plan::{PLAN, Plan, PlanSpec};
+pub use plan::{PLAN, Plan, PlanReport, PlanSpec};
 pub use rollout::{ROLLOUT, Rollout, RolloutSpec};
 
 use crate::sim::SimState;
@@ -43,6 +43,11 @@ pub trait Policy: Send {
     /// A copy that decides from here on as this one would, what it keeps included (a plan),
     /// to play a forecast; `None` (the default) when a fresh policy of the same name does.
     fn fork(&self) -> Option<Box<dyn Policy>> {
+        None
+    }
+
+    /// What the plan it keeps comes to, for a policy that keeps one.
+    fn planned(&self) -> Option<PlanReport> {
         None
     }
 }

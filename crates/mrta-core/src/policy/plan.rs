@@ -84,8 +84,20 @@ pub struct Plan {
     /// ([`SimState::episode`]); `None` until the first decision.
     sequences: Option<(u64, HashMap<String, Vec<String>>)>,
     /// What the plan comes to, as of the last decision.
-    predicted: Option<Outcome>,
+    predicted: Option<PlanReport>,
     seed: u64,
+}
+
+/// What a plan comes to, as of its last decision.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct PlanReport {
+    /// The share of the session's tasks (by priority) done on time, or planned to be.
+    pub predicted_on_time: f64,
+    /// Pending tasks in the plan.
+    pub tasks: usize,
+    /// The fleet's time at the decision whose search last changed the plan (its first search,
+    /// or an improvement).
+    pub improved_at: f64,
 }
 
 /// Task indices per robot index: the plan as the state at hand numbers it.
@@ -96,30 +108,34 @@ impl Plan {
         Self { name: spec.name(), spec, sequences: None, predicted: None, seed }
     }
 
-    /// What the plan comes to (tasks on time by priority, reward), as of the last decision.
-    pub fn predicted(&self) -> Option<Outcome> {
-        self.predicted
-    }
-
     /// The plan after `state`: searched afresh the first time, else the kept one repaired and,
     /// with `improve_ms`, improved.
-    fn plan(&mut self, state: &SimState<'_>) -> Result<Indexed, PolicyError> {
+    fn current_plan(&mut self, state: &SimState<'_>, robot: usize) -> Result<Indexed, PolicyError> {
         let started = Instant::now();
         // a state of another episode (the next instance of an evaluation) is planned afresh
-        let (mut plan, search) = match self.sequences.take() {
+        let now = state.robot(robot).time;
+        let last = self.predicted.map(|p| p.improved_at);
+        let (mut plan, search, mut improved_at) = match self.sequences.take() {
             Some((episode, kept)) if episode == state.episode() => {
-                (repair(state, &indexed(state, &kept)), self.spec.improve_ms)
+                (repair(state, &indexed(state, &kept)), self.spec.improve_ms, last.unwrap_or(now))
             }
-            _ => (first_plan(state, started + ms(self.spec.budget_ms))?, self.spec.budget_ms),
+            _ => (first_plan(state, started + ms(self.spec.budget_ms))?, self.spec.budget_ms, now),
         };
         if search > 0.0 {
             self.seed = self.seed.wrapping_add(1);
             let deadline = started + ms(search);
             if let (Some(better), _) = improve_from(state, plan.clone(), (deadline, usize::MAX), self.seed) {
                 plan = better.robots;
+                improved_at = now;
             }
         }
-        self.predicted = outcome(state, &plan);
+        let total: f64 = state.instance().tasks.iter().map(|t| t.priority).sum();
+        self.predicted = outcome(state, &plan).map(|o| PlanReport {
+            predicted_on_time: if total > 0.0 { o.on_time / total } else { 1.0 },
+            // counted once the decision's task has left it (`choose`)
+            tasks: 0,
+            improved_at,
+        });
         Ok(plan)
     }
 }
@@ -137,8 +153,12 @@ impl Policy for Plan {
         Some(Box::new(self.clone()))
     }
 
+    fn planned(&self) -> Option<PlanReport> {
+        self.predicted
+    }
+
     fn choose(&mut self, state: &SimState<'_>, robot: usize) -> Result<Option<usize>, PolicyError> {
-        let mut plan = self.plan(state)?;
+        let mut plan = self.current_plan(state, robot)?;
         let next = match plan[robot].first() {
             Some(&t) if state.is_valid(robot, t) => Some(t),
             // nothing planned for it that it can take: the nearest it can, taken from whoever
@@ -149,6 +169,9 @@ impl Policy for Plan {
         };
         if let Some(t) = next {
             plan.iter_mut().for_each(|seq| seq.retain(|&x| x != t));
+        }
+        if let Some(report) = &mut self.predicted {
+            report.tasks = plan.iter().map(Vec::len).sum();
         }
         let instance = state.instance();
         let ids = |seq: &Vec<usize>| seq.iter().map(|&t| instance.tasks[t].id.clone()).collect();

@@ -105,6 +105,7 @@ impl Served {
             time: self.session.clock(),
             seq: self.seq(),
             last_decision_ms: self.policy.1.map(|d| d.as_secs_f64() * 1e3),
+            plan: self.policy.planned(),
             pending_tasks: self.fleet().pending_count(),
             done: self.fleet().is_done(),
             robots: self.fleet().robots().into_iter().map(Into::into).collect(),
@@ -157,6 +158,10 @@ impl Policy for Timed {
 
     fn fork(&self) -> Option<Box<dyn Policy>> {
         self.0.fork()
+    }
+
+    fn planned(&self) -> Option<mrta_core::policy::PlanReport> {
+        self.0.planned()
     }
 
     fn choose(&mut self, state: &SimState<'_>, robot: usize) -> Result<Option<usize>, PolicyError> {

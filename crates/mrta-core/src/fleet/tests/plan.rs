@@ -1,7 +1,7 @@
 //! The plan policy driving a live fleet: followed as predicted, repaired when tasks come and go.
 
 use crate::fleet::{Event, Fleet, FleetLimits};
-use crate::policy::{Plan, PlanSpec};
+use crate::policy::{Plan, PlanSpec, Policy};
 use crate::problem::Task;
 use crate::problem::testing::scarce;
 
@@ -11,7 +11,7 @@ fn a_plan_is_followed_and_repaired_when_tasks_come_and_go() {
     let mut policy = Plan::new(PlanSpec { budget_ms: 50.0, improve_ms: 1.0 }, 5);
     let limits = FleetLimits { robots: 10, tasks: 200 };
     let (mut fleet, _) = Fleet::start(instance.clone(), routing.clone(), limits, &mut policy).unwrap();
-    let predicted = policy.predicted().unwrap();
+    let predicted = policy.planned().unwrap();
     // robots report idle when the plan said; at the third report a task comes in and the one
     // with the latest deadline (planned, not handed out yet) is cancelled
     let latest = instance.tasks.iter().max_by(|a, b| a.deadline.total_cmp(&b.deadline)).unwrap();
@@ -37,7 +37,7 @@ fn a_plan_is_followed_and_repaired_when_tasks_come_and_go() {
     assert_eq!(fleet.pending_count(), 0);
     // one task more and one fewer than planned: about what was predicted
     assert!(
-        (schedule.success as f64 - predicted.on_time).abs() <= 2.0,
+        (schedule.success as f64 - predicted.predicted_on_time * 60.0).abs() <= 2.0,
         "{} vs {predicted:?}",
         schedule.success
     );

@@ -306,6 +306,11 @@ impl From<views::SessionView> for pb::SessionState {
             robots: v.robots.into_iter().map(robot).collect(),
             tasks: v.tasks.iter().map(pb::Task::from).collect(),
             schedule: Some(v.schedule.into()),
+            plan: v.plan.map(|p| pb::PlanReport {
+                predicted_on_time: p.predicted_on_time,
+                tasks: p.tasks as u64,
+                improved_at: p.improved_at,
+            }),
         }
     }
 }

@@ -26,6 +26,9 @@ pub struct SessionView {
     pub seq: u64,
     /// How long the policy took over its last decision, in this process (none yet: null).
     pub last_decision_ms: Option<f64>,
+    /// What the session's plan comes to, for a policy that keeps one (`plan`), in this process.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub plan: Option<mrta_core::policy::PlanReport>,
     pub pending_tasks: usize,
     /// Nothing left to do now: every robot was told there is no task for it (or left).
     pub done: bool,
