@@ -246,15 +246,7 @@ pub fn error_of(r: &Reply) -> (&str, Option<&str>) {
 /// ([`IdleReplay`]). With the reported times equal to the predicted ones it is the offline
 /// episode of `local`. Returns the number of idle events sent.
 pub fn drive(s: &Server, id: &str, first: &Value, local: &Instance) -> usize {
-    let mut queue = IdleReplay::new(local.robots.iter().map(|r| r.id.clone()));
-    let push = |q: &mut IdleReplay, a: &Value| {
-        if a["task"].is_string() {
-            q.assigned(a["robot"].as_str().unwrap(), a["finish"].as_f64());
-        }
-    };
-    for a in first.as_array().unwrap() {
-        push(&mut queue, a);
-    }
+    let mut queue = idle_queue(local, first);
     let mut events = 0;
     while let Some((robot, time)) = queue.next_idle() {
         let r = s.post(
@@ -265,10 +257,24 @@ pub fn drive(s: &Server, id: &str, first: &Value, local: &Instance) -> usize {
         events += 1;
         for a in r.body["assignments"].as_array().unwrap() {
             assert_eq!(a["time"].as_f64(), Some(time));
-            push(&mut queue, a);
         }
+        owe_idle(&mut queue, &r.body["assignments"]);
     }
     events
+}
+
+/// The idle reports `local`'s robots owe after a session's creation answered `first`.
+pub fn idle_queue(local: &Instance, first: &Value) -> IdleReplay {
+    let mut queue = IdleReplay::new(local.robots.iter().map(|r| r.id.clone()));
+    owe_idle(&mut queue, first);
+    queue
+}
+
+/// Each robot `assignments` (an answer's JSON) gives a task owes an idle report when it ends.
+pub fn owe_idle(queue: &mut IdleReplay, assignments: &Value) {
+    for a in assignments.as_array().unwrap().iter().filter(|a| a["task"].is_string()) {
+        queue.assigned(a["robot"].as_str().unwrap(), a["finish"].as_f64());
+    }
 }
 
 /// Waits until `done` holds (polling), failing with `what` after 30 s: tests wait on

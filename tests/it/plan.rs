@@ -2,11 +2,10 @@
 //! forecast as planned, at least as good as the greedy rule it starts from, and re-planned
 //! after a restart.
 
-use mrta_core::fleet::IdleReplay;
 use mrta_core::policy::{Edf, run_episode};
 use serde_json::{Value, json};
 
-use crate::helpers::{Server, drive, instance, spawn, with};
+use crate::helpers::{Server, drive, idle_queue, instance, owe_idle, spawn, with};
 
 const POLICY: &str = "plan:budget_ms=100";
 
@@ -54,13 +53,7 @@ fn after_a_restart_a_planned_session_plans_again_from_where_it_is() {
     let s = spawn(|c| c.store = store.clone());
     let (body, local) = instance("maze-100-c10", 3, 40, 42);
     let (id, first) = create(&s, &body);
-    let mut queue = IdleReplay::new(local.robots.iter().map(|r| r.id.clone()));
-    let push = |q: &mut IdleReplay, a: &Value| {
-        if a["task"].is_string() {
-            q.assigned(a["robot"].as_str().unwrap(), a["finish"].as_f64());
-        }
-    };
-    first.as_array().unwrap().iter().for_each(|a| push(&mut queue, a));
+    let mut queue = idle_queue(&local, &first);
     let mut s = Some(s);
     let mut events = 0;
     while let Some((robot, time)) = queue.next_idle() {
@@ -74,7 +67,7 @@ fn after_a_restart_a_planned_session_plans_again_from_where_it_is() {
         let idle = json!({"type": "idle", "robot": robot, "time": time});
         let r = server.post(&format!("/v1/sessions/{id}/events"), &idle);
         assert_eq!(r.status, 200, "event {events}: {:?}", r.body);
-        r.body["assignments"].as_array().unwrap().iter().for_each(|a| push(&mut queue, a));
+        owe_idle(&mut queue, &r.body["assignments"]);
     }
     assert!(events > 20, "{events}");
     let view = s.unwrap().get(&format!("/v1/sessions/{id}")).body;

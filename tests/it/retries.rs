@@ -5,11 +5,10 @@
 use rand::{Rng, SeedableRng};
 use serde_json::{Value, json};
 
-use mrta_core::fleet::IdleReplay;
 use mrta_core::policy::{Edf, run_episode};
 use mrta_core::sim::Schedule;
 
-use crate::helpers::{Reply, Server, error_of, instance, spawn, with};
+use crate::helpers::{Reply, Server, error_of, idle_queue, instance, owe_idle, spawn, with};
 
 fn create(s: &Server, body: &Value) -> (String, Value) {
     let created = s.post("/v1/sessions", &with(body.clone(), "policy", json!("edf")));
@@ -116,13 +115,7 @@ fn an_episode_delivered_with_duplicates_and_late_repeats_is_the_offline_episode(
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(63);
     for with_ids in [true, false] {
         let (id, first) = create(&s, &body);
-        let mut queue = IdleReplay::new(local.robots.iter().map(|r| r.id.clone()));
-        let push = |q: &mut IdleReplay, a: &Value| {
-            if a["task"].is_string() {
-                q.assigned(a["robot"].as_str().unwrap(), a["finish"].as_f64());
-            }
-        };
-        first.as_array().unwrap().iter().for_each(|a| push(&mut queue, a));
+        let mut queue = idle_queue(&local, &first);
         let (mut sent, mut handed) = (Vec::new(), first.as_array().unwrap().len());
         while let Some((robot, time)) = queue.next_idle() {
             let mut e = json!({"type": "idle", "robot": robot, "time": time});
@@ -139,10 +132,8 @@ fn an_episode_delivered_with_duplicates_and_late_repeats_is_the_offline_episode(
                     assert_eq!(error_of(r).0, "stale_event", "{:?}", r.body);
                 }
             }
-            for a in replies[0].body["assignments"].as_array().unwrap() {
-                push(&mut queue, a);
-                handed += 1;
-            }
+            owe_idle(&mut queue, &replies[0].body["assignments"]);
+            handed += replies[0].body["assignments"].as_array().unwrap().len();
             // now and then an earlier event arrives again, late
             if !sent.is_empty() && rng.random_bool(0.3) {
                 let late: &Value = &sent[rng.random_range(0..sent.len())];
