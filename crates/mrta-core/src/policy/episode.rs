@@ -60,7 +60,18 @@ pub fn run_episode_until(
     policy: &mut dyn Policy,
     deadline: Option<Instant>,
 ) -> Result<Option<Schedule>, EpisodeError> {
-    let mut state = SimState::new(instance);
+    let played = play_until(SimState::new(instance), policy, deadline)?;
+    Ok(played.map(|state| Schedule::from_state(&state, policy.name())))
+}
+
+/// Plays `state` on to the end of its episode with `policy`: the end state, or `None` when
+/// `deadline` passes first, or when the next decision, as slow as the slowest one so far,
+/// would end past it.
+pub(crate) fn play_until<'a>(
+    mut state: SimState<'a>,
+    policy: &mut dyn Policy,
+    deadline: Option<Instant>,
+) -> Result<Option<SimState<'a>>, EpisodeError> {
     let mut slowest = Duration::ZERO;
     // `decision_robot` only returns robots with a valid task, so each step assigns one
     while let Some(r) = state.decision_robot() {
@@ -71,5 +82,5 @@ pub fn run_episode_until(
         decide(&mut state, policy, r)?;
         slowest = slowest.max(now.elapsed());
     }
-    Ok(Some(Schedule::from_state(&state, policy.name())))
+    Ok(Some(state))
 }

@@ -13,8 +13,9 @@
 use std::collections::{HashMap, HashSet};
 use std::time::{Duration, Instant};
 
+use super::episode::play_until;
 use super::local_search::improve_from;
-use super::{EpisodeError, Heuristic, Policy, PolicyError, Rollout, RolloutSpec, decide};
+use super::{EpisodeError, Heuristic, Policy, PolicyError, Rollout, RolloutSpec};
 use crate::sim::{Outcome, SimState};
 
 /// The name of the plan policy, and the prefix of a name with options.
@@ -163,9 +164,7 @@ impl Policy for Plan {
             Some(&t) if state.is_valid(robot, t) => Some(t),
             // nothing planned for it that it can take: the nearest it can, taken from whoever
             // had it (the next repair re-plans around it)
-            _ => {
-                super::best_on_time_first(state, robot, |t| state.distance(robot, t).unwrap_or(f64::INFINITY))
-            }
+            _ => super::Nearest.choose(state, robot)?,
         };
         if let Some(t) = next {
             plan.iter_mut().for_each(|seq| seq.retain(|&x| x != t));
@@ -228,27 +227,16 @@ fn first_plan(state: &SimState<'_>, deadline: Instant) -> Result<Indexed, Policy
     Ok(best.map(|(_, plan)| plan).unwrap_or_default())
 }
 
-/// `policy`'s episode on from `state`: given up (`None`) at `deadline`, or when the next
-/// decision, as slow as the slowest so far, would end past it.
+/// `policy`'s episode on from `state` ([`play_until`]), its errors as a policy's.
 fn episode_from<'a>(
     state: &SimState<'a>,
     policy: &mut dyn Policy,
     deadline: Option<Instant>,
 ) -> Result<Option<SimState<'a>>, PolicyError> {
-    let mut sim = state.clone();
-    let mut slowest = Duration::ZERO;
-    while let Some(r) = sim.decision_robot() {
-        let now = Instant::now();
-        if deadline.is_some_and(|d| now + slowest >= d) {
-            return Ok(None);
-        }
-        decide(&mut sim, policy, r).map_err(|e| match e {
-            EpisodeError::Cancelled => PolicyError::Cancelled,
-            e => PolicyError::Inference(format!("plan: {e}")),
-        })?;
-        slowest = slowest.max(now.elapsed());
-    }
-    Ok(Some(sim))
+    play_until(state.clone(), policy, deadline).map_err(|e| match e {
+        EpisodeError::Cancelled => PolicyError::Cancelled,
+        e => PolicyError::Inference(format!("plan: {e}")),
+    })
 }
 
 /// The kept plan in the state's numbering: tasks gone or no longer pending dropped.
