@@ -53,9 +53,19 @@ fn the_quickstart_is_make_run_and_make_test_and_ci_runs_make_test() {
     assert!(read(".ci/run").lines().any(|l| l.trim().ends_with("make test")), ".ci/run runs make test");
 }
 
-/// A free port on this machine, for the README's second server.
+/// A free port on this machine, for the README's second server: below the kernel's ephemeral
+/// range (32768 and up here), so that no other test's connection takes it between this check
+/// and the server's bind (a port the kernel handed out could be handed out again).
 fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+    use std::sync::atomic::{AtomicU16, Ordering};
+    static NEXT: AtomicU16 = AtomicU16::new(0);
+    let start = 20_000 + (std::process::id() % 10_000) as u16;
+    loop {
+        let port = start + NEXT.fetch_add(1, Ordering::Relaxed) % 2_000;
+        if std::net::TcpListener::bind(("0.0.0.0", port)).is_ok() {
+            return port;
+        }
+    }
 }
 
 /// The repository's root as `make run` leaves it: maps, models and the release binary.
