@@ -2,7 +2,12 @@
 //! forecast as planned, at least as good as the greedy rule it starts from, and re-planned
 //! after a restart.
 
+use std::collections::{HashMap, HashSet};
+
+use mrta_core::fleet::IdleReplay;
 use mrta_core::policy::{Edf, run_episode};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
 use serde_json::{Value, json};
 
 use crate::helpers::{Server, drive, idle_queue, instance, owe_idle, spawn, with};
@@ -73,4 +78,70 @@ fn after_a_restart_a_planned_session_plans_again_from_where_it_is() {
     let view = s.unwrap().get(&format!("/v1/sessions/{id}")).body;
     assert_eq!((view["pending_tasks"].as_u64(), view["seq"].as_u64()), (Some(0), Some(events)));
     assert_eq!(view["policy"], "plan:budget_ms=100,improve_ms=0");
+}
+
+/// Robots as they are: each reports done early or late by a random amount, now and then from
+/// another cell than its task's, and a flaky network sends some reports twice. Every report is
+/// answered, no task is handed out twice or to a robot without the payload, the plan keeps
+/// every pending task and the forecast names each one, and the fleet runs out of work.
+#[test]
+fn a_planned_session_driven_off_plan_stays_whole() {
+    let s = spawn(|_| {});
+    let (body, local) = instance("maze-100-c10", 3, 40, 43);
+    let (id, first) = create(&s, &body);
+    let mut rng = ChaCha8Rng::seed_from_u64(43);
+    let cells: Vec<Value> = local.tasks.iter().map(|t| json!([t.cell.x, t.cell.y])).collect();
+    let mut queue = IdleReplay::new(local.robots.iter().map(|r| r.id.clone()));
+    let mut handed = HashSet::new();
+    // each robot's current task, to report it finished
+    let mut current = HashMap::new();
+    let mut owe = |queue: &mut IdleReplay,
+                   rng: &mut ChaCha8Rng,
+                   current: &mut HashMap<String, String>,
+                   answer: &Value| {
+        for a in answer.as_array().unwrap() {
+            let robot = a["robot"].as_str().unwrap();
+            let Some(task) = a["task"].as_str() else { continue };
+            assert!(handed.insert(task.to_string()), "{task} handed out twice: {a}");
+            let r = local.robots.iter().find(|r| r.id == robot).unwrap();
+            let t = local.tasks.iter().find(|t| t.id == task).unwrap();
+            assert!(r.capacity[t.payload] > 0.0, "{robot} cannot do {task}");
+            let (start, finish) = (a["time"].as_f64().unwrap(), a["finish"].as_f64().unwrap());
+            // from half its work early to 30 s late
+            let report = rng.random_range((start + (finish - start) / 2.0)..(finish + 30.0));
+            current.insert(robot.to_string(), task.to_string());
+            queue.assigned(robot, Some(report));
+        }
+    };
+    owe(&mut queue, &mut rng, &mut current, &first);
+    let mut events = 0;
+    while let Some((robot, time)) = queue.next_idle() {
+        events += 1;
+        let mut idle = json!({"type": "idle", "robot": robot, "time": time, "finished": current[&robot],
+            "event_id": format!("e-{events}")});
+        if rng.random_bool(0.3) {
+            idle["cell"] = cells[rng.random_range(0..cells.len())].clone();
+        }
+        let r = s.post(&format!("/v1/sessions/{id}/events"), &idle);
+        assert_eq!(r.status, 200, "event {events} {idle}: {:?}", r.body);
+        if rng.random_bool(0.3) {
+            let again = s.post(&format!("/v1/sessions/{id}/events"), &idle);
+            assert_eq!(
+                (again.status, &again.body),
+                (200, &r.body),
+                "a resent report gets the recorded reply"
+            );
+        }
+        owe(&mut queue, &mut rng, &mut current, &r.body["assignments"]);
+        let view = s.get(&format!("/v1/sessions/{id}")).body;
+        assert_eq!(view["plan"]["tasks"], view["pending_tasks"], "event {events}: {}", view["plan"]);
+        let forecast = s.get(&format!("/v1/sessions/{id}/forecast")).body;
+        let named =
+            forecast["robots"].as_array().unwrap().iter().map(|r| r["sequence"].as_array().unwrap().len());
+        let unassigned = forecast["unassigned"].as_array().map_or(0, Vec::len);
+        assert_eq!(Some(named.sum::<usize>() as u64 + unassigned as u64), view["pending_tasks"].as_u64());
+    }
+    let view = s.get(&format!("/v1/sessions/{id}")).body;
+    assert_eq!((view["pending_tasks"].as_u64(), view["done"].as_bool()), (Some(0), Some(true)), "{view}");
+    assert_eq!(handed.len(), 40, "every task was handed out once");
 }

@@ -6,7 +6,7 @@
 //! log must be the fleet that was. A failing sequence is shrunk and printed as JSON lines, to
 //! become a regression test.
 //!
-//! `make test` plays at least 20,000 events over every policy; the long run is
+//! `make test` plays at least 25,000 events over every policy; the long run is
 //! `MRTA_FLEET_MODEL_EVENTS=1000000 cargo test --release -- --ignored fleet_model`.
 
 mod generate;
@@ -302,8 +302,11 @@ impl Run {
 
     /// The forecast accounts for every pending task once, each by a robot still in the fleet.
     fn forecast_holds(&mut self) -> Result<(), String> {
-        let (_, mut fresh) =
-            self.catalog.build(Some(&self.policy_name), self.seed).map_err(|e| e.to_string())?;
+        // as the service forecasts: a policy that keeps a plan follows its copy, others start afresh
+        let mut fresh = match self.policy.fork() {
+            Some(copy) => copy,
+            None => self.catalog.build(Some(&self.policy_name), self.seed).map_err(|e| e.to_string())?.1,
+        };
         let f = self.fleet.forecast(fresh.as_mut()).map_err(|e| format!("forecast: {e}"))?;
         let m = &self.model;
         let mut named: Vec<&str> = f.tasks.iter().map(|t| t.task.as_str()).collect();
@@ -423,7 +426,7 @@ fn check(policy: &str, seed: u64, events: usize) -> usize {
     played
 }
 
-/// Events per policy in `make test`: 20,000 and more over the six.
+/// Events per policy in `make test`: 25,000 and more over the seven.
 const PER_POLICY: usize = 3_600;
 
 #[test]
@@ -452,6 +455,11 @@ fn fleet_model_rollout() {
 }
 
 #[test]
+fn fleet_model_plan() {
+    check("plan:budget_ms=20,improve_ms=1", 7_000, PER_POLICY);
+}
+
+#[test]
 fn fleet_model_e2an() {
     check("e2an-basic", 6_000, PER_POLICY);
 }
@@ -472,12 +480,17 @@ fn fleet_model_every_bundled_model() {
 fn fleet_model_long() {
     let events: usize =
         std::env::var("MRTA_FLEET_MODEL_EVENTS").ok().and_then(|v| v.parse().ok()).unwrap_or(1_000_000);
-    for (k, policy) in
-        ["edf", "nearest", "bigmrta", "random", "rollout:guide=edf,base=bigmrta,k=3", "e2an-basic"]
-            .into_iter()
-            .enumerate()
-    {
-        let played = check(policy, 1_000_000 * (k as u64 + 1), events.div_ceil(6));
+    let policies = [
+        "edf",
+        "nearest",
+        "bigmrta",
+        "random",
+        "rollout:guide=edf,base=bigmrta,k=3",
+        "plan:budget_ms=20,improve_ms=1",
+        "e2an-basic",
+    ];
+    for (k, policy) in policies.into_iter().enumerate() {
+        let played = check(policy, 1_000_000 * (k as u64 + 1), events.div_ceil(policies.len()));
         eprintln!("fleet_model_long: {policy}: {played} events, 0 disagreements");
     }
 }
