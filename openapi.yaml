@@ -702,12 +702,14 @@ components:
         last_decision_ms: {type: number, nullable: true, description: "How long the policy took over the session's last decision, on the replica that answers (null before one there)"}
         plan:
           type: object
-          description: "For a policy that keeps a plan (plan), what it comes to as of its last decision on the replica that answers (absent before one there)"
-          required: [predicted_on_time, tasks, improved_at]
+          description: "For a policy that keeps a plan (plan), what it comes to as of its last decision or improvement on the replica that answers (absent before one there)"
+          required: [predicted_on_time, tasks, improved_at, searched_ms, improvements]
           properties:
             predicted_on_time: {type: number, minimum: 0, maximum: 1, description: "The share of the session's tasks (by priority) done on time, or planned to be"}
             tasks: {type: integer, minimum: 0, description: Pending tasks in the plan}
-            improved_at: {type: number, description: "The fleet's time at the decision whose search last changed the plan"}
+            improved_at: {type: number, description: "The fleet's time at the decision whose state a search last changed the plan from (its first search, a decision's, or one between events after it)"}
+            searched_ms: {type: number, minimum: 0, description: "How long searches have worked on the plan on this replica, in milliseconds (between events too: [improve])"}
+            improvements: {type: integer, minimum: 0, description: "The searches that changed it (the first counts)"}
         pending_tasks: {type: integer}
         done: {type: boolean, description: "Nothing left to do now: every robot was told there is no task for it (or left)"}
         tasks:

@@ -215,8 +215,10 @@ export function drawCounters(state) {
   $("plan-box").hidden = !view.plan;
   if (view.plan) {
     set("plan", `${(view.plan.predicted_on_time * 100).toFixed(1)}%`);
+    const p = view.plan;
     $("plan-box").title = `The share of the session's tasks done on time or planned to be, by the plan; ` +
-      `${view.plan.tasks} pending tasks in it, last improved at ${fmt(view.plan.improved_at)}`;
+      `${p.tasks} pending tasks in it; searched ${(p.searched_ms / 1000).toFixed(1)} s, ` +
+      `changed ${p.improvements} times, last from the state at ${fmt(p.improved_at)}`;
   }
   const ms = view.last_decision_ms;
   set("latency", ms == null ? "–" : ms < 1 ? `${(ms * 1000).toFixed(0)} µs` : `${ms.toFixed(1)} ms`);

@@ -97,6 +97,11 @@ pub struct ServeArgs {
     /// waits [default: 0].
     #[arg(long, env = "MRTA_BATCH_DELAY_US", value_parser = clap::value_parser!(u64).range(0..=MAX_BATCH_DELAY_US))]
     batch_delay_us: Option<u64>,
+    /// Spare cores on which plan sessions' plans are improved between events (never taken
+    /// from a request: the search stops at once when one needs the core); 0 turns it off
+    /// [default: half the cores, at least one].
+    #[arg(long, env = "MRTA_IMPROVE_CORES")]
+    improve_cores: Option<usize>,
 }
 
 impl ServeArgs {
@@ -158,6 +163,9 @@ impl ServeArgs {
         }
         if let Some(v) = self.batch_delay_us {
             c.batch.max_delay_us = v;
+        }
+        if let Some(v) = self.improve_cores {
+            c.improve.cores = v;
         }
         Ok(c)
     }

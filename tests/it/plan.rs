@@ -23,7 +23,8 @@ fn create(s: &Server, body: &Value) -> (String, Value) {
 
 #[test]
 fn a_planned_session_does_at_least_as_well_as_edf_and_forecasts_its_plan() {
-    let s = spawn(|_| {});
+    // with no improvement between events, the plan at creation is what it does
+    let s = spawn(|c| c.improve.cores = 0);
     let (body, local) = instance("maze-100-c10", 3, 40, 41);
     let (id, first) = create(&s, &body);
     let forecast = s.get(&format!("/v1/sessions/{id}/forecast"));
@@ -144,4 +145,49 @@ fn a_planned_session_driven_off_plan_stays_whole() {
     let view = s.get(&format!("/v1/sessions/{id}")).body;
     assert_eq!((view["pending_tasks"].as_u64(), view["done"].as_bool()), (Some(0), Some(true)), "{view}");
     assert_eq!(handed.len(), 40, "every task was handed out once");
+}
+
+fn plan_of(s: &Server, id: &str) -> Value {
+    s.get(&format!("/v1/sessions/{id}")).body["plan"].clone()
+}
+
+/// A plan session created with a short first search is improved between events, on a spare
+/// core, with no event to prompt it; the session then does at least what the improved plan
+/// said (improvement goes on while it is driven, and only ever keeps better plans).
+#[test]
+fn between_events_a_planned_session_is_improved_on_a_spare_core() {
+    let s = spawn(|c| c.improve.session_ms = 5_000);
+    let (body, local) = instance("maze-100-c10", 3, 60, 44);
+    let created = s.post("/v1/sessions", &with(body, "policy", json!("plan:budget_ms=2")));
+    assert_eq!(created.status, 201, "{:?}", created.body);
+    let id = created.body["id"].as_str().unwrap().to_string();
+    let first = plan_of(&s, &id);
+    assert_eq!(first["improvements"], 1, "the first search: {first}");
+    let slices = s.metric("mrta_plan_search_slices_total");
+    crate::helpers::wait_until("the plan is improved between events", || {
+        plan_of(&s, &id)["improvements"].as_u64() > Some(1)
+    });
+    let improved = plan_of(&s, &id);
+    let share = |p: &Value| p["predicted_on_time"].as_f64().unwrap();
+    assert!(share(&improved) >= share(&first), "{improved} after {first}");
+    assert!(improved["searched_ms"].as_f64() > first["searched_ms"].as_f64(), "{improved}");
+    assert_eq!((&improved["tasks"], &improved["improved_at"]), (&first["tasks"], &json!(0.0)));
+    assert!(s.metric("mrta_plan_search_slices_total") > slices);
+    assert!(s.metric("mrta_plan_search_installed_total") >= 1.0);
+    drive(&s, &id, &created.body["assignments"], &local);
+    let view = s.get(&format!("/v1/sessions/{id}")).body;
+    let done = view["schedule"]["success"].as_f64().unwrap();
+    assert!(done >= (share(&improved) * 60.0).round(), "{done} done, {improved} planned");
+}
+
+/// With `improve.cores = 0` a plan changes only at decisions: driven to its end, the session's
+/// plan was searched once.
+#[test]
+fn with_improvement_off_a_plan_is_searched_only_at_its_first_decision() {
+    let s = spawn(|c| c.improve.cores = 0);
+    let (body, local) = instance("maze-100-c10", 3, 40, 45);
+    let (id, first) = create(&s, &body);
+    drive(&s, &id, &first, &local);
+    let plan = plan_of(&s, &id);
+    assert_eq!((&plan["improvements"], &plan["tasks"]), (&json!(1), &json!(0)), "{plan}");
 }

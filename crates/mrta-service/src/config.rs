@@ -8,6 +8,7 @@ use std::time::Duration;
 use serde::Deserialize;
 
 use super::ServiceError;
+use crate::core::ImproveConfig;
 use crate::core::budget::{MemoryBytes, MemoryConfig, footprint, machine_bytes};
 use crate::core::maps::map_bytes;
 use crate::core::quota::QuotaConfig;
@@ -66,6 +67,8 @@ pub struct ServiceConfig {
     pub memory: MemoryConfig,
     /// What each tenant may have and send (`[quotas]`, `[quotas.tenant.NAME]`).
     pub quotas: QuotaConfig,
+    /// Plans improved between events on spare cores (`[improve]`).
+    pub improve: ImproveConfig,
 }
 
 /// Who may read `/metrics` on a server with keys (without keys it is as open as the rest).
@@ -146,6 +149,7 @@ impl Default for ServiceConfig {
             limits: Limits::default(),
             memory: MemoryConfig::default(),
             quotas: QuotaConfig::default(),
+            improve: ImproveConfig::default(),
         }
     }
 }

@@ -64,6 +64,13 @@ static REQUESTS: AtomicU64 = AtomicU64::new(0);
 static CLIENT_ERRORS: AtomicU64 = AtomicU64::new(0);
 static SERVER_ERRORS: AtomicU64 = AtomicU64::new(0);
 static SHED: AtomicU64 = AtomicU64::new(0);
+/// Plans searched between events: microseconds spent, slices, slices that found better,
+/// those installed (no event came meanwhile), and those stopped for a request.
+static PLAN_SEARCH_US: AtomicU64 = AtomicU64::new(0);
+static PLAN_SLICES: AtomicU64 = AtomicU64::new(0);
+static PLAN_FOUND: AtomicU64 = AtomicU64::new(0);
+static PLAN_INSTALLED: AtomicU64 = AtomicU64::new(0);
+static PLAN_PREEMPTED: AtomicU64 = AtomicU64::new(0);
 
 /// One decision of policy `policy` took `d` (a name with options counts as its family:
 /// `rollout:k=6` as `rollout`).
@@ -75,6 +82,23 @@ pub fn observe_decision(policy: &str, d: Duration) {
 /// A job was cancelled, and stopped `d` later.
 pub fn observe_cancelled(d: Duration) {
     CANCELLED.observe(d.as_secs_f64());
+}
+
+/// A slice of search on a session's plan between events took `spent`; it found a better plan
+/// (`found`), which replaced the session's (`installed`); it was stopped for a request
+/// (`preempted`).
+pub fn observe_plan_search(spent: Duration, found: bool, installed: bool, preempted: bool) {
+    PLAN_SEARCH_US.fetch_add(spent.as_micros() as u64, Ordering::Relaxed);
+    for (counter, counts) in [
+        (&PLAN_SLICES, true),
+        (&PLAN_FOUND, found),
+        (&PLAN_INSTALLED, installed),
+        (&PLAN_PREEMPTED, preempted),
+    ] {
+        if counts {
+            counter.fetch_add(1, Ordering::Relaxed);
+        }
+    }
 }
 
 /// A request (or a streamed event) finished with `status`, REST's or its equivalent.
@@ -173,6 +197,22 @@ pub fn render(g: &Gauges) -> String {
         ("mrta_client_errors_total", "Requests answered with a 4xx status.", &CLIENT_ERRORS),
         ("mrta_server_errors_total", "Requests answered with a 5xx status.", &SERVER_ERRORS),
         ("mrta_shed_total", "Requests refused because the concurrency limit was reached.", &SHED),
+        (
+            "mrta_plan_search_slices_total",
+            "Slices of search on sessions' plans between events.",
+            &PLAN_SLICES,
+        ),
+        ("mrta_plan_search_found_total", "Slices that found a better plan.", &PLAN_FOUND),
+        (
+            "mrta_plan_search_installed_total",
+            "Better plans that replaced their session's (no event came during the slice).",
+            &PLAN_INSTALLED,
+        ),
+        (
+            "mrta_plan_search_preempted_total",
+            "Slices stopped early because a request needed the core.",
+            &PLAN_PREEMPTED,
+        ),
     ];
     for (name, help, v) in counters {
         let _ = writeln!(
@@ -181,6 +221,13 @@ pub fn render(g: &Gauges) -> String {
             v.load(Ordering::Relaxed)
         );
     }
+    let _ = writeln!(
+        out,
+        "# HELP mrta_plan_search_seconds_total Time spent improving sessions' plans between events, on spare cores.\n\
+         # TYPE mrta_plan_search_seconds_total counter\n\
+         mrta_plan_search_seconds_total {}",
+        PLAN_SEARCH_US.load(Ordering::Relaxed) as f64 / 1e6
+    );
     let gauges = [
         ("mrta_sessions", "Live sessions.", g.sessions as f64),
         ("mrta_requests_in_flight", "Requests (and streamed events) being answered.", g.in_flight as f64),

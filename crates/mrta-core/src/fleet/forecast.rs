@@ -45,6 +45,12 @@ pub struct RobotForecast {
 }
 
 impl Fleet {
+    /// Lets `policy` improve what it keeps for the fleet as it is now, until `until` (a plan's
+    /// search between events); whether it changed. Like a forecast, on a copy of the state.
+    pub fn improve(&self, policy: &mut dyn Policy, until: std::time::Instant) -> bool {
+        policy.improve(&self.state(), until)
+    }
+
     /// The rest of the episode as `policy` would decide it from the current state. `policy`
     /// should be a fresh copy of the fleet's own, so no state it keeps is shared with the live
     /// decisions.

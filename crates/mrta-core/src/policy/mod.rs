@@ -50,6 +50,12 @@ pub trait Policy: Send {
     fn planned(&self) -> Option<PlanReport> {
         None
     }
+
+    /// Works until `until` on choosing better from `state` on (a plan's local search between
+    /// events); whether what it keeps changed. By default there is nothing to improve.
+    fn improve(&mut self, _state: &SimState<'_>, _until: std::time::Instant) -> bool {
+        false
+    }
 }
 
 /// A policy that could not decide.

@@ -5,8 +5,9 @@
 //! robot's next planned task, after repairing the plan against the state: tasks no longer
 //! pending (handed out, cancelled) leave it, tasks it does not hold (added, or a robot's that
 //! left or cannot take them now) go where they cost least, and, with `improve_ms`, local search
-//! improves it for that long. The plan is kept by task and robot ids, so it survives events
-//! that renumber them.
+//! improves it for that long. Between events, [`Policy::improve`] runs the same local search
+//! on the fleet as it is (the service does, on spare cores). The plan is kept by task and
+//! robot ids, so it survives events that renumber them.
 //!
 //! Its options are part of its name: `plan` (the defaults) or `plan:budget_ms=500,improve_ms=10`.
 
@@ -84,21 +85,27 @@ pub struct Plan {
     /// Each robot's planned tasks, in order, by id, and the episode they are for
     /// ([`SimState::episode`]); `None` until the first decision.
     sequences: Option<(u64, HashMap<String, Vec<String>>)>,
-    /// What the plan comes to, as of the last decision.
+    /// What the plan comes to, as of the last decision or improvement.
     predicted: Option<PlanReport>,
+    /// The fleet's time at the last decision.
+    at: f64,
     seed: u64,
 }
 
-/// What a plan comes to, as of its last decision.
+/// What a plan comes to, as of its last decision or improvement.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
 pub struct PlanReport {
     /// The share of the session's tasks (by priority) done on time, or planned to be.
     pub predicted_on_time: f64,
     /// Pending tasks in the plan.
     pub tasks: usize,
-    /// The fleet's time at the decision whose search last changed the plan (its first search,
-    /// or an improvement).
+    /// The fleet's time at the decision whose state a search last changed the plan from (its
+    /// first search, a decision's or one between events after it).
     pub improved_at: f64,
+    /// How long searches have worked on the plan, in milliseconds.
+    pub searched_ms: f64,
+    /// The searches that changed it (the first counts).
+    pub improvements: u64,
 }
 
 /// Task indices per robot index: the plan as the state at hand numbers it.
@@ -106,7 +113,7 @@ type Indexed = Vec<Vec<usize>>;
 
 impl Plan {
     pub fn new(spec: PlanSpec, seed: u64) -> Self {
-        Self { name: spec.name(), spec, sequences: None, predicted: None, seed }
+        Self { name: spec.name(), spec, sequences: None, predicted: None, at: 0.0, seed }
     }
 
     /// The plan after `state`: searched afresh the first time, else the kept one repaired and,
@@ -114,30 +121,72 @@ impl Plan {
     fn current_plan(&mut self, state: &SimState<'_>, robot: usize) -> Result<Indexed, PolicyError> {
         let started = Instant::now();
         // a state of another episode (the next instance of an evaluation) is planned afresh
-        let now = state.robot(robot).time;
-        let last = self.predicted.map(|p| p.improved_at);
-        let (mut plan, search, mut improved_at) = match self.sequences.take() {
-            Some((episode, kept)) if episode == state.episode() => {
-                (repair(state, &indexed(state, &kept)), self.spec.improve_ms, last.unwrap_or(now))
+        self.at = state.robot(robot).time;
+        let (plan, search) = match self.kept(state) {
+            Some(kept) => (repair(state, &kept), self.spec.improve_ms),
+            None => {
+                self.predicted = None;
+                (first_plan(state, started + ms(self.spec.budget_ms))?, self.spec.budget_ms)
             }
-            _ => (first_plan(state, started + ms(self.spec.budget_ms))?, self.spec.budget_ms, now),
         };
-        if search > 0.0 {
-            self.seed = self.seed.wrapping_add(1);
-            let deadline = started + ms(search);
-            if let (Some(better), _) = improve_from(state, plan.clone(), (deadline, usize::MAX), self.seed) {
-                plan = better.robots;
-                improved_at = now;
-            }
-        }
-        let total: f64 = state.instance().tasks.iter().map(|t| t.priority).sum();
-        self.predicted = outcome(state, &plan).map(|o| PlanReport {
-            predicted_on_time: if total > 0.0 { o.on_time / total } else { 1.0 },
-            // counted once the decision's task has left it (`choose`)
-            tasks: 0,
-            improved_at,
-        });
+        let first = self.predicted.is_none();
+        let plan = match (search > 0.0).then(|| self.search(state, plan.clone(), started + ms(search))) {
+            Some(Some(better)) => better,
+            _ => plan,
+        };
+        self.report(state, &plan, first, started);
         Ok(plan)
+    }
+
+    /// The kept plan in `state`'s numbering, if it is for `state`'s episode.
+    fn kept(&self, state: &SimState<'_>) -> Option<Indexed> {
+        match &self.sequences {
+            Some((episode, kept)) if *episode == state.episode() => Some(indexed(state, kept)),
+            _ => None,
+        }
+    }
+
+    /// `plan` improved by local search until `until`, if it found better, as followed: the
+    /// search scores each robot's sequence on its own, and a plan that leaves a robot idle
+    /// while others still have work it could take is not what the fleet does ([`followed`]).
+    fn search(&mut self, state: &SimState<'_>, plan: Indexed, until: Instant) -> Option<Indexed> {
+        self.seed = self.seed.wrapping_add(1);
+        let (better, _) = improve_from(state, plan.clone(), (until, usize::MAX), self.seed);
+        let better = better?.robots;
+        let (now, then) = (followed(state, &plan)?, followed(state, &better)?);
+        if !then.beats(now) {
+            return None;
+        }
+        if let Some(report) = &mut self.predicted {
+            report.improved_at = self.at;
+            report.improvements += 1;
+        }
+        Some(better)
+    }
+
+    /// What `plan` comes to after `state`, with the search time since `started` (and, for a
+    /// `first` plan, a report of its own).
+    fn report(&mut self, state: &SimState<'_>, plan: &Indexed, first: bool, started: Instant) {
+        let Some(o) = followed(state, plan) else { return };
+        let report = self.predicted.get_or_insert(PlanReport {
+            predicted_on_time: 1.0,
+            tasks: 0,
+            improved_at: self.at,
+            searched_ms: 0.0,
+            improvements: u64::from(first),
+        });
+        report.tasks = plan.iter().map(Vec::len).sum();
+        report.searched_ms += started.elapsed().as_secs_f64() * 1e3;
+        let total: f64 = state.instance().tasks.iter().map(|t| t.priority).sum();
+        report.predicted_on_time = if total > 0.0 { o.on_time / total } else { 1.0 };
+    }
+
+    /// Keeps `plan` for `state`'s episode, by ids.
+    fn keep(&mut self, state: &SimState<'_>, plan: &Indexed) {
+        let instance = state.instance();
+        let ids = |seq: &Vec<usize>| seq.iter().map(|&t| instance.tasks[t].id.clone()).collect();
+        let sequences = instance.robots.iter().zip(plan).map(|(r, seq)| (r.id.clone(), ids(seq))).collect();
+        self.sequences = Some((state.episode(), sequences));
     }
 }
 
@@ -162,9 +211,12 @@ impl Policy for Plan {
         let mut plan = self.current_plan(state, robot)?;
         let next = match plan[robot].first() {
             Some(&t) if state.is_valid(robot, t) => Some(t),
-            // nothing planned for it that it can take: the nearest it can, taken from whoever
-            // had it (the next repair re-plans around it)
-            _ => super::Nearest.choose(state, robot)?,
+            // nothing planned for it that it can take (a search found it best idle, but a
+            // robot with work it can do must take some): the task it does best to take on
+            _ => match take_over(state, &plan, robot) {
+                Some(t) => Some(t),
+                None => super::Nearest.choose(state, robot)?,
+            },
         };
         if let Some(t) = next {
             plan.iter_mut().for_each(|seq| seq.retain(|&x| x != t));
@@ -172,11 +224,21 @@ impl Policy for Plan {
         if let Some(report) = &mut self.predicted {
             report.tasks = plan.iter().map(Vec::len).sum();
         }
-        let instance = state.instance();
-        let ids = |seq: &Vec<usize>| seq.iter().map(|&t| instance.tasks[t].id.clone()).collect();
-        let sequences = instance.robots.iter().zip(&plan).map(|(r, seq)| (r.id.clone(), ids(seq))).collect();
-        self.sequences = Some((state.episode(), sequences));
+        self.keep(state, &plan);
         Ok(next)
+    }
+
+    /// Local search on the kept plan from `state` (the fleet between events) until `until`.
+    fn improve(&mut self, state: &SimState<'_>, until: Instant) -> bool {
+        let Some(kept) = self.kept(state) else { return false };
+        let started = Instant::now();
+        let plan = repair(state, &kept);
+        let better = self.search(state, plan.clone(), until);
+        let changed = better.is_some();
+        let plan = better.unwrap_or(plan);
+        self.report(state, &plan, false, started);
+        self.keep(state, &plan);
+        changed
     }
 }
 
@@ -237,6 +299,61 @@ fn episode_from<'a>(
         EpisodeError::Cancelled => PolicyError::Cancelled,
         e => PolicyError::Inference(format!("plan: {e}")),
     })
+}
+
+/// Candidates [`take_over`] weighs at most (the nearest first), so a decision stays cheap.
+const TAKE_OVER_CANDIDATES: usize = 32;
+
+/// For `robot`, idle with nothing planned: the pending task whose move to it, first, leaves
+/// the plan best (from another robot's sequence, or one the plan does not hold).
+fn take_over(state: &SimState<'_>, plan: &Indexed, robot: usize) -> Option<usize> {
+    let mut candidates: Vec<usize> = state.valid_tasks(robot).collect();
+    let distance = |t: usize| state.distance(robot, t).unwrap_or(f64::INFINITY);
+    candidates.sort_by(|&a, &b| distance(a).total_cmp(&distance(b)).then(a.cmp(&b)));
+    candidates.truncate(TAKE_OVER_CANDIDATES);
+    let mut best: Option<(Outcome, usize)> = None;
+    for t in candidates {
+        let mut moved = plan.clone();
+        moved.iter_mut().for_each(|seq| seq.retain(|&x| x != t));
+        moved[robot].insert(0, t);
+        if let Some(found) = outcome(state, &moved)
+            && best.is_none_or(|(b, _)| found.beats(b))
+        {
+            best = Some((found, t));
+        }
+    }
+    best.map(|(_, t)| t)
+}
+
+/// What the fleet does following `plan` from `state`, robots deciding in its order (the
+/// earliest idle first): each its next planned task, or with none it can take, the one it
+/// does best to take on ([`take_over`]), as [`Plan::choose`] answers them. None when a robot
+/// cannot do a task of its sequence.
+fn followed(state: &SimState<'_>, plan: &Indexed) -> Option<Outcome> {
+    let mut sim = state.clone();
+    let mut plan = plan.clone();
+    let mut next = vec![0; plan.len()];
+    while let Some(r) = sim.decision_robot() {
+        // tasks before `next[r]` are done, or taken over by another robot
+        while next[r] < plan[r].len() && !sim.is_pending(plan[r][next[r]]) {
+            next[r] += 1;
+        }
+        let t = match plan[r].get(next[r]) {
+            Some(&t) if sim.is_valid(r, t) => t,
+            _ => {
+                // the plan as a live decision holds it here: what is left of it, pending
+                let pending = |seq: &[usize]| seq.iter().copied().filter(|&t| sim.is_pending(t)).collect();
+                let rest: Indexed =
+                    plan.iter().zip(&next).map(|(seq, &i)| pending(&seq[i.min(seq.len())..])).collect();
+                let t = take_over(&sim, &rest, r).or_else(|| sim.valid_tasks(r).next())?;
+                plan[r].insert(next[r], t);
+                t
+            }
+        };
+        next[r] += 1;
+        sim.assign(r, t).ok()?;
+    }
+    Some(sim.outcome())
 }
 
 /// The kept plan in the state's numbering: tasks gone or no longer pending dropped.

@@ -6,6 +6,7 @@ use std::sync::Arc;
 use super::{App, Change, MapEntry, Served, ServiceError, Tenant};
 use mrta_core::fleet::{Assignment, Event};
 use mrta_core::map::{Cell, Connectivity, RoutingMap};
+use mrta_core::policy::Policy;
 use mrta_core::session::{Handled, MapHead};
 
 /// A session's map as the [`App`] shares it between sessions: the tenant's current revision,
@@ -128,6 +129,9 @@ impl App {
         }
         let (seq, event, reply) = (entry.seq, entry.event, entry.reply);
         self.watchers.publish(&s.who.id, || Change { seq, event, assignments: reply.clone() });
+        if s.policy.planned().is_some() {
+            self.improver.owe(s.who.tenant.name(), &s.who.id);
+        }
         Ok(Some(reply))
     }
 }

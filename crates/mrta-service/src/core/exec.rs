@@ -23,11 +23,44 @@ pub enum Work {
     Bulk,
 }
 
-/// Jobs queued for a permit now, by kind of permit.
+/// Jobs queued for a permit now, by kind of permit, and the cancel flags of the spare jobs
+/// running ([`Exec::spare`]), raised when a job has to queue.
 #[derive(Default)]
 struct Queued {
     bulk: AtomicUsize,
     cpu: AtomicUsize,
+    spare: std::sync::Mutex<Vec<Arc<AtomicBool>>>,
+}
+
+impl Queued {
+    fn any(&self) -> bool {
+        self.cpu.load(Ordering::SeqCst) > 0 || self.bulk.load(Ordering::SeqCst) > 0
+    }
+
+    /// Stops every spare job at its next check: a job is waiting for a core.
+    fn preempt(&self) {
+        for flag in self.spare.lock().unwrap_or_else(|e| e.into_inner()).iter() {
+            flag.store(true, Ordering::SeqCst);
+        }
+    }
+
+    /// Registers a spare job's flag while it lives; raised at once if a job is queued already.
+    fn spare_job(&self, flag: Arc<AtomicBool>) -> SpareJob<'_> {
+        self.spare.lock().unwrap_or_else(|e| e.into_inner()).push(flag.clone());
+        if self.any() {
+            flag.store(true, Ordering::SeqCst);
+        }
+        SpareJob(self, flag)
+    }
+}
+
+/// A spare job's flag, registered until dropped.
+struct SpareJob<'a>(&'a Queued, Arc<AtomicBool>);
+
+impl Drop for SpareJob<'_> {
+    fn drop(&mut self) {
+        self.0.spare.lock().unwrap_or_else(|e| e.into_inner()).retain(|f| !Arc::ptr_eq(f, &self.1));
+    }
 }
 
 /// Counts one job queued while it lives.
@@ -35,14 +68,14 @@ struct InQueue<'a>(&'a AtomicUsize);
 
 impl<'a> InQueue<'a> {
     fn new(count: &'a AtomicUsize) -> Self {
-        count.fetch_add(1, Ordering::Relaxed);
+        count.fetch_add(1, Ordering::SeqCst);
         Self(count)
     }
 }
 
 impl Drop for InQueue<'_> {
     fn drop(&mut self) {
-        self.0.fetch_sub(1, Ordering::Relaxed);
+        self.0.fetch_sub(1, Ordering::SeqCst);
     }
 }
 
@@ -60,15 +93,22 @@ type Permits = (Option<OwnedSemaphorePermit>, OwnedSemaphorePermit);
 
 impl Pool {
     /// The job's permits once it is its turn (fair semaphores: in arrival order).
+    /// A job that would wait stops the spare jobs first ([`Exec::spare`]).
     async fn acquire(&self) -> Result<Permits, tokio::sync::AcquireError> {
         let bulk = match &self.bulk {
             Some(bulk) => {
                 let _queued = InQueue::new(&self.queued.bulk);
+                if bulk.available_permits() == 0 {
+                    self.queued.preempt();
+                }
                 Some(bulk.clone().acquire_owned().await?)
             }
             None => None,
         };
         let _queued = InQueue::new(&self.queued.cpu);
+        if self.cpu.available_permits() == 0 {
+            self.queued.preempt();
+        }
         Ok((bulk, self.cpu.clone().acquire_owned().await?))
     }
 }
@@ -86,8 +126,7 @@ impl cores::CorePool for Pool {
     /// while it decides: were it to queue for a core again, the jobs waiting for that lock
     /// could hold every core.
     fn contended(&self) -> bool {
-        self.bulk.is_some()
-            && (self.queued.cpu.load(Ordering::Relaxed) > 0 || self.queued.bulk.load(Ordering::Relaxed) > 0)
+        self.bulk.is_some() && self.queued.any()
     }
 
     fn take(&self) -> Option<Box<dyn Send>> {
@@ -256,6 +295,29 @@ impl Exec {
         done.map_err(|e| ServiceError::Internal(format!("worker failed: {e}")))?
     }
 
+    /// Runs `f` on a spare bulk core, work nobody waits for (a plan improved between events):
+    /// at once if a bulk core is free and no job is queued for one, else `None` without
+    /// running it. It yields at once to any job that would have to wait for a core: its cancel
+    /// flag is raised, so `f` stops at its next check ([`cancel::requested`]) and frees the
+    /// core. Spare work never queues, and so never delays a request by more than one check.
+    pub async fn spare<T: Send + 'static>(
+        &self,
+        f: impl FnOnce() -> T + Send + 'static,
+    ) -> Option<Result<T, ServiceError>> {
+        if self.bulk.queued.any() {
+            return None;
+        }
+        let permits = cores::CorePool::try_take(self.bulk.as_ref())?;
+        let pool = self.bulk.clone();
+        let job = tokio::task::spawn_blocking(move || {
+            let _permits = permits;
+            let flag = Arc::new(AtomicBool::new(false));
+            let _registered = pool.queued.spare_job(flag.clone());
+            cancel::scope(flag, f)
+        });
+        Some(job.await.map_err(|e| ServiceError::Internal(format!("spare worker failed: {e}"))))
+    }
+
     /// A whole request: a slot of limits.concurrency (shared by both transports; `Exhausted`
     /// at once when none is free), then `call` within limits.request_timeout_ms.
     pub async fn answer<T>(
@@ -278,88 +340,4 @@ impl Exec {
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-
-    fn exec(timeout_ms: u64, concurrency: usize) -> Exec {
-        Exec::new(&Limits { request_timeout_ms: timeout_ms, concurrency, ..Limits::default() })
-    }
-
-    #[tokio::test]
-    async fn a_timed_out_job_keeps_its_core_until_it_finishes() {
-        let exec = exec(20, 8);
-        let cores = exec.idle_cores();
-        let (tx, rx) = std::sync::mpsc::channel::<()>();
-        let slow = exec.answer(exec.blocking(Work::Decision, move || {
-            let _ = rx.recv_timeout(Duration::from_secs(10));
-            Ok(())
-        }));
-        assert!(matches!(slow.await, Err(ServiceError::Timeout { .. })));
-        // the request is gone, its job is not: the core stays taken
-        assert_eq!(exec.idle_cores(), cores - 1);
-        tx.send(()).unwrap();
-        for _ in 0..1000 {
-            if exec.idle_cores() == cores {
-                return;
-            }
-            tokio::time::sleep(Duration::from_millis(5)).await;
-        }
-        panic!("the finished job never gave its core back");
-    }
-
-    #[tokio::test]
-    async fn past_the_concurrency_limit_requests_are_shed_at_once() {
-        let exec = exec(1000, 1);
-        let slot = exec.admit().unwrap();
-        assert!(matches!(exec.admit(), Err(ServiceError::Exhausted { retry_after_s: 1, .. })));
-        assert!(matches!(
-            exec.answer(exec.blocking(Work::Decision, || Ok(()))).await,
-            Err(ServiceError::Exhausted { .. })
-        ));
-        drop(slot);
-        assert_eq!(exec.answer(exec.blocking(Work::Decision, || Ok(7))).await.unwrap(), 7);
-    }
-
-    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-    async fn a_job_waiting_on_io_lends_its_core_and_takes_one_back_only_when_free() {
-        let exec = Arc::new(exec(5000, 8));
-        let cores = exec.idle_cores();
-        let (inside, outside) = (exec.clone(), exec.clone());
-        let during = exec
-            .blocking(Work::Decision, move || {
-                let held = inside.idle_cores();
-                let lent = cores::lend_while(|| inside.idle_cores());
-                Ok((held, lent, inside.idle_cores()))
-            })
-            .await
-            .unwrap();
-        assert_eq!(during, (cores - 1, cores, cores - 1), "held, lent during the wait, taken back");
-        assert_eq!(exec.idle_cores(), cores, "given back at the end");
-        // every core taken while the job waits: it goes on without one, and the count stays true
-        let taken: Vec<_> = (1..cores).map(|_| exec.cpu.clone().try_acquire_owned().ok()).collect();
-        let (tx, rx) = std::sync::mpsc::channel::<Vec<Option<OwnedSemaphorePermit>>>();
-        let inner = outside.clone();
-        let (lent_tx, lent) = tokio::sync::oneshot::channel();
-        let job = tokio::spawn(async move {
-            outside
-                .blocking(Work::Decision, move || {
-                    let after = cores::lend_while(|| {
-                        let _ = lent_tx.send(());
-                        rx.recv().unwrap()
-                    });
-                    Ok((after, inner.idle_cores()))
-                })
-                .await
-        });
-        lent.await.unwrap();
-        // the first `cores - 1` permits, then the one the waiting job lent
-        let mut taken = taken;
-        taken.push(exec.cpu.clone().try_acquire_owned().ok());
-        assert!(taken.iter().all(Option::is_some), "all {cores} cores were free to take");
-        tx.send(taken).unwrap();
-        let (taken, free_after) = job.await.unwrap().unwrap();
-        assert_eq!(free_after, 0, "no core was free, and none was made up");
-        drop(taken);
-        assert_eq!(exec.idle_cores(), cores, "the count is whole again");
-    }
-}
+mod tests;

@@ -12,6 +12,7 @@ mod events;
 mod exec;
 mod follow;
 mod held;
+mod improve;
 pub(crate) mod maps;
 pub(crate) mod quota;
 mod reads;
@@ -29,6 +30,7 @@ use durable::Durable;
 pub use events::Answered;
 pub use exec::{Exec, Work};
 pub use follow::{HISTORY_MAX, Note, Since};
+pub use improve::{ImproveConfig, Improver};
 pub use maps::{MapEntry, MapRegistry};
 use mrta_core::fleet::Assignment;
 pub use quota::{MapUsage, QuotaConfig, Quotas, TenantQuota};
@@ -83,6 +85,8 @@ pub struct App {
     pub watchers: Watchers,
     /// The open-connection caps of both transports.
     pub connections: crate::listen::Connections,
+    /// Plans improved between events, on spare cores (`[improve]`).
+    pub improver: Improver,
 }
 
 /// A request for an instance, checked and weighed (its memory reserved) but not yet built:
@@ -138,6 +142,7 @@ impl App {
             ));
         }
         config.quotas.check()?;
+        config.improve.check()?;
         let durable = Arc::new(Durable::new(store));
         let maps = Maps::new(registry, durable.clone(), config.map_limits());
         if let Some(store) = &durable.store {
@@ -157,6 +162,7 @@ impl App {
             durable,
             watchers: Watchers::new(config.limits.viewers, config.limits.watch_buffer),
             connections: crate::listen::Connections::new(&config.limits),
+            improver: Improver::new(config.improve.clone()),
             config,
         };
         let app = Arc::new(app);
@@ -166,6 +172,7 @@ impl App {
         if !app.auth.is_open() {
             KeyRing::watch(Arc::downgrade(&app));
         }
+        Improver::start(&app);
         Ok(app)
     }
 
@@ -245,6 +252,9 @@ impl App {
             self.sessions.remove(&id);
             tracing::info!("session created and taken back: its request gave up");
             return Err(gave_up());
+        }
+        if mrta_core::policy::PlanSpec::parse(&name).is_some() {
+            self.improver.owe(w.tenant.name(), &id);
         }
         tracing::info!(assignments = assignments.len(), "session created");
         let map_id = w.map.public_id().to_string();

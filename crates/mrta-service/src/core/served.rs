@@ -90,6 +90,13 @@ impl Served {
         self.fleet().routes(cache)
     }
 
+    /// Decides with `policy` from now on: the session's plan, improved on a copy between
+    /// events ([`super::Improver`]). The forecast of the old plan is dropped.
+    pub fn replace_plan(&mut self, policy: Box<dyn Policy>) {
+        self.policy.0 = policy;
+        self.forecast = None;
+    }
+
     /// A copy of the fleet now, to read without holding the session (a forecast).
     pub fn fleet_copy(&self) -> Fleet {
         self.fleet().clone()
@@ -162,6 +169,10 @@ impl Policy for Timed {
 
     fn planned(&self) -> Option<mrta_core::policy::PlanReport> {
         self.0.planned()
+    }
+
+    fn improve(&mut self, state: &SimState<'_>, until: std::time::Instant) -> bool {
+        self.0.improve(state, until)
     }
 
     fn choose(&mut self, state: &SimState<'_>, robot: usize) -> Result<Option<usize>, PolicyError> {

@@ -1,5 +1,7 @@
 //! The plan policy driving a live fleet: followed as predicted, repaired when tasks come and go.
 
+use std::time::{Duration, Instant};
+
 use crate::fleet::{Event, Fleet, FleetLimits};
 use crate::policy::{Plan, PlanSpec, Policy};
 use crate::problem::Task;
@@ -41,4 +43,29 @@ fn a_plan_is_followed_and_repaired_when_tasks_come_and_go() {
         "{} vs {predicted:?}",
         schedule.success
     );
+}
+
+#[test]
+fn a_plan_improved_between_events_is_never_worse_and_is_what_the_fleet_then_does() {
+    let (instance, routing, cache) = scarce(6);
+    // a short first search, then time between events to improve it
+    let mut policy = Plan::new(PlanSpec { budget_ms: 2.0, improve_ms: 0.0 }, 6);
+    let limits = FleetLimits { robots: 10, tasks: 200 };
+    let (mut fleet, _) = Fleet::start(instance.clone(), routing.clone(), limits, &mut policy).unwrap();
+    let before = policy.planned().unwrap();
+    for _ in 0..10 {
+        fleet.improve(&mut policy, Instant::now() + Duration::from_millis(20));
+        let now = policy.planned().unwrap();
+        assert!(now.predicted_on_time >= before.predicted_on_time, "{now:?} after {before:?}");
+    }
+    let after = policy.planned().unwrap();
+    assert!(after.searched_ms >= before.searched_ms + 150.0, "{after:?} after {before:?}");
+    assert!(after.improvements > before.improvements, "200 ms of search found nothing: {after:?}");
+    assert_eq!(after.tasks, before.tasks, "the same pending tasks, in another order");
+    // driven when it predicts, the fleet does what the improved plan said
+    while let Some((robot, time)) = super::next_idle(&fleet) {
+        fleet.apply(Event::idle(robot, time), routing.clone(), &cache, &mut policy).unwrap();
+    }
+    let success = fleet.schedule("plan").success as f64;
+    assert_eq!(success, (after.predicted_on_time * 60.0).round(), "{after:?}");
 }

@@ -310,6 +310,8 @@ impl From<views::SessionView> for pb::SessionState {
                 predicted_on_time: p.predicted_on_time,
                 tasks: p.tasks as u64,
                 improved_at: p.improved_at,
+                searched_ms: p.searched_ms,
+                improvements: p.improvements,
             }),
         }
     }
