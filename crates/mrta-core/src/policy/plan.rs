@@ -122,19 +122,27 @@ impl Plan {
         let started = Instant::now();
         // a state of another episode (the next instance of an evaluation) is planned afresh
         self.at = state.robot(robot).time;
-        let (plan, search) = match self.kept(state) {
-            Some(kept) => (repair(state, &kept), self.spec.improve_ms),
+        let (plan, search, changed) = match self.kept(state) {
+            Some(kept) => {
+                let repaired = repair(state, &kept);
+                let changed = repaired != kept;
+                (repaired, self.spec.improve_ms, changed)
+            }
             None => {
                 self.predicted = None;
-                (first_plan(state, started + ms(self.spec.budget_ms))?, self.spec.budget_ms)
+                (first_plan(state, started + ms(self.spec.budget_ms))?, self.spec.budget_ms, true)
             }
         };
         let first = self.predicted.is_none();
-        let plan = match (search > 0.0).then(|| self.search(state, plan.clone(), started + ms(search))) {
-            Some(Some(better)) => better,
-            _ => plan,
+        let found = (search > 0.0).then(|| self.search(state, plan.clone(), started + ms(search))).flatten();
+        let (plan, predicted) = match found {
+            Some((better, o)) => (better, Some(o)),
+            None => {
+                let predicted = changed.then(|| followed(state, &plan)).flatten();
+                (plan, predicted)
+            }
         };
-        self.report(state, &plan, first, started);
+        self.report(state, &plan, first, started, predicted);
         Ok(plan)
     }
 
@@ -149,7 +157,7 @@ impl Plan {
     /// `plan` improved by local search until `until`, if it found better, as followed: the
     /// search scores each robot's sequence on its own, and a plan that leaves a robot idle
     /// while others still have work it could take is not what the fleet does ([`followed`]).
-    fn search(&mut self, state: &SimState<'_>, plan: Indexed, until: Instant) -> Option<Indexed> {
+    fn search(&mut self, state: &SimState<'_>, plan: Indexed, until: Instant) -> Option<(Indexed, Outcome)> {
         self.seed = self.seed.wrapping_add(1);
         let (better, _) = improve_from(state, plan.clone(), (until, usize::MAX), self.seed);
         let better = better?.robots;
@@ -161,13 +169,23 @@ impl Plan {
             report.improved_at = self.at;
             report.improvements += 1;
         }
-        Some(better)
+        Some((better, then))
     }
 
-    /// What `plan` comes to after `state`, with the search time since `started` (and, for a
-    /// `first` plan, a report of its own).
-    fn report(&mut self, state: &SimState<'_>, plan: &Indexed, first: bool, started: Instant) {
-        let Some(o) = followed(state, plan) else { return };
+    /// The report of `plan` after `state`: its pending tasks, the search time since `started`,
+    /// and, when the plan changed, what it comes to followed (`predicted`; a plan only
+    /// followed comes to what it came to). A `first` plan gets a report of its own.
+    fn report(
+        &mut self,
+        state: &SimState<'_>,
+        plan: &Indexed,
+        first: bool,
+        started: Instant,
+        predicted: Option<Outcome>,
+    ) {
+        if self.predicted.is_none() && predicted.is_none() {
+            return;
+        }
         let report = self.predicted.get_or_insert(PlanReport {
             predicted_on_time: 1.0,
             tasks: 0,
@@ -177,8 +195,10 @@ impl Plan {
         });
         report.tasks = plan.iter().map(Vec::len).sum();
         report.searched_ms += started.elapsed().as_secs_f64() * 1e3;
-        let total: f64 = state.instance().tasks.iter().map(|t| t.priority).sum();
-        report.predicted_on_time = if total > 0.0 { o.on_time / total } else { 1.0 };
+        if let Some(o) = predicted {
+            let total: f64 = state.instance().tasks.iter().map(|t| t.priority).sum();
+            report.predicted_on_time = if total > 0.0 { o.on_time / total } else { 1.0 };
+        }
     }
 
     /// Keeps `plan` for `state`'s episode, by ids.
@@ -233,12 +253,14 @@ impl Policy for Plan {
         let Some(kept) = self.kept(state) else { return false };
         let started = Instant::now();
         let plan = repair(state, &kept);
-        let better = self.search(state, plan.clone(), until);
-        let changed = better.is_some();
-        let plan = better.unwrap_or(plan);
-        self.report(state, &plan, false, started);
+        let repaired = plan != kept;
+        let (plan, predicted, found) = match self.search(state, plan.clone(), until) {
+            Some((better, o)) => (better, Some(o), true),
+            None => (plan.clone(), repaired.then(|| followed(state, &plan)).flatten(), false),
+        };
+        self.report(state, &plan, false, started, predicted);
         self.keep(state, &plan);
-        changed
+        found
     }
 }
 
@@ -302,7 +324,7 @@ fn episode_from<'a>(
 }
 
 /// Candidates [`take_over`] weighs at most (the nearest first), so a decision stays cheap.
-const TAKE_OVER_CANDIDATES: usize = 32;
+const TAKE_OVER_CANDIDATES: usize = 16;
 
 /// For `robot`, idle with nothing planned: the pending task whose move to it, first, leaves
 /// the plan best (from another robot's sequence, or one the plan does not hold).

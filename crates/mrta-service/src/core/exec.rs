@@ -295,27 +295,38 @@ impl Exec {
         done.map_err(|e| ServiceError::Internal(format!("worker failed: {e}")))?
     }
 
-    /// Runs `f` on a spare bulk core, work nobody waits for (a plan improved between events):
-    /// at once if a bulk core is free and no job is queued for one, else `None` without
-    /// running it. It yields at once to any job that would have to wait for a core: its cancel
-    /// flag is raised, so `f` stops at its next check ([`cancel::requested`]) and frees the
-    /// core. Spare work never queues, and so never delays a request by more than one check.
+    /// Whether there is time to spare now: no job queued for a core.
+    pub fn can_spare(&self) -> bool {
+        !self.bulk.queued.any()
+    }
+
+    /// Runs `f`, work nobody waits for (a plan improved between events), on time the machine
+    /// has to spare: on a thread of its own at the operating system's idle priority, which
+    /// runs only when no other thread wants the CPU (the requests' jobs, the transports' I/O,
+    /// a client on the same machine), and holding no core of the pool, so no request ever
+    /// waits for it. `None` without running it when a job is queued for a core (the machine
+    /// is busy); and when one has to queue while `f` runs, its cancel flag is raised, so that
+    /// `f` stops at its next check ([`cancel::requested`]).
     pub async fn spare<T: Send + 'static>(
         &self,
         f: impl FnOnce() -> T + Send + 'static,
     ) -> Option<Result<T, ServiceError>> {
-        if self.bulk.queued.any() {
+        if !self.can_spare() {
             return None;
         }
-        let permits = cores::CorePool::try_take(self.bulk.as_ref())?;
-        let pool = self.bulk.clone();
-        let job = tokio::task::spawn_blocking(move || {
-            let _permits = permits;
+        let queued = self.bulk.queued.clone();
+        let (done, answer) = tokio::sync::oneshot::channel();
+        let spawned = std::thread::Builder::new().name("mrta-spare".into()).spawn(move || {
+            idle_priority();
             let flag = Arc::new(AtomicBool::new(false));
-            let _registered = pool.queued.spare_job(flag.clone());
-            cancel::scope(flag, f)
+            let _registered = queued.spare_job(flag.clone());
+            let _ = done.send(cancel::scope(flag, f));
         });
-        Some(job.await.map_err(|e| ServiceError::Internal(format!("spare worker failed: {e}"))))
+        let failed = |e: String| ServiceError::Internal(format!("spare worker failed: {e}"));
+        if let Err(e) = spawned {
+            return Some(Err(failed(e.to_string())));
+        }
+        Some(answer.await.map_err(|_| failed("it panicked".into())))
     }
 
     /// A whole request: a slot of limits.concurrency (shared by both transports; `Exhausted`
@@ -336,6 +347,21 @@ impl Exec {
     /// Cores free for CPU work now.
     pub fn idle_cores(&self) -> usize {
         self.cpu.available_permits()
+    }
+}
+
+/// This thread runs only when no other wants the CPU (Linux's SCHED_IDLE, or if refused the
+/// lowest nice value, both per thread on Linux: the job's own thread, which ends with it).
+/// Elsewhere it runs at the usual priority, yielding its core to requests all the same.
+fn idle_priority() {
+    #[cfg(target_os = "linux")]
+    {
+        let param = libc::sched_param { sched_priority: 0 };
+        // SAFETY: plain system calls on the calling thread (0), with a valid parameter
+        if unsafe { libc::sched_setscheduler(0, libc::SCHED_IDLE, &param) } != 0 {
+            // SAFETY: as above
+            unsafe { libc::setpriority(libc::PRIO_PROCESS, 0, 19) };
+        }
     }
 }
 

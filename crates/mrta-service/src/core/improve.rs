@@ -1,7 +1,8 @@
 //! Plans improved between events (`[improve]`): a session whose policy keeps a plan is owed
 //! `session_ms` of search after its creation and after each event it accepts, and the
-//! improver's workers spend it on spare bulk cores only ([`Exec::spare`]: never queued, and
-//! stopped at once when any request needs the core), in slices of 20 ms, the tenants in turn
+//! improver's workers spend it on time the machine has to spare ([`Exec::spare`]: at the
+//! system's idle priority, never while a job is queued, and stopped at once when one has to
+//! queue), in slices of 20 ms, the tenants in turn
 //! and each tenant's sessions in turn, with at most `tenant_cores` slices of one tenant at once.
 //! A slice searches a copy of the session's fleet and plan, off its lock; the plan it found
 //! replaces the session's only if no event came meanwhile (the next event's decision starts
@@ -180,37 +181,43 @@ async fn worker(app: Weak<App>) {
 }
 
 impl App {
-    /// One slice of search on session `id`: `None` when no spare core was free, `Some(None)`
-    /// when the session is gone (or keeps no plan), else the time spent.
+    /// One slice of search on session `id`: `None` when the machine had no core to spare,
+    /// `Some(None)` when the session is gone (or keeps no plan), else the time spent. Only the
+    /// search runs at idle priority ([`Exec::spare`]); the session is copied and the plan put
+    /// back here, so that a thread the system lets wait never holds a session's lock.
     async fn improve_slice(self: &Arc<Self>, id: &str, exec: &Exec) -> Option<Option<Duration>> {
         let Some(held) = self.sessions.get(id) else { return Some(None) };
+        if !exec.can_spare() {
+            return None;
+        }
+        let copied = match held.session.try_lock() {
+            Ok(s) => s.policy.fork().map(|policy| (s.seq(), s.fleet_copy(), policy)),
+            // a session busy with an event is owed afresh by it
+            Err(_) => return Some(Some(Duration::ZERO)),
+        };
+        let Some((seq, fleet, mut policy)) = copied else { return Some(None) };
         let slice = exec.spare(move || {
             let started = Instant::now();
-            // a session busy with an event is owed afresh by it
-            let Ok(s) = held.session.try_lock() else { return Some(started.elapsed()) };
-            let (seq, fleet, mut policy) = (s.seq(), s.fleet_copy(), s.policy.fork()?);
-            drop(s);
             let changed = fleet.improve(policy.as_mut(), started + SLICE);
-            let spent = started.elapsed();
-            let preempted = mrta_core::cancel::requested();
-            let installed = changed
-                && held.session.try_lock().is_ok_and(|mut s| {
-                    let current = s.seq() == seq;
-                    if current {
-                        s.replace_plan(policy);
-                    }
-                    current
-                });
-            metrics::observe_plan_search(spent, changed, installed, preempted);
-            Some(spent)
+            (started.elapsed(), changed, mrta_core::cancel::requested(), policy)
         });
-        match slice.await? {
-            Ok(spent) => Some(spent),
+        let (spent, changed, preempted, policy) = match slice.await? {
+            Ok(done) => done,
             Err(e) => {
                 tracing::warn!(session = %id, error = %e, "improving a plan failed");
-                Some(None)
+                return Some(None);
             }
-        }
+        };
+        let installed = changed
+            && held.session.try_lock().is_ok_and(|mut s| {
+                let current = s.seq() == seq;
+                if current {
+                    s.replace_plan(policy);
+                }
+                current
+            });
+        metrics::observe_plan_search(spent, changed, installed, preempted);
+        Some(Some(spent))
     }
 }
 

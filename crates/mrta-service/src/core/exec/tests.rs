@@ -83,13 +83,15 @@ async fn a_job_waiting_on_io_lends_its_core_and_takes_one_back_only_when_free() 
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn spare_work_yields_at_once_to_a_job_that_would_wait_and_never_queues() {
+async fn spare_work_holds_no_core_and_stops_when_a_job_has_to_wait_for_one() {
     let exec = Arc::new(exec(10_000, 8));
     let cores = exec.idle_cores();
+    let (started, running) = std::sync::mpsc::channel();
     // spare work that runs until it is told to stop (or 20 s: a failure)
-    let spin = || {
-        let started = std::time::Instant::now();
-        while !cancel::requested() && started.elapsed() < Duration::from_secs(20) {
+    let spin = move || {
+        let _ = started.send(());
+        let began = std::time::Instant::now();
+        while !cancel::requested() && began.elapsed() < Duration::from_secs(20) {
             std::hint::spin_loop();
         }
         cancel::requested()
@@ -98,18 +100,17 @@ async fn spare_work_yields_at_once_to_a_job_that_would_wait_and_never_queues() {
         let exec = exec.clone();
         async move { exec.spare(spin).await }
     });
-    while exec.idle_cores() == cores {
-        tokio::time::sleep(Duration::from_millis(1)).await;
-    }
-    // every other core taken: a decision has to wait, and the spare job stops for it
-    let taken: Vec<_> = (1..cores).map(|_| exec.cpu.clone().try_acquire_owned().unwrap()).collect();
-    let decided = exec.blocking(Work::Decision, || Ok(7));
-    assert_eq!(decided.await.unwrap(), 7);
-    assert!(spare.await.unwrap().unwrap().unwrap(), "stopped by the decision, not by its 20 s");
-    // with no core free, spare work does not run at all
-    let last = exec.cpu.clone().try_acquire_owned().unwrap();
-    assert!(exec.spare(|| ()).await.is_none());
-    drop((taken, last));
+    running.recv().unwrap();
+    assert_eq!(exec.idle_cores(), cores, "spare work takes no core from the pool");
+    // every core taken: a decision has to wait, and the spare work stops for it
+    let taken: Vec<_> = (0..cores).map(|_| exec.cpu.clone().try_acquire_owned().unwrap()).collect();
+    let exec2 = exec.clone();
+    let decided = tokio::spawn(async move { exec2.blocking(Work::Decision, || Ok(7)).await });
+    assert!(spare.await.unwrap().unwrap().unwrap(), "stopped by the queued decision, not by its 20 s");
+    // while a job is queued, spare work does not start
+    assert!(!exec.can_spare() && exec.spare(|| ()).await.is_none());
+    drop(taken);
+    assert_eq!(decided.await.unwrap().unwrap(), 7);
     assert_eq!(exec.spare(|| 5).await.unwrap().unwrap(), 5);
     assert_eq!(exec.idle_cores(), cores);
 }
