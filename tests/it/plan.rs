@@ -156,7 +156,8 @@ fn plan_of(s: &Server, id: &str) -> Value {
 /// said (improvement goes on while it is driven, and only ever keeps better plans).
 #[test]
 fn between_events_a_planned_session_is_improved_on_a_spare_core() {
-    let s = spawn(|c| c.improve.session_ms = 5_000);
+    // owed for as long as the test may wait: at idle priority it may get little CPU beside other tests
+    let s = spawn(|c| c.improve.session_ms = 600_000);
     let (body, local) = instance("maze-100-c10", 3, 60, 44);
     let created = s.post("/v1/sessions", &with(body, "policy", json!("plan:budget_ms=2")));
     assert_eq!(created.status, 201, "{:?}", created.body);
