@@ -1,23 +1,29 @@
 //! The plan policy: a whole schedule for the fleet, searched once and then followed. Its first
 //! decision (a session's creation, or the first after a restore) searches within `budget_ms`
 //! from the state it is asked in: the episodes of EDF, nearest and BiG-MRTA from there and,
-//! when it fits, a rollout's, the best kept, then local search on its task sequences. Each decision after it answers the
-//! robot's next planned task, after repairing the plan against the state: tasks no longer
-//! pending (handed out, cancelled) leave it, tasks it does not hold (added, or a robot's that
-//! left or cannot take them now) go where they cost least, and, with `improve_ms`, local search
-//! improves it for that long. Between events, [`Policy::improve`] runs the same local search
-//! on the fleet as it is (the service does, on spare cores). The plan is kept by task and
-//! robot ids, so it survives events that renumber them.
+//! when it fits, a rollout's, the best kept, then local search on its task sequences. Each
+//! decision after it answers the robot's next planned task, after repairing the plan against
+//! the state (`meet.rs`): tasks no longer pending (handed out, cancelled) leave it, tasks it
+//! does not hold (added, or a robot's that left or cannot take them now) go where they cost
+//! least, and a robot it leaves idle while there is work for it takes what it does best to take
+//! on. With `improve_ms`, each decision first searches that long: a rollout with more
+//! candidates than any before it, when it fits, then local search. Between events,
+//! [`Policy::improve`] runs the same search on the fleet as it is (the service does, on spare
+//! time). Plans are compared as the fleet will follow them. The plan is kept by task and robot
+//! ids, so it survives events that renumber them.
 //!
 //! Its options are part of its name: `plan` (the defaults) or `plan:budget_ms=500,improve_ms=10`.
 
-use std::collections::{HashMap, HashSet};
+use std::collections::HashMap;
 use std::time::{Duration, Instant};
 
 use super::episode::play_until;
 use super::local_search::improve_from;
 use super::{EpisodeError, Heuristic, Policy, PolicyError, Rollout, RolloutSpec};
 use crate::sim::{Outcome, SimState};
+
+mod meet;
+use meet::{followed, indexed, repair, take_over};
 
 /// The name of the plan policy, and the prefix of a name with options.
 pub const PLAN: &str = "plan";
@@ -30,6 +36,8 @@ const MAX_MS: f64 = 60_000.0;
 const STARTS: [Heuristic; 3] = [Heuristic::Edf, Heuristic::Nearest, Heuristic::Bigmrta];
 /// Candidates per decision of the first search's rollout.
 const ROLLOUT_K: usize = 6;
+/// The most candidates of a later search's rollout (each tries twice the last one's).
+const MAX_ROLLOUT_K: usize = 48;
 
 /// The options of a plan policy, as its name spells them.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -89,6 +97,8 @@ pub struct Plan {
     predicted: Option<PlanReport>,
     /// The fleet's time at the last decision.
     at: f64,
+    /// Candidates of the widest rollout a search played for this plan.
+    rollout_k: usize,
     seed: u64,
 }
 
@@ -113,7 +123,15 @@ type Indexed = Vec<Vec<usize>>;
 
 impl Plan {
     pub fn new(spec: PlanSpec, seed: u64) -> Self {
-        Self { name: spec.name(), spec, sequences: None, predicted: None, at: 0.0, seed }
+        Self {
+            name: spec.name(),
+            spec,
+            sequences: None,
+            predicted: None,
+            at: 0.0,
+            rollout_k: ROLLOUT_K,
+            seed,
+        }
     }
 
     /// The plan after `state`: searched afresh the first time, else the kept one repaired and,
@@ -129,7 +147,7 @@ impl Plan {
                 (repaired, self.spec.improve_ms, changed)
             }
             None => {
-                self.predicted = None;
+                (self.predicted, self.rollout_k) = (None, ROLLOUT_K);
                 (first_plan(state, started + ms(self.spec.budget_ms))?, self.spec.budget_ms, true)
             }
         };
@@ -154,22 +172,52 @@ impl Plan {
         }
     }
 
-    /// `plan` improved by local search until `until`, if it found better, as followed: the
-    /// search scores each robot's sequence on its own, and a plan that leaves a robot idle
-    /// while others still have work it could take is not what the fleet does ([`followed`]).
+    /// `plan` improved until `until`, if a search found better as followed (the searches
+    /// score each robot's sequence on its own, and a plan that leaves a robot idle while
+    /// others still have work it could take is not what the fleet does: [`followed`]): a
+    /// rollout with more candidates than any before it, when it fits the time, then local
+    /// search on the better of the two.
     fn search(&mut self, state: &SimState<'_>, plan: Indexed, until: Instant) -> Option<(Indexed, Outcome)> {
         self.seed = self.seed.wrapping_add(1);
-        let (better, _) = improve_from(state, plan.clone(), (until, usize::MAX), self.seed);
-        let better = better?.robots;
-        let (now, then) = (followed(state, &plan)?, followed(state, &better)?);
-        if !then.beats(now) {
+        let now = followed(state, &plan)?;
+        let mut best = (plan, now);
+        if let Some(wider) = self.wider_rollout(state, until)
+            && let Some(o) = followed(state, &wider)
+            && o.beats(best.1)
+        {
+            best = (wider, o);
+        }
+        if let (Some(better), _) = improve_from(state, best.0.clone(), (until, usize::MAX), self.seed)
+            && let Some(o) = followed(state, &better.robots)
+            && o.beats(best.1)
+        {
+            best = (better.robots, o);
+        }
+        if !best.1.beats(now) {
             return None;
         }
         if let Some(report) = &mut self.predicted {
             report.improved_at = self.at;
             report.improvements += 1;
         }
-        Some((better, then))
+        Some(best)
+    }
+
+    /// The plan of a rollout from `state` with twice the candidates of the last (up to
+    /// [`MAX_ROLLOUT_K`]), if its estimate fits before `until` and it finishes by then.
+    fn wider_rollout(&mut self, state: &SimState<'_>, until: Instant) -> Option<Indexed> {
+        let k = self.rollout_k * 2;
+        if k > MAX_ROLLOUT_K {
+            return None;
+        }
+        let began = Instant::now();
+        episode_from(state, Heuristic::Bigmrta.build(0).as_mut(), Some(until)).ok()??;
+        if !rollout_fits(began.elapsed(), k, state.pending_count(), until) {
+            return None;
+        }
+        let played = rollout_from(state, k, (until, until)).ok()??;
+        self.rollout_k = k;
+        Some(plan_after(state, &played))
     }
 
     /// The report of `plan` after `state`: its pending tasks, the search time since `started`,
@@ -271,13 +319,11 @@ impl Policy for Plan {
 fn first_plan(state: &SimState<'_>, deadline: Instant) -> Result<Indexed, PolicyError> {
     let started = Instant::now();
     let rollouts_end = started + (deadline.saturating_duration_since(started)) / 2;
-    let done: Vec<usize> = state.visits().iter().map(Vec::len).collect();
     let mut best: Option<(Outcome, Indexed)> = None;
     let mut keep = |sim: SimState<'_>| {
         let found = sim.outcome();
         if best.as_ref().is_none_or(|(b, _)| found.beats(*b)) {
-            let plan = sim.visits().iter().zip(&done).map(|(v, &n)| v[n..].iter().map(|v| v.task).collect());
-            best = Some((found, plan.collect()));
+            best = Some((found, plan_after(state, &sim)));
         }
     };
     let mut base_took = None;
@@ -291,24 +337,39 @@ fn first_plan(state: &SimState<'_>, deadline: Instant) -> Result<Indexed, Policy
             }
         }
     }
-    // a rollout decision plays about k of BiG-MRTA's episodes, half of one each on average
-    let decisions = state.pending_count() as u32;
-    let fits =
-        base_took.is_some_and(|took| Instant::now() + took * ROLLOUT_K as u32 * decisions / 2 < rollouts_end);
-    if fits {
-        let spec = RolloutSpec {
-            guide: Some("nearest".into()),
-            base: Heuristic::Bigmrta,
-            k: ROLLOUT_K,
-            budget_ms: None,
-        };
-        let (guide, base) = (Heuristic::Nearest.build(0), Heuristic::Bigmrta.build(0));
-        let mut rollout = Rollout::new(spec.name(), guide, base, &spec).until(rollouts_end);
-        if let Some(sim) = episode_from(state, &mut rollout, Some(deadline))? {
-            keep(sim);
-        }
+    if base_took.is_some_and(|took| rollout_fits(took, ROLLOUT_K, state.pending_count(), rollouts_end))
+        && let Some(sim) = rollout_from(state, ROLLOUT_K, (rollouts_end, deadline))?
+    {
+        keep(sim);
     }
     Ok(best.map(|(_, plan)| plan).unwrap_or_default())
+}
+
+/// Whether a rollout with `k` candidates over `pending` tasks fits before `until`, when
+/// BiG-MRTA's episode took `base_took`: each decision plays about k of its episodes, half of
+/// one each on average.
+fn rollout_fits(base_took: Duration, k: usize, pending: usize, until: Instant) -> bool {
+    Instant::now() + base_took * k as u32 * pending as u32 / 2 < until
+}
+
+/// A rollout's episode from `state` over BiG-MRTA ranked by nearest (the best guide on
+/// scarce fleets) with `k` candidates, its lookahead given up at `lookahead` (it decides as
+/// its base then) and the episode at `until` (None).
+fn rollout_from<'a>(
+    state: &SimState<'a>,
+    k: usize,
+    (lookahead, until): (Instant, Instant),
+) -> Result<Option<SimState<'a>>, PolicyError> {
+    let spec = RolloutSpec { guide: Some("nearest".into()), base: Heuristic::Bigmrta, k, budget_ms: None };
+    let (guide, base) = (Heuristic::Nearest.build(0), Heuristic::Bigmrta.build(0));
+    let mut rollout = Rollout::new(spec.name(), guide, base, &spec).until(lookahead);
+    episode_from(state, &mut rollout, Some(until))
+}
+
+/// The tasks each robot does in `played` after `state`: an episode played on from it, as a plan.
+fn plan_after(state: &SimState<'_>, played: &SimState<'_>) -> Indexed {
+    let done = state.visits().iter().map(Vec::len);
+    played.visits().iter().zip(done).map(|(v, n)| v[n..].iter().map(|v| v.task).collect()).collect()
 }
 
 /// `policy`'s episode on from `state` ([`play_until`]), its errors as a policy's.
@@ -321,123 +382,6 @@ fn episode_from<'a>(
         EpisodeError::Cancelled => PolicyError::Cancelled,
         e => PolicyError::Inference(format!("plan: {e}")),
     })
-}
-
-/// Candidates [`take_over`] weighs at most (the nearest first), so a decision stays cheap.
-const TAKE_OVER_CANDIDATES: usize = 16;
-
-/// For `robot`, idle with nothing planned: the pending task whose move to it, first, leaves
-/// the plan best (from another robot's sequence, or one the plan does not hold).
-fn take_over(state: &SimState<'_>, plan: &Indexed, robot: usize) -> Option<usize> {
-    let mut candidates: Vec<usize> = state.valid_tasks(robot).collect();
-    let distance = |t: usize| state.distance(robot, t).unwrap_or(f64::INFINITY);
-    candidates.sort_by(|&a, &b| distance(a).total_cmp(&distance(b)).then(a.cmp(&b)));
-    candidates.truncate(TAKE_OVER_CANDIDATES);
-    let mut best: Option<(Outcome, usize)> = None;
-    for t in candidates {
-        let mut moved = plan.clone();
-        moved.iter_mut().for_each(|seq| seq.retain(|&x| x != t));
-        moved[robot].insert(0, t);
-        if let Some(found) = outcome(state, &moved)
-            && best.is_none_or(|(b, _)| found.beats(b))
-        {
-            best = Some((found, t));
-        }
-    }
-    best.map(|(_, t)| t)
-}
-
-/// What the fleet does following `plan` from `state`, robots deciding in its order (the
-/// earliest idle first): each its next planned task, or with none it can take, the one it
-/// does best to take on ([`take_over`]), as [`Plan::choose`] answers them. None when a robot
-/// cannot do a task of its sequence.
-fn followed(state: &SimState<'_>, plan: &Indexed) -> Option<Outcome> {
-    let mut sim = state.clone();
-    let mut plan = plan.clone();
-    let mut next = vec![0; plan.len()];
-    while let Some(r) = sim.decision_robot() {
-        // tasks before `next[r]` are done, or taken over by another robot
-        while next[r] < plan[r].len() && !sim.is_pending(plan[r][next[r]]) {
-            next[r] += 1;
-        }
-        let t = match plan[r].get(next[r]) {
-            Some(&t) if sim.is_valid(r, t) => t,
-            _ => {
-                // the plan as a live decision holds it here: what is left of it, pending
-                let pending = |seq: &[usize]| seq.iter().copied().filter(|&t| sim.is_pending(t)).collect();
-                let rest: Indexed =
-                    plan.iter().zip(&next).map(|(seq, &i)| pending(&seq[i.min(seq.len())..])).collect();
-                let t = take_over(&sim, &rest, r).or_else(|| sim.valid_tasks(r).next())?;
-                plan[r].insert(next[r], t);
-                t
-            }
-        };
-        next[r] += 1;
-        sim.assign(r, t).ok()?;
-    }
-    Some(sim.outcome())
-}
-
-/// The kept plan in the state's numbering: tasks gone or no longer pending dropped.
-fn indexed(state: &SimState<'_>, kept: &HashMap<String, Vec<String>>) -> Indexed {
-    let instance = state.instance();
-    let task: HashMap<&str, usize> =
-        instance.tasks.iter().enumerate().map(|(i, t)| (t.id.as_str(), i)).collect();
-    let of = |r: &crate::problem::Robot| kept.get(&r.id).map(Vec::as_slice).unwrap_or_default();
-    (instance.robots.iter())
-        .map(|r| {
-            of(r)
-                .iter()
-                .filter_map(|id| task.get(id.as_str()).copied())
-                .filter(|&t| state.is_pending(t))
-                .collect()
-        })
-        .collect()
-}
-
-/// `plan` made whole for `state`: each robot keeps the tasks it can still do, and every other
-/// pending task goes where the plan comes out best (earliest deadline first), if anywhere.
-fn repair(state: &SimState<'_>, plan: &Indexed) -> Indexed {
-    let can = |r: usize, t: usize| state.robot(r).active && state.is_valid(r, t);
-    let mut plan: Indexed = plan
-        .iter()
-        .enumerate()
-        .map(|(r, seq)| seq.iter().copied().filter(|&t| can(r, t)).collect())
-        .collect();
-    let planned: HashSet<usize> = plan.iter().flatten().copied().collect();
-    let tasks = &state.instance().tasks;
-    let mut missing: Vec<usize> =
-        (0..tasks.len()).filter(|&t| state.is_pending(t) && !planned.contains(&t)).collect();
-    missing.sort_by(|&a, &b| tasks[a].deadline.total_cmp(&tasks[b].deadline).then(a.cmp(&b)));
-    for t in missing {
-        let mut best: Option<(Outcome, usize, usize)> = None;
-        for r in (0..plan.len()).filter(|&r| can(r, t)) {
-            for at in 0..=plan[r].len() {
-                plan[r].insert(at, t);
-                if let Some(found) = outcome(state, &plan)
-                    && best.is_none_or(|(b, _, _)| found.beats(b))
-                {
-                    best = Some((found, r, at));
-                }
-                plan[r].remove(at);
-            }
-        }
-        if let Some((_, r, at)) = best {
-            plan[r].insert(at, t);
-        }
-    }
-    plan
-}
-
-/// What `plan` comes to after `state`; None when a robot cannot do a task of its sequence.
-fn outcome(state: &SimState<'_>, plan: &Indexed) -> Option<Outcome> {
-    let mut sim = state.clone();
-    for (r, seq) in plan.iter().enumerate() {
-        for &t in seq {
-            sim.assign(r, t).ok()?;
-        }
-    }
-    Some(sim.outcome())
 }
 
 #[cfg(test)]

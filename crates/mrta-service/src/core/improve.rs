@@ -2,7 +2,7 @@
 //! `session_ms` of search after its creation and after each event it accepts, and the
 //! improver's workers spend it on time the machine has to spare ([`Exec::spare`]: at the
 //! system's idle priority, never while a job is queued, and stopped at once when one has to
-//! queue), in slices of 20 ms, the tenants in turn
+//! queue), in slices of 200 ms, the tenants in turn
 //! and each tenant's sessions in turn, with at most `tenant_cores` slices of one tenant at once.
 //! A slice searches a copy of the session's fleet and plan, off its lock; the plan it found
 //! replaces the session's only if no event came meanwhile (the next event's decision starts
@@ -18,8 +18,10 @@ use super::{App, Exec};
 use crate::metrics;
 use mrta_core::policy::Policy;
 
-/// How long one slice searches before the improver turns to the next session.
-const SLICE: Duration = mrta_core::cores::SLICE;
+/// How long one slice searches before the improver turns to the next session: long enough
+/// for a rollout late in an episode of a scarce fleet (the search's widest step), short
+/// enough that tenants take turns several times a second.
+const SLICE: Duration = Duration::from_millis(200);
 /// How long a worker waits before it tries again for a spare core that was not free.
 const BACKOFF: Duration = Duration::from_millis(5);
 
