@@ -267,3 +267,16 @@ def test_the_check_run_fails_where_a_figure_moved_from_the_recorded_one(tmp_path
     assert len(failures) == 2, failures
     assert failures[0].startswith("basic-maze nearest: 0.9000, recorded 0.9033")
     assert "nothing recorded" in failures[1] and "bigmrta" in failures[1]
+
+
+def test_the_plan_targets_allow_half_a_point_under_the_anytime_solve_on_hard_cells_only():
+    from mrta_train.suite.targets import plan_targets
+
+    anytime = {"success_rate": [0.80, 0.82, 0.81, 0.83, 0.80, 0.84]}
+    close = {"success_rate": [x - 0.004 for x in anytime["success_rate"]]}  # 0.4 points under
+    hard, plain = Experiment("6", "t", "t", [CELL], plans=True), Experiment("2", "t", "t", [CELL], plans=True)
+    data = {CELL.name: {"anytime-1s": anytime, "rollout-nearest": anytime, "plan-10": close}}
+    row = plan_targets([hard], data)[2].split(" | ")
+    assert row[1].startswith("met: -0.40") and row[2].startswith("**not met**: -0.40"), row
+    assert plan_targets([plain], data)[2].split(" | ")[1] == "(not a hard cell)"
+    assert plan_targets([hard], {CELL.name: {"anytime-1s": anytime}})[2].split(" | ")[1] == "pending"

@@ -45,6 +45,7 @@ class Experiment:
     cells: list[Cell]
     solvers: list[str] = field(default_factory=list)  # "ortools", "milp"
     search: bool = False  # the rollout policy and the anytime solve run here too
+    plans: bool = False  # the plan policy runs here too
 
 
 MAZE, COMPLEX = "maze-128-128-10", "maze-128-128-2"
@@ -63,6 +64,7 @@ EXPERIMENTS = [
         [Cell("basic-maze", "basic", MAZE, 7)],
         ["milp", "ortools"],
         search=True,
+        plans=True,
     ),
     Experiment(
         "2",
@@ -73,6 +75,7 @@ EXPERIMENTS = [
             for m in [COMPLEX, "maze-32-32-4", "room-64-64-16", "room-64-64-8", "Berlin_1_256", "random-64-64-20"]
         ],
         search=True,
+        plans=True,
     ),
     Experiment(
         "3",
@@ -84,6 +87,7 @@ EXPERIMENTS = [
             Cell("scale14-200", "basic", MAZE, 14, 200),
         ],
         ["ortools"],
+        plans=True,
     ),
     Experiment(
         "4",
@@ -115,6 +119,7 @@ EXPERIMENTS = [
         ],
         ["ortools"],
         search=True,
+        plans=True,
     ),
     Experiment(
         "8",
@@ -135,6 +140,7 @@ EXPERIMENTS = [
         ],
         ["ortools"],
         search=True,
+        plans=True,
     ),
 ]
 # Experiment 7: per-decision latency and memory of every policy at these (robots, tasks).
@@ -161,6 +167,10 @@ ROLLOUT = "rollout"  # the rollout policy with its defaults
 # ahead of the defaults on every hard cell, and its p99 at 7/100 under 25 ms (docs/BENCHMARKS.md)
 ROLLOUT_NEAREST = "rollout-nearest"
 ROLLOUTS = {ROLLOUT: "rollout", ROLLOUT_NEAREST: "rollout:guide=nearest,k=6"}  # label: `--policy`
+# the plan policy (issue 39): a schedule searched at the first decision (200 ms) and followed,
+# with 10 ms more search before each later decision for plan-10 (what a live session gets between
+# events, as `mrta eval` reproduces it)
+PLANS = {"plan": "plan", "plan-10": "plan:improve_ms=10"}  # label: `--policy`
 
 
 def budget_label(s: float) -> str:
@@ -203,6 +213,8 @@ def policy_args(method: str, reference: str = "e2an-basic") -> list:
         return ["--policy", method]
     if method in ROLLOUTS:
         return ["--policy", ROLLOUTS[method]]
+    if method in PLANS:
+        return ["--policy", PLANS[method]]
     seconds = anytime_seconds(method)
     if seconds is not None:
         return ["--policy", reference, "--budget-ms", f"{seconds * 1e3:g}"]
@@ -211,11 +223,16 @@ def policy_args(method: str, reference: str = "e2an-basic") -> list:
 
 def order(methods: list[str]) -> list[str]:
     """Heuristics first, then by name, a solver's budgets in increasing order (1 s before 10 s),
-    and last the searches: the rollout policies, then the anytime solve by budget."""
+    and last the searches: the rollout policies, the plan policies, then the anytime solve by
+    budget."""
 
     def key(m: str):
-        if m in ROLLOUTS or anytime_seconds(m) is not None:
-            return (1, "", anytime_seconds(m) or 0.0)
+        if m in ROLLOUTS:
+            return (1, 0, 0.0)
+        if m in PLANS:
+            return (1, 1, float(list(PLANS).index(m)))
+        if anytime_seconds(m) is not None:
+            return (1, 2, anytime_seconds(m))
         seconds = method_seconds(m)
         return (0, m, 0.0) if seconds is None else (0, m.rpartition("-")[0], seconds)
 

@@ -10,13 +10,13 @@ from pathlib import Path
 
 import numpy as np
 
-from .catalogue import EXPERIMENTS, ROLLOUTS, SEED, Cell, Experiment, anytime_seconds, order
+from .catalogue import EXPERIMENTS, PLANS, ROLLOUTS, SEED, Cell, Experiment, anytime_seconds, order
 from .claims import paper_claims
 from .computation import computation_table
 from .plots import box_plot
 from .runner import Settings, head_commit, load, machine, methods_for
 from .stats import paired_p
-from .targets import search_targets
+from .targets import plan_targets, search_targets
 
 
 def cell_table(cell: Cell, results: dict[str, dict], expected: list[str]) -> list[str]:
@@ -60,24 +60,26 @@ def cell_table(cell: Cell, results: dict[str, dict], expected: list[str]) -> lis
 
 
 def search_table(exps: list[Experiment], data: dict[str, dict[str, dict]]) -> list[str]:
-    """The searches (the rollout policy, the anytime solve) against BiG-MRTA, the cell's E2AN
-    model and OR-Tools at its longest budgets: the mean of the cell's metric and the difference
-    in points, with the paired t-test's p."""
-    rivals = ["bigmrta", "reference", "ortools-10s", "ortools-30s"]
+    """The searches (the rollout policy, the plan policy, the anytime solve) against BiG-MRTA,
+    the cell's E2AN model, OR-Tools at its longest budgets, the rollout over nearest and the
+    anytime solve at 1 s: the mean of the cell's metric and the difference in points, with the
+    paired t-test's p."""
+    rivals = ["bigmrta", "reference", "ortools-10s", "ortools-30s", "rollout-nearest", "anytime-1s"]
     lines = [
         "| cell | method | mean | " + " | ".join(f"vs {r}" for r in rivals) + " |",
         "| --- | --- | --- |" + " --- |" * len(rivals),
     ]
-    for exp in (e for e in exps if e.search):
+    for exp in (e for e in exps if e.search or e.plans):
         for cell in exp.cells:
             r = data.get(cell.name, {})
             key = cell.metric
-            for m in order([m for m in r if m in ROLLOUTS or anytime_seconds(m) is not None]):
+            searches = [m for m in r if m in ROLLOUTS or m in PLANS or anytime_seconds(m) is not None]
+            for m in order(searches):
                 x = r[m][key]
                 cells = []
                 for rival in rivals:
                     y = r.get(cell.reference if rival == "reference" else rival)
-                    if y is None or len(y.get(key, [])) != len(x):
+                    if y is None or rival == m or len(y.get(key, [])) != len(x):
                         cells.append("")
                         continue
                     diff = 100 * (np.mean(x) - np.mean(y[key]))
@@ -169,7 +171,7 @@ def report(exps: list[Experiment], s: Settings, md: Path, figures: Path) -> None
         if fig.exists():
             out += [f"![Experiment {exp.key}]({rel}/{fig.name})", ""]
     out += [
-        "## Beyond greedy: the rollout policy and the anytime solve",
+        "## Beyond greedy: the rollout policy, the plan policy and the anytime solve",
         "",
         (
             "`rollout` is the rollout policy with its defaults (the cell's E2AN model as the guide, 4 "
@@ -177,7 +179,9 @@ def report(exps: list[Experiment], s: Settings, md: Path, figures: Path) -> None
             "`rollout:guide=nearest,k=6`, the nearest tasks as the candidates, 6 of them; `anytime-Ts` is "
             "`mrta eval --budget-ms` guided by the cell's E2AN model: its greedy schedule, BiG-MRTA's and EDF's "
             "episodes, rollouts with more candidates in the first half of the budget, then local search on the "
-            "task sequences. Each column is the mean difference "
+            "task sequences; `plan` is the plan policy (a schedule searched in 200 ms at the first decision, "
+            "then followed and repaired), `plan-10` the same with 10 ms more search before each later decision, "
+            "what a live session gets between events. Each column is the mean difference "
             "in points of success rate (weighted, in experiment 8) against that method on the same instances "
             "(positive: the search is ahead), with the paired t-test's p (bold when < 0.05); reference = the "
             "cell's E2AN model."
@@ -199,6 +203,10 @@ def report(exps: list[Experiment], s: Settings, md: Path, figures: Path) -> None
             "'The guide on scarce fleets'); the anytime solve, which adds local search on whole sequences, "
             "is at or above OR-Tools 10 s on these cells."
         ),
+        "",
+        "Issue 39's targets for the plan policy (gaps in points; pending: a row not run yet):",
+        "",
+        *plan_targets(exps, data),
         "",
         "## The paper's claims, measured here",
         "",

@@ -18,6 +18,7 @@ from ..instances import PATTERN, instance_files, read
 from ..paths import REPO
 from ..presets import BASIC_TYPES, HEURISTICS
 from .catalogue import (
+    PLANS,
     ROLLOUTS,
     SEED,
     STAND_INS,
@@ -95,6 +96,8 @@ def methods_for(exp: Experiment, cell: Cell, s: Settings) -> list[str]:
     out = [*HEURISTICS, *models_for(cell.preset)]
     if exp.search:
         out += [*ROLLOUTS, *(anytime_label(b) for b in s.anytime)]
+    if exp.plans:
+        out += [*PLANS]
     if "milp" in exp.solvers:
         out.append(f"milp-{s.milp_s:g}s")
     if "ortools" in exp.solvers:

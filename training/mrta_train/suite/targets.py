@@ -34,14 +34,37 @@ def rollout_verdict(results: dict, metric: str, reference: str, rollout: str = "
     return f"{'met' if met else '**not met**'}: {gap:+.2f} vs {best} {_mean(r, metric):.4f}{p_text}"
 
 
-def at_least(results: dict, metric: str, method: str, rival: str) -> str:
-    """Whether `method`'s mean is at least `rival`'s on one cell."""
+def at_least(results: dict, metric: str, method: str, rival: str, slack: float = 0.0) -> str:
+    """Whether `method`'s mean is at least `rival`'s on one cell, or within `slack` points of it."""
     if rival not in results:
         return f"(no {rival} on this cell)"
     if method not in results:
         return "pending"
     gap = 100 * (_mean(results[method], metric) - _mean(results[rival], metric))
-    return f"{'met' if gap >= -1e-9 else '**not met**'}: {gap:+.2f}"
+    return f"{'met' if gap >= -slack - 1e-9 else '**not met**'}: {gap:+.2f}"
+
+
+PLAN = "plan-10"  # the plan policy as a live session runs it, with search between events
+PLAN_SLACK = 0.5  # points under the anytime solve at 1 s allowed on a hard cell
+
+
+def plan_targets(exps: list[Experiment], data: dict[str, dict[str, dict]]) -> list[str]:
+    """Issue 39's targets, a row per cell with plans: plan-10 within half a point of the anytime
+    solve at 1 s on every hard cell, and at least the rollout over nearest on every cell."""
+    lines = [
+        f"| cell | {PLAN} vs anytime 1 s (hard cells: within {PLAN_SLACK} points) | {PLAN} vs rollout-nearest |",
+        "| --- | --- | --- |",
+    ]
+    for exp in (e for e in exps if e.plans):
+        for cell in exp.cells:
+            r = data.get(cell.name, {})
+            if not r:
+                continue
+            anytime = (
+                at_least(r, cell.metric, PLAN, "anytime-1s", PLAN_SLACK) if exp.key == HARD else "(not a hard cell)"
+            )
+            lines.append(f"| {cell.name} | {anytime} | {at_least(r, cell.metric, PLAN, 'rollout-nearest')} |")
+    return lines
 
 
 def search_targets(exps: list[Experiment], data: dict[str, dict[str, dict]]) -> list[str]:
