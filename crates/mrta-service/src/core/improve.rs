@@ -183,8 +183,9 @@ async fn worker(app: Weak<App>) {
 }
 
 impl App {
-    /// One slice of search on session `id`: `None` when the machine had no core to spare,
-    /// `Some(None)` when the session is gone (or keeps no plan), else the time spent. Only the
+    /// One slice of search on session `id`: `None` when the machine had no core to spare or
+    /// the session was busy (the worker pauses), `Some(None)` when the session is gone or
+    /// keeps no plan (it leaves the queue), else the time spent. Only the
     /// search runs at idle priority ([`Exec::spare`]); the session is copied and the plan put
     /// back here, so that a thread the system lets wait never holds a session's lock.
     async fn improve_slice(self: &Arc<Self>, id: &str, exec: &Exec) -> Option<Option<Duration>> {
@@ -194,8 +195,10 @@ impl App {
         }
         let copied = match held.session.try_lock() {
             Ok(s) => s.policy.fork().map(|policy| (s.seq(), s.fleet_copy(), policy)),
-            // a session busy with an event is owed afresh by it
-            Err(_) => return Some(Some(Duration::ZERO)),
+            // busy (an event, a read): tried again after a pause, not at once
+            Err(std::sync::TryLockError::WouldBlock) => return None,
+            // a decision failed in it: it is dropped at its next request
+            Err(std::sync::TryLockError::Poisoned(_)) => return Some(None),
         };
         let Some((seq, fleet, mut policy)) = copied else { return Some(None) };
         let slice = exec.spare(move || {
