@@ -1,5 +1,5 @@
-"""The reference solvers: the MILP and OR-Tools against an exhaustive search on tiny instances,
-and their plans scored by the Rust simulator (`mrta replay`)."""
+"""The reference solvers: the MILP and the routing solvers (OR-Tools, PyVRP, VROOM) against an
+exhaustive search on tiny instances, and their plans scored by the Rust simulator (`mrta replay`)."""
 
 import itertools
 import json
@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from mrta_train import milp, routing
+from mrta_train import milp, pyvrp_solver, routing, vroom_solver
 from mrta_train.instances import instance_files
 from mrta_train.problem import Problem, plan_line
 
@@ -79,40 +79,52 @@ def test_the_milp_finds_the_optimum_and_proves_it(tiny):
         assert s.on_time == pytest.approx(s.bound, abs=1e-6)
 
 
-def test_or_tools_never_beats_the_optimum_and_reaches_it_here(tiny):
+# the routing solvers on the shared formulation, each at a budget that is plenty for 6 tasks
+ROUTING = {
+    "ortools": lambda p: routing.solve(p, time_limit_s=1.0),
+    "pyvrp": lambda p: pyvrp_solver.solve(p, time_limit_s=0.5),
+    "vroom": vroom_solver.solve,
+}
+
+
+@pytest.mark.parametrize("solver", ROUTING)
+def test_a_routing_solver_never_beats_the_optimum_and_reaches_it_here(tiny, solver):
     for f in instance_files(tiny):
         p = tight(Problem.load(f))
-        s = routing.solve(p, time_limit_s=1.0)
+        s = ROUTING[solver](p)
         assert s.on_time == best_possible(p), f.name
+        assert s.status == "solved"
 
 
-def test_both_solvers_honour_robots_lists_and_maximise_the_priority_done(tiny_constrained):
+@pytest.mark.parametrize("solver", ["milp", *ROUTING])
+def test_every_solver_honours_robots_lists_and_maximises_the_priority_done(tiny_constrained, solver):
     pinned = 0
     for f in instance_files(tiny_constrained):
         p = tight(Problem.load(f))
         pinned += int((~p.allowed).any(0).sum())
         best = best_possible(p)
-        for s in (milp.solve(p, time_limit_s=30), routing.solve(p, time_limit_s=1.0)):
-            assert s.on_time_weight == pytest.approx(best), (f.name, type(s).__module__)
-            for r, robot in enumerate(p.robots):
-                for t in s.plans[robot]:
-                    assert p.allowed[r, p.tasks.index(t)], (f.name, robot, t)
+        s = milp.solve(p, time_limit_s=30) if solver == "milp" else ROUTING[solver](p)
+        assert s.on_time_weight == pytest.approx(best), f.name
+        for r, robot in enumerate(p.robots):
+            for t in s.plans[robot]:
+                assert p.allowed[r, p.tasks.index(t)], (f.name, robot, t)
     assert pinned >= 5, pinned
 
 
-def test_plans_are_scored_by_the_simulator(tiny, run, tmp_path):
+@pytest.mark.parametrize("solver", ROUTING)
+def test_plans_are_scored_by_the_simulator(tiny, run, tmp_path, solver):
     files = instance_files(tiny)
     lines, claimed = [], []
     for f in files:
         p = Problem.load(f)
-        s = routing.solve(p, time_limit_s=0.5)
+        s = ROUTING[solver](p)
         lines.append(plan_line(p, s.plans, on_time=s.on_time))
         claimed.append(s.on_time)
     plans = tmp_path / "plans.jsonl"
     plans.write_text("\n".join(lines) + "\n")
     csv = tmp_path / "rows.csv"
-    summary = json.loads(run("replay", tiny, plans, "--label", "ortools", "--csv", csv))
-    assert summary["policy"] == "ortools" and summary["instances"] == len(files)
+    summary = json.loads(run("replay", tiny, plans, "--label", solver, "--csv", csv))
+    assert summary["policy"] == solver and summary["instances"] == len(files)
     rows = [line.split(",") for line in csv.read_text().splitlines()[1:]]
     success = [int(r[2]) for r in rows]
     # the simulator may do dropped tasks afterwards; it never loses one the plan does on time

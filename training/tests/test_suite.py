@@ -135,10 +135,12 @@ def test_searches_run_where_asked_and_list_last_and_long_budgets_only_where_a_ce
     s, _ = settings
     s.quick = False
     long = Cell("tiny-long", "basic", "maze-100-c10", 2, 6, long_budgets=(30.0,))
-    plain, search = Experiment("8", "t", "t", [CELL], ["ortools"]), Experiment("9", "t", "t", [long], ["ortools"], True)
+    plain, search = Experiment("8", "t", "t", [CELL], ["routing"]), Experiment("9", "t", "t", [long], ["routing"], True)
     assert not any(m == "rollout" or m.startswith("anytime") for m in runner.methods_for(plain, CELL, s))
     got = runner.methods_for(search, long, s)
     assert {"rollout", "anytime-0.1s", "anytime-1s", "ortools-0.1s", "ortools-30s"} <= set(got)
+    # the other routing solvers beside OR-Tools, PyVRP at the suite's budgets only
+    assert {"pyvrp-0.1s", "vroom"} <= set(got) and "pyvrp-30s" not in got
     assert "ortools-30s" not in runner.methods_for(plain, CELL, s)
     s.quick = True
     assert "ortools-30s" not in runner.methods_for(search, long, s)
@@ -156,7 +158,7 @@ def test_searches_run_where_asked_and_list_last_and_long_budgets_only_where_a_ce
 def test_the_search_table_compares_each_search_with_its_rivals():
     ref = {"success_rate": [0.90, 0.92, 0.91, 0.93, 0.90, 0.94]}
     better = {"success_rate": [0.95, 0.97, 0.95, 0.99, 0.96, 0.98]}
-    exp = Experiment("9", "t", "t", [CELL], ["ortools"], True)
+    exp = Experiment("9", "t", "t", [CELL], ["routing"], True)
     data = {CELL.name: {"e2an-basic": ref, "bigmrta": ref, "rollout": better, "edf": ref}}
     rows = report.search_table([exp], data)[2:]
     assert len(rows) == 1, rows  # the rollout only: edf is no search
@@ -189,7 +191,7 @@ def test_the_targets_are_judged_from_the_numbers():
 
 def test_each_result_records_its_commit_and_the_report_names_them_and_the_machine(settings, monkeypatch, tmp_path):
     s, _ = settings
-    exp = Experiment("9", "tiny", "A tiny cell.", [CELL], ["ortools"])
+    exp = Experiment("9", "tiny", "A tiny cell.", [CELL], ["routing"])
     monkeypatch.setattr(report, "EXPERIMENTS", [exp])
     for module in (runner, report):
         monkeypatch.setattr(module, "methods_for", lambda *_: ["edf", "ortools-0.1s"])

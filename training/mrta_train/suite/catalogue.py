@@ -43,7 +43,8 @@ class Experiment:
     title: str
     about: str
     cells: list[Cell]
-    solvers: list[str] = field(default_factory=list)  # "ortools", "milp"
+    # "milp" (the exact MILP) and "routing" (OR-Tools, PyVRP and VROOM on the shared formulation)
+    solvers: list[str] = field(default_factory=list)
     search: bool = False  # the rollout policy and the anytime solve run here too
     plans: bool = False  # the plan policy runs here too
 
@@ -55,14 +56,14 @@ EXPERIMENTS = [
         "Small instances, against the exact MILP",
         "The CLIP-MRTA MILP only finishes on small instances, so it is compared here.",
         [Cell("small3-maze", "basic", MAZE, 3, 15), Cell("small4-maze", "basic", MAZE, 4, 20)],
-        ["milp", "ortools"],
+        ["milp", "routing"],
     ),
     Experiment(
         "1",
         "In distribution: basic 7/100 on the benchmark maze",
         "The paper's training setting.",
         [Cell("basic-maze", "basic", MAZE, 7)],
-        ["milp", "ortools"],
+        ["milp", "routing"],
         search=True,
         plans=True,
     ),
@@ -86,7 +87,7 @@ EXPERIMENTS = [
             Cell("scale10-150", "basic", MAZE, 10, 150),
             Cell("scale14-200", "basic", MAZE, 14, 200),
         ],
-        ["ortools"],
+        ["routing"],
         plans=True,
     ),
     Experiment(
@@ -100,7 +101,7 @@ EXPERIMENTS = [
             Cell("payload8-50", "payload", "den520d", 8, 50),
             Cell("payload30-200", "payload", "den520d", 30, 200),
         ],
-        ["ortools"],
+        ["routing"],
     ),
     Experiment(
         "6",
@@ -117,7 +118,7 @@ EXPERIMENTS = [
             Cell("hard3-room", "basic", "room-64-64-8", 3, long_budgets=(30.0,)),
             Cell("hard4-150", "basic", MAZE, 4, 150, long_budgets=(30.0,)),
         ],
-        ["ortools"],
+        ["routing"],
         search=True,
         plans=True,
     ),
@@ -138,7 +139,7 @@ EXPERIMENTS = [
                 constraints=("--allowed-share", "0.3", "--allowed-max", "3", "--priorities", "1,2,5"),
             )
         ],
-        ["ortools"],
+        ["routing"],
         search=True,
         plans=True,
     ),
@@ -168,13 +169,21 @@ ROLLOUT = "rollout"  # the rollout policy with its defaults
 ROLLOUT_NEAREST = "rollout-nearest"
 ROLLOUTS = {ROLLOUT: "rollout", ROLLOUT_NEAREST: "rollout:guide=nearest,k=6"}  # label: `--policy`
 # the plan policy (issue 39): a schedule searched at the first decision (200 ms) and followed,
-# with 10 ms more search before each later decision for plan-10 (what a live session gets between
-# events, as `mrta eval` reproduces it)
-PLANS = {"plan": "plan", "plan-10": "plan:improve_ms=10"}  # label: `--policy`
+# with 10 ms (100 ms) more search before each later decision for plan-10 (plan-100): what a live
+# session gets between events, as `mrta eval` reproduces it
+PLANS = {"plan": "plan", "plan-10": "plan:improve_ms=10", "plan-100": "plan:improve_ms=100"}  # label: `--policy`
+SLOW_PLANS = ("plan-100",)  # 10 s and more per instance: left out by --skip-slow
 
 
-def budget_label(s: float) -> str:
-    return f"ortools-{s:g}s"
+# the reference solvers, whose plans `mrta replay` scores: the MILP, and the routing solvers a
+# user would otherwise pick (`formulation`); all but VROOM run against the budget in their label
+# ("pyvrp-10s"), VROOM at its default exploration level ("vroom")
+TIMED_SOLVERS = ("milp", "ortools", "pyvrp")
+VROOM = "vroom"
+
+
+def budget_label(s: float, solver: str = "ortools") -> str:
+    return f"{solver}-{s:g}s"
 
 
 def anytime_label(s: float) -> str:
@@ -190,9 +199,14 @@ def anytime_seconds(method: str) -> float | None:
 def method_seconds(method: str) -> float | None:
     """A solver's time budget from its label ("ortools-10s" -> 10.0), None for a policy."""
     name, _, budget = method.rpartition("-")
-    if name in ("ortools", "milp") and budget.endswith("s"):
+    if name in TIMED_SOLVERS and budget.endswith("s"):
         return float(budget[:-1])
     return None
+
+
+def is_solver(method: str) -> bool:
+    """A reference solver's label (its plans are scored by `mrta replay`), not a policy's."""
+    return method == VROOM or method_seconds(method) is not None
 
 
 def models_for(preset_name: str) -> list[str]:

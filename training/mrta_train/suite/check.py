@@ -35,7 +35,7 @@ def experiments() -> list[Experiment]:
 
 
 def tolerance(method: str) -> float:
-    if method.startswith(("anytime", "ortools", "milp", "plan")):
+    if method.startswith(("anytime", "ortools", "pyvrp", "milp", "plan")):
         return TIMED_TOLERANCE
     if method.startswith(("e2an", "ffe", "ffd", "cam", "capam", "rollout")):
         return MODEL_TOLERANCE

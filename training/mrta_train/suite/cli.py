@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import sys
 from pathlib import Path
@@ -11,7 +12,7 @@ from ..paths import RELEASE_BIN, REPO
 from .catalogue import EXPERIMENTS
 from .computation import computation
 from .report import report
-from .runner import Settings, evaluate, load
+from .runner import Settings, evaluate, load, methods_for
 
 
 def settings(args) -> Settings:
@@ -77,8 +78,19 @@ def main(argv=None) -> None:
     ap.add_argument(
         "--skip-slow",
         action="store_true",
-        help="leave out OR-Tools budgets over 1 s and the MILP where it is built (hours); the report marks "
-        "them pending",
+        help="leave out solver budgets over 1 s, VROOM, plan-100 and the MILP where it is built (hours); the "
+        "report marks them pending",
+    )
+    ap.add_argument(
+        "--cells",
+        metavar="NAME,NAME",
+        help="run only these cells of the chosen experiments (e.g. hard3-complex,hard4-150); the report still "
+        "covers every cached result",
+    )
+    ap.add_argument(
+        "--methods",
+        metavar="M,M",
+        help="run only these methods (their labels in RESULTS.md, e.g. pyvrp-10s,vroom,plan-100), slow ones included",
     )
     ap.add_argument(
         "--budgets",
@@ -116,8 +128,22 @@ def main(argv=None) -> None:
             f"error: --only {','.join(unknown)}: no such experiment (have {', '.join(e.key for e in EXPERIMENTS)})"
         )
     exps = [e for e in EXPERIMENTS if e.key in keys]
+    if args.cells:
+        cells = set(args.cells.split(","))
+        unknown = cells - {c.name for e in exps for c in e.cells}
+        if unknown:
+            raise SystemExit(f"error: --cells {','.join(sorted(unknown))}: no such cell in the chosen experiments")
+        exps = [dataclasses.replace(e, cells=[c for c in e.cells if c.name in cells]) for e in exps]
+    if args.methods:
+        s.methods = set(args.methods.split(","))
+        known = {m for e in exps for c in e.cells for m in methods_for(e, c, s)}
+        if s.methods - known:
+            raise SystemExit(
+                f"error: --methods {','.join(sorted(s.methods - known))}: not run on the chosen cells "
+                f"(they run {', '.join(sorted(known))})"
+            )
     if not args.report_only:
-        evaluate(exps, s)
+        evaluate([e for e in exps if e.cells], s)
         if not args.only or "7" in keys:
             computation(s)
     # docs/ holds the full suite's report from the default cache; any other run reports beside its cache

@@ -61,10 +61,19 @@ def cell_table(cell: Cell, results: dict[str, dict], expected: list[str]) -> lis
 
 def search_table(exps: list[Experiment], data: dict[str, dict[str, dict]]) -> list[str]:
     """The searches (the rollout policy, the plan policy, the anytime solve) against BiG-MRTA,
-    the cell's E2AN model, OR-Tools at its longest budgets, the rollout over nearest and the
-    anytime solve at 1 s: the mean of the cell's metric and the difference in points, with the
+    the cell's E2AN model, the routing solvers (OR-Tools at its longest budgets, PyVRP 10 s,
+    VROOM), the rollout over nearest and the anytime solve at 1 s: the mean of the cell's metric and the difference in points, with the
     paired t-test's p."""
-    rivals = ["bigmrta", "reference", "ortools-10s", "ortools-30s", "rollout-nearest", "anytime-1s"]
+    rivals = [
+        "bigmrta",
+        "reference",
+        "ortools-10s",
+        "ortools-30s",
+        "pyvrp-10s",
+        "vroom",
+        "rollout-nearest",
+        "anytime-1s",
+    ]
     lines = [
         "| cell | method | mean | " + " | ".join(f"vs {r}" for r in rivals) + " |",
         "| --- | --- | --- |" + " --- |" * len(rivals),
@@ -136,15 +145,20 @@ def report(exps: list[Experiment], s: Settings, md: Path, figures: Path) -> None
         (
             "Success rate = tasks finished by their deadline / all tasks, per instance. p = two-sided paired "
             "t-test over the cell's instances of the reference E2AN model against each method (bold when < "
-            "0.05; 1 when the two never differ). Wall = time per instance (the solver's own time for OR-Tools "
-            "and the MILP; the whole episode for policies)."
+            "0.05; 1 when the two never differ). Wall = time per instance (the solver's own time for the "
+            "reference solvers; the whole episode for policies)."
         ),
         "",
         (
-            "Reference solvers, one thread each: OR-Tools routing as a prize-collecting VRP (one disjunction "
-            "per task with the same penalty, hard deadlines on a finish-time dimension, per-robot transit "
-            "matrices of travel plus that robot's service time; parallel cheapest insertion, then guided "
-            "local search for the whole budget); the CLIP-MRTA MILP on HiGHS under a time limit, scored by "
+            "Reference solvers, one thread each. The routing solvers a user would otherwise pick solve the same "
+            "formulation (training/mrta_train/formulation.py): each robot its own routing profile whose arcs "
+            "cost travel plus that robot's service time at the destination, so arriving is finishing and the "
+            "deadline is a hard latest time; open routes; every task optional, dropping one costing its "
+            "priority above any travel. OR-Tools (`ortools-Ts`): a disjunction per task, parallel cheapest "
+            "insertion, then guided local search for the whole budget. PyVRP 0.14 (`pyvrp-Ts`): iterated local "
+            "search for the whole budget, seed 2026, tasks as optional clients with a prize. VROOM 1.15 "
+            "(`vroom`): its default exploration level (5), tasks as jobs with a time window, who may take "
+            "a task as a skill, no time limit. The CLIP-MRTA MILP on HiGHS under a time limit, scored by "
             "its best incumbent, with gap = (dual bound - incumbent) / bound in tasks, built only where it "
             f"has at most {s.milp_rows:,} rows."
         ),
@@ -180,8 +194,8 @@ def report(exps: list[Experiment], s: Settings, md: Path, figures: Path) -> None
             "`mrta eval --budget-ms` guided by the cell's E2AN model: its greedy schedule, BiG-MRTA's and EDF's "
             "episodes, rollouts with more candidates in the first half of the budget, then local search on the "
             "task sequences; `plan` is the plan policy (a schedule searched in 200 ms at the first decision, "
-            "then followed and repaired), `plan-10` the same with 10 ms more search before each later decision, "
-            "what a live session gets between events. Each column is the mean difference "
+            "then followed and repaired), `plan-10` and `plan-100` the same with 10 ms and 100 ms more search "
+            "before each later decision, what a live session gets between events. Each column is the mean difference "
             "in points of success rate (weighted, in experiment 8) against that method on the same instances "
             "(positive: the search is ahead), with the paired t-test's p (bold when < 0.05); reference = the "
             "cell's E2AN model."

@@ -21,11 +21,14 @@ from .catalogue import (
     PLANS,
     ROLLOUTS,
     SEED,
+    SLOW_PLANS,
     STAND_INS,
+    VROOM,
     Cell,
     Experiment,
     anytime_label,
     budget_label,
+    is_solver,
     method_seconds,
     models_for,
     policy_args,
@@ -42,12 +45,16 @@ class Settings:
     budgets: list[float]  # OR-Tools seconds per instance
     milp_s: float
     milp_rows: int = 400_000
-    skip_slow: bool = False  # leave out OR-Tools budgets over 1 s and the MILP where it is built
+    # leave out solver budgets over 1 s, VROOM, plan-100, and the MILP where it is built
+    skip_slow: bool = False
     jobs: int = 1  # solver instances at a time
     anytime: tuple[float, ...] = (0.1, 1.0)  # the anytime solve's budgets in seconds per instance
+    methods: set[str] | None = None  # run only these methods (slow ones included); None: every one
 
     def slow(self, cell: Cell, method: str) -> bool:
-        if method.startswith("ortools"):
+        if method == VROOM or method in SLOW_PLANS:  # seconds to minutes per instance, by its size
+            return True
+        if method.startswith(("ortools", "pyvrp")):
             return method_seconds(method) > 1.0
         if method.startswith("milp"):  # where it is too big to build, it only reports so
             from .. import milp
@@ -100,9 +107,10 @@ def methods_for(exp: Experiment, cell: Cell, s: Settings) -> list[str]:
         out += [*PLANS]
     if "milp" in exp.solvers:
         out.append(f"milp-{s.milp_s:g}s")
-    if "ortools" in exp.solvers:
-        long = () if s.quick else cell.long_budgets
+    if "routing" in exp.solvers:
+        long = () if s.quick else cell.long_budgets  # OR-Tools only: the longest budgets cost hours
         out += [budget_label(b) for b in sorted({*s.budgets, *long})]
+        out += [*(budget_label(b, "pyvrp") for b in sorted(s.budgets)), VROOM]
     return out
 
 
@@ -156,12 +164,17 @@ def rust_method(cell: Cell, method: str, folder: Path, s: Settings) -> dict:
 
 def solve_one(method: str, path: Path, milp_s: float, milp_rows: int) -> str:
     """One instance's plan line (run in a worker process)."""
-    from .. import milp, routing
+    from .. import milp, pyvrp_solver, routing, vroom_solver
     from ..problem import Problem, plan_line
 
     p = Problem.load(path)
-    if method.startswith("ortools"):
-        sol = routing.solve(p, method_seconds(method))
+    if not method.startswith("milp"):
+        if method == VROOM:
+            sol = vroom_solver.solve(p)
+        elif method.startswith("pyvrp"):
+            sol = pyvrp_solver.solve(p, method_seconds(method))
+        else:
+            sol = routing.solve(p, method_seconds(method))
         info = {
             "on_time": sol.on_time,
             "on_time_weight": sol.on_time_weight,
@@ -234,9 +247,10 @@ def evaluate(exps: list[Experiment], s: Settings) -> None:
     """Every (cell, method) of `exps` not cached yet, each cached as it finishes."""
     from tqdm import tqdm
 
-    jobs = [
-        (e, c, m) for e in exps for c in e.cells for m in methods_for(e, c, s) if not (s.skip_slow and s.slow(c, m))
-    ]
+    def wanted(c: Cell, m: str) -> bool:
+        return m in s.methods if s.methods is not None else not (s.skip_slow and s.slow(c, m))
+
+    jobs = [(e, c, m) for e in exps for c in e.cells for m in methods_for(e, c, s) if wanted(c, m)]
     # a live bar on a terminal; in a log (CI), one line per finished job instead
     tty = sys.stderr.isatty()
     commit = head_commit()
@@ -249,7 +263,7 @@ def evaluate(exps: list[Experiment], s: Settings) -> None:
         if not tty:
             print(f"[{n + 1}/{len(jobs)}] {cell.name} {method}", file=sys.stderr, flush=True)
         folder = instances(cell, s)
-        if method_seconds(method) is None:  # a policy
+        if not is_solver(method):  # a policy
             res = rust_method(cell, method, folder, s)
         else:
             res = solver_method(cell, method, folder, s, lambda what: bar.set_postfix_str(what))
