@@ -336,7 +336,9 @@ paths:
         then, with `history=N`, the session's last N changes from its log, and with
         `Last-Event-ID`, the changes after it; then a `change` `{seq, event, assignments}` for
         each event accepted from then on (its SSE `id` is `seq`; a retried event is not a
-        change); `resync` `{reason}` when the viewer missed changes (it fell behind
+        change); for a policy that keeps a plan (`plan`), a `plan` `{session, seq, plan}` each
+        time a search between events lands a better plan (`plan` as in the session's view; no
+        SSE `id`); `resync` `{reason}` when the viewer missed changes (it fell behind
         limits.watch_buffer, reconnected more than 200 changes behind, or without a store, or
         another replica accepted events, seen within 5 s): read the session again; `gone`
         when the session is deleted or expires and `closing` when the server shuts down or the
@@ -366,7 +368,7 @@ paths:
                 description: One server-sent event; `data` is JSON as described above
                 required: [event, data]
                 properties:
-                  event: {type: string, enum: [hello, change, resync, gone, closing]}
+                  event: {type: string, enum: [hello, change, plan, resync, gone, closing]}
                   data: {type: string}
                   id: {type: string}
         "400": {$ref: "#/components/responses/Error"}

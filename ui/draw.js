@@ -219,6 +219,7 @@ export function drawCounters(state) {
     $("plan-box").title = `The share of the session's tasks done on time or planned to be, by the plan; ` +
       `${p.tasks} pending tasks in it; searched ${(p.searched_ms / 1000).toFixed(1)} s, ` +
       `changed ${p.improvements} times, last from the state at ${fmt(p.improved_at)}`;
+    $("plan-box").dataset.improvements = p.improvements;
   }
   const ms = view.last_decision_ms;
   set("latency", ms == null ? "–" : ms < 1 ? `${(ms * 1000).toFixed(0)} µs` : `${ms.toFixed(1)} ms`);

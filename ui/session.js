@@ -144,6 +144,9 @@ function onMessage(m) {
   } else if (m.event === "change") {
     logChange(m.data);
     if (m.data.seq > helloSeq) refresh(m.data.event.type === "cells_changed");
+  } else if (m.event === "plan") {
+    // a search between events landed a better plan: the forecast and the plan box change
+    if (m.data.seq >= (state.view?.seq ?? 0)) refresh();
   } else if (m.event === "resync") {
     refresh(true);
   } else if (m.event === "gone") {

@@ -194,6 +194,31 @@ fn the_page_shows_every_robot_and_pending_task_and_follows_each_event() {
     });
 }
 
+/// A plan session's page shows a plan landed between events without waiting for the next
+/// event: the watch stream's `plan` note makes it read the session again.
+#[test]
+fn the_page_shows_a_plan_improved_between_events() {
+    let Some(path) = chromium_path() else { return };
+    // owed search for as long as the test may wait: at idle priority it may get little CPU here
+    let s = spawn(|c| c.improve.session_ms = 600_000);
+    let (body, _) = instance("maze-100-c10", 3, 60, 46);
+    let created = s.post("/v1/sessions", &with(body, "policy", json!("plan:budget_ms=2")));
+    assert_eq!(created.status, 201, "{:?}", created.body);
+    let id = created.body["id"].as_str().unwrap().to_string();
+    runtime().block_on(async {
+        let chromium = Chromium::launch(path, (1400, 1100)).await;
+        let page = chromium.open(&format!("{}/ui/sessions/{id}", s.base)).await;
+        wait_for(&page, "document.body.dataset.renders >= 1", Duration::from_secs(20)).await;
+        let improved = "Number(document.getElementById('plan-box').dataset.improvements) >= 2";
+        wait_for(&page, improved, Duration::from_secs(30)).await;
+        assert_eq!(eval(&page, "document.body.dataset.seq").await, json!("0"), "no event came");
+        let shown = eval(&page, "document.getElementById('plan-box').dataset.improvements").await;
+        let now = s.get(&format!("/v1/sessions/{id}")).body["plan"]["improvements"].as_u64().unwrap();
+        assert!(shown.as_str().unwrap().parse::<u64>().unwrap() <= now, "{shown} shown, {now} now");
+        assert_eq!(chromium.errors(), Vec::<String>::new(), "the page logged errors");
+    });
+}
+
 #[test]
 fn with_keys_the_page_asks_for_the_key_and_never_puts_it_in_a_url() {
     let Some(path) = chromium_path() else { return };

@@ -152,8 +152,8 @@ fn plan_of(s: &Server, id: &str) -> Value {
 }
 
 /// A plan session created with a short first search is improved between events, on a spare
-/// core, with no event to prompt it; the session then does at least what the improved plan
-/// said (improvement goes on while it is driven, and only ever keeps better plans).
+/// core, with no event to prompt it, and its viewers are told; the session then does at least
+/// what the improved plan said (improvement goes on while it is driven, and only ever keeps better plans).
 #[test]
 fn between_events_a_planned_session_is_improved_on_a_spare_core() {
     // owed for as long as the test may wait: at idle priority it may get little CPU beside other tests
@@ -162,6 +162,9 @@ fn between_events_a_planned_session_is_improved_on_a_spare_core() {
     let created = s.post("/v1/sessions", &with(body, "policy", json!("plan:budget_ms=2")));
     assert_eq!(created.status, 201, "{:?}", created.body);
     let id = created.body["id"].as_str().unwrap().to_string();
+    let watch = crate::watch::Watch::open(&s.base, &id, &[]);
+    let hello = watch.next();
+    let grpc = grpc_watch(&s.grpc, &id);
     let first = plan_of(&s, &id);
     assert_eq!(first["improvements"], 1, "the first search: {first}");
     let slices = s.metric("mrta_plan_search_slices_total");
@@ -169,6 +172,14 @@ fn between_events_a_planned_session_is_improved_on_a_spare_core() {
         plan_of(&s, &id)["improvements"].as_u64() > Some(1)
     });
     let improved = plan_of(&s, &id);
+    // its viewers are told, with no event to carry it, so the page redraws the new plan
+    let note = watch.next();
+    assert_eq!((note.event.as_str(), &note.id), ("plan", &None), "{note:?}");
+    assert_eq!(note.data["seq"], hello.data["seq"], "{note:?} after {hello:?}");
+    assert!(note.data["plan"]["improvements"].as_u64() > Some(1), "{note:?}");
+    let plan = grpc.recv_timeout(std::time::Duration::from_secs(30)).expect("a plan over gRPC's Watch");
+    assert_eq!(Some(plan.seq), note.data["seq"].as_u64());
+    assert!(plan.plan.unwrap().improvements > 1);
     let share = |p: &Value| p["predicted_on_time"].as_f64().unwrap();
     assert!(share(&improved) >= share(&first), "{improved} after {first}");
     assert!(improved["searched_ms"].as_f64() > first["searched_ms"].as_f64(), "{improved}");
@@ -179,6 +190,31 @@ fn between_events_a_planned_session_is_improved_on_a_spare_core() {
     let view = s.get(&format!("/v1/sessions/{id}")).body;
     let done = view["schedule"]["success"].as_f64().unwrap();
     assert!(done >= (share(&improved) * 60.0).round(), "{done} done, {improved} planned");
+}
+
+/// The first plan note gRPC's `Watch` of session `id` sends (after its hello, which this waits
+/// for, so that the stream is open when it returns).
+fn grpc_watch(url: &str, id: &str) -> std::sync::mpsc::Receiver<mrta_service::proto::WatchPlan> {
+    use mrta_service::proto::{self as pb, session_change::Kind};
+    let (url, id) = (url.to_string(), id.to_string());
+    let (opened, plans) = (std::sync::mpsc::channel(), std::sync::mpsc::channel());
+    std::thread::spawn(move || {
+        let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();
+        rt.block_on(async {
+            let mut client = pb::allocator_client::AllocatorClient::connect(url).await.unwrap();
+            let asked = pb::WatchRequest { session_id: id, last_seq: None, history: 0 };
+            let mut stream = client.watch(asked).await.unwrap().into_inner();
+            while let Ok(Some(m)) = stream.message().await {
+                match m.kind {
+                    Some(Kind::Hello(_)) => opened.0.send(()).unwrap(),
+                    Some(Kind::Plan(p)) => return plans.0.send(p).unwrap(),
+                    other => panic!("{other:?} before a plan"),
+                }
+            }
+        });
+    });
+    opened.1.recv_timeout(std::time::Duration::from_secs(10)).expect("gRPC's Watch opens");
+    plans.1
 }
 
 /// With `improve.cores = 0` a plan changes only at decisions: driven to its end, the session's

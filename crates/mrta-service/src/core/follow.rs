@@ -1,5 +1,6 @@
 //! A viewer's stream of one session, the same for both transports (REST's server-sent events,
-//! gRPC's `Watch`): hello first, then each change the session accepts, a resync when the viewer
+//! gRPC's `Watch`): hello first, then each change the session accepts (and each plan landed
+//! between events, for a policy that keeps one), a resync when the viewer
 //! missed some, and gone or closing last. A viewer that asks for history, or reconnects after
 //! missing a few changes, is sent them from the store's log first. A task of its own feeds it
 //! through a small channel, so the fleet never waits on a viewer.
@@ -10,7 +11,7 @@ use std::time::Duration;
 use tokio::sync::mpsc;
 
 use super::calls;
-use super::watch::{Change, Message, Viewer};
+use super::watch::{Change, Message, PlanChange, Viewer};
 use crate::{App, ServiceError, Tenant};
 
 /// How often a stream checks its session for changes it was not sent (accepted by another
@@ -54,6 +55,8 @@ pub enum Note {
         seq: u64,
     },
     Change(Arc<Change>),
+    /// A search between events landed a new plan (the session's policy keeps one).
+    Plan(PlanChange),
     /// The viewer missed changes (`reason` says why): it should read the session again.
     Resync(&'static str),
     /// The session was deleted or expired: the last note.
@@ -131,6 +134,7 @@ async fn feed(
         };
         let note = match next {
             Next::Message(Message::Change(change)) => Note::Change(change),
+            Next::Message(Message::Plan(plan)) => Note::Plan(plan),
             Next::Message(Message::Resync { reason }) => Note::Resync(reason),
             Next::Message(Message::Gone) => Note::Gone,
             Next::Check => match calls::seq_of(&app, tenant.clone(), id.clone()).await {

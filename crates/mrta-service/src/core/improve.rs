@@ -14,6 +14,7 @@ use std::time::{Duration, Instant};
 
 use serde::Deserialize;
 
+use super::watch::PlanChange;
 use super::{App, Exec};
 use crate::metrics;
 use mrta_core::policy::Policy;
@@ -213,15 +214,17 @@ impl App {
                 return Some(None);
             }
         };
-        let installed = changed
-            && held.session.try_lock().is_ok_and(|mut s| {
-                let current = s.seq() == seq;
-                if current {
-                    s.replace_plan(policy);
-                }
-                current
-            });
-        metrics::observe_plan_search(spent, changed, installed, preempted);
+        // landed only on the state it was searched from, and told to the session's viewers
+        let landed = changed.then(|| held.session.try_lock().ok().filter(|s| s.seq() == seq)).flatten().map(
+            |mut s| {
+                s.replace_plan(policy);
+                s.policy.planned()
+            },
+        );
+        if let Some(Some(report)) = landed {
+            self.watchers.publish_plan(id, PlanChange { seq, report });
+        }
+        metrics::observe_plan_search(spent, changed, landed.is_some(), preempted);
         Some(Some(spent))
     }
 }

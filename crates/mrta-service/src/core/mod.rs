@@ -38,7 +38,7 @@ use served::Identity;
 pub use served::Served;
 pub use served_maps::Maps;
 pub use solver::Solver;
-pub use watch::{Change, Message, Viewer, Watchers};
+pub use watch::{Change, Message, PlanChange, Viewer, Watchers};
 
 use crate::{Limits, ServiceConfig, ServiceError, metrics, tls};
 

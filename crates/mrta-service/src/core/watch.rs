@@ -1,5 +1,6 @@
 //! Viewers of a session (`GET /v1/sessions/{id}/watch`, server-sent events): every event this
-//! process accepts is published, with its assignments, to the session's viewers. Each session
+//! process accepts is published, with its assignments, to the session's viewers, and so is
+//! every plan a search between events lands (`plan`: what the plan now comes to). Each session
 //! has one bounded buffer (limits.watch_buffer) that publishing never waits on: a viewer that
 //! falls behind skips ahead and is told to resync, so a slow viewer never slows the fleet.
 
@@ -10,6 +11,7 @@ use tokio::sync::{OwnedSemaphorePermit, Semaphore, broadcast};
 
 use super::ServiceError;
 use mrta_core::fleet::{Assignment, Event};
+use mrta_core::policy::PlanReport;
 
 /// One accepted event, as viewers are sent it (in [`crate::api::v1::Change`]'s shape).
 #[derive(Debug, Clone, PartialEq)]
@@ -20,10 +22,25 @@ pub struct Change {
     pub assignments: Vec<Assignment>,
 }
 
+/// A plan that a search between events landed, as of the session's change `seq`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlanChange {
+    pub seq: u64,
+    pub report: PlanReport,
+}
+
+/// What is published to a session's viewers.
+#[derive(Debug, Clone)]
+enum Published {
+    Change(Arc<Change>),
+    Plan(PlanChange),
+}
+
 /// What a viewer is sent next.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Message {
     Change(Arc<Change>),
+    Plan(PlanChange),
     /// The viewer missed changes (`reason` says why): it should read the session again.
     Resync {
         reason: &'static str,
@@ -34,7 +51,7 @@ pub enum Message {
 
 /// The viewers of every session, at most limits.viewers at once.
 pub struct Watchers {
-    channels: Mutex<HashMap<String, broadcast::Sender<Arc<Change>>>>,
+    channels: Mutex<HashMap<String, broadcast::Sender<Published>>>,
     viewers: Arc<Semaphore>,
     max_viewers: usize,
     buffer: usize,
@@ -78,10 +95,19 @@ impl Watchers {
     /// Sends the change `change()` makes to session `id`'s viewers, made only if it has any;
     /// never waits.
     pub fn publish(&self, id: &str, change: impl FnOnce() -> Change) {
+        self.send(id, || Published::Change(Arc::new(change())));
+    }
+
+    /// Tells session `id`'s viewers that a search landed a new plan; never waits.
+    pub fn publish_plan(&self, id: &str, plan: PlanChange) {
+        self.send(id, || Published::Plan(plan));
+    }
+
+    fn send(&self, id: &str, made: impl FnOnce() -> Published) {
         let sender = self.channels.lock().unwrap_or_else(|e| e.into_inner()).get(id).cloned();
-        // the change is made outside the lock every session's events share
+        // the message is made outside the lock every session's events share
         if let Some(sender) = sender
-            && sender.send(Arc::new(change())).is_err()
+            && sender.send(made()).is_err()
         {
             // every viewer left
             self.unwatched(id);
@@ -109,23 +135,26 @@ impl Watchers {
 
 /// One viewer's place in its session's changes.
 pub struct Viewer {
-    changes: broadcast::Receiver<Arc<Change>>,
+    changes: broadcast::Receiver<Published>,
     /// The last change the viewer has (or had when it read the session).
     pub seen: u64,
     _permit: OwnedSemaphorePermit,
 }
 
 impl Viewer {
-    /// The next message: the next change after `seen`, a resync when the viewer fell behind
-    /// the buffer, or `Gone` when the session was deleted.
+    /// The next message: the next change after `seen`, a plan landed since (not one older than
+    /// a change the viewer has), a resync when the viewer fell behind the buffer, or `Gone`
+    /// when the session was deleted.
     pub async fn next(&mut self) -> Message {
         loop {
             match self.changes.recv().await {
-                Ok(change) if change.seq <= self.seen => continue,
-                Ok(change) => {
+                Ok(Published::Change(change)) if change.seq <= self.seen => continue,
+                Ok(Published::Change(change)) => {
                     self.seen = change.seq;
                     return Message::Change(change);
                 }
+                Ok(Published::Plan(plan)) if plan.seq < self.seen => continue,
+                Ok(Published::Plan(plan)) => return Message::Plan(plan),
                 Err(broadcast::error::RecvError::Lagged(_)) => {
                     return Message::Resync { reason: "behind: changes were dropped for this viewer" };
                 }
@@ -180,6 +209,31 @@ mod tests {
         // after the resync it goes on from the oldest change still buffered
         assert_eq!(slow.next().await, Message::Change(Arc::new(change(9))));
         assert!(matches!(fast.next().await, Message::Resync { .. }));
+    }
+
+    #[tokio::test]
+    async fn a_viewer_gets_the_plans_landed_since_its_last_change() {
+        let watchers = Watchers::new(4, 8);
+        let mut viewer = watchers.subscribe("s").unwrap();
+        viewer.seen = 2;
+        let plan = |seq, improvements| PlanChange {
+            seq,
+            report: PlanReport {
+                predicted_on_time: 0.5,
+                tasks: 3,
+                improved_at: 0.0,
+                searched_ms: 10.0,
+                improvements,
+            },
+        };
+        // landed on the state before a change the viewer already has: stale
+        watchers.publish_plan("s", plan(1, 2));
+        watchers.publish_plan("s", plan(2, 3));
+        watchers.publish("s", || change(3));
+        watchers.publish_plan("s", plan(3, 4));
+        assert_eq!(viewer.next().await, Message::Plan(plan(2, 3)));
+        assert_eq!(viewer.next().await, Message::Change(Arc::new(change(3))));
+        assert_eq!(viewer.next().await, Message::Plan(plan(3, 4)));
     }
 
     #[test]

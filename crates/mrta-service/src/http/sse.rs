@@ -63,6 +63,8 @@ fn sse_event(id: &str, note: Note) -> SseEvent {
             .id(change.seq.to_string())
             .json_data(crate::api::v1::Change::from(change.as_ref()))
             .unwrap_or_else(|_| resync("a change could not be written")),
+        // no id: Last-Event-ID names changes only
+        Note::Plan(p) => message("plan", json!({"session": id, "seq": p.seq, "plan": p.report})),
         Note::Resync(reason) => resync(reason),
         Note::Gone => message("gone", json!({"session": id, "reason": "the session was deleted or expired"})),
         Note::Closing(reason) => message("closing", json!({"reason": reason})),

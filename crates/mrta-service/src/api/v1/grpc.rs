@@ -306,13 +306,19 @@ impl From<views::SessionView> for pb::SessionState {
             robots: v.robots.into_iter().map(robot).collect(),
             tasks: v.tasks.iter().map(pb::Task::from).collect(),
             schedule: Some(v.schedule.into()),
-            plan: v.plan.map(|p| pb::PlanReport {
-                predicted_on_time: p.predicted_on_time,
-                tasks: p.tasks as u64,
-                improved_at: p.improved_at,
-                searched_ms: p.searched_ms,
-                improvements: p.improvements,
-            }),
+            plan: v.plan.map(Into::into),
+        }
+    }
+}
+
+impl From<mrta_core::policy::PlanReport> for pb::PlanReport {
+    fn from(p: mrta_core::policy::PlanReport) -> Self {
+        pb::PlanReport {
+            predicted_on_time: p.predicted_on_time,
+            tasks: p.tasks as u64,
+            improved_at: p.improved_at,
+            searched_ms: p.searched_ms,
+            improvements: p.improvements,
         }
     }
 }
@@ -356,6 +362,7 @@ pub fn session_change(id: &str, note: Note) -> pb::SessionChange {
             }),
             assignments: assignments(&c.assignments),
         }),
+        Note::Plan(p) => Kind::Plan(pb::WatchPlan { seq: p.seq, plan: Some(p.report.into()) }),
         Note::Resync(reason) => Kind::Resync(note_of(reason)),
         Note::Gone => Kind::Gone(note_of("the session was deleted or expired")),
         Note::Closing(reason) => Kind::Closing(note_of(reason)),
