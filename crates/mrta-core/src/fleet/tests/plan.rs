@@ -2,18 +2,39 @@
 
 use std::time::{Duration, Instant};
 
+use std::sync::Arc;
+
 use crate::fleet::{Event, Fleet, FleetLimits};
-use crate::policy::{Plan, PlanSpec, Policy};
-use crate::problem::Task;
+use crate::map::DistanceCache;
+use crate::policy::{Plan, PlanReport, PlanSpec, Policy};
 use crate::problem::testing::scarce;
+use crate::problem::{Instance, Task};
+use crate::map::RoutingMap;
+
+/// A fleet started by the plan policy `spec` on the scarce instance of `seed` (3 robots, 60
+/// tasks), with what the plan predicted at its start.
+struct Planned {
+    instance: Instance,
+    routing: Arc<RoutingMap>,
+    cache: DistanceCache,
+    policy: Plan,
+    fleet: Fleet,
+    predicted: PlanReport,
+}
+
+fn planned(spec: PlanSpec, seed: u64) -> Planned {
+    let (instance, routing, cache) = scarce(seed);
+    let mut policy = Plan::new(spec, seed);
+    let limits = FleetLimits { robots: 10, tasks: 200 };
+    let (fleet, _) = Fleet::start(instance.clone(), routing.clone(), limits, &mut policy).unwrap();
+    let predicted = policy.planned().unwrap();
+    Planned { instance, routing, cache, policy, fleet, predicted }
+}
 
 #[test]
 fn a_plan_is_followed_and_repaired_when_tasks_come_and_go() {
-    let (instance, routing, cache) = scarce(5);
-    let mut policy = Plan::new(PlanSpec { budget_ms: 50.0, improve_ms: 1.0 }, 5);
-    let limits = FleetLimits { robots: 10, tasks: 200 };
-    let (mut fleet, _) = Fleet::start(instance.clone(), routing.clone(), limits, &mut policy).unwrap();
-    let predicted = policy.planned().unwrap();
+    let Planned { instance, routing, cache, mut policy, mut fleet, predicted } =
+        planned(PlanSpec { budget_ms: 50.0, improve_ms: 1.0 }, 5);
     // robots report idle when the plan said; at the third report a task comes in and the one
     // with the latest deadline (planned, not handed out yet) is cancelled
     let latest = instance.tasks.iter().max_by(|a, b| a.deadline.total_cmp(&b.deadline)).unwrap();
@@ -47,12 +68,9 @@ fn a_plan_is_followed_and_repaired_when_tasks_come_and_go() {
 
 #[test]
 fn a_plan_improved_between_events_is_never_worse_and_is_what_the_fleet_then_does() {
-    let (instance, routing, cache) = scarce(6);
     // a short first search, then time between events to improve it
-    let mut policy = Plan::new(PlanSpec { budget_ms: 2.0, improve_ms: 0.0 }, 6);
-    let limits = FleetLimits { robots: 10, tasks: 200 };
-    let (mut fleet, _) = Fleet::start(instance.clone(), routing.clone(), limits, &mut policy).unwrap();
-    let before = policy.planned().unwrap();
+    let Planned { routing, cache, mut policy, mut fleet, predicted: before, .. } =
+        planned(PlanSpec { budget_ms: 2.0, improve_ms: 0.0 }, 6);
     for _ in 0..10 {
         fleet.improve(&mut policy, Instant::now() + Duration::from_millis(20));
         let now = policy.planned().unwrap();
