@@ -52,6 +52,14 @@ pub struct LoadtestArgs {
     /// timed, and deleted at once).
     #[arg(long, default_value_t = 0.0)]
     create_rate: f64,
+    /// Play each session in scaled real time instead of at --rate: a robot reports idle when its
+    /// task ends by the fleet's clock, one unit of fleet time being this many ms of wall clock
+    /// from the session's creation, so the server has the time between events a fleet gives it.
+    /// The report adds each session's share of tasks on time (--json: per instance, instance k
+    /// being `mrta scenario gen`'s instance-k for the same map, size and seed, to compare with
+    /// `mrta eval`). REST only.
+    #[arg(long, value_name = "MS", conflicts_with_all = ["find_max", "grpc", "create_rate"])]
+    clock_ms_per_unit: Option<f64>,
     /// Find the highest event rate whose p99 stays within --slo-p99-ms with no errors: probes
     /// of --duration each, doubling the rate from --rate until one fails, then bisecting.
     #[arg(long)]
@@ -103,6 +111,9 @@ pub fn run(a: &LoadtestArgs) -> Result {
             a.create_rate
         )));
     }
+    if a.clock_ms_per_unit.is_some_and(|ms| !positive(ms)) {
+        return Err(bad("--clock-ms-per-unit must be a positive number of milliseconds"));
+    }
     if a.find_max && !(positive(a.slo_p99_ms) && positive(a.search_s) && a.max_probes > 0) {
         return Err(bad("--slo-p99-ms, --search-s and --max-probes must be positive"));
     }
@@ -123,6 +134,7 @@ pub fn run(a: &LoadtestArgs) -> Result {
         event_ids: !a.without_event_ids,
         api_key: a.api_key.clone(),
         create_rate: a.create_rate,
+        clock_ms_per_unit: a.clock_ms_per_unit,
     };
     let instances = mrta_tools::loadtest::instances(&spec, &grid, 4 * a.sessions).map_err(bad)?;
     let load = Workload {
@@ -287,6 +299,9 @@ fn print_report(report: &LoadReport) {
             "  session creation:    p50 {:.2} ms   p99 {:.2} ms   ({} timed)",
             report.create_p50_ms, report.create_p99_ms, report.creations_timed
         );
+    }
+    if let Some(o) = &report.on_time {
+        println!("  on time: mean share {:.4} over {} sessions run to their end", o.mean, o.sessions);
     }
     for e in &report.error_samples {
         println!("  error: {e}");

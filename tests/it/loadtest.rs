@@ -173,3 +173,44 @@ fn a_grpc_load_test_deletes_each_session_it_is_done_with() {
     assert_eq!(report["errors"], 0, "{report}");
     assert_eq!(s.get("/v1/sessions").body["sessions"], serde_json::json!([]), "none left behind");
 }
+
+/// Played in scaled real time, a load test reports each finished session's share of tasks on
+/// time by instance; with a policy that the clock cannot change (edf), live is exactly what
+/// `mrta eval` does offline on `mrta scenario gen`'s instances of the same map, size and seed.
+#[test]
+fn a_clocked_load_test_reports_the_share_on_time_that_eval_finds_offline() {
+    let s = spawn(|_| {});
+    let size = ["--robots", "3", "--tasks", "20", "--seed", "7"];
+    let mut args = vec!["loadtest", "--http", &s.base, "--policy", "edf", "--sessions", "2", "--json"];
+    args.extend(["--clock-ms-per-unit", "0.5", "--duration", "6", "--warmup", "0"]);
+    args.extend(size);
+    let o = mrta(&args);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let report: Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(report["errors"], 0, "{report}");
+    let live = report["on_time"]["instances"].as_array().unwrap();
+    assert!(live.len() >= 8, "every instance (2 sessions x 4) ran to its end: {report}");
+
+    let set = tempfile::tempdir().unwrap();
+    let map = maps_dir().join("maze-100-c10.map");
+    let mut generate = vec!["scenario", "gen", "--preset", "basic", "--map", map.to_str().unwrap()];
+    generate.extend(["--count", "8", "--out", set.path().to_str().unwrap()]);
+    generate.extend(size);
+    assert!(mrta(&generate).status.success());
+    let csv = set.path().join("edf.csv");
+    let eval = ["eval", "--policy", "edf", set.path().to_str().unwrap(), "--csv", csv.to_str().unwrap()];
+    assert!(mrta(&eval).status.success());
+    let offline: Vec<f64> = std::fs::read_to_string(&csv)
+        .unwrap()
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').nth(4).unwrap().parse().unwrap())
+        .collect();
+    let mut expected = 0.0;
+    for x in live {
+        let k = x["instance"].as_u64().unwrap() as usize;
+        assert_eq!(x["on_time"].as_f64(), Some(offline[k]), "instance {k}: live {x}, offline {}", offline[k]);
+        expected += offline[k] / live.len() as f64;
+    }
+    assert!((report["on_time"]["mean"].as_f64().unwrap() - expected).abs() < 1e-9, "{report}");
+}

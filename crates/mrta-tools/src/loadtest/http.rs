@@ -1,5 +1,6 @@
 //! The load test over REST: each worker keeps one session alive, reporting its robots idle in
-//! the order their tasks end, one request at a time.
+//! the order their tasks end, one request at a time (paced at the test's rate, or with a clock
+//! when their tasks end in scaled real time).
 
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -29,6 +30,8 @@ pub(super) struct Worker {
     record_after: Instant,
     event_ids: bool,
     api_key: Option<String>,
+    /// Wall time per unit of fleet time, when sessions are played in scaled real time.
+    clock: Option<Duration>,
 }
 
 /// A request with `key` as its bearer token, when there is one.
@@ -67,6 +70,7 @@ impl Worker {
             record_after: start + spec.warmup,
             event_ids: spec.event_ids,
             api_key: spec.api_key.clone(),
+            clock: spec.clock_ms_per_unit.map(|ms| Duration::from_secs_f64(ms / 1e3)),
         }
     }
 
@@ -115,9 +119,11 @@ impl Worker {
         }
     }
 
-    /// One session from creation to its last event, or until `deadline`.
-    async fn session(&mut self, body: &Value, pacer: &mut Pacer, deadline: Instant) {
+    /// One session (of instance `k`) from creation to its last event, or until `deadline`.
+    async fn session(&mut self, (k, body): (usize, &Value), pacer: &mut Pacer, deadline: Instant) {
         let Some((id, created)) = self.create(body).await else { return };
+        // the fleet's time 0, with a clock
+        let created_at = Instant::now();
         // robots by the simulated time their task ends
         let mut queue = IdleReplay::default();
         let push = |q: &mut IdleReplay, a: &Value| {
@@ -130,10 +136,13 @@ impl Worker {
         }
         let url = format!("{}/v1/sessions/{id}/events", self.base);
         while let Some((robot, time)) = queue.next_idle() {
+            match self.clock {
+                Some(unit) => tokio::time::sleep_until((created_at + unit.mul_f64(time)).into()).await,
+                None => pacer.tick().await,
+            }
             if Instant::now() >= deadline {
                 break;
             }
-            pacer.tick().await;
             let mut event = json!({"type": "idle", "robot": robot, "time": time});
             if self.event_ids {
                 event["event_id"] = json!(event_id(&robot, time));
@@ -152,7 +161,23 @@ impl Worker {
                 Err(e) => self.tally.fail(e),
             }
         }
+        if self.clock.is_some() && Instant::now() < deadline {
+            self.outcome(k, &id).await;
+        }
         self.delete(&id).await;
+    }
+
+    /// Session `id` (of instance `k`) ran to its end: its share of tasks on time.
+    async fn outcome(&mut self, k: usize, id: &str) {
+        let url = format!("{}/v1/sessions/{id}", self.base);
+        match request(&self.client, ("GET", &url, self.key()), None).await {
+            Ok((200, v)) => match v["schedule"]["weighted_success_rate"].as_f64() {
+                Some(share) => self.tally.finished.push((k, share)),
+                None => self.tally.fail(format!("session view: no schedule in {v}")),
+            },
+            Ok((s, v)) => self.tally.fail(format!("session view: {s} {v}")),
+            Err(e) => self.tally.fail(e),
+        }
     }
 
     /// Session creations at `rate` per second until `deadline`, each deleted at once; one
@@ -188,7 +213,8 @@ pub(super) async fn run_http(
         handles.push(tokio::spawn(async move {
             let mut k = w;
             while Instant::now() < deadline {
-                worker.session(&bodies[k % bodies.len()], &mut pacer, deadline).await;
+                let k_of = k % bodies.len();
+                worker.session((k_of, &bodies[k_of]), &mut pacer, deadline).await;
                 k += n;
             }
             worker.tally

@@ -7,6 +7,11 @@
 //! into a histogram. Beside them, session creations may run at a rate of their own (the mix a
 //! warehouse system that opens a session per wave adds), and `search` finds the highest event
 //! rate within a latency SLO.
+//!
+//! With a clock (`clock_ms_per_unit`), sessions are played in scaled real time instead: a
+//! robot reports idle when its task ends by the fleet's clock, so the server has the time
+//! between events a real fleet gives it (to improve a plan), and each session that runs to its
+//! end reports its share of tasks on time: the live quality, beside `mrta eval`'s offline one.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -49,6 +54,9 @@ pub struct LoadSpec {
     /// Session creations per second beside the events (0: none), over REST: each session is
     /// created and deleted at once.
     pub create_rate: f64,
+    /// Play sessions in scaled real time, this many ms of wall clock per unit of fleet time,
+    /// instead of pacing events at `rate` (REST only).
+    pub clock_ms_per_unit: Option<f64>,
 }
 
 /// The requests a load test sends: REST instance bodies (see [`bodies`]), and for events over
@@ -119,8 +127,29 @@ pub struct LoadReport {
     pub max_ms: f64,
     pub create_p50_ms: f64,
     pub create_p99_ms: f64,
+    /// With a clock: the sessions that ran to their end, and their share of tasks on time.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub on_time: Option<OnTime>,
     /// The first few errors, verbatim.
     pub error_samples: Vec<String>,
+}
+
+/// What sessions played in scaled real time did.
+#[derive(Debug, Clone, Serialize)]
+pub struct OnTime {
+    /// Sessions that ran to their end.
+    pub sessions: usize,
+    /// Their mean share of tasks (by priority) done on time.
+    pub mean: f64,
+    /// Per session, by instance number (instance k is `mrta scenario gen`'s instance-k with the
+    /// same map, size and seed), in instance order.
+    pub instances: Vec<InstanceOnTime>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct InstanceOnTime {
+    pub instance: usize,
+    pub on_time: f64,
 }
 
 /// Sends `interval` apart, on one schedule for all of a worker's sessions. A worker that fell
@@ -233,6 +262,8 @@ struct Tally {
     samples: Vec<String>,
     created: u64,
     policy: String,
+    /// Sessions run to their end: (instance number, share on time).
+    finished: Vec<(usize, f64)>,
 }
 
 impl Default for Tally {
@@ -244,6 +275,7 @@ impl Default for Tally {
             samples: Vec::new(),
             created: 0,
             policy: String::new(),
+            finished: Vec::new(),
         }
     }
 }
@@ -278,9 +310,11 @@ fn report(
 ) -> LoadReport {
     let (mut events, mut creates) = (histogram(), histogram());
     let (mut errors, mut samples, mut created, mut policy) = (0, Vec::new(), 0, String::new());
+    let mut finished = Vec::new();
     for t in done {
         match t {
             Ok(t) => {
+                finished.extend(t.finished);
                 let _ = events.add(&t.events);
                 let _ = creates.add(&t.creates);
                 errors += t.errors;
@@ -317,6 +351,14 @@ fn report(
         max_ms: events.max() as f64 / 1e3,
         create_p50_ms: ms(&creates, 0.5),
         create_p99_ms: ms(&creates, 0.99),
+        on_time: spec.clock_ms_per_unit.map(|_| on_time(finished)),
         error_samples: samples,
     }
+}
+
+fn on_time(mut finished: Vec<(usize, f64)>) -> OnTime {
+    finished.sort_by_key(|&(k, _)| k);
+    let mean = finished.iter().map(|&(_, x)| x).sum::<f64>() / finished.len().max(1) as f64;
+    let instances = finished.into_iter().map(|(instance, on_time)| InstanceOnTime { instance, on_time });
+    OnTime { sessions: instances.len(), mean, instances: instances.collect() }
 }

@@ -168,6 +168,7 @@ mod tests {
             creations_timed: 0,
             create_p50_ms: 0.0,
             create_p99_ms: 0.0,
+            on_time: None,
             error_samples: Vec::new(),
         }
     }

@@ -6,10 +6,10 @@ use std::sync::Arc;
 
 use crate::fleet::{Event, Fleet, FleetLimits};
 use crate::map::DistanceCache;
+use crate::map::RoutingMap;
 use crate::policy::{Plan, PlanReport, PlanSpec, Policy};
 use crate::problem::testing::scarce;
 use crate::problem::{Instance, Task};
-use crate::map::RoutingMap;
 
 /// A fleet started by the plan policy `spec` on the scarce instance of `seed` (3 robots, 60
 /// tasks), with what the plan predicted at its start.
