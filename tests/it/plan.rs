@@ -228,3 +228,33 @@ fn with_improvement_off_a_plan_is_searched_only_at_its_first_decision() {
     let plan = plan_of(&s, &id);
     assert_eq!((&plan["improvements"], &plan["tasks"]), (&json!(1), &json!(0)), "{plan}");
 }
+
+/// The copy a search between events works on is held in the memory budget of work in flight:
+/// while requests take all of it, no search begins; once it is free, they go on.
+#[test]
+fn no_plan_is_searched_between_events_while_the_memory_budget_is_taken() {
+    let s = spawn(|c| c.improve.session_ms = 600_000);
+    let (body, _) = instance("maze-100-c10", 3, 60, 47);
+    let created = s.post("/v1/sessions", &with(body, "policy", json!("plan:budget_ms=2")));
+    assert_eq!(created.status, 201, "{:?}", created.body);
+    let id = created.body["id"].as_str().unwrap();
+    // holding the session, no search begins (nor takes memory), and the one under way ends
+    let held_session = s.app.sessions.get(id).unwrap();
+    let lock = held_session.session.lock().unwrap();
+    let improver = &s.app.improver;
+    crate::helpers::wait_until("the search under way ends", || improver.searches().1 == 0);
+    // everything left of the budget, a request's most at a time, then in smaller parts
+    let (budget, mut taken, mut part) = (&s.app.budget, vec![], s.app.budget.limits().request);
+    while part >= 1024 {
+        match budget.reserve("the test", part) {
+            Ok(hold) => taken.push(hold),
+            Err(_) => part /= 2,
+        }
+    }
+    drop(lock);
+    let (begun, _) = improver.searches();
+    std::thread::sleep(std::time::Duration::from_millis(800));
+    assert_eq!(improver.searches(), (begun, 0), "a search began without memory for its copy");
+    drop(taken);
+    crate::helpers::wait_until("searches go on", || improver.searches().0 > begun);
+}

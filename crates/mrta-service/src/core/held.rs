@@ -22,6 +22,11 @@ impl Held {
         let tenant = session.who.tenant.name().to_string();
         Arc::new(Self { tenant, kib: kib(bytes), session: Mutex::new(session) })
     }
+
+    /// What the session keeps, as weighed when it was held: what a copy of it takes.
+    pub fn bytes(&self) -> u64 {
+        u64::from(self.kib) * 1024
+    }
 }
 
 pub struct HeldSessions {

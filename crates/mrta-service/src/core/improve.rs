@@ -9,6 +9,7 @@
 //! from it, so the log, which records decisions, is unchanged in kind).
 
 use std::collections::{HashMap, VecDeque};
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, Weak};
 use std::time::{Duration, Instant};
 
@@ -77,11 +78,29 @@ pub struct Improver {
     config: ImproveConfig,
     queue: Mutex<Queue>,
     work: Arc<tokio::sync::Notify>,
+    /// Searches begun in this server, and running now (the metrics count every server of
+    /// the process).
+    begun: AtomicU64,
+    running: Arc<AtomicU64>,
 }
 
 impl Improver {
     pub fn new(config: ImproveConfig) -> Self {
-        Self { config, queue: Mutex::default(), work: Arc::default() }
+        let (queue, work, begun, running) =
+            (Mutex::default(), Arc::default(), AtomicU64::new(0), Arc::default());
+        Self { config, queue, work, begun, running }
+    }
+
+    /// Searches begun so far, and running now.
+    pub fn searches(&self) -> (u64, u64) {
+        (self.begun.load(Ordering::Relaxed), self.running.load(Ordering::Relaxed))
+    }
+
+    /// A search begins: counted as running until the guard is dropped.
+    fn begin(&self) -> Running {
+        self.begun.fetch_add(1, Ordering::Relaxed);
+        self.running.fetch_add(1, Ordering::Relaxed);
+        Running(self.running.clone())
     }
 
     fn queue(&self) -> std::sync::MutexGuard<'_, Queue> {
@@ -162,6 +181,15 @@ impl Improver {
     }
 }
 
+/// A search running, until dropped.
+struct Running(Arc<AtomicU64>);
+
+impl Drop for Running {
+    fn drop(&mut self) {
+        self.0.fetch_sub(1, Ordering::Relaxed);
+    }
+}
+
 /// One worker: a slice at a time, while sessions are owed search and a spare core is free.
 async fn worker(app: Weak<App>) {
     loop {
@@ -188,20 +216,30 @@ impl App {
     /// the session was busy (the worker pauses), `Some(None)` when the session is gone or
     /// keeps no plan (it leaves the queue), else the time spent. Only the
     /// search runs at idle priority ([`Exec::spare`]); the session is copied and the plan put
-    /// back here, so that a thread the system lets wait never holds a session's lock.
+    /// back here, so that a thread the system lets wait never holds a session's lock. The
+    /// copy (the session's weight) is held in the memory budget of work in flight meanwhile, so
+    /// at most `improve.cores` copies exist and none while requests take that budget.
     async fn improve_slice(self: &Arc<Self>, id: &str, exec: &Exec) -> Option<Option<Duration>> {
         let Some(held) = self.sessions.get(id) else { return Some(None) };
         if !exec.can_spare() {
             return None;
         }
-        let copied = match held.session.try_lock() {
-            Ok(s) => s.policy.fork().map(|policy| (s.seq(), s.fleet_copy(), policy)),
-            // busy (an event, a read): tried again after a pause, not at once
-            Err(std::sync::TryLockError::WouldBlock) => return None,
-            // a decision failed in it: it is dropped at its next request
-            Err(std::sync::TryLockError::Poisoned(_)) => return Some(None),
+        let (copied, _copy) = {
+            let session = match held.session.try_lock() {
+                Ok(s) => s,
+                // busy (an event, a read): tried again after a pause, not at once
+                Err(std::sync::TryLockError::WouldBlock) => return None,
+                // a decision failed in it: it is dropped at its next request
+                Err(std::sync::TryLockError::Poisoned(_)) => return Some(None),
+            };
+            // the copy searched on is work in flight like a request's: none while the budget is full
+            let Ok(hold) = self.budget.reserve("a plan's search between events", held.bytes()) else {
+                return None;
+            };
+            (session.policy.fork().map(|policy| (session.seq(), session.fleet_copy(), policy)), hold)
         };
         let Some((seq, fleet, mut policy)) = copied else { return Some(None) };
+        let _running = self.improver.begin();
         let slice = exec.spare(move || {
             let started = Instant::now();
             let changed = fleet.improve(policy.as_mut(), started + SLICE);
