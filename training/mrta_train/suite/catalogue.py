@@ -170,9 +170,14 @@ ROLLOUT_NEAREST = "rollout-nearest"
 ROLLOUTS = {ROLLOUT: "rollout", ROLLOUT_NEAREST: "rollout:guide=nearest,k=6"}  # label: `--policy`
 # the plan policy (issue 39): a schedule searched at the first decision (200 ms) and followed,
 # with 10 ms (100 ms) more search before each later decision for plan-10 (plan-100): what a live
-# session gets between events, as `mrta eval` reproduces it
-PLANS = {"plan": "plan", "plan-10": "plan:improve_ms=10", "plan-100": "plan:improve_ms=100"}  # label: `--policy`
-SLOW_PLANS = ("plan-100",)  # 10 s and more per instance: left out by --skip-slow
+# session gets between events, as `mrta eval` reproduces it; plan-1s-10 with a first search of 1 s
+PLANS = {  # label: `--policy`
+    "plan": "plan",
+    "plan-10": "plan:improve_ms=10",
+    "plan-100": "plan:improve_ms=100",
+    "plan-1s-10": "plan:budget_ms=1000,improve_ms=10",
+}
+SLOW_PLANS = ("plan-100", "plan-1s-10")  # 2 to 10 s and more per instance: left out by --skip-slow
 
 
 # the reference solvers, whose plans `mrta replay` scores: the MILP, and the routing solvers a
