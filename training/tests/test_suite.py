@@ -141,9 +141,12 @@ def test_searches_run_where_asked_and_list_last_and_long_budgets_only_where_a_ce
     assert {"rollout", "anytime-0.1s", "anytime-1s", "ortools-0.1s", "ortools-30s"} <= set(got)
     # the other routing solvers beside OR-Tools, PyVRP at the suite's budgets only
     assert {"pyvrp-0.1s", "vroom"} <= set(got) and "pyvrp-30s" not in got
+    # and the anytime solve at 10 s where OR-Tools gets its long budgets
+    assert "anytime-10s" in got and s.slow(long, "anytime-10s") and not s.slow(long, "anytime-1s")
     assert "ortools-30s" not in runner.methods_for(plain, CELL, s)
     s.quick = True
     assert "ortools-30s" not in runner.methods_for(search, long, s)
+    assert "anytime-10s" not in runner.methods_for(search, long, s)
     assert catalogue.order(["anytime-1s", "rollout", "ortools-1s", "anytime-0.1s", "edf"]) == [
         "edf",
         "ortools-1s",

@@ -21,7 +21,8 @@ class Cell:
     tasks: int = 100
     # keep only instances whose scarcest specific robot type has exactly this many robots
     scarcest: int | None = None
-    # OR-Tools budgets (seconds) run on this cell besides the suite's (not with --quick)
+    # OR-Tools budgets (seconds) run on this cell besides the suite's, and the anytime solve at
+    # 10 s where it runs (not with --quick)
     long_budgets: tuple[float, ...] = ()
     # task constraints, as `mrta scenario gen` options (--allowed-share, --priorities)
     constraints: tuple[str, ...] = ()
@@ -189,6 +190,9 @@ VROOM = "vroom"
 
 def budget_label(s: float, solver: str = "ortools") -> str:
     return f"{solver}-{s:g}s"
+
+
+LONG_ANYTIME = 10.0  # the anytime solve's budget on the cells with long budgets (seconds)
 
 
 def anytime_label(s: float) -> str:

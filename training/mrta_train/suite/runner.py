@@ -18,6 +18,7 @@ from ..instances import PATTERN, instance_files, read
 from ..paths import REPO
 from ..presets import BASIC_TYPES, HEURISTICS
 from .catalogue import (
+    LONG_ANYTIME,
     PLANS,
     ROLLOUTS,
     SEED,
@@ -27,6 +28,7 @@ from .catalogue import (
     Cell,
     Experiment,
     anytime_label,
+    anytime_seconds,
     budget_label,
     is_solver,
     method_seconds,
@@ -54,6 +56,8 @@ class Settings:
     def slow(self, cell: Cell, method: str) -> bool:
         if method == VROOM or method in SLOW_PLANS:  # seconds to minutes per instance, by its size
             return True
+        if anytime_seconds(method) is not None:
+            return anytime_seconds(method) > 1.0
         if method.startswith(("ortools", "pyvrp")):
             return method_seconds(method) > 1.0
         if method.startswith("milp"):  # where it is too big to build, it only reports so
@@ -102,7 +106,9 @@ def head_commit() -> str:
 def methods_for(exp: Experiment, cell: Cell, s: Settings) -> list[str]:
     out = [*HEURISTICS, *models_for(cell.preset)]
     if exp.search:
-        out += [*ROLLOUTS, *(anytime_label(b) for b in s.anytime)]
+        # on the cells with OR-Tools' long budgets, the anytime solve at 10 s too (VROOM's time)
+        long = () if s.quick or not cell.long_budgets else (LONG_ANYTIME,)
+        out += [*ROLLOUTS, *(anytime_label(b) for b in (*s.anytime, *long))]
     if exp.plans:
         out += [*PLANS]
     if "milp" in exp.solvers:
