@@ -283,5 +283,6 @@ def test_the_plan_targets_allow_half_a_point_under_the_anytime_solve_on_hard_cel
     data = {CELL.name: {"anytime-1s": anytime, "rollout-nearest": anytime, "plan-10": close}}
     row = plan_targets([hard], data)[2].split(" | ")
     assert row[1].startswith("met: -0.40") and row[2].startswith("**not met**: -0.40"), row
+    assert row[3:] == ["pending", "pending |"], row  # plan-1s-10 not run
     assert plan_targets([plain], data)[2].split(" | ")[1] == "(not a hard cell)"
     assert plan_targets([hard], {CELL.name: {"anytime-1s": anytime}})[2].split(" | ")[1] == "pending"

@@ -45,25 +45,30 @@ def at_least(results: dict, metric: str, method: str, rival: str, slack: float =
 
 
 PLAN = "plan-10"  # the plan policy as a live session runs it, with search between events
+# beside it, with a first search of 1 s: what a live session gets before its first event too
+PLANS_JUDGED = (PLAN, "plan-1s-10")
 PLAN_SLACK = 0.5  # points under the anytime solve at 1 s allowed on a hard cell
 
 
 def plan_targets(exps: list[Experiment], data: dict[str, dict[str, dict]]) -> list[str]:
-    """Issue 39's targets, a row per cell with plans: plan-10 within half a point of the anytime
-    solve at 1 s on every hard cell, and at least the rollout over nearest on every cell."""
-    lines = [
-        f"| cell | {PLAN} vs anytime 1 s (hard cells: within {PLAN_SLACK} points) | {PLAN} vs rollout-nearest |",
-        "| --- | --- | --- |",
+    """Issue 39's targets, a row per cell with plans: plan-10 (and plan-1s-10) within half a
+    point of the anytime solve at 1 s on every hard cell, and at least the rollout over nearest
+    on every cell."""
+    heads = [
+        f"{m} vs anytime 1 s (hard cells: within {PLAN_SLACK} points) | {m} vs rollout-nearest" for m in PLANS_JUDGED
     ]
+    lines = ["| cell | " + " | ".join(heads) + " |", "| --- |" + " --- | --- |" * len(PLANS_JUDGED)]
     for exp in (e for e in exps if e.plans):
         for cell in exp.cells:
             r = data.get(cell.name, {})
             if not r:
                 continue
-            anytime = (
-                at_least(r, cell.metric, PLAN, "anytime-1s", PLAN_SLACK) if exp.key == HARD else "(not a hard cell)"
-            )
-            lines.append(f"| {cell.name} | {anytime} | {at_least(r, cell.metric, PLAN, 'rollout-nearest')} |")
+            verdicts = []
+            for m in PLANS_JUDGED:
+                hard = exp.key == HARD
+                anytime = at_least(r, cell.metric, m, "anytime-1s", PLAN_SLACK) if hard else "(not a hard cell)"
+                verdicts += [anytime, at_least(r, cell.metric, m, "rollout-nearest")]
+            lines.append(f"| {cell.name} | " + " | ".join(verdicts) + " |")
     return lines
 
 
