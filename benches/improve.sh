@@ -3,7 +3,8 @@
 # one build, a fresh `mrta serve --store memory` per run, improvement off (--improve-cores 0)
 # and on (the default) alternated round by round (off on, then on off), 50 live `plan`
 # sessions over REST at a fixed rate (MRTA_BENCH_RATE, 400: part load, so that there is a
-# spare core to improve on), then `--find-max` once per setting. Each line: the events' p50
+# spare core to improve on), then `--find-max` once per setting (MRTA_BENCH_RUNS runs per
+# probe, 3: its probes vary from run to run in both settings). Each line: the events' p50
 # and p99, throughput, errors, and the search time the server spent between events.
 # Usage: benches/improve.sh [ROUNDS] [SECONDS]   (after `cargo build --release`)
 set -u
@@ -45,6 +46,6 @@ for setting in off on; do
   serve $(flags "$setting")
   echo "== find-max, improvement $setting"
   ./target/release/mrta loadtest --http http://127.0.0.1:18184 --find-max --slo-p99-ms 25 \
-    --policy "$policy" --duration 5 --warmup 2 --runs 1 --max-probes 8 --rate 500 2>&1 | tail -3
+    --policy "$policy" --duration 5 --warmup 2 --runs "${MRTA_BENCH_RUNS:-3}" --max-probes 8 --rate 500 2>&1 | tail -3
   kill "$pid"; wait "$pid" 2>/dev/null
 done

@@ -41,7 +41,15 @@ thread_local! {
     static CORE: RefCell<Option<Taken>> = const { RefCell::new(None) };
     /// Whether the job is inside [`unshared`] work.
     static UNSHARED: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+    /// What spare work running on this thread waits on at its checkpoints ([`yielding`]).
+    static BUSY: RefCell<Option<Foreground>> = const { RefCell::new(None) };
 }
+
+/// Says whether the machine's foreground work could use the core spare work runs on.
+pub type Foreground = Arc<dyn Fn() -> bool + Send + Sync>;
+
+/// How long spare work sleeps before it asks [`Foreground`] again.
+const PAUSE: Duration = Duration::from_micros(200);
 
 /// A job's core, kept where [`lend_while`] finds it, and freed when the job ends (even by a
 /// panic: the pool's thread lives on).
@@ -93,7 +101,32 @@ pub fn unshared<T>(f: impl FnOnce() -> T) -> T {
 /// requester gave up ([`crate::cancel::requested`]), so the work stops.
 pub fn checkpoint() -> bool {
     share();
+    wait_while_busy();
     crate::cancel::requested()
+}
+
+/// Runs `f`, work nobody waits for (a plan improved between events), so that at each of its
+/// checkpoints it waits while `busy` says the foreground could use its core: even at the
+/// system's idle priority, a search computing beside a request slows it (on a small virtual
+/// machine a busy vCPU slows its neighbour), so it steps aside for the request's whole time.
+pub fn yielding<T>(busy: Foreground, f: impl FnOnce() -> T) -> T {
+    struct Restore(Option<Foreground>);
+    impl Drop for Restore {
+        fn drop(&mut self) {
+            BUSY.set(self.0.take());
+        }
+    }
+    let _restore = Restore(BUSY.replace(Some(busy)));
+    f()
+}
+
+/// Sleeps while this thread's spare work is told the foreground is busy (until it is
+/// cancelled); nothing outside [`yielding`].
+fn wait_while_busy() {
+    let Some(busy) = BUSY.with_borrow(|b| b.clone()) else { return };
+    while busy() && !crate::cancel::requested() {
+        std::thread::sleep(PAUSE);
+    }
 }
 
 /// Once this job has held its core for a [`SLICE`] while another job is queued for one, it
@@ -135,6 +168,29 @@ mod tests {
             self.0.fetch_add(1, Ordering::Relaxed);
             Some(Box::new(()))
         }
+    }
+
+    #[test]
+    fn spare_work_waits_while_the_foreground_is_busy_unless_it_is_cancelled() {
+        use std::sync::atomic::AtomicBool;
+        let busy = Arc::new(AtomicBool::new(true));
+        let spare = |cancel: Arc<AtomicBool>| {
+            let busy = busy.clone();
+            std::thread::spawn(move || {
+                let gate: Foreground = Arc::new(move || busy.load(Ordering::Relaxed));
+                crate::cancel::scope(cancel, || yielding(gate, checkpoint))
+            })
+        };
+        let (waiting, cancelled) = (Arc::new(AtomicBool::new(false)), Arc::new(AtomicBool::new(false)));
+        let (goes_on, stops) = (spare(waiting), spare(cancelled.clone()));
+        std::thread::sleep(Duration::from_millis(50));
+        assert!(!goes_on.is_finished() && !stops.is_finished(), "both wait at the checkpoint");
+        cancelled.store(true, Ordering::Relaxed);
+        assert!(stops.join().unwrap(), "cancelled while it waited, it stops");
+        assert!(!goes_on.is_finished(), "the other still waits");
+        busy.store(false, Ordering::Relaxed);
+        assert!(!goes_on.join().unwrap(), "once the foreground is idle it goes on");
+        assert!(!BUSY.with_borrow(|b| b.is_some()), "no gate outside yielding");
     }
 
     #[test]

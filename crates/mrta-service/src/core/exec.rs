@@ -306,7 +306,8 @@ impl Exec {
     /// a client on the same machine), and holding no core of the pool, so no request ever
     /// waits for it. `None` without running it when a job is queued for a core (the machine
     /// is busy); and when one has to queue while `f` runs, its cancel flag is raised, so that
-    /// `f` stops at its next check ([`cancel::requested`]).
+    /// `f` stops at its next check ([`cancel::requested`]). While requests fill the cores, `f`
+    /// waits at its checkpoints.
     pub async fn spare<T: Send + 'static>(
         &self,
         f: impl FnOnce() -> T + Send + 'static,
@@ -315,18 +316,29 @@ impl Exec {
             return None;
         }
         let queued = self.bulk.queued.clone();
+        let busy = self.requests_fill_the_cores();
         let (done, answer) = tokio::sync::oneshot::channel();
         let spawned = std::thread::Builder::new().name("mrta-spare".into()).spawn(move || {
             idle_priority();
             let flag = Arc::new(AtomicBool::new(false));
             let _registered = queued.spare_job(flag.clone());
-            let _ = done.send(cancel::scope(flag, f));
+            let _ = done.send(cancel::scope(flag, || cores::yielding(busy, f)));
         });
         let failed = |e: String| ServiceError::Internal(format!("spare worker failed: {e}"));
         if let Err(e) = spawned {
             return Some(Err(failed(e.to_string())));
         }
         Some(answer.await.map_err(|_| failed("it panicked".into())))
+    }
+
+    /// Whether the requests in flight could use every core that spare work does not take by
+    /// default (the cores bulk work leaves, at least one): spare work waits at its
+    /// checkpoints meanwhile ([`cores::yielding`]). On this project's 2-core machine that is
+    /// any request at all.
+    fn requests_fill_the_cores(&self) -> cores::Foreground {
+        let room = requests_room(cores::count());
+        let (inflight, concurrency) = (self.inflight.clone(), self.concurrency);
+        Arc::new(move || concurrency - inflight.available_permits() >= room)
     }
 
     /// A whole request: a slot of limits.concurrency (shared by both transports; `Exhausted`
@@ -348,6 +360,11 @@ impl Exec {
     pub fn idle_cores(&self) -> usize {
         self.cpu.available_permits()
     }
+}
+
+/// Of `cores`, how many requests in flight make spare work wait: the cores bulk work leaves.
+fn requests_room(cores: usize) -> usize {
+    (cores - cores / 2).max(1)
 }
 
 /// This thread runs only when no other wants the CPU (Linux's SCHED_IDLE, or if refused the

@@ -114,3 +114,27 @@ async fn spare_work_holds_no_core_and_stops_when_a_job_has_to_wait_for_one() {
     assert_eq!(exec.spare(|| 5).await.unwrap().unwrap(), 5);
     assert_eq!(exec.idle_cores(), cores);
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn spare_work_waits_at_its_checkpoints_while_requests_fill_the_cores() {
+    let exec = Arc::new(exec(10_000, 64));
+    assert_eq!((requests_room(1), requests_room(2), requests_room(16)), (1, 1, 8));
+    let slots: Vec<_> = (0..requests_room(cores::count())).map(|_| exec.admit().unwrap()).collect();
+    let passed = Arc::new(AtomicUsize::new(0));
+    let spare = tokio::spawn({
+        let (exec, passed) = (exec.clone(), passed.clone());
+        async move {
+            exec.spare(move || {
+                while passed.load(Ordering::Relaxed) < 100 && !cores::checkpoint() {
+                    passed.fetch_add(1, Ordering::Relaxed);
+                }
+            })
+            .await
+        }
+    });
+    tokio::time::sleep(Duration::from_millis(100)).await;
+    assert_eq!(passed.load(Ordering::Relaxed), 0, "it waits at its first checkpoint while the requests run");
+    drop(slots);
+    spare.await.unwrap().unwrap().unwrap();
+    assert_eq!(passed.load(Ordering::Relaxed), 100, "it went on once they were answered");
+}
