@@ -29,7 +29,7 @@ demo: check-toolchain $(ORT_STAMP)
 	./target/release/mrta scenario gen --preset basic --map maps/maze-100-c10.map --count 20 --seed 1 --out target/demo
 	@for p in edf nearest bigmrta random e2an; do ./target/release/mrta eval --policy $$p target/demo > target/demo-summary-$$p.json; done
 
-## loadtest: 50 live basic 7/100 sessions against a server started here (edf, then the bundled model)
+## loadtest: 50 live basic 7/100 sessions against a server started here (edf, then the sessions' default: the plan)
 loadtest: check-toolchain $(ORT_STAMP)
 	$(CARGO) build --release
 	@./target/release/mrta serve --http 127.0.0.1:18080 & pid=$$!; sleep 2; \

@@ -156,9 +156,10 @@ paths:
             application/json:
               schema:
                 type: object
-                required: [default, policies]
+                required: [default, session_default, policies]
                 properties:
-                  default: {type: string}
+                  default: {type: string, description: "The policy of a solve that names none (the bundled model)"}
+                  session_default: {type: string, description: "The policy of a new session that names none (a plan with its default options)"}
                   policies:
                     type: array
                     items: {$ref: "#/components/schemas/Policy"}
@@ -558,7 +559,7 @@ components:
       required: [map_id, speed, payload_types, robots, tasks]
       properties:
         map_id: {type: string}
-        policy: {type: string, minLength: 1, nullable: true, description: "A name from /v1/policies (absent or null: the bundled model that fits the payload types, else edf); rollout takes options after a colon, e.g. rollout:guide=e2an-basic,base=bigmrta,k=4,budget_ms=20"}
+        policy: {type: string, minLength: 1, nullable: true, description: "A name from /v1/policies (absent or null: for a solve the bundled model that fits the payload types, else edf; for a session the plan with its default options, /v1/policies' session_default); rollout takes options after a colon, e.g. rollout:guide=e2an-basic,base=bigmrta,k=4,budget_ms=20"}
         seed: {type: integer, minimum: 0, description: For policies that sample (default 0)}
         connectivity: {type: integer, enum: [4, 8]}
         speed: {type: number, minimum: 1.0e-3, maximum: 1.0e+6, description: Cells per time unit}

@@ -102,6 +102,11 @@ pub struct ServeArgs {
     /// [default: half the cores, at least one].
     #[arg(long, env = "MRTA_IMPROVE_CORES")]
     improve_cores: Option<usize>,
+    /// The policy of a new session whose request names none, as /v1/policies names them
+    /// (e2an-basic: the greedy model, whose decisions replay exactly) [default: plan, a plan
+    /// searched at creation (200 ms) and improved between events].
+    #[arg(long, env = "MRTA_SESSION_POLICY")]
+    session_policy: Option<String>,
 }
 
 impl ServeArgs {
@@ -166,6 +171,9 @@ impl ServeArgs {
         }
         if let Some(v) = self.improve_cores {
             c.improve.cores = v;
+        }
+        if let Some(v) = &self.session_policy {
+            c.session_policy = Some(v.clone());
         }
         Ok(c)
     }

@@ -100,6 +100,7 @@ async fn a_grpc_only_controller_manages_maps_and_sessions_as_rest_does() {
     let policies = client.list_policies(pb::ListPoliciesRequest {}).await.unwrap().into_inner();
     let rest = s.get("/v1/policies").body;
     assert_eq!(policies.default, rest["default"].as_str().unwrap());
+    assert_eq!(policies.session_default, rest["session_default"].as_str().unwrap());
     let names: Vec<&str> = policies.policies.iter().map(|p| p.name.as_str()).collect();
     let rest_names: Vec<&str> =
         rest["policies"].as_array().unwrap().iter().map(|p| p["name"].as_str().unwrap()).collect();

@@ -137,11 +137,17 @@ pub struct Reply {
     pub retry_after: Option<String>,
 }
 
+/// What sessions of a [`spawn`]ed server that name no policy get.
+pub const SESSION_POLICY: &str = "e2an-basic";
+
 pub fn spawn(tweak: impl FnOnce(&mut ServiceConfig)) -> Server {
     let mut config = ServiceConfig {
         maps_dir: maps_dir(),
         models_dir: PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("models"),
         store: "memory".into(),
+        // sessions that name no policy decide as the greedy model, which an offline episode
+        // replays exactly (the shipped default, the plan, is tested as such in plan.rs)
+        session_policy: Some(SESSION_POLICY.into()),
         ..Default::default()
     };
     tweak(&mut config);

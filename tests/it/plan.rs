@@ -53,6 +53,37 @@ fn a_planned_session_does_at_least_as_well_as_edf_and_forecasts_its_plan() {
 }
 
 #[test]
+fn a_session_that_names_no_policy_is_planned_and_a_solve_runs_the_model() {
+    let s = spawn(|c| (c.improve.cores, c.session_policy) = (0, None));
+    let (body, local) = instance("maze-100-c10", 3, 30, 43);
+    let policies = s.get("/v1/policies").body;
+    assert_eq!(
+        (&policies["session_default"], &policies["default"]),
+        (&json!("plan:budget_ms=200,improve_ms=0"), &json!("e2an-basic"))
+    );
+    let created = s.post("/v1/sessions", &body);
+    assert_eq!(created.status, 201, "{:?}", created.body);
+    assert_eq!(created.body["policy"], policies["session_default"]);
+    let id = created.body["id"].as_str().unwrap();
+    assert!(s.get(&format!("/v1/sessions/{id}")).body["plan"]["predicted_on_time"].is_number());
+    drive(&s, id, &created.body["assignments"], &local);
+    assert_eq!(s.get(&format!("/v1/sessions/{id}")).body["pending_tasks"], 0);
+    assert_eq!(s.post("/v1/solve", &body).body["policy"], "e2an-basic");
+}
+
+#[test]
+fn a_server_told_a_session_policy_it_cannot_build_refuses_to_start() {
+    let config = mrta_service::ServiceConfig {
+        store: "memory".into(),
+        session_policy: Some("plan:budget_ms=fast".into()),
+        ..Default::default()
+    };
+    let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();
+    let e = rt.block_on(mrta_service::App::open(config)).err().expect("refused");
+    assert!(e.starts_with("session_policy: ") && e.contains("budget_ms=\"fast\""), "{e}");
+}
+
+#[test]
 fn after_a_restart_a_planned_session_plans_again_from_where_it_is() {
     let dir = tempfile::tempdir().unwrap();
     let store = crate::store::sqlite(dir.path());

@@ -69,6 +69,9 @@ pub struct ServiceConfig {
     pub quotas: QuotaConfig,
     /// Plans improved between events on spare cores (`[improve]`).
     pub improve: ImproveConfig,
+    /// The policy of a new session whose request names none (none: the plan with its default
+    /// options; `e2an-basic`, say, for the greedy model's decisions, which replay exactly).
+    pub session_policy: Option<String>,
 }
 
 /// Who may read `/metrics` on a server with keys (without keys it is as open as the rest).
@@ -150,6 +153,7 @@ impl Default for ServiceConfig {
             memory: MemoryConfig::default(),
             quotas: QuotaConfig::default(),
             improve: ImproveConfig::default(),
+            session_policy: None,
         }
     }
 }

@@ -136,6 +136,14 @@ impl Catalog {
         &self.default
     }
 
+    /// The policy of a session whose request names none: a plan, searched at its creation and
+    /// improved between events (it finishes at least as many tasks as the greedy model on
+    /// every cell of the suite, and decides faster; the default model stays the default of a
+    /// solve and a rollout's guide).
+    pub fn session_default(&self) -> String {
+        PlanSpec::default().name()
+    }
+
     /// Whether the default policy is a model (it loaded at start).
     pub fn model_loaded(&self) -> bool {
         self.provider != "none"
@@ -227,6 +235,20 @@ impl Catalog {
     /// cannot; without a name, the default model when it fits, else [`PAYLOAD_MODEL`] when it
     /// fits, else edf.
     pub fn choose(&self, name: Option<&str>, payload_types: usize) -> Result<String, CatalogError> {
+        self.choose_or(name, &self.default.clone(), payload_types)
+    }
+
+    /// As [`Catalog::choose`], with `default` in place of the default model: a plan or a
+    /// rollout as it is named, a model when it fits, else the fallbacks.
+    pub fn choose_or(
+        &self,
+        name: Option<&str>,
+        default: &str,
+        payload_types: usize,
+    ) -> Result<String, CatalogError> {
+        if name.is_none() && (plan_spec(default).is_some() || rollout_spec(default).is_some()) {
+            return self.choose(Some(default), payload_types);
+        }
         let trained = |name: &str| self.trained(name, payload_types);
         if let Some(spec) = name.and_then(plan_spec) {
             return Ok(spec?.name());
@@ -248,7 +270,7 @@ impl Catalog {
             }
             return Ok(name.to_string());
         }
-        for candidate in [self.default.as_str(), PAYLOAD_MODEL] {
+        for candidate in [default, PAYLOAD_MODEL] {
             if Heuristic::named(candidate).is_some() || matches!(trained(candidate), Ok(None)) {
                 return Ok(candidate.to_string());
             }

@@ -42,7 +42,11 @@ async fn weighed(app: &Arc<App>, tenant: Tenant, session: bool, decode: impl Dec
             app.admit_session(&tenant)?;
         }
         let call = decode(app, &tenant)?;
-        let weighed = app.weigh(&tenant, &call.map_id, call.policy, call.seed, call.spec)?;
+        let default = match session {
+            true => app.session_policy(),
+            false => app.solver.catalog.default_policy().to_string(),
+        };
+        let weighed = app.weigh(&tenant, &call.map_id, call.policy, &default, call.seed, call.spec)?;
         Ok(Weighed { search: call.search, ..weighed })
     })
     .await

@@ -143,6 +143,9 @@ impl App {
         }
         config.quotas.check()?;
         config.improve.check()?;
+        if let Some(name) = &config.session_policy {
+            catalog.build(Some(name), 0).map_err(|e| format!("session_policy: {e}"))?;
+        }
         let durable = Arc::new(Durable::new(store));
         let maps = Maps::new(registry, durable.clone(), config.map_limits());
         if let Some(store) = &durable.store {
@@ -186,13 +189,21 @@ impl App {
         self.maps.upload(tenant, id, text, |grid| self.admit_map(tenant, grid))
     }
 
+    /// The policy of a new session whose request names none (`session_policy`, checked at
+    /// start; by default the plan).
+    pub fn session_policy(&self) -> String {
+        self.config.session_policy.clone().unwrap_or_else(|| self.solver.catalog.session_default())
+    }
+
     /// Checks `spec` against the map `map_id` and the limits, and reserves its memory: cheap,
-    /// so a request the budget cannot take is refused before it waits for a core.
+    /// so a request the budget cannot take is refused before it waits for a core. Without a
+    /// `policy` it gets `default` (or what fits its payload types: [`Catalog::choose_or`]).
     pub fn weigh(
         &self,
         tenant: &Tenant,
         map_id: &str,
         policy: Option<String>,
+        default: &str,
         seed: u64,
         spec: InstanceSpec,
     ) -> Result<Weighed, ServiceError> {
@@ -209,7 +220,7 @@ impl App {
         }
         // a policy that cannot serve the instance is refused at once, and so is an instance
         // that needs more memory than it may take
-        let policy = self.solver.catalog.choose(policy.as_deref(), spec.payload_types)?;
+        let policy = self.solver.catalog.choose_or(policy.as_deref(), default, spec.payload_types)?;
         let (footprint, memory) = self.reserve(&spec, &map, &policy)?;
         Ok(Weighed { tenant: tenant.clone(), map, policy, seed, spec, footprint, memory, search: None })
     }

@@ -139,7 +139,8 @@ impl Allocator for Grpc {
         let catalog = &self.app.solver.catalog;
         let policies = call.answer(&self.app, async { Ok(catalog.list()) }).await?;
         let policies = policies.into_iter().map(|p| pb::Policy::from(views::PolicyInfo::from(p))).collect();
-        Ok(Response::new(pb::PolicyList { default: catalog.default_policy().to_string(), policies }))
+        let (default, session_default) = (catalog.default_policy().to_string(), self.app.session_policy());
+        Ok(Response::new(pb::PolicyList { default, policies, session_default }))
     }
 
     async fn list_sessions(

@@ -89,7 +89,8 @@ pub async fn delete_map(
 pub async fn list_policies(State(app): State<Arc<App>>) -> Json<serde_json::Value> {
     let policies: Vec<v1::views::PolicyInfo> =
         app.solver.catalog.list().into_iter().map(Into::into).collect();
-    Json(json!({"default": app.solver.catalog.default_policy(), "policies": policies}))
+    let default = app.solver.catalog.default_policy();
+    Json(json!({"default": default, "session_default": app.session_policy(), "policies": policies}))
 }
 
 /// How an instance body ([`v1::InstanceBody`]) is decoded, on a decision core: the map it

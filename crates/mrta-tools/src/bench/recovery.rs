@@ -60,7 +60,7 @@ pub fn bench_recovery(
         let fail = |e: mrta_service::ServiceError| format!("session {seed}: {e}");
         let created = app
             .create_session(
-                app.weigh(&tenant, map_id, Some(policy.into()), seed, spec)
+                app.weigh(&tenant, map_id, Some(policy.into()), policy, seed, spec)
                     .and_then(|w| app.solver.prepare(w))
                     .map_err(fail)?,
             )
