@@ -58,6 +58,7 @@ EXPERIMENTS = [
         "The CLIP-MRTA MILP only finishes on small instances, so it is compared here.",
         [Cell("small3-maze", "basic", MAZE, 3, 15), Cell("small4-maze", "basic", MAZE, 4, 20)],
         ["milp", "routing"],
+        plans=True,
     ),
     Experiment(
         "1",
@@ -103,6 +104,7 @@ EXPERIMENTS = [
             Cell("payload30-200", "payload", "den520d", 30, 200),
         ],
         ["routing"],
+        plans=True,
     ),
     Experiment(
         "6",
