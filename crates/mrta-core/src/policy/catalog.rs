@@ -235,7 +235,7 @@ impl Catalog {
     /// cannot; without a name, the default model when it fits, else [`PAYLOAD_MODEL`] when it
     /// fits, else edf.
     pub fn choose(&self, name: Option<&str>, payload_types: usize) -> Result<String, CatalogError> {
-        self.choose_or(name, &self.default.clone(), payload_types)
+        self.choose_or(name, &self.default, payload_types)
     }
 
     /// As [`Catalog::choose`], with `default` in place of the default model: a plan or a

@@ -2,8 +2,9 @@
 //! `session_ms` of search after its creation and after each event it accepts, and the
 //! improver's workers spend it on time the machine has to spare ([`Exec::spare`]: at the
 //! system's idle priority, never while a job is queued, stopped at once when one has to
-//! queue, and waiting while requests in flight could use its core), in slices of 200 ms, the tenants in turn
-//! and each tenant's sessions in turn, with at most `tenant_cores` slices of one tenant at once.
+//! queue, and waiting while requests in flight could use its core), in slices of 200 ms,
+//! the tenants in turn and each tenant's sessions in turn, with at most `tenant_cores` slices
+//! of one tenant at once.
 //! A slice searches a copy of the session's fleet and plan, off its lock; the plan it found
 //! replaces the session's only if no event came meanwhile (the next event's decision starts
 //! from it, so the log, which records decisions, is unchanged in kind).
