@@ -1,6 +1,8 @@
-//! Local search on the per-robot task sequences of a schedule: relocate a task (to another
-//! place in its robot's sequence or to another robot's), swap two tasks, or reverse a stretch of
-//! one sequence (2-opt), each candidate scored by replaying the sequences in the simulator.
+//! Local search on the per-robot task sequences of a schedule: half the moves ruin and recreate
+//! ([`recreate`]: take out tasks near one another and put them back where they fit best), the
+//! others relocate a task (to another place in its robot's sequence or to another robot's),
+//! swap two tasks, or reverse a stretch of one sequence (2-opt). Each candidate is scored by
+//! replaying the sequences in the simulator.
 //! Late tasks are picked first half of the time, since moving them is what can turn them on
 //! time. A move is kept when the schedule is at least as good (on-time tasks counted by
 //! priority, then reward), so
@@ -13,6 +15,13 @@ use rand_chacha::ChaCha8Rng;
 
 use crate::problem::Instance;
 use crate::sim::{Outcome, Schedule, SimState};
+
+mod recreate;
+
+/// The share of moves that ruin and recreate ([`recreate`]); the rest are the small moves,
+/// which polish what it builds. Half and half did best of 0.2-1.0 on hard3-complex, at 200 ms
+/// and at 1 s (BENCHMARKS).
+const RECREATE_SHARE: f64 = 0.5;
 
 /// What a search did.
 #[derive(Debug, Clone, Copy, Default)]
@@ -94,6 +103,17 @@ pub fn improve_from(
     (deadline, moves): (Instant, usize),
     seed: u64,
 ) -> (Option<Improved>, LocalSearchStats) {
+    search(base, robots, (deadline, moves), seed, RECREATE_SHARE)
+}
+
+/// [`improve_from`] with `share` of the moves ruin and recreate.
+fn search(
+    base: &SimState<'_>,
+    robots: Vec<Vec<usize>>,
+    (deadline, moves): (Instant, usize),
+    seed: u64,
+    share: f64,
+) -> (Option<Improved>, LocalSearchStats) {
     let mut stats = LocalSearchStats::default();
     let Some(mut current) = Sequences::scored(base, robots) else {
         return (None, stats);
@@ -104,7 +124,12 @@ pub fn improve_from(
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let scheduled: usize = current.robots.iter().map(Vec::len).sum();
     while scheduled > 1 && stats.tried < moves && Instant::now() < deadline && !crate::cores::checkpoint() {
-        let Some(candidate) = neighbour(&current, &mut rng, &can) else {
+        let candidate = if rng.random_bool(share) {
+            recreate::ruin_and_recreate(base, &current.robots, &current.late, &mut rng, &can)
+        } else {
+            neighbour(&current, &mut rng, &can)
+        };
+        let Some(candidate) = candidate else {
             continue;
         };
         stats.tried += 1;
@@ -187,3 +212,6 @@ fn neighbour(
     }
     Some(robots)
 }
+
+#[cfg(test)]
+mod tests;
