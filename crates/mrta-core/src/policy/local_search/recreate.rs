@@ -56,29 +56,35 @@ impl Times<'_, '_> {
             Route { tasks: Vec::with_capacity(tasks.len() + 4), finish: Vec::new(), slack: Vec::new() };
         let mut time = self.base.robot(r).time;
         for &t in tasks {
+            // summed in the simulator's order, so both agree to the last bit
             let done = time + self.travel(r, route.tasks.last().copied(), t) + self.service(r, t);
             if done <= self.deadline(t) {
                 route.tasks.push(t);
+                route.finish.push(done);
                 time = done;
             } else {
                 late.push(t);
             }
         }
-        self.retime(r, &mut route);
+        self.reslack(&mut route);
         route
     }
 
     /// Recomputes `route`'s finish times and slacks.
     fn retime(&self, r: usize, route: &mut Route) {
-        let n = route.tasks.len();
         route.finish.clear();
         let mut time = self.base.robot(r).time;
-        for i in 0..n {
+        for i in 0..route.tasks.len() {
             let t = route.tasks[i];
-            // summed in the simulator's order, so both agree to the last bit
             time = time + self.travel(r, i.checked_sub(1).map(|p| route.tasks[p]), t) + self.service(r, t);
             route.finish.push(time);
         }
+        self.reslack(route);
+    }
+
+    /// Recomputes `route`'s slacks from its finish times.
+    fn reslack(&self, route: &mut Route) {
+        let n = route.tasks.len();
         route.slack = vec![f64::INFINITY; n + 1];
         for i in (0..n).rev() {
             route.slack[i] = route.slack[i + 1].min(self.deadline(route.tasks[i]) - route.finish[i]);
@@ -112,12 +118,15 @@ pub(super) fn ruin_and_recreate(
     can: &impl Fn(usize, usize) -> bool,
 ) -> Option<Vec<Vec<usize>>> {
     let times = Times { base };
+    // a mask, not `late.contains`: hundreds of tasks can be late at 100 robots and 1,000 tasks
+    let mut is_late = vec![false; base.instance().tasks.len()];
+    late.iter().for_each(|&t| is_late[t] = true);
     let mut pool: Vec<usize> = Vec::new();
     let mut routes: Vec<Route> = robots
         .iter()
         .enumerate()
         .map(|(r, seq)| {
-            let kept: Vec<usize> = seq.iter().copied().filter(|t| !late.contains(t)).collect();
+            let kept: Vec<usize> = seq.iter().copied().filter(|&t| !is_late[t]).collect();
             times.route(r, &kept, &mut pool)
         })
         .collect();
@@ -195,6 +204,7 @@ mod tests {
     use rand::SeedableRng;
 
     use super::*;
+    use crate::policy::local_search::Sequences;
     use crate::policy::local_search::tests::edf_sequences;
     use crate::problem::testing::scarce;
 
@@ -254,10 +264,7 @@ mod tests {
             let mut all: Vec<usize> = robots.concat();
             all.sort_unstable();
             for _ in 0..200 {
-                let mut late = Vec::new();
-                for (r, seq) in robots.iter().enumerate() {
-                    times_late(&base, r, seq, &mut late);
-                }
+                let late = Sequences::scored(&base, robots.clone()).unwrap().late;
                 robots = ruin_and_recreate(&base, &robots, &late, &mut rng, &can).unwrap();
                 let mut now: Vec<usize> = robots.concat();
                 now.sort_unstable();
@@ -267,11 +274,5 @@ mod tests {
                 }
             }
         }
-    }
-
-    /// Appends the tasks of `seq` that robot `r` does late, replayed after `base`, to `late`.
-    fn times_late(base: &SimState<'_>, r: usize, seq: &[usize], late: &mut Vec<usize>) {
-        let mut replay = base.clone();
-        late.extend(seq.iter().copied().filter(|&t| !replay.assign(r, t).unwrap().on_time));
     }
 }
