@@ -50,6 +50,7 @@ enum Command {
     },
     Eval(cli::eval::EvalArgs),
     Replay(cli::eval::ReplayArgs),
+    Label(cli::eval::LabelArgs),
 }
 
 /// Logs go to stderr; RUST_LOG sets the level (default: warnings, info for the service,
@@ -70,6 +71,7 @@ fn main() -> ExitCode {
         Command::Bench { command } => cli::bench::run(command),
         Command::Eval(args) => cli::eval::eval(&args),
         Command::Replay(args) => cli::eval::replay(&args),
+        Command::Label(args) => cli::eval::label(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -74,7 +74,7 @@ fn help_explains_every_command() {
         names,
         [
             "maps", "scenario", "solve", "serve", "health", "keys", "loadtest", "bench", "eval", "replay",
-            "help"
+            "label", "help"
         ]
     );
     assert!(commands.iter().all(|(_, help)| !help.is_empty()), "{commands:?}");
@@ -157,6 +157,59 @@ fn eval_summarises_and_writes_one_csv_row_per_instance() {
     let mean: f64 =
         lines[1..].iter().map(|l| l.split(',').nth(3).unwrap().parse::<f64>().unwrap()).sum::<f64>() / 4.0;
     assert!((mean - rates["mean"].as_f64().unwrap()).abs() < 1e-12);
+}
+
+#[test]
+fn label_follows_the_plans_given_and_records_the_teacher_s_choice_at_each_decision() {
+    let dir = tempfile::tempdir().unwrap();
+    gen_set(dir.path(), &[]);
+    let (set, path) = (dir.path().to_str().unwrap(), |name: &str| dir.path().join(name));
+    let o = mrta(&["eval", "--policy", "edf", set, "--schedules", path("edf.jsonl").to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let edf: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    // EDF's episodes as plans, one line per instance
+    let schedules: Vec<Schedule> = (std::fs::read_to_string(path("edf.jsonl")).unwrap().lines())
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let plans: Vec<String> = (schedules.iter().enumerate())
+        .map(|(i, s)| {
+            let plans: serde_json::Map<String, serde_json::Value> = (s.robots.iter())
+                .map(|r| (r.id.clone(), r.visits.iter().map(|v| v.task.clone()).collect()))
+                .collect();
+            serde_json::json!({"instance": format!("instance-{i:04}.json"), "plans": plans}).to_string()
+        })
+        .collect();
+    std::fs::write(path("follow.jsonl"), plans.join("\n")).unwrap();
+    let (follow, out) = (path("follow.jsonl"), path("labels.jsonl"));
+    let args = [
+        "label",
+        set,
+        "--follow",
+        follow.to_str().unwrap(),
+        "--teacher",
+        "nearest",
+        "--out",
+        out.to_str().unwrap(),
+    ];
+    let o = mrta(&args);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let followed: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(followed["success_rate"], edf["success_rate"], "the episodes followed are EDF's");
+    let lines: Vec<serde_json::Value> =
+        (std::fs::read_to_string(&out).unwrap().lines()).map(|l| serde_json::from_str(l).unwrap()).collect();
+    assert_eq!(lines.len(), 4);
+    let mut differ = 0;
+    for (line, schedule) in lines.iter().zip(&schedules) {
+        for robot in &schedule.robots {
+            let labels = line["labels"][&robot.id].as_array().unwrap();
+            assert_eq!(labels.len(), robot.visits.len(), "a label per decision of {}", robot.id);
+            differ += labels.iter().zip(&robot.visits).filter(|(l, v)| l.as_str() != Some(&v.task)).count();
+        }
+    }
+    assert!(differ > 0, "nearest labels EDF's states as EDF decided them everywhere?");
+    // an instance the plans do not cover is named
+    std::fs::write(path("follow.jsonl"), &plans[0]).unwrap();
+    assert_bad_input(&mrta(&args), "no plan for instance-0001.json");
 }
 
 #[test]

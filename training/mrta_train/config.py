@@ -13,7 +13,8 @@ from .paths import RELEASE_BIN
 
 @dataclass
 class Config:
-    table: str = "data/maze-128-128-10@100"  # written by `mrta maps distances`
+    # written by `mrta maps distances`; with several, each batch is drawn on one of them at random
+    table: str | list[str] = "data/maze-128-128-10@100"
     val: list[str] = field(default_factory=list)  # folders written by `mrta scenario gen`
     preset: str = "basic"  # the instance preset the trainer samples: basic or payload
     out: str = "training/runs/cpu-basic"
@@ -31,6 +32,10 @@ class Config:
     imitation_instances: int = 1024  # per epoch
     imitation_lr: float = 1e-3
     minibatch: int = 1024  # states per imitation step
+    init: str = ""  # a checkpoint (.pt) whose weights the model starts from
+    dagger_iterations: int = 0  # DAgger (mrta-dagger): rounds of labelled student episodes
+    dagger_instances: int = 256  # new instances per round
+    dagger_epochs: int = 2  # passes over all the labelled states after each round
     reinforce_epochs: int = 0
     reinforce_instances: int = 1024  # per epoch
     lr: float = 1e-4

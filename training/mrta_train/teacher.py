@@ -1,9 +1,13 @@
-"""The imitation teacher: a Rust policy's plans (`mrta eval --schedules`) replayed through the
-torch environment, so the trainer gets every decision state with the teacher's action."""
+"""The imitation teacher, a Rust policy. Either its own plans (`mrta eval --schedules`) are
+replayed through the torch environment, so the trainer gets every decision state with the
+teacher's action (behaviour cloning), or the student's plans are (DAgger): `mrta label` follows
+them and records the teacher's choice at each of the student's states, and the replay pairs
+each state the student visited with that choice."""
 
 from __future__ import annotations
 
 import json
+import math
 import subprocess
 import tempfile
 from pathlib import Path
@@ -16,7 +20,8 @@ from .features import Features, build
 
 
 def write_instances(batch: Batch, folder: Path, map_file: Path) -> list[Path]:
-    """Batch -> instance JSON files the Rust CLI reads (distances recomputed there)."""
+    """Batch -> instance JSON files the Rust CLI reads, with the batch's own distances: the
+    Rust side then times every move as the torch environment does."""
     folder.mkdir(parents=True, exist_ok=True)
     (folder / "map.map").write_text(map_file.read_text())
     paths = []
@@ -47,11 +52,22 @@ def write_instances(batch: Batch, folder: Path, map_file: Path) -> list[Path]:
                 }
                 for t in range(batch.shape[2])
             ],
+            "distances": {"robot_task": _rows(batch.robot_task[b]), "task_task": _rows(batch.task_task[b])},
         }
         p = folder / f"instance-{b:05d}.json"
         p.write_text(json.dumps(inst))
         paths.append(p)
     return paths
+
+
+def _rows(m: torch.Tensor) -> list[list[float | None]]:
+    return [[float(v) if math.isfinite(v) else None for v in row] for row in m.tolist()]
+
+
+def _run(cmd: list[str]) -> None:
+    res = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    if res.returncode != 0:
+        raise RuntimeError(f"teacher failed: {' '.join(cmd)}\n{res.stderr}")
 
 
 def teacher_plans(batch: Batch, map_file: Path, mrta: str, policy: str) -> torch.Tensor:
@@ -61,9 +77,7 @@ def teacher_plans(batch: Batch, map_file: Path, mrta: str, policy: str) -> torch
         write_instances(batch, Path(tmp) / "set", map_file)
         out = Path(tmp) / "schedules.jsonl"
         cmd = [mrta, "eval", "--policy", policy, str(Path(tmp) / "set"), "--schedules", str(out), "--cache-mb", "2048"]
-        res = subprocess.run(cmd, capture_output=True, text=True, check=False)
-        if res.returncode != 0:
-            raise RuntimeError(f"teacher failed: {' '.join(cmd)}\n{res.stderr}")
+        _run(cmd)
         plans = torch.full((B, R, T), -1, dtype=torch.long)
         for b, line in enumerate(out.read_text().splitlines()):
             for r, plan in enumerate(json.loads(line)["robots"]):
@@ -72,26 +86,68 @@ def teacher_plans(batch: Batch, map_file: Path, mrta: str, policy: str) -> torch
     return plans
 
 
-def teacher_states(batch: Batch, plans: torch.Tensor) -> tuple[Features, torch.Tensor, Env]:
-    """Replays the teacher's plans through the env: every decision state and its action."""
+def plans_of(env: Env) -> torch.Tensor:
+    """[B, R, T] the tasks each robot did in an episode of `env`, in order (-1 padded)."""
+    B, R, T = env.b.shape
+    order = torch.where(env.robot_of >= 0, env.order, torch.iinfo(torch.long).max)
+    plans = torch.full((B, R, T), -1, dtype=torch.long)
+    for b in range(B):
+        for r in range(R):
+            mine = (env.robot_of[b] == r).nonzero().squeeze(-1)
+            seq = mine[order[b, mine].argsort()]
+            plans[b, r, : len(seq)] = seq.cpu()
+    return plans
+
+
+def follow_labels(batch: Batch, plans: torch.Tensor, map_file: Path, mrta: str, teacher: str) -> torch.Tensor:
+    """[B, R, T] the teacher's choice at each decision of each robot (its k-th at [b, r, k]; -1
+    where it chose nothing or the robot made fewer) along `plans`, from `mrta label`."""
+    B, R, T = batch.shape
+    with tempfile.TemporaryDirectory() as tmp:
+        files = write_instances(batch, Path(tmp) / "set", map_file)
+        follow, out = Path(tmp) / "follow.jsonl", Path(tmp) / "labels.jsonl"
+        with follow.open("w") as fh:
+            for b, f in enumerate(files):
+                seqs = {f"r{r}": [f"t{t}" for t in plans[b, r].tolist() if t >= 0] for r in range(R)}
+                fh.write(json.dumps({"instance": f.name, "plans": seqs}) + "\n")
+        _run([mrta, "label", str(Path(tmp) / "set"), "--follow", str(follow), "--teacher", teacher, "--out", str(out)])
+        labels = torch.full((B, R, T), -1, dtype=torch.long)
+        for b, line in enumerate(out.read_text().splitlines()):
+            for r in range(R):
+                chosen = [-1 if t is None else int(t[1:]) for t in json.loads(line)["labels"][f"r{r}"]]
+                labels[b, r, : len(chosen)] = torch.tensor(chosen, dtype=torch.long)
+    return labels
+
+
+def teacher_states(
+    batch: Batch, plans: torch.Tensor, labels: torch.Tensor | None = None
+) -> tuple[Features, torch.Tensor, Env]:
+    """Replays `plans` through the env: every decision state with its target, the plan's
+    action (the plans are the teacher's) or, given `labels` (`follow_labels` along these
+    plans), the teacher's choice there; states whose label is not a valid task are left out."""
     B, R, T = batch.shape
     dev = batch.workload.device
     plans = plans.to(dev)
     ptr = torch.zeros(B, R, dtype=torch.long, device=dev)
+    seen = torch.zeros(B, R, dtype=torch.long, device=dev)  # decisions so far, per robot
     ar = torch.arange(B, device=dev)
     states = []
 
     def choose(env, robot, mask):
         a = plans[ar, robot, ptr[ar, robot].clamp(max=T - 1)]
         live = mask.any(-1)
-        # The Rust teacher saw exact distances, the env the table's float32 ones: a near-tie
-        # in robot times can reorder the last decisions. Where the plan has nothing valid
-        # left for this robot, fall back to EDF.
+        # Float rounding can still reorder near-ties between the Rust side and this one: where
+        # the plan has nothing valid left for this robot, fall back to EDF (as `mrta label`).
         off = live & ((a < 0) | ~mask.gather(1, a.clamp(min=0)[:, None]).squeeze(1))
         a = torch.where(off, edf_choice(env, robot, mask), a)
         ptr[ar, robot] += (live & ~off).long()
+        target = a
+        if labels is not None:
+            target = labels.to(dev)[ar, robot, seen[ar, robot].clamp(max=T - 1)]
+            live = live & (target >= 0) & mask.gather(1, target.clamp(min=0)[:, None]).squeeze(1)
+        seen[ar, robot] += mask.any(-1).long()
         f = build(env, robot, mask)
-        states.append((f.select(live), a[live]))
+        states.append((f.select(live), target[live]))
         return a.clamp(min=0)
 
     env = rollout(Env(batch), choose)

@@ -48,8 +48,10 @@ class Trainer:
         torch.manual_seed(cfg.seed)
         self.rng = np.random.default_rng(cfg.seed)
         self.gen = torch.Generator().manual_seed(cfg.seed)
-        self.table = DistanceTable(repo_path(cfg.table))
-        self.map_file = repo_path(cfg.table) / "map.map"
+        tables = [cfg.table] if isinstance(cfg.table, str) else list(cfg.table)
+        self.tables = [DistanceTable(repo_path(t)) for t in tables]
+        self.maps = [repo_path(t) / "map.map" for t in tables]
+        self.table = self.tables[0]  # the validation sets' distances where their files have none
         self.out = repo_path(cfg.out)
         self.out.mkdir(parents=True, exist_ok=True)
         if cfg.preset not in SAMPLERS:
@@ -78,6 +80,10 @@ class Trainer:
         self.start = time.time()
         if (self.out / "last.pt").exists():
             self.load(self.out / "last.pt")
+        elif cfg.init:
+            init = torch.load(repo_path(cfg.init), map_location=self.device, weights_only=False)
+            self.model.load_state_dict(init["model"])
+            print(f"weights from {cfg.init}")
 
     # -------------------------------------------------------- checkpoints
 
@@ -133,9 +139,15 @@ class Trainer:
 
     def sample(self, n: int, rng: np.random.Generator | None = None) -> Batch:
         """n fresh instances of the preset, one robot count of the config for the whole batch."""
+        return self.sample_on(n, rng)[0]
+
+    def sample_on(self, n: int, rng: np.random.Generator | None = None) -> tuple[Batch, Path]:
+        """`sample`, and the map file of the table the batch was drawn on."""
         rng = self.rng if rng is None else rng
         robots = int(rng.choice(self.cfg.robots))
-        return SAMPLERS[self.cfg.preset](self.table, n, robots, self.cfg.tasks, rng).to(device=self.device)
+        k = int(rng.integers(len(self.tables))) if len(self.tables) > 1 else 0
+        batch = SAMPLERS[self.cfg.preset](self.tables[k], n, robots, self.cfg.tasks, rng)
+        return batch.to(device=self.device), self.maps[k]
 
     def start_reinforce(self) -> None:
         """The REINFORCE phase's optimiser, and its rollout baseline from the current model."""
@@ -144,25 +156,30 @@ class Trainer:
         self.baseline = RolloutBaseline(self.model, self.sample, self.cfg.baseline_instances, self.cfg.seed)
 
     def imitation_epoch(self) -> float:
-        cfg, model = self.cfg, self.model
-        model.train()
-        losses = []
+        cfg, losses = self.cfg, []
         chunks = math.ceil(cfg.imitation_instances / cfg.batch)
         for _ in tqdm(range(chunks), desc=f"epoch {self.epoch} imitation", leave=False):
-            batch = self.sample(cfg.batch)
-            feats, actions, _ = teacher_states(batch, teacher_plans(batch, self.map_file, cfg.mrta, cfg.teacher))
-            order = torch.randperm(len(actions), generator=self.gen)
-            for i in range(0, len(order), cfg.minibatch):
-                idx = order[i : i + cfg.minibatch].to(self.device)
-                f = feats.select(idx)
-                logits = model(f.robot_x, f.task_x, f.edge_x, f.edge_mask, f.action_mask, f.robot)
-                loss = torch.nn.functional.cross_entropy(logits, actions[idx])
-                self.opt.zero_grad()
-                loss.backward()
-                torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
-                self.opt.step()
-                losses.append(loss.item())
+            batch, map_file = self.sample_on(cfg.batch)
+            feats, actions, _ = teacher_states(batch, teacher_plans(batch, map_file, cfg.mrta, cfg.teacher))
+            losses += self.imitate(feats, actions)
         return float(np.mean(losses))
+
+    def imitate(self, feats, actions: torch.Tensor) -> list[float]:
+        """One pass of cross-entropy steps over the states, in random minibatches: the losses."""
+        cfg, model, losses = self.cfg, self.model, []
+        model.train()
+        order = torch.randperm(len(actions), generator=self.gen)
+        for i in range(0, len(order), cfg.minibatch):
+            idx = order[i : i + cfg.minibatch].to(self.device)
+            f = feats.select(idx)
+            logits = model(f.robot_x, f.task_x, f.edge_x, f.edge_mask, f.action_mask, f.robot)
+            loss = torch.nn.functional.cross_entropy(logits, actions[idx])
+            self.opt.zero_grad()
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
+            self.opt.step()
+            losses.append(loss.item())
+        return losses
 
     def reinforce_epoch(self) -> float:
         cfg, model = self.cfg, self.model
@@ -205,7 +222,6 @@ class Trainer:
     def fit(self) -> None:
         cfg = self.cfg
         (self.out / "config.json").write_text(json.dumps(asdict(cfg), indent=2) + "\n")
-        log = self.out / "log.csv"
         total = cfg.imitation_epochs + cfg.reinforce_epochs
         while self.epoch < total:
             if (time.time() - self.start) / 60 > cfg.budget_minutes:
@@ -217,16 +233,22 @@ class Trainer:
             loss = self.imitation_epoch() if self.phase == "imitation" else self.reinforce_epoch()
             self.epoch += 1
             row = {"epoch": self.epoch, "phase": self.phase, "loss": loss, "seconds": round(time.time() - t0, 1)}
-            row.update(self.validate())
-            score = float(np.mean([v for k, v in row.items() if k.endswith("_mean")])) if self.val else -loss
-            self.save(score)
-            new = not log.exists()
-            with log.open("a", newline="") as fh:
-                w = csv.DictWriter(fh, fieldnames=list(row))
-                if new:
-                    w.writeheader()
-                w.writerow(row)
-            print(json.dumps(row))
+            self.record(row)
+
+    def record(self, row: dict) -> None:
+        """Validates, checkpoints (best by the validation sets' mean success, else by the
+        loss) and logs the epoch's `row`, which has its `loss`."""
+        row.update(self.validate())
+        score = float(np.mean([v for k, v in row.items() if k.endswith("_mean")])) if self.val else -row["loss"]
+        self.save(score)
+        log = self.out / "log.csv"
+        new = not log.exists()
+        with log.open("a", newline="") as fh:
+            w = csv.DictWriter(fh, fieldnames=list(row))
+            if new:
+                w.writeheader()
+            w.writerow(row)
+        print(json.dumps(row))
 
 
 def main(argv=None) -> None:

@@ -8,9 +8,10 @@ import torch
 
 from mrta_train import export
 from mrta_train.config import Config, parse_args
+from mrta_train.dagger import Dagger
 from mrta_train.data import load_instances
 from mrta_train.instances import instance_files
-from mrta_train.teacher import teacher_plans, teacher_states
+from mrta_train.teacher import follow_labels, plans_of, teacher_plans, teacher_states
 from mrta_train.train import Trainer
 
 
@@ -25,6 +26,24 @@ def test_replaying_the_rust_teacher_gives_its_success(small_set, run, mrta_bin, 
     for b, f in enumerate(files):
         want = json.loads(run("solve", "--policy", teacher, f))["success"]
         assert int(env.success()[b].sum()) == want, f.name
+
+
+def test_labels_along_a_student_s_plans_pair_its_states_with_the_teacher_s_choices(small_set, mrta_bin):
+    batch = load_instances(instance_files(small_set / "full"))
+    map_file = small_set / "table" / "map.map"
+    student = teacher_plans(batch, map_file, str(mrta_bin), "edf")
+    _, played, env = teacher_states(batch, student)
+    assert torch.equal(plans_of(env), student), "an episode's plans are the sequences it played"
+    # a teacher asked along its own episode labels every decision with what it did there
+    same = follow_labels(batch, student, map_file, str(mrta_bin), "edf")
+    assert torch.equal(same, student)
+    # another teacher: the episode is still the student's, the targets are the teacher's
+    labels = follow_labels(batch, student, map_file, str(mrta_bin), "nearest")
+    feats, targets, env = teacher_states(batch, student, labels)
+    assert torch.equal(plans_of(env), student)
+    assert feats.action_mask[torch.arange(len(targets)), targets].all(), "labels are valid tasks there"
+    assert len(targets) == int((student >= 0).sum()), "a label for every decision"
+    assert len(targets) == len(played) and (targets != played).any(), "the targets are the labels, not the plays"
 
 
 def tiny(small_set, tmp_path, mrta_bin, **over) -> Config:
@@ -61,6 +80,28 @@ def test_tiny_training_logs_checkpoints_and_resumes(small_set, tmp_path, mrta_bi
     Trainer(tiny(small_set, tmp_path, mrta_bin, reinforce_epochs=2)).fit()
     rows = (run_dir / "log.csv").read_text().splitlines()
     assert [r.split(",")[0] for r in rows[1:]] == ["1", "2", "3"]
+
+
+def test_dagger_rounds_write_shards_and_a_log_and_resume_without_labelling_again(small_set, tmp_path, mrta_bin):
+    cfg = tiny(
+        small_set, tmp_path, mrta_bin, dagger_iterations=2, dagger_instances=4, dagger_epochs=1, teacher="bigmrta"
+    )
+    Dagger(cfg).fit()
+    run_dir = tmp_path / "run"
+    rows = (run_dir / "log.csv").read_text().splitlines()
+    assert rows[0].startswith("epoch,phase,loss,states,agreement,label_seconds,seconds,val_full_median")
+    assert [r.split(",")[:2] for r in rows[1:]] == [["1", "dagger"], ["2", "dagger"]]
+    first = run_dir / "shards" / "round00-00.pt"
+    assert first.exists() and (run_dir / "shards" / "round01-00.pt").exists()
+    states = [int(r.split(",")[3]) for r in rows[1:]]
+    assert states[1] > states[0], "round 2 trains on both rounds' states"
+    stamp = first.stat().st_mtime_ns
+    Dagger(
+        tiny(small_set, tmp_path, mrta_bin, dagger_iterations=3, dagger_instances=4, dagger_epochs=1, teacher="bigmrta")
+    ).fit()
+    rows = (run_dir / "log.csv").read_text().splitlines()
+    assert [r.split(",")[0] for r in rows[1:]] == ["1", "2", "3"]
+    assert first.stat().st_mtime_ns == stamp, "a shard already written is kept"
 
 
 def test_export_writes_onnx_card_and_golden_vectors(small_set, tmp_path, mrta_bin):

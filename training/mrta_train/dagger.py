@@ -1,0 +1,124 @@
+"""Search distillation by DAgger: the model learns to decide as the project's own search does.
+
+    mrta-dagger --config training/configs/cpu-scarce.json [--set key=value ...]
+
+Each round draws `dagger_instances` fresh instances (a table and a fleet size of the config
+each batch). The first round's states are the teacher's own episodes (behaviour cloning); from
+the second on, the model plays them greedily and `mrta label` asks the teacher (`teacher`, any
+policy of `mrta eval`, e.g. `plan:improve_ms=5`) what it would do in every state the model
+reached. Each round's labelled episodes are kept as a shard (OUT/shards/, the instances, the
+episodes and the labels, no features: the replay rebuilds them), and the model is trained with
+cross-entropy on every shard so far, `dagger_epochs` passes. A killed run resumes at its last
+round: a shard already written is not labelled again.
+
+Writes OUT/config.json, OUT/log.csv (a row per round), OUT/last.pt and OUT/best.pt, as
+`mrta-train` does, so `mrta-export` reads them alike.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import asdict, fields
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from .config import parse_args
+from .data import Batch
+from .env import Env, rollout
+from .rollout import policy_choice
+from .teacher import follow_labels, plans_of, teacher_plans, teacher_states
+from .train import Trainer
+
+
+class Dagger(Trainer):
+    """The trainer's model, tables, checkpoints and validation; rounds instead of epochs."""
+
+    def shard_files(self, round_: int) -> list[Path]:
+        chunks = math.ceil(self.cfg.dagger_instances / self.cfg.batch)
+        return [self.out / "shards" / f"round{round_:02d}-{c:02d}.pt" for c in range(chunks)]
+
+    @torch.no_grad()
+    def label(self, round_: int) -> None:
+        """This round's shards: episodes (the teacher's in round 0, else the model's) and labels."""
+        cfg = self.cfg
+        for path in tqdm(self.shard_files(round_), desc=f"round {round_} labels", leave=False):
+            if path.exists():
+                continue
+            batch, map_file = self.sample_on(cfg.batch)
+            if round_ == 0:
+                plans, labels = teacher_plans(batch, map_file, cfg.mrta, cfg.teacher), None
+            else:
+                self.model.eval()
+                env = rollout(Env(batch), policy_choice(self.model, greedy=True))
+                plans = plans_of(env)
+                labels = follow_labels(batch, plans, map_file, cfg.mrta, cfg.teacher)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            shard = {"batch": {f.name: getattr(batch, f.name).cpu() for f in fields(Batch)}}
+            shard.update(plans=plans, labels=labels)
+            torch.save(shard, path.with_suffix(".tmp"))
+            path.with_suffix(".tmp").replace(path)
+
+    def train_on_shards(self, rounds: int) -> tuple[float, int]:
+        """`dagger_epochs` passes over every shard of rounds 0..rounds-1: mean loss, states."""
+        files = [p for r in range(rounds) for p in self.shard_files(r)]
+        losses, states = [], 0
+        for epoch in range(self.cfg.dagger_epochs):
+            order = torch.randperm(len(files), generator=self.gen).tolist()
+            for i in tqdm(order, desc=f"round {rounds - 1} pass {epoch}", leave=False):
+                shard = torch.load(files[i], weights_only=False)
+                batch = Batch(**shard["batch"]).to(device=self.device)
+                feats, targets, _ = teacher_states(batch, shard["plans"], shard["labels"])
+                losses += self.imitate(feats, targets)
+                states += len(targets) if epoch == 0 else 0
+        return float(np.mean(losses)), states
+
+    def agreement(self, round_: int) -> float:
+        """The share of a round's labelled states where the model picks the label (before it
+        trains on them: how far its own states are from the teacher's choices)."""
+        hits = total = 0
+        self.model.eval()
+        with torch.no_grad():
+            for path in self.shard_files(round_):
+                shard = torch.load(path, weights_only=False)
+                batch = Batch(**shard["batch"]).to(device=self.device)
+                f, targets, _ = teacher_states(batch, shard["plans"], shard["labels"])
+                for i in range(0, len(targets), 4096):
+                    part = f.select(slice(i, i + 4096))
+                    logits = self.model(
+                        part.robot_x, part.task_x, part.edge_x, part.edge_mask, part.action_mask, part.robot
+                    )
+                    hits += int((logits.argmax(-1) == targets[i : i + 4096]).sum())
+                total += len(targets)
+        return hits / max(total, 1)
+
+    def fit(self) -> None:
+        cfg = self.cfg
+        self.phase = "dagger"
+        (self.out / "config.json").write_text(json.dumps(asdict(cfg), indent=2) + "\n")
+        while self.epoch < cfg.dagger_iterations:
+            if (time.time() - self.start) / 60 > cfg.budget_minutes:
+                print(f"time budget of {cfg.budget_minutes} minutes reached at round {self.epoch}")
+                break
+            t0 = time.time()
+            self.label(self.epoch)
+            labelled = time.time() - t0
+            agreement = self.agreement(self.epoch)
+            loss, states = self.train_on_shards(self.epoch + 1)
+            self.epoch += 1
+            row = {"epoch": self.epoch, "phase": "dagger", "loss": loss, "states": states}
+            row.update(agreement=round(agreement, 4), label_seconds=round(labelled, 1))
+            row.update(seconds=round(time.time() - t0, 1))
+            self.record(row)
+
+
+def main(argv=None) -> None:
+    Dagger(parse_args(argv, description=__doc__)).fit()
+
+
+if __name__ == "__main__":
+    main()
