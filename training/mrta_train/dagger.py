@@ -6,10 +6,10 @@ Each round draws `dagger_instances` fresh instances (a table and a fleet size of
 each batch). The first round's states are the teacher's own episodes (behaviour cloning); from
 the second on, the model plays them greedily and `mrta label` asks the teacher (`teacher`, any
 policy of `mrta eval`, e.g. `plan:improve_ms=5`) what it would do in every state the model
-reached. Each round's labelled episodes are kept as a shard (OUT/shards/, the instances, the
+reached. Each round's labelled episodes are kept as shards (OUT/shards/, the instances, the
 episodes and the labels, no features: the replay rebuilds them), and the model is trained with
-cross-entropy on every shard so far, `dagger_epochs` passes. A killed run resumes at its last
-round: a shard already written is not labelled again.
+cross-entropy on the round's shards and `dagger_replay` older ones, `dagger_epochs` passes. A
+killed run resumes at its last round: a shard already written is not labelled again.
 
 Writes OUT/config.json, OUT/log.csv (a row per round), OUT/last.pt and OUT/best.pt, as
 `mrta-train` does, so `mrta-export` reads them alike.
@@ -63,13 +63,17 @@ class Dagger(Trainer):
             torch.save(shard, path.with_suffix(".tmp"))
             path.with_suffix(".tmp").replace(path)
 
-    def train_on_shards(self, rounds: int) -> tuple[float, int]:
-        """`dagger_epochs` passes over every shard of rounds 0..rounds-1: mean loss, states."""
-        files = [p for r in range(rounds) for p in self.shard_files(r)]
+    def train_on_shards(self, round_: int) -> tuple[float, int]:
+        """`dagger_epochs` passes over the round's shards and `dagger_replay` older ones drawn at
+        random (training on every shard so far each round would grow without bound): the mean
+        loss and the states of one pass."""
+        older = [p for r in range(round_) for p in self.shard_files(r)]
+        picks = torch.randperm(len(older), generator=self.gen)[: self.cfg.dagger_replay].tolist()
+        files = self.shard_files(round_) + [older[i] for i in picks]
         losses, states = [], 0
         for epoch in range(self.cfg.dagger_epochs):
             order = torch.randperm(len(files), generator=self.gen).tolist()
-            for i in tqdm(order, desc=f"round {rounds - 1} pass {epoch}", leave=False):
+            for i in tqdm(order, desc=f"round {round_} pass {epoch}", leave=False):
                 shard = torch.load(files[i], weights_only=False)
                 batch = Batch(**shard["batch"]).to(device=self.device)
                 feats, targets, _ = teacher_states(batch, shard["plans"], shard["labels"])
@@ -108,7 +112,7 @@ class Dagger(Trainer):
             self.label(self.epoch)
             labelled = time.time() - t0
             agreement = self.agreement(self.epoch)
-            loss, states = self.train_on_shards(self.epoch + 1)
+            loss, states = self.train_on_shards(self.epoch)
             self.epoch += 1
             row = {"epoch": self.epoch, "phase": "dagger", "loss": loss, "states": states}
             row.update(agreement=round(agreement, 4), label_seconds=round(labelled, 1))

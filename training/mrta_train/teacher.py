@@ -18,6 +18,8 @@ from .data import Batch
 from .env import Env, edf_choice, rollout
 from .features import Features, build
 
+JOBS = 2  # teacher processes at once: the machine's cores
+
 
 def write_instances(batch: Batch, folder: Path, map_file: Path) -> list[Path]:
     """Batch -> instance JSON files the Rust CLI reads, with the batch's own distances: the
@@ -64,22 +66,43 @@ def _rows(m: torch.Tensor) -> list[list[float | None]]:
     return [[float(v) if math.isfinite(v) else None for v in row] for row in m.tolist()]
 
 
-def _run(cmd: list[str]) -> None:
-    res = subprocess.run(cmd, capture_output=True, text=True, check=False)
-    if res.returncode != 0:
-        raise RuntimeError(f"teacher failed: {' '.join(cmd)}\n{res.stderr}")
+def _teach(files: list[Path], command, jobs: int = JOBS) -> list[str]:
+    """`command(folder, out) -> argv` run at once on `jobs` parts of the instance files (a
+    teacher's search is one core's work), each part a folder of links to its files: the lines
+    the parts write to `out`, in file order."""
+    procs = []
+    for k in range(jobs):
+        part = files[len(files) * k // jobs : len(files) * (k + 1) // jobs]
+        if not part:
+            continue
+        folder = files[0].parent.parent / f"part{k}"
+        folder.mkdir()
+        (folder / "map.map").symlink_to(files[0].parent / "map.map")
+        for f in part:
+            (folder / f.name).symlink_to(f)
+        out = folder.with_suffix(".jsonl")
+        argv = command(folder, out)
+        procs.append((argv, out, subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)))
+    lines = []
+    for argv, out, proc in procs:
+        _, err = proc.communicate()
+        if proc.returncode != 0:
+            raise RuntimeError(f"teacher failed: {' '.join(map(str, argv))}\n{err}")
+        lines += out.read_text().splitlines()
+    return lines
 
 
 def teacher_plans(batch: Batch, map_file: Path, mrta: str, policy: str) -> torch.Tensor:
     """[B, R, T] task lists per robot from `mrta eval --policy POLICY` (-1 padded)."""
     B, R, T = batch.shape
     with tempfile.TemporaryDirectory() as tmp:
-        write_instances(batch, Path(tmp) / "set", map_file)
-        out = Path(tmp) / "schedules.jsonl"
-        cmd = [mrta, "eval", "--policy", policy, str(Path(tmp) / "set"), "--schedules", str(out), "--cache-mb", "2048"]
-        _run(cmd)
+        files = write_instances(batch, Path(tmp) / "set", map_file)
+
+        def command(folder: Path, out: Path) -> list[str]:
+            return [mrta, "eval", "--policy", policy, str(folder), "--schedules", str(out), "--cache-mb", "2048"]
+
         plans = torch.full((B, R, T), -1, dtype=torch.long)
-        for b, line in enumerate(out.read_text().splitlines()):
+        for b, line in enumerate(_teach(files, command)):
             for r, plan in enumerate(json.loads(line)["robots"]):
                 tasks = [int(v["task"][1:]) for v in plan["visits"]]
                 plans[b, r, : len(tasks)] = torch.tensor(tasks, dtype=torch.long)
@@ -105,14 +128,17 @@ def follow_labels(batch: Batch, plans: torch.Tensor, map_file: Path, mrta: str, 
     B, R, T = batch.shape
     with tempfile.TemporaryDirectory() as tmp:
         files = write_instances(batch, Path(tmp) / "set", map_file)
-        follow, out = Path(tmp) / "follow.jsonl", Path(tmp) / "labels.jsonl"
+        follow = Path(tmp) / "follow.jsonl"
         with follow.open("w") as fh:
             for b, f in enumerate(files):
                 seqs = {f"r{r}": [f"t{t}" for t in plans[b, r].tolist() if t >= 0] for r in range(R)}
                 fh.write(json.dumps({"instance": f.name, "plans": seqs}) + "\n")
-        _run([mrta, "label", str(Path(tmp) / "set"), "--follow", str(follow), "--teacher", teacher, "--out", str(out)])
+
+        def command(folder: Path, out: Path) -> list[str]:
+            return [mrta, "label", str(folder), "--follow", str(follow), "--teacher", teacher, "--out", str(out)]
+
         labels = torch.full((B, R, T), -1, dtype=torch.long)
-        for b, line in enumerate(out.read_text().splitlines()):
+        for b, line in enumerate(_teach(files, command)):
             for r in range(R):
                 chosen = [-1 if t is None else int(t[1:]) for t in json.loads(line)["labels"][f"r{r}"]]
                 labels[b, r, : len(chosen)] = torch.tensor(chosen, dtype=torch.long)

@@ -94,7 +94,7 @@ def test_dagger_rounds_write_shards_and_a_log_and_resume_without_labelling_again
     first = run_dir / "shards" / "round00-00.pt"
     assert first.exists() and (run_dir / "shards" / "round01-00.pt").exists()
     states = [int(r.split(",")[3]) for r in rows[1:]]
-    assert states[1] > states[0], "round 2 trains on both rounds' states"
+    assert states[1] > states[0], "round 2 trains on its states and round 1's (dagger_replay)"
     stamp = first.stat().st_mtime_ns
     Dagger(
         tiny(small_set, tmp_path, mrta_bin, dagger_iterations=3, dagger_instances=4, dagger_epochs=1, teacher="bigmrta")
