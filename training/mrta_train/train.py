@@ -115,10 +115,12 @@ class Trainer:
         print(f"resumed from {path}: epoch {self.epoch}, phase {self.phase}, best {self.best:.4f}")
 
     def save(self, val_success: float) -> None:
+        # the best so far goes into last.pt too, so a resumed run compares against it
+        better = val_success > self.best
+        self.best = max(self.best, val_success)
         torch.save(self.state(), self.out / "last.pt.tmp")
         (self.out / "last.pt.tmp").replace(self.out / "last.pt")
-        if val_success > self.best:
-            self.best = val_success
+        if better:
             ck = self.state()
             ck["card"] = self.card(val_success)
             torch.save(ck, self.out / "best.pt")

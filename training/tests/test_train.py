@@ -76,6 +76,8 @@ def test_tiny_training_logs_checkpoints_and_resumes(small_set, tmp_path, mrta_bi
     assert rows[0].startswith("epoch,phase,loss,seconds,val_full_median")
     assert [r.split(",")[1] for r in rows[1:]] == ["imitation", "reinforce"]
     assert (run_dir / "best.pt").exists() and (run_dir / "last.pt").exists()
+    best = torch.load(run_dir / "best.pt", weights_only=False)["card"]["validation_success_rate"]
+    assert torch.load(run_dir / "last.pt", weights_only=False)["best"] == best, "a resumed run knows the best so far"
     # resuming continues from the last epoch instead of starting over
     Trainer(tiny(small_set, tmp_path, mrta_bin, reinforce_epochs=2)).fit()
     rows = (run_dir / "log.csv").read_text().splitlines()
