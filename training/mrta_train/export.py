@@ -15,6 +15,7 @@ architecture only, for the Python-side evaluation and benchmark).
 from __future__ import annotations
 
 import argparse
+import csv
 import json
 import subprocess
 from pathlib import Path
@@ -330,6 +331,20 @@ def write_golden(model: E2AN, instance_files: list[Path], out_dir: Path, steps=(
     return golden
 
 
+def curve(log: Path) -> dict:
+    """The training run's learning curve for the card, from its log.csv when it has one: per
+    epoch (a DAgger round), the phase, the loss, the agreement with the teacher and each
+    validation set's mean success."""
+    if not log.exists():
+        return {}
+    keep = ("epoch", "phase", "loss", "agreement", "states")
+    rows = []
+    for row in csv.DictReader(log.open()):
+        picked = {k: v for k, v in row.items() if k in keep or k.endswith("_mean")}
+        rows.append({k: v if k == "phase" else round(float(v), 4) for k, v in picked.items() if v != ""})
+    return {"curve": rows}
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description="Export a trained checkpoint to ONNX with its model card.")
     ap.add_argument("checkpoint", help="a checkpoint written by mrta-train (best.pt)")
@@ -342,6 +357,7 @@ def main(argv=None) -> None:
     model = load_weights(args.checkpoint)
     files = export_onnx(model, args.out)
     facts = dict(ck.get("card", {}))
+    facts.update(curve(Path(args.checkpoint).parent / "log.csv"))
     if args.trained_from:
         facts.setdefault("trained_from_commit", args.trained_from)
     files += [write_card(args.out, model, **facts), save_weights(model, args.out)]

@@ -117,6 +117,8 @@ def test_export_writes_onnx_card_and_golden_vectors(small_set, tmp_path, mrta_bi
     assert card["edge_graph"] == "e2an-test.edges.onnx" and len(card["edge_terms"]) == 8
     assert export.load_weights(onnx_path.with_suffix(".pt")).config == card["architecture"]
     assert 0.0 <= card["validation_success_rate"] <= 1.0
+    assert [row["phase"] for row in card["curve"]] == ["imitation"], "the run's learning curve"
+    assert all(0.0 <= row["val_full_mean"] <= 1.0 for row in card["curve"])
     golden = json.loads((tmp_path / "e2an-test-golden" / "golden.json").read_text())
     assert {c["instance"] for c in golden["cases"]} == {f"full-{f.name}" for f in files}
     assert len(golden["cases"]) == 6
