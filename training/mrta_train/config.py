@@ -35,6 +35,7 @@ class Config:
     init: str = ""  # a checkpoint (.pt) whose weights the model starts from
     dagger_iterations: int = 0  # DAgger (mrta-dagger): rounds of labelled student episodes
     dagger_instances: int = 256  # new instances per round
+    dagger_student_from: int = 1  # the first round whose episodes are the model's (before it: the teacher's)
     dagger_epochs: int = 1  # passes after each round over its states and `dagger_replay` older shards
     dagger_replay: int = 2  # older shards (of 128-instance batches) drawn at random into each round's passes
     reinforce_epochs: int = 0

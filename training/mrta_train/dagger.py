@@ -3,13 +3,14 @@
     mrta-dagger --config training/configs/cpu-scarce.json [--set key=value ...]
 
 Each round draws `dagger_instances` fresh instances (a table and a fleet size of the config
-each batch). The first round's states are the teacher's own episodes (behaviour cloning); from
-the second on, the model plays them greedily and `mrta label` asks the teacher (`teacher`, any
-policy of `mrta eval`, e.g. `plan:improve_ms=5`) what it would do in every state the model
-reached. Each round's labelled episodes are kept as shards (OUT/shards/, the instances, the
-episodes and the labels, no features: the replay rebuilds them), and the model is trained with
-cross-entropy on the round's shards and `dagger_replay` older ones, `dagger_epochs` passes. A
-killed run resumes at its last round: a shard already written is not labelled again.
+each batch). The first rounds' states are the teacher's own episodes (behaviour cloning). From
+round `dagger_student_from` on, the model plays them greedily and `mrta label` asks the teacher
+(`teacher`, any policy of `mrta eval`, e.g. `plan:improve_ms=5`) what it would do in every
+state the model reached. Each round's labelled episodes are kept as shards (OUT/shards/: the
+instances, the episodes and the labels; no features, the replay rebuilds them), and the model
+is trained with cross-entropy on the round's shards and `dagger_replay` older ones,
+`dagger_epochs` passes. A killed run resumes at its last round: a shard already written is not
+labelled again.
 
 Writes OUT/config.json, OUT/log.csv (a row per round), OUT/last.pt and OUT/best.pt, as
 `mrta-train` does, so `mrta-export` reads them alike.
@@ -44,13 +45,14 @@ class Dagger(Trainer):
 
     @torch.no_grad()
     def label(self, round_: int) -> None:
-        """This round's shards: episodes (the teacher's in round 0, else the model's) and labels."""
+        """This round's shards: episodes (the teacher's before round `dagger_student_from`, else
+        the model's) and labels."""
         cfg = self.cfg
         for path in tqdm(self.shard_files(round_), desc=f"round {round_} labels", leave=False):
             if path.exists():
                 continue
             batch, map_file = self.sample_on(cfg.batch)
-            if round_ == 0:
+            if round_ < cfg.dagger_student_from:
                 plans, labels = teacher_plans(batch, map_file, cfg.mrta, cfg.teacher), None
             else:
                 self.model.eval()
