@@ -37,6 +37,9 @@ class Config:
     dagger_instances: int = 256  # new instances per round
     dagger_student_from: int = 1  # the first round whose episodes are the model's (before it: the teacher's)
     dagger_epochs: int = 1  # passes after each round over its states and `dagger_replay` older shards
+    # a checkpoint (.pt) whose decisions mrta-dagger's model learns instead of the shards' labels:
+    # its soft choices in the same states (distillation into a smaller student)
+    distill: str = ""
     dagger_replay: int = 2  # older shards (of 128-instance batches) drawn at random into each round's passes
     reinforce_epochs: int = 0
     reinforce_instances: int = 1024  # per epoch

@@ -9,8 +9,9 @@ round `dagger_student_from` on, the model plays them greedily and `mrta label` a
 state the model reached. Each round's labelled episodes are kept as shards (OUT/shards/: the
 instances, the episodes and the labels; no features, the replay rebuilds them), and the model
 is trained with cross-entropy on the round's shards and `dagger_replay` older ones,
-`dagger_epochs` passes. A killed run resumes at its last round: a shard already written is not
-labelled again.
+`dagger_epochs` passes. With `distill` (a trained model's checkpoint), the model learns that
+model's soft choices in the same states instead: a smaller, faster student of it. A killed run
+resumes at its last round: a shard already written is not labelled again.
 
 Writes OUT/config.json, OUT/log.csv (a row per round), OUT/last.pt and OUT/best.pt, as
 `mrta-train` does, so `mrta-export` reads them alike.
@@ -31,6 +32,8 @@ from tqdm import tqdm
 from .config import parse_args
 from .data import Batch
 from .env import Env, rollout
+from .export import load_weights
+from .paths import repo_path
 from .rollout import policy_choice
 from .teacher import follow_labels, plans_of, teacher_plans, teacher_states
 from .train import Trainer
@@ -38,6 +41,22 @@ from .train import Trainer
 
 class Dagger(Trainer):
     """The trainer's model, tables, checkpoints and validation; rounds instead of epochs."""
+
+    def __init__(self, cfg):
+        super().__init__(cfg)
+        self.distiller = load_weights(repo_path(cfg.distill)).to(self.device) if cfg.distill else None
+
+    @torch.no_grad()
+    def soft_targets(self, f) -> torch.Tensor:
+        """[N, T] the distilled model's choice probabilities in the states `f`."""
+        out = []
+        for i in range(0, len(f.robot), 4096):
+            part = f.select(slice(i, i + 4096))
+            logits = self.distiller(
+                part.robot_x, part.task_x, part.edge_x, part.edge_mask, part.action_mask, part.robot
+            )
+            out.append(torch.softmax(logits, -1))
+        return torch.cat(out)
 
     def shard_files(self, round_: int) -> list[Path]:
         chunks = math.ceil(self.cfg.dagger_instances / self.cfg.batch)
@@ -79,6 +98,8 @@ class Dagger(Trainer):
                 shard = torch.load(files[i], weights_only=False)
                 batch = Batch(**shard["batch"]).to(device=self.device)
                 feats, targets, _ = teacher_states(batch, shard["plans"], shard["labels"])
+                if self.distiller is not None:
+                    targets = self.soft_targets(feats)
                 losses += self.imitate(feats, targets)
                 states += len(targets) if epoch == 0 else 0
         return float(np.mean(losses)), states

@@ -167,7 +167,8 @@ class Trainer:
         return float(np.mean(losses))
 
     def imitate(self, feats, actions: torch.Tensor) -> list[float]:
-        """One pass of cross-entropy steps over the states, in random minibatches: the losses."""
+        """One pass of cross-entropy steps over the states, in random minibatches: the losses.
+        `actions` are task indices, or [N, T] probabilities (a teacher model's soft choices)."""
         cfg, model, losses = self.cfg, self.model, []
         model.train()
         order = torch.randperm(len(actions), generator=self.gen)
@@ -175,7 +176,12 @@ class Trainer:
             idx = order[i : i + cfg.minibatch].to(self.device)
             f = feats.select(idx)
             logits = model(f.robot_x, f.task_x, f.edge_x, f.edge_mask, f.action_mask, f.robot)
-            loss = torch.nn.functional.cross_entropy(logits, actions[idx])
+            if actions.is_floating_point():
+                # masked tasks have logit -inf and probability 0: their terms are left out
+                logp = torch.log_softmax(logits, -1).masked_fill(~f.action_mask, 0.0)
+                loss = -(actions[idx] * logp).sum(-1).mean()
+            else:
+                loss = torch.nn.functional.cross_entropy(logits, actions[idx])
             self.opt.zero_grad()
             loss.backward()
             torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)

@@ -104,6 +104,12 @@ def test_dagger_rounds_write_shards_and_a_log_and_resume_without_labelling_again
     rows = (run_dir / "log.csv").read_text().splitlines()
     assert [r.split(",")[0] for r in rows[1:]] == ["1", "2", "3"]
     assert first.stat().st_mtime_ns == stamp, "a shard already written is kept"
+    # a smaller student of the trained model learns its soft choices in the same states
+    student = tiny(small_set, tmp_path, mrta_bin, dagger_iterations=1, dagger_instances=4, teacher="bigmrta")
+    student.out, student.distill, student.hidden = str(tmp_path / "student"), str(run_dir / "best.pt"), 8
+    Dagger(student).fit()
+    loss = float((tmp_path / "student" / "log.csv").read_text().splitlines()[1].split(",")[2])
+    assert 0.0 < loss < 10.0, f"soft targets give a finite cross-entropy, not {loss}"
 
 
 def test_export_writes_onnx_card_and_golden_vectors(small_set, tmp_path, mrta_bin):
