@@ -10,7 +10,7 @@ VENV_STAMP := training/.venv/.installed
 # for the integration tests (`cargo test --no-run`): `cargo build` would compile the workspace
 # and a third of its dependencies again, with the features the dev-dependencies leave out.
 
-.PHONY: run demo loadtest test test-rust test-python test-contract test-deploy bench maps eval eval-quick data train-cpu train-payload train-ablations train-baselines train-pure export check-toolchain
+.PHONY: run demo loadtest test test-rust test-python test-contract test-deploy bench maps eval eval-quick data train-cpu train-payload train-ablations train-baselines train-pure train-scarce train-scarce-fast export check-toolchain
 
 # ONNX Runtime for the e2an policy when the sidecar's environment is absent: just the
 # onnxruntime wheel from PyPI, for its shared library (ort loads it at run time).
@@ -119,6 +119,9 @@ data: check-toolchain
 	./target/release/mrta maps distances $(MRTA_BENCH_MAPS)/den520d.map --fit 100x100 --out data/den520d@100
 	./target/release/mrta scenario gen --preset payload --map data/den520d@100/map.map --robots 15 --tasks 100 --count 128 --seed 7003 --out data/val/payload15-den520d --with-distances
 	./target/release/mrta scenario gen --preset payload --map data/den520d@100/map.map --robots 8 --tasks 100 --count 128 --seed 7004 --out data/val/payload8-den520d --with-distances
+	for m in maze-32-32-4 room-64-64-16 random-64-64-20; do ./target/release/mrta maps distances $(MRTA_BENCH_MAPS)/$$m.map --fit 100x100 --out data/$$m@100; done
+	./target/release/mrta scenario gen --preset basic --map data/room-64-64-16@100/map.map --robots 3 --tasks 100 --count 128 --seed 7011 --out data/val/hard3-room16 --with-distances
+	./target/release/mrta scenario gen --preset basic --map data/maze-128-128-10@100/map.map --robots 4 --tasks 100 --count 128 --seed 7012 --out data/val/hard4-maze10 --with-distances
 
 ## train-cpu: the CPU recipe (at most 58 minutes on 2 cores; resumes from training/runs/cpu-basic/last.pt)
 train-cpu: $(VENV_STAMP)
@@ -150,6 +153,19 @@ train-pure: $(VENV_STAMP)
 	@test -f data/maze-128-128-10@100/distances.npy || $(MAKE) data
 	$(PY) -m mrta_train.train --config training/configs/cpu-basic-pure.json
 
+## train-scarce: E2AN taught by the plan policy's schedules on scarce fleets and four maps (mrta-dagger;
+## about 40 minutes on 2 cores; resumes from training/runs/cpu-scarce, its labelled shards kept there)
+train-scarce: $(VENV_STAMP)
+	@test -f data/room-64-64-16@100/distances.npy || $(MAKE) data
+	$(PY) -m mrta_train.dagger --config training/configs/cpu-scarce.json
+
+## train-scarce-fast: a smaller, faster student of e2an-scarce, taught its choices in the same states
+train-scarce-fast: $(VENV_STAMP)
+	@test -f training/runs/cpu-scarce/best.pt || $(MAKE) train-scarce
+	mkdir -p training/runs/cpu-scarce-fast/shards
+	cp -n training/runs/cpu-scarce/shards/*.pt training/runs/cpu-scarce-fast/shards/
+	$(PY) -m mrta_train.dagger --config training/configs/cpu-scarce-fast.json
+
 ## export: trained checkpoints to models/ with cards and weights; golden vectors for e2an-basic
 ## (golden instances live on the project's own maps: third-party maps are never committed)
 export: $(VENV_STAMP)
@@ -158,7 +174,7 @@ export: $(VENV_STAMP)
 	./target/release/mrta scenario gen --preset basic --map maps/rooms-100-r8.map --robots 5 --count 1 --seed 12 --out data/golden/hard5-rooms --with-distances
 	$(PY) -m mrta_train.export training/runs/cpu-basic/best.pt --out models/e2an-basic.onnx \
 		--golden data/golden/basic7-maze/instance-0000.json data/golden/hard5-rooms/instance-0000.json
-	@for pair in cpu-basic-ffe:ffe-basic cpu-basic-ffd:ffd-basic cpu-basic-pure:e2an-basic-pure cpu-payload:e2an-payload cpu-payload-ffe:ffe-payload cpu-payload-ffd:ffd-payload cpu-basic-capam:capam-basic cpu-basic-cam:cam-basic; do \
+	@for pair in cpu-basic-ffe:ffe-basic cpu-basic-ffd:ffd-basic cpu-basic-pure:e2an-basic-pure cpu-payload:e2an-payload cpu-payload-ffe:ffe-payload cpu-payload-ffd:ffd-payload cpu-basic-capam:capam-basic cpu-basic-cam:cam-basic cpu-scarce:e2an-scarce cpu-scarce-fast:e2an-scarce-fast; do \
 		run=$${pair%%:*}; name=$${pair##*:}; \
 		if [ -f training/runs/$$run/best.pt ]; then $(PY) -m mrta_train.export training/runs/$$run/best.pt --out models/$$name.onnx; fi; \
 	done

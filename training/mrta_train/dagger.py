@@ -67,10 +67,11 @@ class Dagger(Trainer):
         """This round's shards: episodes (the teacher's before round `dagger_student_from`, else
         the model's) and labels."""
         cfg = self.cfg
-        for path in tqdm(self.shard_files(round_), desc=f"round {round_} labels", leave=False):
+        for c, path in enumerate(tqdm(self.shard_files(round_), desc=f"round {round_} labels", leave=False)):
             if path.exists():
                 continue
-            batch, map_file = self.sample_on(cfg.batch)
+            # each shard's instances from a seed of its own: a resumed run draws what it would have
+            batch, map_file = self.sample_on(cfg.batch, np.random.default_rng([cfg.seed, round_, c]))
             if round_ < cfg.dagger_student_from:
                 plans, labels = teacher_plans(batch, map_file, cfg.mrta, cfg.teacher), None
             else:
