@@ -40,6 +40,8 @@ class Config:
     # a checkpoint (.pt) whose decisions mrta-dagger's model learns instead of the shards' labels:
     # its soft choices in the same states (distillation into a smaller student)
     distill: str = ""
+    # leave out states where the teacher's task will be late while another could be on time
+    skip_late: bool = False
     dagger_replay: int = 2  # older shards (of 128-instance batches) drawn at random into each round's passes
     reinforce_epochs: int = 0
     reinforce_instances: int = 1024  # per epoch

@@ -87,23 +87,22 @@ class Dagger(Trainer):
 
     def train_on_shards(self, round_: int) -> tuple[float, int]:
         """`dagger_epochs` passes over the round's shards and `dagger_replay` older ones drawn at
-        random (training on every shard so far each round would grow without bound): the mean
-        loss and the states of one pass."""
+        random, their minibatches interleaved (`Trainer.imitate`): the mean loss and the states
+        of a pass."""
         older = [p for r in range(round_) for p in self.shard_files(r)]
         picks = torch.randperm(len(older), generator=self.gen)[: self.cfg.dagger_replay].tolist()
-        files = self.shard_files(round_) + [older[i] for i in picks]
-        losses, states = [], 0
-        for epoch in range(self.cfg.dagger_epochs):
-            order = torch.randperm(len(files), generator=self.gen).tolist()
-            for i in tqdm(order, desc=f"round {round_} pass {epoch}", leave=False):
-                shard = torch.load(files[i], weights_only=False)
-                batch = Batch(**shard["batch"]).to(device=self.device)
-                feats, targets, _ = teacher_states(batch, shard["plans"], shard["labels"])
-                if self.distiller is not None:
-                    targets = self.soft_targets(feats)
-                losses += self.imitate(feats, targets)
-                states += len(targets) if epoch == 0 else 0
-        return float(np.mean(losses)), states
+        parts = []
+        for path in tqdm(
+            self.shard_files(round_) + [older[i] for i in picks], desc=f"round {round_} states", leave=False
+        ):
+            shard = torch.load(path, weights_only=False)
+            batch = Batch(**shard["batch"]).to(device=self.device)
+            feats, targets, _ = teacher_states(batch, shard["plans"], shard["labels"], skip_late=self.cfg.skip_late)
+            parts.append((feats, self.soft_targets(feats) if self.distiller is not None else targets))
+        losses = []
+        for _ in range(self.cfg.dagger_epochs):
+            losses += self.imitate(parts)
+        return float(np.mean(losses)), sum(len(t) for _, t in parts)
 
     def agreement(self, round_: int) -> float:
         """The share of a round's labelled states where the model picks the label (before it

@@ -102,14 +102,18 @@ class Env:
         return torch.where(ok.all(-1), bonus, penalty)
 
 
+def finish_times(env: Env, robot: torch.Tensor) -> torch.Tensor:
+    """[B, T]: when the decision robot would finish each task if it went there next."""
+    ar = torch.arange(len(robot), device=robot.device)
+    return env.time[ar, robot][:, None] + env.dist_from_loc()[ar, robot] / env.b.speed[:, None] + env.service[ar, robot]
+
+
 def edf_choice(env: Env, robot: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     """EDF as in crates/mrta-core/src/policy: earliest deadline among the valid tasks the robot can still finish
     on time, else the earliest deadline among the valid ones; equal deadlines to the higher
     priority, then to the lowest index."""
     b = env.b
-    ar = torch.arange(len(robot), device=robot.device)
-    finish = env.time[ar, robot][:, None] + env.dist_from_loc()[ar, robot] / b.speed[:, None] + env.service[ar, robot]
-    on_time = mask & (finish <= b.deadline)
+    on_time = mask & (finish_times(env, robot) <= b.deadline)
     pool = torch.where(on_time.any(-1, keepdim=True), on_time, mask)
     deadline = torch.where(pool, b.deadline, torch.inf)
     earliest = pool & (deadline == deadline.min(-1, keepdim=True).values)

@@ -15,7 +15,7 @@ from pathlib import Path
 import torch
 
 from .data import Batch
-from .env import Env, edf_choice, rollout
+from .env import Env, edf_choice, finish_times, rollout
 from .features import Features, build
 
 JOBS = 2  # teacher processes at once: the machine's cores
@@ -146,11 +146,14 @@ def follow_labels(batch: Batch, plans: torch.Tensor, map_file: Path, mrta: str, 
 
 
 def teacher_states(
-    batch: Batch, plans: torch.Tensor, labels: torch.Tensor | None = None
+    batch: Batch, plans: torch.Tensor, labels: torch.Tensor | None = None, skip_late: bool = False
 ) -> tuple[Features, torch.Tensor, Env]:
     """Replays `plans` through the env: every decision state with its target, the plan's
     action (the plans are the teacher's) or, given `labels` (`follow_labels` along these
-    plans), the teacher's choice there; states whose label is not a valid task are left out."""
+    plans), the teacher's choice there; states whose label is not a valid task are left out.
+    With `skip_late`, so are states where the target will be late while the robot could finish
+    another task on time: a whole-fleet plan's way of giving a task up, which a policy that
+    decides one robot at a time cannot copy."""
     B, R, T = batch.shape
     dev = batch.workload.device
     plans = plans.to(dev)
@@ -171,6 +174,10 @@ def teacher_states(
         if labels is not None:
             target = labels.to(dev)[ar, robot, seen[ar, robot].clamp(max=T - 1)]
             live = live & (target >= 0) & mask.gather(1, target.clamp(min=0)[:, None]).squeeze(1)
+        if skip_late:
+            on_time = mask & (finish_times(env, robot) <= env.b.deadline)
+            late = ~on_time.gather(1, target.clamp(min=0)[:, None]).squeeze(1)
+            live = live & ~(late & on_time.any(-1))
         seen[ar, robot] += mask.any(-1).long()
         f = build(env, robot, mask)
         states.append((f.select(live), target[live]))

@@ -163,17 +163,23 @@ class Trainer:
         for _ in tqdm(range(chunks), desc=f"epoch {self.epoch} imitation", leave=False):
             batch, map_file = self.sample_on(cfg.batch)
             feats, actions, _ = teacher_states(batch, teacher_plans(batch, map_file, cfg.mrta, cfg.teacher))
-            losses += self.imitate(feats, actions)
+            losses += self.imitate([(feats, actions)])
         return float(np.mean(losses))
 
-    def imitate(self, feats, actions: torch.Tensor) -> list[float]:
+    def imitate(self, parts: list[tuple]) -> list[float]:
         """One pass of cross-entropy steps over the states, in random minibatches: the losses.
-        `actions` are task indices, or [N, T] probabilities (a teacher model's soft choices)."""
+        `parts` are (features, targets) of states of one fleet size each; their minibatches
+        alternate, so that no stretch of steps sees one size only (a model trained on one size
+        last decides worse on the others). Targets are task indices, or [N, T] probabilities (a
+        teacher model's soft choices)."""
         cfg, model, losses = self.cfg, self.model, []
         model.train()
-        order = torch.randperm(len(actions), generator=self.gen)
-        for i in range(0, len(order), cfg.minibatch):
-            idx = order[i : i + cfg.minibatch].to(self.device)
+        orders = [torch.randperm(len(targets), generator=self.gen) for _, targets in parts]
+        # each part's minibatches spread evenly over the pass, the parts interleaved
+        steps = [(i / len(o), p, i) for p, o in enumerate(orders) for i in range(0, len(o), cfg.minibatch)]
+        for _, p, i in sorted(steps):
+            feats, actions = parts[p]
+            idx = orders[p][i : i + cfg.minibatch].to(self.device)
             f = feats.select(idx)
             logits = model(f.robot_x, f.task_x, f.edge_x, f.edge_mask, f.action_mask, f.robot)
             if actions.is_floating_point():

@@ -192,6 +192,26 @@ def test_the_targets_are_judged_from_the_numbers():
     assert at_least(cell, "success_rate", "bigmrta", "rollout") == "**not met**: -2.00"
 
 
+def test_the_learned_model_s_targets_ask_a_significant_margin_on_the_scarcest_cells():
+    from mrta_train.suite.catalogue import Cell, Experiment
+    from mrta_train.suite.targets import learned_targets, margin
+
+    low = {"success_rate": [0.70, 0.72, 0.71, 0.73, 0.70, 0.74]}
+    plus4 = {"success_rate": [v + 0.04 for v in low["success_rate"]]}
+    plus1 = {"success_rate": [v + 0.01 for v in low["success_rate"]]}
+    assert margin({"bigmrta": low, "m": plus4}, "success_rate", "m", "bigmrta", 3.0).startswith("met: +4.00, p")
+    assert margin({"bigmrta": low, "m": plus1}, "success_rate", "m", "bigmrta", 3.0).startswith("**not met**: +1.00")
+    exp = Experiment("6", "hard", "", [Cell("hard3-complex", "basic", "m", 3), Cell("hard5-maze", "basic", "m", 5)])
+    data = {
+        "hard3-complex": {"bigmrta": low, "e2an-scarce": plus1, "rollout-nearest": low, "rollout-scarce": plus1},
+        "hard5-maze": {"bigmrta": low, "e2an-scarce": plus1},
+    }
+    rows = learned_targets([exp], data)[2:]
+    assert rows[0].startswith("| hard3-complex | **not met**: +1.00"), "three points above BiG-MRTA there"
+    assert rows[0].endswith("| (not a basic cell) | met: +1.00 |")
+    assert rows[1] == "| hard5-maze | met: +1.00 | (not a basic cell) | (no rollout-nearest on this cell) |"
+
+
 def test_each_result_records_its_commit_and_the_report_names_them_and_the_machine(settings, monkeypatch, tmp_path):
     s, _ = settings
     exp = Experiment("9", "tiny", "A tiny cell.", [CELL], ["routing"])

@@ -170,7 +170,20 @@ ROLLOUT = "rollout"  # the rollout policy with its defaults
 # the rollout policy with 6 candidates ranked by travel (`nearest`) rather than by the model:
 # ahead of the defaults on every hard cell, and its p99 at 7/100 under 25 ms (docs/BENCHMARKS.md)
 ROLLOUT_NEAREST = "rollout-nearest"
-ROLLOUTS = {ROLLOUT: "rollout", ROLLOUT_NEAREST: "rollout:guide=nearest,k=6"}  # label: `--policy`
+# the rollout guided by the search-distilled model (issue 40), with as many candidates
+ROLLOUT_SCARCE = "rollout-scarce"
+ROLLOUTS = {  # label: `--policy`
+    ROLLOUT: "rollout",
+    ROLLOUT_NEAREST: "rollout:guide=nearest,k=6",
+    ROLLOUT_SCARCE: "rollout:guide=e2an-scarce,k=6",
+}
+
+
+def rollouts_for(preset_name: str) -> list[str]:
+    """The rollouts a cell of the preset runs: the one guided by a basic model on basic cells only."""
+    return [m for m in ROLLOUTS if preset_name == "basic" or m != ROLLOUT_SCARCE]
+
+
 # the plan policy (issue 39): a schedule searched at the first decision (200 ms) and followed,
 # with 10 ms (100 ms) more search before each later decision for plan-10 (plan-100): what a live
 # session gets between events, as `mrta eval` reproduces it; plan-1s-10 with a first search of 1 s

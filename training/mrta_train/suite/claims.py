@@ -54,6 +54,10 @@ def paper_claims(data: dict[str, dict[str, dict]]) -> list[str]:
         ("capam-basic", "bigmrta", "CapAM above BiG-MRTA"),
         ("e2an-basic", "bigmrta", "E2AN above BiG-MRTA"),
         ("bigmrta", "random", "BiG-MRTA above random (RD)"),
+        # the same architecture and features trained to imitate the project's search (issue 40)
+        ("e2an-scarce", "bigmrta", "E2AN above BiG-MRTA, trained by imitating the search (e2an-scarce)"),
+        ("e2an-scarce", "cam-basic", "E2AN above CAM, trained by imitating the search (e2an-scarce)"),
+        ("e2an-scarce", "capam-basic", "E2AN above CapAM, trained by imitating the search (e2an-scarce)"),
     ]
     for a, b, claim in pairs:
         ahead, behind, n, detail = _ahead(data, a, b, BASIC)

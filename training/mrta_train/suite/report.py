@@ -16,7 +16,7 @@ from .computation import computation_table
 from .plots import box_plot
 from .runner import Settings, head_commit, load, machine, methods_for
 from .stats import paired_p
-from .targets import plan_targets, search_targets
+from .targets import learned_targets, plan_targets, search_targets
 
 
 def cell_table(cell: Cell, results: dict[str, dict], expected: list[str]) -> list[str]:
@@ -190,7 +190,9 @@ def report(exps: list[Experiment], s: Settings, md: Path, figures: Path) -> None
         (
             "`rollout` is the rollout policy with its defaults (the cell's E2AN model as the guide, 4 "
             "candidates per decision, each played out by BiG-MRTA); `rollout-nearest` is "
-            "`rollout:guide=nearest,k=6`, the nearest tasks as the candidates, 6 of them; `anytime-Ts` is "
+            "`rollout:guide=nearest,k=6`, the nearest tasks as the candidates, 6 of them; `rollout-scarce` is "
+            "`rollout:guide=e2an-scarce,k=6`, the 6 candidates the search-distilled model ranks first (basic "
+            "cells); `anytime-Ts` is "
             "`mrta eval --budget-ms` guided by the cell's E2AN model: its greedy schedule, BiG-MRTA's and EDF's "
             "episodes, rollouts with more candidates in the first half of the budget, then local search on the "
             "task sequences; `plan` is the plan policy (a schedule searched in 200 ms at the first decision, "
@@ -222,6 +224,15 @@ def report(exps: list[Experiment], s: Settings, md: Path, figures: Path) -> None
         "Issue 39's targets for the plan policy (gaps in points; pending: a row not run yet):",
         "",
         *plan_targets(exps, data),
+        "",
+        (
+            "Issue 40's targets for the search-distilled model `e2an-scarce` (E2AN trained to imitate the "
+            "plan policy's schedules, training/configs/cpu-scarce.json) and the rollout it guides "
+            "(`rollout-scarce`: `rollout:guide=e2an-scarce,k=6`); gaps in points, p of the paired t-test "
+            "where a margin is asked:"
+        ),
+        "",
+        *learned_targets(exps, data),
         "",
         "## The paper's claims, measured here",
         "",

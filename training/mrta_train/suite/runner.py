@@ -20,7 +20,6 @@ from ..presets import BASIC_TYPES, HEURISTICS
 from .catalogue import (
     LONG_ANYTIME,
     PLANS,
-    ROLLOUTS,
     SEED,
     SLOW_PLANS,
     STAND_INS,
@@ -34,6 +33,7 @@ from .catalogue import (
     method_seconds,
     models_for,
     policy_args,
+    rollouts_for,
 )
 
 
@@ -108,7 +108,7 @@ def methods_for(exp: Experiment, cell: Cell, s: Settings) -> list[str]:
     if exp.search:
         # on the cells with OR-Tools' long budgets, the anytime solve at 10 s too (VROOM's time)
         long = () if s.quick or not cell.long_budgets else (LONG_ANYTIME,)
-        out += [*ROLLOUTS, *(anytime_label(b) for b in (*s.anytime, *long))]
+        out += [*rollouts_for(cell.preset), *(anytime_label(b) for b in (*s.anytime, *long))]
     if exp.plans:
         out += [*PLANS]
     if "milp" in exp.solvers:

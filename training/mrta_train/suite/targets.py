@@ -92,3 +92,43 @@ def search_targets(exps: list[Experiment], data: dict[str, dict[str, dict]]) -> 
             fast = at_least(r, cell.metric, "anytime-0.1s", cell.reference)
             lines.append(f"| {cell.name} | {rollout} | {slow} | {fast} |")
     return lines
+
+
+LEARNED = "e2an-scarce"  # the search-distilled model (issue 40)
+LEARNED_ROLLOUT = "rollout-scarce"  # the rollout it guides
+SCARCEST = ("hard3-complex", "hard3-room", "hard4-150")  # where it must be 3 points above BiG-MRTA
+LEARNED_MARGIN = 3.0
+
+
+def margin(results: dict, metric: str, method: str, rival: str, points: float) -> str:
+    """Whether `method` is `points` above `rival` on one cell with a paired t-test p < 0.05."""
+    if rival not in results:
+        return f"(no {rival} on this cell)"
+    if method not in results:
+        return "pending"
+    x, y = results[method][metric], results[rival][metric]
+    gap, p = 100 * (np.mean(x) - np.mean(y)), paired_p(x, y)
+    met = gap >= points and p is not None and p < 0.05
+    return f"{'met' if met else '**not met**'}: {gap:+.2f}{'' if p is None else f', p {p:.2g}'}"
+
+
+def learned_targets(exps: list[Experiment], data: dict[str, dict[str, dict]]) -> list[str]:
+    """Issue 40's targets, a row per basic-preset cell: the learned greedy policy at least
+    BiG-MRTA (3 points above it with p < 0.05 on the scarcest cells) and at least e2an-basic on
+    the basic cells; the rollout it guides at least rollout-nearest on the hard cells."""
+    head = f"| cell | {LEARNED} vs BiG-MRTA | {LEARNED} vs e2an-basic (basic cells) "
+    lines = [head + f"| {LEARNED_ROLLOUT} vs rollout-nearest (hard cells) |", "| --- | --- | --- | --- |"]
+    for exp in exps:
+        for cell in (c for c in exp.cells if c.preset == "basic"):
+            r = data.get(cell.name, {})
+            if not r:
+                continue
+            m = cell.metric
+            if cell.name in SCARCEST:
+                big = margin(r, m, LEARNED, "bigmrta", LEARNED_MARGIN)
+            else:
+                big = at_least(r, m, LEARNED, "bigmrta")
+            basic = at_least(r, m, LEARNED, "e2an-basic") if cell.name.startswith("basic-") else "(not a basic cell)"
+            hard = at_least(r, m, LEARNED_ROLLOUT, "rollout-nearest") if exp.key == HARD else "(not a hard cell)"
+            lines.append(f"| {cell.name} | {big} | {basic} | {hard} |")
+    return lines
