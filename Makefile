@@ -154,7 +154,7 @@ train-pure: $(VENV_STAMP)
 	$(PY) -m mrta_train.train --config training/configs/cpu-basic-pure.json
 
 ## train-scarce: E2AN taught by the plan policy's schedules on scarce fleets and four maps (mrta-dagger;
-## about 40 minutes on 2 cores; resumes from training/runs/cpu-scarce, its labelled shards kept there)
+## about 25 minutes on 2 cores; resumes from training/runs/cpu-scarce, its labelled shards kept there)
 train-scarce: $(VENV_STAMP)
 	@test -f data/room-64-64-16@100/distances.npy || $(MAKE) data
 	$(PY) -m mrta_train.dagger --config training/configs/cpu-scarce.json
