@@ -47,16 +47,11 @@ class Dagger(Trainer):
         self.distiller = load_weights(repo_path(cfg.distill)).to(self.device) if cfg.distill else None
 
     @torch.no_grad()
-    def soft_targets(self, f) -> torch.Tensor:
-        """[N, T] the distilled model's choice probabilities in the states `f`."""
-        out = []
-        for i in range(0, len(f.robot), 4096):
-            part = f.select(slice(i, i + 4096))
-            logits = self.distiller(
-                part.robot_x, part.task_x, part.edge_x, part.edge_mask, part.action_mask, part.robot
-            )
-            out.append(torch.softmax(logits, -1))
-        return torch.cat(out)
+    def logits(self, model, f) -> torch.Tensor:
+        """`model`'s logits in the states `f`, in chunks of 4,096 states."""
+        model.eval()
+        parts = [f.select(slice(i, i + 4096)) for i in range(0, len(f.robot), 4096)]
+        return torch.cat([model(p.robot_x, p.task_x, p.edge_x, p.edge_mask, p.action_mask, p.robot) for p in parts])
 
     def shard_files(self, round_: int) -> list[Path]:
         chunks = math.ceil(self.cfg.dagger_instances / self.cfg.batch)
@@ -85,43 +80,28 @@ class Dagger(Trainer):
             torch.save(shard, path.with_suffix(".tmp"))
             path.with_suffix(".tmp").replace(path)
 
-    def train_on_shards(self, round_: int) -> tuple[float, int]:
+    def train_on_shards(self, round_: int) -> tuple[float, int, float]:
         """`dagger_epochs` passes over the round's shards and `dagger_replay` older ones drawn at
-        random, their minibatches interleaved (`Trainer.imitate`): the mean loss and the states
-        of a pass."""
+        random, their minibatches interleaved (`Trainer.imitate`): the mean loss, the states of
+        a pass, and the share of the round's own states where the model picked the label before
+        it trained on them (how far its choices are from the teacher's)."""
+        new = self.shard_files(round_)
         older = [p for r in range(round_) for p in self.shard_files(r)]
         picks = torch.randperm(len(older), generator=self.gen)[: self.cfg.dagger_replay].tolist()
-        parts = []
-        for path in tqdm(
-            self.shard_files(round_) + [older[i] for i in picks], desc=f"round {round_} states", leave=False
-        ):
+        parts, hits, total = [], 0, 0
+        for path in tqdm(new + [older[i] for i in picks], desc=f"round {round_} states", leave=False):
             shard = torch.load(path, weights_only=False)
             batch = Batch(**shard["batch"]).to(device=self.device)
             feats, targets, _ = teacher_states(batch, shard["plans"], shard["labels"], skip_late=self.cfg.skip_late)
-            parts.append((feats, self.soft_targets(feats) if self.distiller is not None else targets))
+            if path in new:
+                hits += int((self.logits(self.model, feats).argmax(-1) == targets).sum())
+                total += len(targets)
+            soft = self.distiller is not None
+            parts.append((feats, torch.softmax(self.logits(self.distiller, feats), -1) if soft else targets))
         losses = []
         for _ in range(self.cfg.dagger_epochs):
             losses += self.imitate(parts)
-        return float(np.mean(losses)), sum(len(t) for _, t in parts)
-
-    def agreement(self, round_: int) -> float:
-        """The share of a round's labelled states where the model picks the label (before it
-        trains on them: how far its own states are from the teacher's choices)."""
-        hits = total = 0
-        self.model.eval()
-        with torch.no_grad():
-            for path in self.shard_files(round_):
-                shard = torch.load(path, weights_only=False)
-                batch = Batch(**shard["batch"]).to(device=self.device)
-                f, targets, _ = teacher_states(batch, shard["plans"], shard["labels"])
-                for i in range(0, len(targets), 4096):
-                    part = f.select(slice(i, i + 4096))
-                    logits = self.model(
-                        part.robot_x, part.task_x, part.edge_x, part.edge_mask, part.action_mask, part.robot
-                    )
-                    hits += int((logits.argmax(-1) == targets[i : i + 4096]).sum())
-                total += len(targets)
-        return hits / max(total, 1)
+        return float(np.mean(losses)), sum(len(t) for _, t in parts), hits / max(total, 1)
 
     def fit(self) -> None:
         cfg = self.cfg
@@ -134,8 +114,7 @@ class Dagger(Trainer):
             t0 = time.time()
             self.label(self.epoch)
             labelled = time.time() - t0
-            agreement = self.agreement(self.epoch)
-            loss, states = self.train_on_shards(self.epoch)
+            loss, states, agreement = self.train_on_shards(self.epoch)
             self.epoch += 1
             row = {"epoch": self.epoch, "phase": "dagger", "loss": loss, "states": states}
             row.update(agreement=round(agreement, 4), label_seconds=round(labelled, 1))
