@@ -28,6 +28,9 @@ class Config:
     encoder: str = "e2hgat"
     decoder: str = "attention"
     teacher: str = "bigmrta"  # imitation teacher: a policy of `mrta eval`, or "none"
+    # a second teacher whose episode replaces `teacher`'s where it finishes as many tasks
+    # (e.g. bigmrta beside a search: the search's labels only where the search gains)
+    tie_teacher: str = ""
     imitation_epochs: int = 0
     imitation_instances: int = 1024  # per epoch
     imitation_lr: float = 1e-3

@@ -68,7 +68,7 @@ class Dagger(Trainer):
             # each shard's instances from a seed of its own: a resumed run draws what it would have
             batch, map_file = self.sample_on(cfg.batch, np.random.default_rng([cfg.seed, round_, c]))
             if round_ < cfg.dagger_student_from:
-                plans, labels = teacher_plans(batch, map_file, cfg.mrta, cfg.teacher), None
+                plans, labels = teacher_plans(batch, map_file, cfg.mrta, cfg.teacher, cfg.tie_teacher), None
             else:
                 self.model.eval()
                 env = rollout(Env(batch), policy_choice(self.model, greedy=True))

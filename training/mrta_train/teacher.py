@@ -92,8 +92,9 @@ def _teach(files: list[Path], command, jobs: int = JOBS) -> list[str]:
     return lines
 
 
-def teacher_plans(batch: Batch, map_file: Path, mrta: str, policy: str) -> torch.Tensor:
-    """[B, R, T] task lists per robot from `mrta eval --policy POLICY` (-1 padded)."""
+def teacher_schedules(batch: Batch, map_file: Path, mrta: str, policy: str) -> tuple[torch.Tensor, torch.Tensor]:
+    """[B, R, T] task lists per robot from `mrta eval --policy POLICY` (-1 padded), and [B] the
+    tasks each instance's schedule finishes on time."""
     B, R, T = batch.shape
     with tempfile.TemporaryDirectory() as tmp:
         files = write_instances(batch, Path(tmp) / "set", map_file)
@@ -102,10 +103,25 @@ def teacher_plans(batch: Batch, map_file: Path, mrta: str, policy: str) -> torch
             return [mrta, "eval", "--policy", policy, str(folder), "--schedules", str(out), "--cache-mb", "2048"]
 
         plans = torch.full((B, R, T), -1, dtype=torch.long)
+        success = torch.zeros(B, dtype=torch.long)
         for b, line in enumerate(_teach(files, command)):
-            for r, plan in enumerate(json.loads(line)["robots"]):
+            schedule = json.loads(line)
+            success[b] = int(schedule["success"])
+            for r, plan in enumerate(schedule["robots"]):
                 tasks = [int(v["task"][1:]) for v in plan["visits"]]
                 plans[b, r, : len(tasks)] = torch.tensor(tasks, dtype=torch.long)
+    return plans, success
+
+
+def teacher_plans(batch: Batch, map_file: Path, mrta: str, policy: str, tie: str = "") -> torch.Tensor:
+    """`teacher_schedules`' plans. With a `tie` teacher, each instance's plan is the tie
+    teacher's wherever it finishes as many tasks on time as `policy`'s: where the search
+    gains nothing over a policy that decides one robot at a time, the student copies that one,
+    whose choices it can reproduce, rather than a whole-fleet plan's arbitrary ones."""
+    plans, success = teacher_schedules(batch, map_file, mrta, policy)
+    if tie:
+        tied, tied_success = teacher_schedules(batch, map_file, mrta, tie)
+        plans = torch.where((tied_success >= success)[:, None, None], tied, plans)
     return plans
 
 

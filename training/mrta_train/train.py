@@ -162,7 +162,9 @@ class Trainer:
         chunks = math.ceil(cfg.imitation_instances / cfg.batch)
         for _ in tqdm(range(chunks), desc=f"epoch {self.epoch} imitation", leave=False):
             batch, map_file = self.sample_on(cfg.batch)
-            feats, actions, _ = teacher_states(batch, teacher_plans(batch, map_file, cfg.mrta, cfg.teacher))
+            feats, actions, _ = teacher_states(
+                batch, teacher_plans(batch, map_file, cfg.mrta, cfg.teacher, cfg.tie_teacher)
+            )
             losses += self.imitate([(feats, actions)])
         return float(np.mean(losses))
 

@@ -11,7 +11,7 @@ from mrta_train.config import Config, parse_args
 from mrta_train.dagger import Dagger
 from mrta_train.data import load_instances
 from mrta_train.instances import instance_files
-from mrta_train.teacher import follow_labels, plans_of, teacher_plans, teacher_states
+from mrta_train.teacher import follow_labels, plans_of, teacher_plans, teacher_schedules, teacher_states
 from mrta_train.train import Trainer
 
 
@@ -44,6 +44,18 @@ def test_labels_along_a_student_s_plans_pair_its_states_with_the_teacher_s_choic
     assert feats.action_mask[torch.arange(len(targets)), targets].all(), "labels are valid tasks there"
     assert len(targets) == int((student >= 0).sum()), "a label for every decision"
     assert len(targets) == len(played) and (targets != played).any(), "the targets are the labels, not the plays"
+
+
+def test_a_tie_teacher_s_plan_is_kept_where_it_finishes_as_many_tasks(small_set, mrta_bin):
+    batch = load_instances(instance_files(small_set / "full"))
+    map_file, mrta = small_set / "table" / "map.map", str(mrta_bin)
+    random_plans, random_success = teacher_schedules(batch, map_file, mrta, "random")
+    edf_plans, edf_success = teacher_schedules(batch, map_file, mrta, "edf")
+    mixed = teacher_plans(batch, map_file, mrta, "random", tie="edf")
+    for b in range(batch.shape[0]):
+        want = edf_plans[b] if edf_success[b] >= random_success[b] else random_plans[b]
+        assert torch.equal(mixed[b], want), b
+    assert (edf_success > random_success).any(), "the small set separates the two teachers"
 
 
 def tiny(small_set, tmp_path, mrta_bin, **over) -> Config:
