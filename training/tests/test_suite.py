@@ -158,6 +158,24 @@ def test_searches_run_where_asked_and_list_last_and_long_budgets_only_where_a_ce
     assert catalogue.policy_args("rollout") == ["--policy", "rollout"]
 
 
+def test_the_anytime_solve_guided_by_the_search_distilled_model_runs_on_the_hard_basic_cells_only(settings):
+    s, _ = settings
+    hard = Experiment(catalogue.HARD, "t", "t", [CELL], ["routing"], True)
+    other = Experiment("2", "t", "t", [CELL], ["routing"], True)
+    payload = Cell("tiny-payload", "payload", "den520d", 4, 6)
+    assert "anytime-1s-scarce" in runner.methods_for(hard, CELL, s)
+    assert "anytime-1s-scarce" not in runner.methods_for(other, CELL, s)
+    assert "anytime-1s-scarce" not in runner.methods_for(hard, payload, s)
+    want = ["--policy", "e2an-scarce", "--budget-ms", "1000"]
+    assert catalogue.policy_args("anytime-1s-scarce", "e2an-basic") == want
+    assert catalogue.order(["anytime-1s-scarce", "anytime-10s", "anytime-1s"]) == [
+        "anytime-1s",
+        "anytime-1s-scarce",
+        "anytime-10s",
+    ]
+    assert catalogue.anytime_parts("anytime-1s-nosuch") is None
+
+
 def test_the_search_table_compares_each_search_with_its_rivals():
     ref = {"success_rate": [0.90, 0.92, 0.91, 0.93, 0.90, 0.94]}
     better = {"success_rate": [0.95, 0.97, 0.95, 0.99, 0.96, 0.98]}

@@ -210,14 +210,35 @@ def budget_label(s: float, solver: str = "ortools") -> str:
 LONG_ANYTIME = 10.0  # the anytime solve's budget on the cells with long budgets (seconds)
 
 
-def anytime_label(s: float) -> str:
-    """The anytime solve (`mrta eval --budget-ms`) guided by the cell's reference model."""
-    return f"anytime-{s:g}s"
+# the anytime solve guided and seeded by another model than the cell's reference: label suffix
+# ("anytime-1s-scarce") -> model; run at 1 s on the hard cells of the basic preset
+ANYTIME_GUIDES = {"scarce": "e2an-scarce"}
+HARD = "6"  # the experiment of the hard regimes
+
+
+def anytime_label(s: float, guide: str = "") -> str:
+    """The anytime solve (`mrta eval --budget-ms`) guided by the cell's reference model, or by
+    the model of `ANYTIME_GUIDES[guide]`."""
+    return f"anytime-{s:g}s" + (f"-{guide}" if guide else "")
+
+
+def anytime_parts(method: str) -> tuple[float, str | None] | None:
+    """(seconds, guiding model or None for the cell's reference) of an anytime label."""
+    parts = method.split("-")
+    if len(parts) not in (2, 3) or parts[0] != "anytime" or not parts[1].endswith("s"):
+        return None
+    guide = parts[2] if len(parts) == 3 else ""
+    if guide and guide not in ANYTIME_GUIDES:
+        return None
+    try:
+        return float(parts[1][:-1]), ANYTIME_GUIDES.get(guide)
+    except ValueError:
+        return None
 
 
 def anytime_seconds(method: str) -> float | None:
-    name, _, budget = method.rpartition("-")
-    return float(budget[:-1]) if name == "anytime" and budget.endswith("s") else None
+    parts = anytime_parts(method)
+    return None if parts is None else parts[0]
 
 
 def method_seconds(method: str) -> float | None:
@@ -253,9 +274,10 @@ def policy_args(method: str, reference: str = "e2an-basic") -> list:
         return ["--policy", ROLLOUTS[method]]
     if method in PLANS:
         return ["--policy", PLANS[method]]
-    seconds = anytime_seconds(method)
-    if seconds is not None:
-        return ["--policy", reference, "--budget-ms", f"{seconds * 1e3:g}"]
+    anytime = anytime_parts(method)
+    if anytime is not None:
+        seconds, guide = anytime
+        return ["--policy", guide or reference, "--budget-ms", f"{seconds * 1e3:g}"]
     return ["--policy", "e2an", "--model", REPO / "models" / f"{method}.onnx"]
 
 
@@ -269,8 +291,8 @@ def order(methods: list[str]) -> list[str]:
             return (1, 0, 0.0)
         if m in PLANS:
             return (1, 1, float(list(PLANS).index(m)))
-        if anytime_seconds(m) is not None:
-            return (1, 2, anytime_seconds(m))
+        if anytime_parts(m) is not None:
+            return (1, 2, *anytime_parts(m)[:1], m)  # a budget's guided runs after its plain one
         seconds = method_seconds(m)
         return (0, m, 0.0) if seconds is None else (0, m.rpartition("-")[0], seconds)
 

@@ -18,6 +18,8 @@ from ..instances import PATTERN, instance_files, read
 from ..paths import REPO
 from ..presets import BASIC_TYPES, HEURISTICS
 from .catalogue import (
+    ANYTIME_GUIDES,
+    HARD,
     LONG_ANYTIME,
     PLANS,
     SEED,
@@ -109,6 +111,8 @@ def methods_for(exp: Experiment, cell: Cell, s: Settings) -> list[str]:
         # on the cells with OR-Tools' long budgets, the anytime solve at 10 s too (VROOM's time)
         long = () if s.quick or not cell.long_budgets else (LONG_ANYTIME,)
         out += [*rollouts_for(cell.preset), *(anytime_label(b) for b in (*s.anytime, *long))]
+        if exp.key == HARD and cell.preset == "basic" and 1.0 in s.anytime:
+            out += [anytime_label(1.0, g) for g, model in ANYTIME_GUIDES.items() if model in models_for("basic")]
     if exp.plans:
         out += [*PLANS]
     if "milp" in exp.solvers:

@@ -7,10 +7,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from .catalogue import ROLLOUTS, Experiment
+from .catalogue import HARD, ROLLOUTS, Experiment
 from .stats import paired_p
 
-HARD = "6"  # the experiment whose cells the rollout target covers
 CLOSE_TO_ALL = 0.97  # at or above this best, matching it is enough
 
 
