@@ -10,7 +10,9 @@ state the model reached. Each round's labelled episodes are kept as shards (OUT/
 instances, the episodes and the labels; no features, the replay rebuilds them), and the model
 is trained with cross-entropy on the round's shards and `dagger_replay` older ones,
 `dagger_epochs` passes. With `distill` (a trained model's checkpoint), the model learns that
-model's soft choices in the same states instead: a smaller, faster student of it. A killed run
+model's soft choices in the same states instead: a smaller, faster student of it, which from
+`dagger_student_from` on learns them in the states its own episodes reach (no `mrta label`:
+the teacher model answers in any state). A killed run
 resumes at its last round: a shard already written is not labelled again.
 
 Writes OUT/config.json, OUT/log.csv (a row per round), OUT/last.pt and OUT/best.pt, as
@@ -73,7 +75,8 @@ class Dagger(Trainer):
                 self.model.eval()
                 env = rollout(Env(batch), policy_choice(self.model, greedy=True))
                 plans = plans_of(env)
-                labels = follow_labels(batch, plans, map_file, cfg.mrta, cfg.teacher)
+                # a distilled student's targets come from its teacher model in any state: no labels
+                labels = None if self.distiller else follow_labels(batch, plans, map_file, cfg.mrta, cfg.teacher)
             path.parent.mkdir(parents=True, exist_ok=True)
             shard = {"batch": {f.name: getattr(batch, f.name).cpu() for f in fields(Batch)}}
             shard.update(plans=plans, labels=labels)
@@ -83,8 +86,9 @@ class Dagger(Trainer):
     def train_on_shards(self, round_: int) -> tuple[float, int, float]:
         """`dagger_epochs` passes over the round's shards and `dagger_replay` older ones drawn at
         random, their minibatches interleaved (`Trainer.imitate`): the mean loss, the states of
-        a pass, and the share of the round's own states where the model picked the label before
-        it trained on them (how far its choices are from the teacher's)."""
+        a pass, and the share of the round's own states where the model picked the label (with
+        `distill`, the teacher model's first choice) before it trained on them: how far its
+        choices are from the teacher's."""
         new = self.shard_files(round_)
         older = [p for r in range(round_) for p in self.shard_files(r)]
         picks = torch.randperm(len(older), generator=self.gen)[: self.cfg.dagger_replay].tolist()
@@ -93,11 +97,13 @@ class Dagger(Trainer):
             shard = torch.load(path, weights_only=False)
             batch = Batch(**shard["batch"]).to(device=self.device)
             feats, targets, _ = teacher_states(batch, shard["plans"], shard["labels"], skip_late=self.cfg.skip_late)
+            if self.distiller is not None:
+                targets = torch.softmax(self.logits(self.distiller, feats), -1)
             if path in new:
-                hits += int((self.logits(self.model, feats).argmax(-1) == targets).sum())
-                total += len(targets)
-            soft = self.distiller is not None
-            parts.append((feats, torch.softmax(self.logits(self.distiller, feats), -1) if soft else targets))
+                want = targets.argmax(-1) if targets.dim() > 1 else targets
+                hits += int((self.logits(self.model, feats).argmax(-1) == want).sum())
+                total += len(want)
+            parts.append((feats, targets))
         losses = []
         for _ in range(self.cfg.dagger_epochs):
             losses += self.imitate(parts)

@@ -117,11 +117,18 @@ def test_dagger_rounds_write_shards_and_a_log_and_resume_without_labelling_again
     assert [r.split(",")[0] for r in rows[1:]] == ["1", "2", "3"]
     assert first.stat().st_mtime_ns == stamp, "a shard already written is kept"
     # a smaller student of the trained model learns its soft choices in the same states
-    student = tiny(small_set, tmp_path, mrta_bin, dagger_iterations=1, dagger_instances=4, teacher="bigmrta")
+    # (its second round in its own episodes' states, the teacher model answering there)
+    student = tiny(small_set, tmp_path, mrta_bin, dagger_iterations=2, dagger_instances=4, teacher="bigmrta")
     student.out, student.distill, student.hidden = str(tmp_path / "student"), str(run_dir / "best.pt"), 8
+    student.dagger_student_from = 1
     Dagger(student).fit()
-    loss = float((tmp_path / "student" / "log.csv").read_text().splitlines()[1].split(",")[2])
-    assert 0.0 < loss < 10.0, f"soft targets give a finite cross-entropy, not {loss}"
+    rows = (tmp_path / "student" / "log.csv").read_text().splitlines()[1:]
+    for row in rows:
+        loss, agreement = float(row.split(",")[2]), float(row.split(",")[4])
+        assert 0.0 < loss < 10.0, f"soft targets give a finite cross-entropy, not {loss}"
+        assert 0.0 <= agreement <= 1.0
+    own = torch.load(tmp_path / "student" / "shards" / "round01-00.pt", weights_only=False)
+    assert own["labels"] is None, "the teacher model labels the student's states: no mrta label run"
 
 
 def test_export_writes_onnx_card_and_golden_vectors(small_set, tmp_path, mrta_bin):
