@@ -19,6 +19,11 @@ class Config:
     preset: str = "basic"  # the instance preset the trainer samples: basic or payload
     out: str = "training/runs/cpu-basic"
     robots: list[int] = field(default_factory=lambda: [7])  # a batch draws one of these counts
+    # the share of batches whose tasks get `robots` lists (each task with probability
+    # allowed_share, 1 to allowed_max robots), as `mrta scenario gen --allowed-share` draws them
+    constrained_batches: float = 0.0
+    allowed_share: float = 0.3
+    allowed_max: int = 3
     tasks: int = 100
     batch: int = 128
     hidden: int = 128

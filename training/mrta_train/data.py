@@ -8,7 +8,7 @@ preset's parameters and gather their distances from the table.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 from pathlib import Path
 
 import numpy as np
@@ -142,6 +142,21 @@ def sample_payload(table: DistanceTable, batch: int, robots: int, tasks: int, rn
     b.capacity = torch.from_numpy(cap)
     b.payload = torch.from_numpy(payload).long()
     return b
+
+
+def restrict(batch: Batch, share: float, most: int, rng: np.random.Generator) -> Batch:
+    """`batch` with `robots` lists, as `mrta scenario gen --allowed-share` draws them: each task,
+    with probability `share`, may be taken by 1 to `most` of the robots equipped for it only."""
+    B, R, T = batch.shape
+    allowed = batch.allowed.clone()
+    equipped = batch.capacity.gather(2, batch.payload[:, None, :].expand(B, R, T)) > 0
+    for b, t in zip(*np.nonzero(rng.random((B, T)) < share)):
+        able = equipped[b, :, t].nonzero().squeeze(-1).cpu().numpy()
+        k = min(int(rng.integers(1, max(most, 1) + 1)), len(able))
+        if k > 0:
+            allowed[b, :, t] = False
+            allowed[b, rng.choice(able, size=k, replace=False), t] = True
+    return replace(batch, allowed=allowed)
 
 
 def load_instances(paths, table: DistanceTable | None = None) -> Batch:

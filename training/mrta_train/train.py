@@ -27,7 +27,7 @@ from tqdm import tqdm
 
 from .baseline import RolloutBaseline
 from .config import Config, parse_args
-from .data import Batch, DistanceTable, load_instances, sample_basic, sample_payload
+from .data import Batch, DistanceTable, load_instances, restrict, sample_basic, sample_payload
 from .env import Env, rollout
 from .export import git_commit
 from .features import EDGE_FEATURES, SPEC_VERSION, robot_feature_count, task_feature_count
@@ -144,11 +144,14 @@ class Trainer:
         return self.sample_on(n, rng)[0]
 
     def sample_on(self, n: int, rng: np.random.Generator | None = None) -> tuple[Batch, Path]:
-        """`sample`, and the map file of the table the batch was drawn on."""
+        """`sample`, and the map file of the table the batch was drawn on; `constrained_batches`
+        of them with `robots` lists."""
         rng = self.rng if rng is None else rng
         robots = int(rng.choice(self.cfg.robots))
         k = int(rng.integers(len(self.tables))) if len(self.tables) > 1 else 0
         batch = SAMPLERS[self.cfg.preset](self.tables[k], n, robots, self.cfg.tasks, rng)
+        if self.cfg.constrained_batches and rng.random() < self.cfg.constrained_batches:
+            batch = restrict(batch, self.cfg.allowed_share, self.cfg.allowed_max, rng)
         return batch.to(device=self.device), self.maps[k]
 
     def start_reinforce(self) -> None:

@@ -9,7 +9,7 @@ import torch
 from mrta_train import export
 from mrta_train.config import Config, parse_args
 from mrta_train.dagger import Dagger
-from mrta_train.data import load_instances
+from mrta_train.data import load_instances, restrict
 from mrta_train.instances import instance_files
 from mrta_train.teacher import follow_labels, plans_of, teacher_plans, teacher_schedules, teacher_states
 from mrta_train.train import Trainer
@@ -56,6 +56,22 @@ def test_a_tie_teacher_s_plan_is_kept_where_it_finishes_as_many_tasks(small_set,
         want = edf_plans[b] if edf_success[b] >= random_success[b] else random_plans[b]
         assert torch.equal(mixed[b], want), b
     assert (edf_success > random_success).any(), "the small set separates the two teachers"
+
+
+def test_restricted_batches_have_robots_lists_that_the_teacher_keeps_to(small_set, mrta_bin):
+    batch = load_instances(instance_files(small_set / "full"))
+    restricted = restrict(batch, 0.5, 1, np.random.default_rng(1))
+    lists = (~restricted.allowed).any(1)  # [B, T] the tasks with a list
+    assert 0.2 < lists.float().mean() < 0.8, "about half the tasks"
+    assert (restricted.allowed.sum(1)[lists] == 1).all(), "lists of at most allowed_max robots"
+    assert torch.equal(restricted.allowed | lists[:, None, :], torch.ones_like(batch.allowed))
+    plans = teacher_plans(restricted, small_set / "table" / "map.map", str(mrta_bin), "bigmrta")
+    B, R, _ = plans.shape
+    for b in range(B):
+        for r in range(R):
+            done = plans[b, r][plans[b, r] >= 0]
+            assert restricted.allowed[b, r, done].all(), "the Rust teacher reads the lists"
+    assert (plans >= 0).any()
 
 
 def tiny(small_set, tmp_path, mrta_bin, **over) -> Config:
