@@ -159,11 +159,12 @@ train-scarce: $(VENV_STAMP)
 	@test -f data/room-64-64-16@100/distances.npy || $(MAKE) data
 	$(PY) -m mrta_train.dagger --config training/configs/cpu-scarce.json
 
-## train-scarce-fast: a smaller, faster student of e2an-scarce, taught its choices in the same states
+## train-scarce-fast: a smaller, faster student of e2an-scarce, taught its choices in the teacher
+## run's first two rounds of states (their shards reused), then in its own episodes' states
 train-scarce-fast: $(VENV_STAMP)
-	@test -f training/runs/cpu-scarce/best.pt || $(MAKE) train-scarce
+	@test -f training/runs/cpu-scarce/last.pt || $(MAKE) train-scarce
 	mkdir -p training/runs/cpu-scarce-fast/shards
-	cp -n training/runs/cpu-scarce/shards/*.pt training/runs/cpu-scarce-fast/shards/
+	cp -n training/runs/cpu-scarce/shards/round0[01]-*.pt training/runs/cpu-scarce-fast/shards/
 	$(PY) -m mrta_train.dagger --config training/configs/cpu-scarce-fast.json
 
 ## export: trained checkpoints to models/ with cards and weights; golden vectors for e2an-basic
@@ -174,9 +175,12 @@ export: $(VENV_STAMP)
 	./target/release/mrta scenario gen --preset basic --map maps/rooms-100-r8.map --robots 5 --count 1 --seed 12 --out data/golden/hard5-rooms --with-distances
 	$(PY) -m mrta_train.export training/runs/cpu-basic/best.pt --out models/e2an-basic.onnx \
 		--golden data/golden/basic7-maze/instance-0000.json data/golden/hard5-rooms/instance-0000.json
-	@for pair in cpu-basic-ffe:ffe-basic cpu-basic-ffd:ffd-basic cpu-basic-pure:e2an-basic-pure cpu-payload:e2an-payload cpu-payload-ffe:ffe-payload cpu-payload-ffd:ffd-payload cpu-basic-capam:capam-basic cpu-basic-cam:cam-basic cpu-scarce:e2an-scarce cpu-scarce-fast:e2an-scarce-fast; do \
-		run=$${pair%%:*}; name=$${pair##*:}; \
-		if [ -f training/runs/$$run/best.pt ]; then $(PY) -m mrta_train.export training/runs/$$run/best.pt --out models/$$name.onnx; fi; \
+# run:model[:checkpoint], best.pt unless named: e2an-scarce is its run's last round (its
+# rounds validate within 0.6 points of each other; the last has learned from every shard)
+	@for pair in cpu-basic-ffe:ffe-basic cpu-basic-ffd:ffd-basic cpu-basic-pure:e2an-basic-pure cpu-payload:e2an-payload cpu-payload-ffe:ffe-payload cpu-payload-ffd:ffd-payload cpu-basic-capam:capam-basic cpu-basic-cam:cam-basic cpu-scarce:e2an-scarce:last cpu-scarce-fast:e2an-scarce-fast; do \
+		run=$${pair%%:*}; rest=$${pair#*:}; name=$${rest%%:*}; ck=best; \
+		case $$rest in *:*) ck=$${rest#*:};; esac; ck=training/runs/$$run/$$ck.pt; \
+		if [ -f $$ck ]; then $(PY) -m mrta_train.export $$ck --out models/$$name.onnx; fi; \
 	done
 
 # rustfmt and clippy ship as rustup components; add them where a toolchain lacks them.

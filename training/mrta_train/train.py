@@ -118,11 +118,11 @@ class Trainer:
         # the best so far goes into last.pt too, so a resumed run compares against it
         better = val_success > self.best
         self.best = max(self.best, val_success)
-        torch.save(self.state(), self.out / "last.pt.tmp")
+        ck = self.state()
+        ck["card"] = self.card(val_success)  # either may be exported
+        torch.save(ck, self.out / "last.pt.tmp")
         (self.out / "last.pt.tmp").replace(self.out / "last.pt")
         if better:
-            ck = self.state()
-            ck["card"] = self.card(val_success)
             torch.save(ck, self.out / "best.pt")
 
     def card(self, val_success: float) -> dict:
