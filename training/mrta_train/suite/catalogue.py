@@ -131,8 +131,8 @@ EXPERIMENTS = [
         "Basic 7/100 on the benchmark maze with 30% of the tasks restricted to 1-3 of the robots (`robots` "
         "lists) and priorities 1, 2 or 5 drawn uniformly, ranked by the weighted success rate (the "
         "priorities done on time / all the priorities); OR-Tools' prize for a task is its priority. "
-        "The models were trained without either: the restrictions reach them through the mask and the "
-        "edge set, the priorities not at all.",
+        "The models were trained without either (e2an-scarce with the lists in a quarter of its batches): "
+        "the restrictions reach them through the mask and the edge set, the priorities not at all.",
         [
             Cell(
                 "constrained-maze",
