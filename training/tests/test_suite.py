@@ -207,7 +207,7 @@ def test_the_targets_are_judged_from_the_numbers():
     assert rollout_verdict({**cell, "rollout-nearest": ahead}, "success_rate", "e2an-basic", "rollout-x") == "pending"
     assert at_least(cell, "success_rate", "anytime-1s", "ortools-10s") == "pending"
     assert at_least(cell, "success_rate", "rollout", "bigmrta") == "met: +2.00"
-    assert at_least(cell, "success_rate", "bigmrta", "rollout") == "**not met**: -2.00"
+    assert at_least(cell, "success_rate", "bigmrta", "rollout").startswith("**not met**: -2.00")
 
 
 def test_the_learned_model_s_targets_ask_a_significant_margin_on_the_scarcest_cells():

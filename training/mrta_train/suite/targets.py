@@ -34,13 +34,17 @@ def rollout_verdict(results: dict, metric: str, reference: str, rollout: str = "
 
 
 def at_least(results: dict, metric: str, method: str, rival: str, slack: float = 0.0) -> str:
-    """Whether `method`'s mean is at least `rival`'s on one cell, or within `slack` points of it."""
+    """Whether `method`'s mean is at least `rival`'s on one cell, or within `slack` points of it;
+    where not, with the paired t-test's p, which says whether the shortfall is more than noise."""
     if rival not in results:
         return f"(no {rival} on this cell)"
     if method not in results:
         return "pending"
     gap = 100 * (_mean(results[method], metric) - _mean(results[rival], metric))
-    return f"{'met' if gap >= -slack - 1e-9 else '**not met**'}: {gap:+.2f}"
+    if gap >= -slack - 1e-9:
+        return f"met: {gap:+.2f}"
+    p = paired_p(results[method][metric], results[rival][metric])
+    return f"**not met**: {gap:+.2f}" + ("" if p is None else f", p {p:.2g}")
 
 
 PLAN = "plan-10"  # the plan policy as a live session runs it, with search between events
