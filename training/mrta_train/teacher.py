@@ -10,6 +10,7 @@ import json
 import math
 import subprocess
 import tempfile
+from functools import partial
 from pathlib import Path
 
 import torch
@@ -71,11 +72,13 @@ def _teach(files: list[Path], command, jobs: int = JOBS) -> list[str]:
     teacher's search is one core's work), each part a folder of links to its files: the lines
     the parts write to `out`, in file order."""
     procs = []
+    # the parts' folders in one of their own beside the files: several runs may share the files
+    work = Path(tempfile.mkdtemp(prefix="parts-", dir=files[0].parent.parent))
     for k in range(jobs):
         part = files[len(files) * k // jobs : len(files) * (k + 1) // jobs]
         if not part:
             continue
-        folder = files[0].parent.parent / f"part{k}"
+        folder = work / f"part{k}"
         folder.mkdir()
         (folder / "map.map").symlink_to(files[0].parent / "map.map")
         for f in part:
@@ -92,25 +95,30 @@ def _teach(files: list[Path], command, jobs: int = JOBS) -> list[str]:
     return lines
 
 
-def teacher_schedules(batch: Batch, map_file: Path, mrta: str, policy: str) -> tuple[torch.Tensor, torch.Tensor]:
-    """[B, R, T] task lists per robot from `mrta eval --policy POLICY` (-1 padded), and [B] the
-    tasks each instance's schedule finishes on time."""
+def teacher_schedules(
+    batch: Batch, map_file: Path, mrta: str, *policies: str
+) -> list[tuple[torch.Tensor, torch.Tensor]]:
+    """Per policy, [B, R, T] task lists per robot from `mrta eval --policy POLICY` (-1 padded)
+    and [B] the tasks each instance's schedule finishes on time; the instances written once."""
     B, R, T = batch.shape
+    runs = []
     with tempfile.TemporaryDirectory() as tmp:
         files = write_instances(batch, Path(tmp) / "set", map_file)
 
-        def command(folder: Path, out: Path) -> list[str]:
+        def command(policy: str, folder: Path, out: Path) -> list[str]:
             return [mrta, "eval", "--policy", policy, str(folder), "--schedules", str(out), "--cache-mb", "2048"]
 
-        plans = torch.full((B, R, T), -1, dtype=torch.long)
-        success = torch.zeros(B, dtype=torch.long)
-        for b, line in enumerate(_teach(files, command)):
-            schedule = json.loads(line)
-            success[b] = int(schedule["success"])
-            for r, plan in enumerate(schedule["robots"]):
-                tasks = [int(v["task"][1:]) for v in plan["visits"]]
-                plans[b, r, : len(tasks)] = torch.tensor(tasks, dtype=torch.long)
-    return plans, success
+        for policy in policies:
+            plans = torch.full((B, R, T), -1, dtype=torch.long)
+            success = torch.zeros(B, dtype=torch.long)
+            for b, line in enumerate(_teach(files, partial(command, policy))):
+                schedule = json.loads(line)
+                success[b] = int(schedule["success"])
+                for r, plan in enumerate(schedule["robots"]):
+                    tasks = [int(v["task"][1:]) for v in plan["visits"]]
+                    plans[b, r, : len(tasks)] = torch.tensor(tasks, dtype=torch.long)
+            runs.append((plans, success))
+    return runs
 
 
 def teacher_plans(batch: Batch, map_file: Path, mrta: str, policy: str, tie: str = "") -> torch.Tensor:
@@ -118,11 +126,10 @@ def teacher_plans(batch: Batch, map_file: Path, mrta: str, policy: str, tie: str
     teacher's wherever it finishes as many tasks on time as `policy`'s: where the search
     gains nothing over a policy that decides one robot at a time, the student copies that one,
     whose choices it can reproduce, rather than a whole-fleet plan's arbitrary ones."""
-    plans, success = teacher_schedules(batch, map_file, mrta, policy)
-    if tie:
-        tied, tied_success = teacher_schedules(batch, map_file, mrta, tie)
-        plans = torch.where((tied_success >= success)[:, None, None], tied, plans)
-    return plans
+    if not tie:
+        return teacher_schedules(batch, map_file, mrta, policy)[0][0]
+    (plans, success), (tied, tied_success) = teacher_schedules(batch, map_file, mrta, policy, tie)
+    return torch.where((tied_success >= success)[:, None, None], tied, plans)
 
 
 def plans_of(env: Env) -> torch.Tensor:

@@ -49,8 +49,7 @@ def test_labels_along_a_student_s_plans_pair_its_states_with_the_teacher_s_choic
 def test_a_tie_teacher_s_plan_is_kept_where_it_finishes_as_many_tasks(small_set, mrta_bin):
     batch = load_instances(instance_files(small_set / "full"))
     map_file, mrta = small_set / "table" / "map.map", str(mrta_bin)
-    random_plans, random_success = teacher_schedules(batch, map_file, mrta, "random")
-    edf_plans, edf_success = teacher_schedules(batch, map_file, mrta, "edf")
+    (random_plans, random_success), (edf_plans, edf_success) = teacher_schedules(batch, map_file, mrta, "random", "edf")
     mixed = teacher_plans(batch, map_file, mrta, "random", tie="edf")
     for b in range(batch.shape[0]):
         want = edf_plans[b] if edf_success[b] >= random_success[b] else random_plans[b]

@@ -291,8 +291,8 @@ def order(methods: list[str]) -> list[str]:
             return (1, 0, 0.0)
         if m in PLANS:
             return (1, 1, float(list(PLANS).index(m)))
-        if anytime_parts(m) is not None:
-            return (1, 2, *anytime_parts(m)[:1], m)  # a budget's guided runs after its plain one
+        if anytime_seconds(m) is not None:
+            return (1, 2, anytime_seconds(m), m)  # a budget's guided runs after its plain one
         seconds = method_seconds(m)
         return (0, m, 0.0) if seconds is None else (0, m.rpartition("-")[0], seconds)
 

@@ -112,7 +112,7 @@ def methods_for(exp: Experiment, cell: Cell, s: Settings) -> list[str]:
         long = () if s.quick or not cell.long_budgets else (LONG_ANYTIME,)
         out += [*rollouts_for(cell.preset), *(anytime_label(b) for b in (*s.anytime, *long))]
         if exp.key == HARD and cell.preset == "basic" and 1.0 in s.anytime:
-            out += [anytime_label(1.0, g) for g, model in ANYTIME_GUIDES.items() if model in models_for("basic")]
+            out += [anytime_label(1.0, g) for g, model in ANYTIME_GUIDES.items() if model in out]
     if exp.plans:
         out += [*PLANS]
     if "milp" in exp.solvers:
