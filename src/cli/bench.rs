@@ -40,6 +40,11 @@ pub enum BenchCommand {
         /// Episodes (instances of the same size, seeds 0, 1, ...).
         #[arg(long, default_value_t = 3)]
         episodes: usize,
+        /// A second policy (e.g. a model of --models-dir by name: e2an-basic) timed in the
+        /// same states, decision by decision, for a latency ratio that the machine's load
+        /// does not skew.
+        #[arg(long, value_name = "POLICY")]
+        against: Option<String>,
         /// Print one JSON object instead of text.
         #[arg(long)]
         json: bool,
@@ -137,9 +142,9 @@ pub struct DistancesArgs {
 }
 
 pub fn run(command: BenchCommand) -> Result {
-    let (preset, robots, tasks, map, policy, episodes, json, model) = match command {
-        BenchCommand::Decision { preset, robots, tasks, map, policy, episodes, json, model } => {
-            (Preset::from(preset), robots, tasks, map, policy, episodes, json, model)
+    let (preset, robots, tasks, map, policy, episodes, against, json, model) = match command {
+        BenchCommand::Decision { preset, robots, tasks, map, policy, episodes, against, json, model } => {
+            (Preset::from(preset), robots, tasks, map, policy, episodes, against, json, model)
         }
         BenchCommand::Recovery(a) => return recovery(a),
         BenchCommand::Distances(a) => return distances(a),
@@ -163,7 +168,8 @@ pub fn run(command: BenchCommand) -> Result {
         })
         .collect::<Result<Vec<_>>>()?;
     let mut p = model.build(&policy, 0, preset.payload_types())?;
-    let mut b = bench_decisions(p.as_mut(), &instances).map_err(internal)?;
+    let mut other = against.map(|a| model.build(&a, 0, preset.payload_types())).transpose()?;
+    let mut b = bench_decisions(p.as_mut(), other.as_deref_mut(), &instances).map_err(internal)?;
     if let Some(file) = model.model_file(&policy) {
         compare_with_torch(&mut b, &file, &instances, routing.grid());
     }
@@ -178,6 +184,12 @@ pub fn run(command: BenchCommand) -> Result {
         "  p50 {:.3} ms   p99 {:.3} ms   mean {:.3} ms   max {:.3} ms",
         b.p50_ms, b.p99_ms, b.mean_ms, b.max_ms
     );
+    if let Some(a) = &b.against {
+        println!(
+            "  {} in the same states: p50 {:.3} ms   p99 {:.3} ms   (p50 ratio {:.2})",
+            a.policy, a.p50_ms, a.p99_ms, a.p50_ratio
+        );
+    }
     if let Some(rss) = b.peak_rss_mb {
         println!("  peak resident memory of the process: {rss:.0} MB");
     }

@@ -299,6 +299,25 @@ fn bench_decision_reports_latency_percentiles_and_memory() {
     assert!(b["peak_rss_mb"].as_f64().unwrap() > 1.0);
     assert_bad_input(&mrta(&["bench", "decision", "--tasks", "0"]), "at least 1");
 
+    // a second policy timed in the same states: the episodes stay the first one's
+    let paired = |against: &str| {
+        let args = ["--policy", "edf", "--robots", "3", "--tasks", "15", "--episodes", "2", "--json"];
+        mrta(
+            &[&["bench", "decision", "--map", map.to_str().unwrap(), "--against", against][..], &args]
+                .concat(),
+        )
+    };
+    let o = paired("nearest");
+    assert!(o.status.success(), "{}", stderr(&o));
+    let b: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(b["decisions"], 30, "edf's episodes: {b}");
+    let a = &b["against"];
+    assert_eq!(a["policy"], "nearest", "{b}");
+    let ratio = b["p50_ms"].as_f64().unwrap() / a["p50_ms"].as_f64().unwrap();
+    assert!((a["p50_ratio"].as_f64().unwrap() - ratio).abs() < 1e-9, "{b}");
+    assert!(a["p50_ms"].as_f64().unwrap() <= a["p99_ms"].as_f64().unwrap(), "{b}");
+    assert_bad_input(&paired("no-such-policy"), "no-such-policy");
+
     // the payload preset, at its own default size
     let o =
         mrta(&["bench", "decision", "--preset", "payload", "--policy", "edf", "--episodes", "1", "--json"]);

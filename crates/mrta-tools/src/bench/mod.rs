@@ -46,26 +46,57 @@ pub struct DecisionBench {
     /// Why there is no PyTorch figure, when there is none.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub torch_skipped: Option<String>,
+    /// A second policy timed in the same states (`mrta bench decision --against`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub against: Option<AgainstBench>,
     /// Every episode's [robot, task] decisions, in order (for replaying the same states).
     #[serde(skip)]
     pub decision_log: Vec<Vec<[usize; 2]>>,
 }
 
+/// The second policy of a paired run: its latency in the states the first one reached.
+#[derive(Debug, Clone, Serialize)]
+pub struct AgainstBench {
+    pub policy: String,
+    pub p50_ms: f64,
+    pub p99_ms: f64,
+    /// The first policy's p50 over this one's: both measured decision by decision in one
+    /// run, so the machine's load shifts both alike.
+    pub p50_ratio: f64,
+}
+
 /// Times every decision (the policy's `choose`: features, model run, mask) of a full episode
-/// on each instance; the state update is not timed.
+/// on each instance; the state update is not timed. With `against`, that policy is timed in
+/// each same state too, the two runs in alternating order, and the episode follows `policy`.
 pub fn bench_decisions(
     policy: &mut dyn Policy,
+    mut against: Option<&mut (dyn Policy + 'static)>,
     instances: &[Instance],
 ) -> Result<DecisionBench, PolicyError> {
-    let mut times = Vec::new();
+    let (mut times, mut other_times) = (Vec::new(), Vec::new());
     let mut decision_log = Vec::new();
     for inst in instances {
         let mut state = SimState::new(inst);
         let mut log = Vec::new();
         while let Some(r) = state.decision_robot() {
+            let mut other = |state: &SimState| -> Result<(), PolicyError> {
+                if let Some(a) = against.as_deref_mut() {
+                    let start = Instant::now();
+                    a.choose(state, r)?;
+                    other_times.push(start.elapsed().as_secs_f64() * 1e3);
+                }
+                Ok(())
+            };
+            let second = times.len() % 2 == 1;
+            if !second {
+                other(&state)?;
+            }
             let start = Instant::now();
             let choice = policy.choose(&state, r)?;
             times.push(start.elapsed().as_secs_f64() * 1e3);
+            if second {
+                other(&state)?;
+            }
             let Some(t) = choice else { break };
             if state.assign(r, t).is_err() {
                 break;
@@ -74,9 +105,16 @@ pub fn bench_decisions(
         }
         decision_log.push(log);
     }
-    let mut sorted = times.clone();
-    sorted.sort_by(f64::total_cmp);
-    let pct = |p: f64| sorted.get(((sorted.len() as f64 - 1.0) * p).round() as usize).copied().unwrap_or(0.0);
+    let (p50_ms, p99_ms) = (percentile(&times, 0.5), percentile(&times, 0.99));
+    let against = against.map(|a| {
+        let p50 = percentile(&other_times, 0.5);
+        AgainstBench {
+            policy: a.name().to_string(),
+            p50_ms: p50,
+            p99_ms: percentile(&other_times, 0.99),
+            p50_ratio: p50_ms / p50,
+        }
+    });
     let (robots, tasks) = instances.first().map_or((0, 0), |i| (i.robots.len(), i.tasks.len()));
     Ok(DecisionBench {
         policy: policy.name().to_string(),
@@ -84,17 +122,25 @@ pub fn bench_decisions(
         tasks,
         episodes: instances.len(),
         decisions: times.len(),
-        p50_ms: pct(0.5),
-        p99_ms: pct(0.99),
+        p50_ms,
+        p99_ms,
         mean_ms: times.iter().sum::<f64>() / times.len().max(1) as f64,
-        max_ms: sorted.last().copied().unwrap_or(0.0),
+        max_ms: times.iter().copied().fold(0.0, f64::max),
         peak_rss_mb: peak_rss_mb(),
         torch_p50_ms: None,
         torch_p99_ms: None,
         torch_ratio: None,
         torch_skipped: None,
+        against,
         decision_log,
     })
+}
+
+/// The `p` quantile (0 to 1) of `times`, nearest rank; 0 for none.
+fn percentile(times: &[f64], p: f64) -> f64 {
+    let mut sorted = times.to_vec();
+    sorted.sort_by(f64::total_cmp);
+    sorted.get(((sorted.len() as f64 - 1.0) * p).round() as usize).copied().unwrap_or(0.0)
 }
 
 /// The sidecar's Python, if its environment is installed (`MRTA_PYTHON` overrides).
