@@ -122,6 +122,7 @@ data: check-toolchain
 	for m in maze-32-32-4 room-64-64-16 random-64-64-20; do ./target/release/mrta maps distances $(MRTA_BENCH_MAPS)/$$m.map --fit 100x100 --out data/$$m@100; done
 	./target/release/mrta scenario gen --preset basic --map data/room-64-64-16@100/map.map --robots 3 --tasks 100 --count 128 --seed 7011 --out data/val/hard3-room16 --with-distances
 	./target/release/mrta scenario gen --preset basic --map data/maze-128-128-10@100/map.map --robots 4 --tasks 100 --count 128 --seed 7012 --out data/val/hard4-maze10 --with-distances
+	./target/release/mrta scenario gen --preset basic --map data/maze-128-128-10@100/map.map --robots 4 --tasks 150 --count 128 --seed 7013 --out data/val/hard4-150-maze10 --with-distances
 
 ## train-cpu: the CPU recipe (at most 58 minutes on 2 cores; resumes from training/runs/cpu-basic/last.pt)
 train-cpu: $(VENV_STAMP)
@@ -156,7 +157,7 @@ train-pure: $(VENV_STAMP)
 ## train-scarce: E2AN taught by the plan policy's schedules on scarce fleets and four maps (mrta-dagger;
 ## about 25 minutes on 2 cores; resumes from training/runs/cpu-scarce, its labelled shards kept there)
 train-scarce: $(VENV_STAMP)
-	@test -f data/room-64-64-16@100/distances.npy || $(MAKE) data
+	@test -f data/val/hard4-150-maze10/instance-0000.json || $(MAKE) data
 	$(PY) -m mrta_train.dagger --config training/configs/cpu-scarce.json
 
 ## train-scarce-fast: a smaller, faster student of e2an-scarce, taught its choices in the teacher

@@ -24,7 +24,7 @@ class Config:
     constrained_batches: float = 0.0
     allowed_share: float = 0.3
     allowed_max: int = 3
-    tasks: int = 100
+    tasks: int | list[int] = 100  # with a list, a batch draws one of these counts (after its robots)
     batch: int = 128
     hidden: int = 128
     heads: int = 8

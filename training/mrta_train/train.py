@@ -144,12 +144,13 @@ class Trainer:
         return self.sample_on(n, rng)[0]
 
     def sample_on(self, n: int, rng: np.random.Generator | None = None) -> tuple[Batch, Path]:
-        """`sample`, and the map file of the table the batch was drawn on; `constrained_batches`
-        of them with `robots` lists."""
+        """`sample`, and the map file of the table the batch was drawn on; one robot count and one
+        task count for the batch; `constrained_batches` of them with `robots` lists."""
         rng = self.rng if rng is None else rng
         robots = int(rng.choice(self.cfg.robots))
         k = int(rng.integers(len(self.tables))) if len(self.tables) > 1 else 0
-        batch = SAMPLERS[self.cfg.preset](self.tables[k], n, robots, self.cfg.tasks, rng)
+        tasks = self.cfg.tasks if isinstance(self.cfg.tasks, int) else int(rng.choice(self.cfg.tasks))
+        batch = SAMPLERS[self.cfg.preset](self.tables[k], n, robots, tasks, rng)
         if self.cfg.constrained_batches and rng.random() < self.cfg.constrained_batches:
             batch = restrict(batch, self.cfg.allowed_share, self.cfg.allowed_max, rng)
         return batch.to(device=self.device), self.maps[k]

@@ -96,6 +96,12 @@ def tiny(small_set, tmp_path, mrta_bin, **over) -> Config:
     return Config(**(cfg | over))
 
 
+def test_a_list_of_task_counts_gives_batches_of_each(small_set, tmp_path, mrta_bin):
+    trainer = Trainer(tiny(small_set, tmp_path, mrta_bin, tasks=[6, 10]))
+    sizes = {trainer.sample(2).shape[2] for _ in range(12)}
+    assert sizes == {6, 10}, "one task count per batch, every count drawn"
+
+
 def test_tiny_training_logs_checkpoints_and_resumes(small_set, tmp_path, mrta_bin):
     Trainer(tiny(small_set, tmp_path, mrta_bin)).fit()
     run_dir = tmp_path / "run"
