@@ -222,12 +222,14 @@ def test_the_learned_model_s_targets_ask_a_significant_margin_on_the_scarcest_ce
     exp = Experiment("6", "hard", "", [Cell("hard3-complex", "basic", "m", 3), Cell("hard5-maze", "basic", "m", 5)])
     data = {
         "hard3-complex": {"bigmrta": low, "e2an-scarce": plus1, "rollout-nearest": low, "rollout-scarce": plus1},
-        "hard5-maze": {"bigmrta": low, "e2an-scarce": plus1},
+        "hard5-maze": {"bigmrta": low, "e2an-scarce": plus1, "e2an-scarce-fast": low},
     }
     rows = learned_targets([exp], data)[2:]
     assert rows[0].startswith("| hard3-complex | **not met**: +1.00"), "three points above BiG-MRTA there"
-    assert rows[0].endswith("| (not a basic cell) | met: +1.00 |")
-    assert rows[1] == "| hard5-maze | met: +1.00 | (not a basic cell) | (no rollout-nearest on this cell) |"
+    assert rows[0].endswith("| (not a basic cell) | met: +1.00 | pending |"), "no student row yet"
+    assert (
+        rows[1] == "| hard5-maze | met: +1.00 | (not a basic cell) | (no rollout-nearest on this cell) | met: -1.00 |"
+    )
 
 
 def test_each_result_records_its_commit_and_the_report_names_them_and_the_machine(settings, monkeypatch, tmp_path):

@@ -228,8 +228,9 @@ def report(exps: list[Experiment], s: Settings, md: Path, figures: Path) -> None
         (
             "Issue 40's targets for the search-distilled model `e2an-scarce` (E2AN trained to imitate the "
             "plan policy's schedules, training/configs/cpu-scarce.json) and the rollout it guides "
-            "(`rollout-scarce`: `rollout:guide=e2an-scarce,k=6`); gaps in points, p of the paired t-test "
-            "where a margin is asked:"
+            "(`rollout-scarce`: `rollout:guide=e2an-scarce,k=6`), and its fast student `e2an-scarce-fast` "
+            "(training/configs/cpu-scarce-fast.json, allowed a point under it); gaps in points, p of the "
+            "paired t-test where a margin is asked:"
         ),
         "",
         *learned_targets(exps, data),

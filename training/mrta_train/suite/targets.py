@@ -101,6 +101,8 @@ LEARNED = "e2an-scarce"  # the search-distilled model (issue 40)
 LEARNED_ROLLOUT = "rollout-scarce"  # the rollout it guides
 SCARCEST = ("hard3-complex", "hard3-room", "hard4-150")  # where it must be 3 points above BiG-MRTA
 LEARNED_MARGIN = 3.0
+STUDENT = "e2an-scarce-fast"  # its fast student: within STUDENT_SLACK points of it on the hard cells
+STUDENT_SLACK = 1.0
 
 
 def margin(results: dict, metric: str, method: str, rival: str, points: float) -> str:
@@ -118,9 +120,11 @@ def margin(results: dict, metric: str, method: str, rival: str, points: float) -
 def learned_targets(exps: list[Experiment], data: dict[str, dict[str, dict]]) -> list[str]:
     """Issue 40's targets, a row per basic-preset cell: the learned greedy policy at least
     BiG-MRTA (3 points above it with p < 0.05 on the scarcest cells) and at least e2an-basic on
-    the basic cells; the rollout it guides at least rollout-nearest on the hard cells."""
+    the basic cells; the rollout it guides at least rollout-nearest, and its student within a
+    point of it, on the hard cells."""
     head = f"| cell | {LEARNED} vs BiG-MRTA | {LEARNED} vs e2an-basic (basic cells) "
-    lines = [head + f"| {LEARNED_ROLLOUT} vs rollout-nearest (hard cells) |", "| --- | --- | --- | --- |"]
+    head += f"| {LEARNED_ROLLOUT} vs rollout-nearest (hard cells) | {STUDENT} vs {LEARNED} (hard cells) |"
+    lines = [head, "| --- | --- | --- | --- | --- |"]
     for exp in exps:
         for cell in (c for c in exp.cells if c.preset == "basic"):
             r = data.get(cell.name, {})
@@ -132,6 +136,9 @@ def learned_targets(exps: list[Experiment], data: dict[str, dict[str, dict]]) ->
             else:
                 big = at_least(r, m, LEARNED, "bigmrta")
             basic = at_least(r, m, LEARNED, "e2an-basic") if cell.name.startswith("basic-") else "(not a basic cell)"
-            hard = at_least(r, m, LEARNED_ROLLOUT, "rollout-nearest") if exp.key == HARD else "(not a hard cell)"
-            lines.append(f"| {cell.name} | {big} | {basic} | {hard} |")
+            hard = student = "(not a hard cell)"
+            if exp.key == HARD:
+                hard = at_least(r, m, LEARNED_ROLLOUT, "rollout-nearest")
+                student = at_least(r, m, STUDENT, LEARNED, STUDENT_SLACK)
+            lines.append(f"| {cell.name} | {big} | {basic} | {hard} | {student} |")
     return lines
