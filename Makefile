@@ -123,6 +123,7 @@ data: check-toolchain
 	./target/release/mrta scenario gen --preset basic --map data/room-64-64-16@100/map.map --robots 3 --tasks 100 --count 128 --seed 7011 --out data/val/hard3-room16 --with-distances
 	./target/release/mrta scenario gen --preset basic --map data/maze-128-128-10@100/map.map --robots 4 --tasks 100 --count 128 --seed 7012 --out data/val/hard4-maze10 --with-distances
 	./target/release/mrta scenario gen --preset basic --map data/maze-128-128-10@100/map.map --robots 4 --tasks 150 --count 128 --seed 7013 --out data/val/hard4-150-maze10 --with-distances
+	./target/release/mrta scenario gen --preset basic --map data/maze-128-128-10@100/map.map --robots 7 --tasks 100 --count 128 --seed 7014 --allowed-share 0.3 --allowed-max 3 --priorities 1,2,5 --out data/val/constrained7-maze10 --with-distances
 
 ## train-cpu: the CPU recipe (at most 58 minutes on 2 cores; resumes from training/runs/cpu-basic/last.pt)
 train-cpu: $(VENV_STAMP)
