@@ -103,8 +103,7 @@ async fn row(spec: &FloodSpec, port: &'static str, addr: SocketAddr, idle: Idle)
     drop(flood);
     // the server sees the flood go before the next row's
     tokio::time::sleep(Duration::from_millis(500)).await;
-    ms.sort_by(f64::total_cmp);
-    let at = |p: f64| if ms.is_empty() { f64::NAN } else { ms[((ms.len() - 1) as f64 * p).round() as usize] };
+    let at = |p: f64| super::percentile(&ms, p).unwrap_or(f64::NAN);
     Ok(FloodRow {
         port,
         flood: idle.name(),

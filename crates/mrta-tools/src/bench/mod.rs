@@ -105,13 +105,14 @@ pub fn bench_decisions(
         }
         decision_log.push(log);
     }
-    let (p50_ms, p99_ms) = (percentile(&times, 0.5), percentile(&times, 0.99));
+    let at = |times: &[f64], p: f64| percentile(times, p).unwrap_or(0.0);
+    let (p50_ms, p99_ms) = (at(&times, 0.5), at(&times, 0.99));
     let against = against.map(|a| {
-        let p50 = percentile(&other_times, 0.5);
+        let p50 = at(&other_times, 0.5);
         AgainstBench {
             policy: a.name().to_string(),
             p50_ms: p50,
-            p99_ms: percentile(&other_times, 0.99),
+            p99_ms: at(&other_times, 0.99),
             p50_ratio: p50_ms / p50,
         }
     });
@@ -136,11 +137,11 @@ pub fn bench_decisions(
     })
 }
 
-/// The `p` quantile (0 to 1) of `times`, nearest rank; 0 for none.
-fn percentile(times: &[f64], p: f64) -> f64 {
+/// The `p` quantile (0 to 1) of `times`, nearest rank; `None` for none.
+fn percentile(times: &[f64], p: f64) -> Option<f64> {
     let mut sorted = times.to_vec();
     sorted.sort_by(f64::total_cmp);
-    sorted.get(((sorted.len() as f64 - 1.0) * p).round() as usize).copied().unwrap_or(0.0)
+    sorted.get(((sorted.len() as f64 - 1.0) * p).round() as usize).copied()
 }
 
 /// The sidecar's Python, if its environment is installed (`MRTA_PYTHON` overrides).
