@@ -37,6 +37,31 @@ fn a_rollout_is_never_worse_than_its_base_policy_and_sometimes_better() {
 }
 
 #[test]
+fn a_model_as_the_base_makes_the_rollout_never_worse_than_the_model_alone() {
+    // a model decides from the state alone, so it is as sequentially consistent as a heuristic
+    let catalog = catalog();
+    for seed in 0..2 {
+        let inst = basic_instance("maze-100-c10.map", 3, 30, 950 + seed);
+        let (_, mut alone) = catalog.build(Some("e2an-scarce-fast"), 0).unwrap();
+        let want = run_episode(&inst, alone.as_mut()).unwrap();
+        let name = "rollout:guide=nearest,base=e2an-scarce-fast,k=2";
+        let chosen = catalog.choose(Some(name), 1).unwrap();
+        assert_eq!(chosen, name, "a model base is kept as named");
+        let (_, mut rollout) = catalog.build(Some(name), 0).unwrap();
+        let got = run_episode(&inst, rollout.as_mut()).unwrap();
+        got.validate(&inst).unwrap();
+        assert!(
+            got.success >= want.success,
+            "seed {seed}: {} on time, the model alone {}",
+            got.success,
+            want.success
+        );
+    }
+    let err = catalog.choose(Some("rollout:base=e2an-payload"), 1).unwrap_err().to_string();
+    assert!(err.contains("e2an-payload"), "a base trained for other payload types is refused: {err}");
+}
+
+#[test]
 fn with_one_candidate_a_rollout_is_its_base_policy() {
     let catalog = catalog();
     let inst = basic_instance("warehouse-100-s10.map", 4, 30, 5);

@@ -185,8 +185,8 @@ pub fn anytime_solve<E: From<EpisodeError>>(
     }
     let mut k = 2;
     while Instant::now() < rollouts_end && k <= MAX_K {
-        let spec = RolloutSpec { guide: None, base: Heuristic::Bigmrta, k, budget_ms: None };
-        let base = spec.base.build(0);
+        let spec = RolloutSpec { k, ..RolloutSpec::default() };
+        let base = Heuristic::Bigmrta.build(0);
         let mut rollout = Rollout::new(spec.name(), guide()?, base, &spec).until(rollouts_end);
         let began = Instant::now();
         let found = run_episode_until(instance, &mut rollout, Some(deadline))?;

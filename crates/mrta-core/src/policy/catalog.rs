@@ -206,7 +206,8 @@ impl Catalog {
             let spec = spec?;
             let guide = spec.guide.clone().unwrap_or_else(|| self.guide_for(1));
             let (_, guide) = self.build(Some(&guide), seed)?;
-            let rollout = Rollout::new(name.clone(), guide, spec.base.build(seed), &spec);
+            let (_, base) = self.build(Some(&spec.base), seed)?;
+            let rollout = Rollout::new(name.clone(), guide, base, &spec);
             return Ok((name, Box::new(rollout)));
         }
         let model = self.load(&name)?;
@@ -260,6 +261,7 @@ impl Catalog {
                 Some(guide) => self.choose(Some(guide), payload_types)?,
                 None => self.guide_for(payload_types),
             });
+            spec.base = self.choose(Some(&spec.base), payload_types)?;
             return Ok(spec.name());
         }
         if let Some(name) = name {
@@ -306,7 +308,7 @@ impl Catalog {
             validation_success_rate: None,
             options: Some(serde_json::json!({
                 "guide": {"default": null, "help": "a heuristic or model ranking the candidates (default: the bundled model that fits the instance)"},
-                "base": {"default": defaults.base.as_str(), "help": "edf, nearest or bigmrta: plays each simulated episode to its end"},
+                "base": {"default": defaults.base, "help": "edf, nearest, bigmrta or a model: plays each simulated episode to its end (a model costs a decision per simulated step)"},
                 "k": {"default": defaults.k, "help": "candidates per decision, the base policy's choice included"},
                 "budget_ms": {"default": null, "help": "milliseconds one decision may take before it tries no further candidate; the base policy's choice is always tried (default: no limit but k)"},
             })),

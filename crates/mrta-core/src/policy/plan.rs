@@ -360,7 +360,7 @@ fn rollout_from<'a>(
     k: usize,
     (lookahead, until): (Instant, Instant),
 ) -> Result<Option<SimState<'a>>, PolicyError> {
-    let spec = RolloutSpec { guide: Some("nearest".into()), base: Heuristic::Bigmrta, k, budget_ms: None };
+    let spec = RolloutSpec { guide: Some("nearest".into()), k, ..RolloutSpec::default() };
     let (guide, base) = (Heuristic::Nearest.build(0), Heuristic::Bigmrta.build(0));
     let mut rollout = Rollout::new(spec.name(), guide, base, &spec).until(lookahead);
     episode_from(state, &mut rollout, Some(until))

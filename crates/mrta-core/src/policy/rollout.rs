@@ -5,16 +5,19 @@
 //!
 //! The base policy's own choice is always the first candidate, so the rollout's ending is
 //! never worse than the base policy's from the same state; with a base policy that is
-//! sequentially consistent (a deterministic heuristic, which decides from the state alone),
-//! the rollout's whole episode is then never worse than the base policy's. The other
-//! candidates are the guide's best, tried best first until `k` or the time budget is spent.
+//! sequentially consistent (a deterministic heuristic or a model, either of which decides
+//! from the state alone), the rollout's whole episode is then never worse than the base
+//! policy's. The other candidates are the guide's best, tried best first until `k` or the
+//! time budget is spent.
 //!
 //! Its options are part of its name, so a session's policy name says exactly how it
 //! decides: `rollout` (the defaults) or `rollout:guide=e2an-basic,base=edf,k=4,budget_ms=20`.
+//! A model as the base (`base=e2an-scarce`) plays out as well as the model decides, at a
+//! model decision per simulated step: a decision costs about k × (tasks left) of them.
 
 use std::time::{Duration, Instant};
 
-use super::{Heuristic, Policy, PolicyError, decide};
+use super::{Heuristic, PLAN, Policy, PolicyError, decide};
 use crate::sim::{Outcome, SimState};
 
 /// The name of the rollout policy, and the prefix of a name with options.
@@ -33,8 +36,8 @@ pub struct RolloutSpec {
     /// Ranks the candidates: a heuristic or a model; `None` until resolved to the bundled
     /// model that fits the instance.
     pub guide: Option<String>,
-    /// Plays the rest of every simulated episode (edf, nearest or bigmrta).
-    pub base: Heuristic,
+    /// Plays the rest of every simulated episode: edf, nearest, bigmrta or a model.
+    pub base: String,
     /// Candidates per decision, base's choice included.
     pub k: usize,
     /// Time one decision may take before it tries no further candidate (the base policy's
@@ -44,7 +47,7 @@ pub struct RolloutSpec {
 
 impl Default for RolloutSpec {
     fn default() -> Self {
-        Self { guide: None, base: Heuristic::Bigmrta, k: DEFAULT_K, budget_ms: None }
+        Self { guide: None, base: Heuristic::Bigmrta.as_str().into(), k: DEFAULT_K, budget_ms: None }
     }
 }
 
@@ -63,10 +66,17 @@ impl RolloutSpec {
                 }
                 "guide" if !value.is_empty() => spec.guide = Some(value.to_string()),
                 "base" => {
-                    spec.base =
-                        Heuristic::named(value).filter(|h| *h != Heuristic::Random).ok_or_else(|| {
-                            format!("rollout option base={value:?}: must be edf, nearest or bigmrta")
-                        })?;
+                    // random would make the playouts a lottery; a search inside a search, too slow
+                    let unfit = value.is_empty()
+                        || Heuristic::named(value) == Some(Heuristic::Random)
+                        || value.starts_with(ROLLOUT)
+                        || value.starts_with(PLAN);
+                    if unfit {
+                        return Err(format!(
+                            "rollout option base={value:?}: must be edf, nearest, bigmrta or a model"
+                        ));
+                    }
+                    spec.base = value.to_string();
                 }
                 "k" => {
                     spec.k = value.parse().ok().filter(|k| (1..=MAX_K).contains(k)).ok_or_else(|| {
@@ -190,13 +200,16 @@ mod tests {
             spec,
             RolloutSpec {
                 guide: Some("e2an-basic".into()),
-                base: Heuristic::Bigmrta,
+                base: "bigmrta".into(),
                 k: 8,
                 budget_ms: Some(12.5)
             }
         );
         assert_eq!(RolloutSpec::parse(&spec.name()), Some(Ok(spec)));
         assert_eq!(RolloutSpec::default().name(), "rollout:base=bigmrta,k=4");
+        // a model may play the episodes out: the catalog resolves it like the guide
+        let spec = RolloutSpec::parse("rollout:base=e2an-scarce,k=2").unwrap().unwrap();
+        assert_eq!(spec.base, "e2an-scarce");
     }
 
     #[test]
@@ -205,7 +218,8 @@ mod tests {
             ("rollout:k=0", "k=\"0\""),
             ("rollout:k=x", "k=\"x\""),
             ("rollout:base=random", "base=\"random\""),
-            ("rollout:base=e2an-basic", "edf, nearest or bigmrta"),
+            ("rollout:base=rollout", "edf, nearest, bigmrta or a model"),
+            ("rollout:base=plan", "base=\"plan\""),
             ("rollout:budget_ms=-1", "budget_ms"),
             ("rollout:depth=3", "\"depth\" is not known"),
             ("rollout:k", "not KEY=VALUE"),
