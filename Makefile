@@ -155,10 +155,11 @@ train-pure: $(VENV_STAMP)
 	@test -f data/maze-128-128-10@100/distances.npy || $(MAKE) data
 	$(PY) -m mrta_train.train --config training/configs/cpu-basic-pure.json
 
-## train-scarce: E2AN taught by the plan policy's schedules on scarce fleets and four maps (mrta-dagger;
-## about 25 minutes on 2 cores; resumes from training/runs/cpu-scarce, its labelled shards kept there)
+## train-scarce: E2AN taught by the plan policy's schedules on scarce fleets and four maps (mrta-dagger:
+## five rounds of its episodes, then three of the model's own, labelled by it; about 70 minutes on
+## 2 cores; resumes from training/runs/cpu-scarce, its labelled shards kept there)
 train-scarce: $(VENV_STAMP)
-	@test -f data/val/hard4-150-maze10/instance-0000.json || $(MAKE) data
+	@test -f data/val/constrained7-maze10/instance-0000.json || $(MAKE) data
 	$(PY) -m mrta_train.dagger --config training/configs/cpu-scarce.json
 
 ## train-scarce-fast: a smaller, faster student of e2an-scarce, taught its choices in the teacher
