@@ -287,6 +287,16 @@ impl Allocator for Grpc {
     }
 }
 
+/// gRPC health for the whole server ("", what probes ask without a service name) and the
+/// Allocator: SERVING when `ready`.
+async fn report_health(reporter: &tonic_health::server::HealthReporter, ready: bool) {
+    let status =
+        if ready { tonic_health::ServingStatus::Serving } else { tonic_health::ServingStatus::NotServing };
+    for service in ["", "mrta.v1.Allocator"] {
+        reporter.set_service_status(service, status).await;
+    }
+}
+
 /// The Allocator service, gRPC health and reflection (v1 and v1alpha: older clients such as
 /// grpcio-reflection and grpcurl speak only v1alpha), as one router. Health says SERVING
 /// exactly when `/readyz` says 200, and follows it.
@@ -296,20 +306,14 @@ pub async fn router(
 ) -> Result<axum::Router, Box<dyn std::error::Error + Send + Sync>> {
     let (reporter, health) = tonic_health::server::health_reporter();
     let mut ready = app.maps.watch_ready();
+    // the first status is in place before the router serves: a probe that comes at once gets
+    // NOT_SERVING, never "service not registered"
+    let now = *ready.borrow_and_update();
+    report_health(&reporter, now).await;
     tokio::spawn(async move {
-        loop {
-            let status = if *ready.borrow_and_update() {
-                tonic_health::ServingStatus::Serving
-            } else {
-                tonic_health::ServingStatus::NotServing
-            };
-            // the whole server ("", what probes ask without a service name) and the Allocator
-            for service in ["", "mrta.v1.Allocator"] {
-                reporter.set_service_status(service, status).await;
-            }
-            if ready.changed().await.is_err() {
-                break;
-            }
+        while ready.changed().await.is_ok() {
+            let now = *ready.borrow_and_update();
+            report_health(&reporter, now).await;
         }
     });
     let reflection = || {
